@@ -1,0 +1,44 @@
+// Prepended to every kernel file: the dispatch convention and the activations.
+
+// Dispatches are 1-D grids of 64-wide workgroups folded into x and y (each ≤ 65535);
+// z, where used, is the frame of the batch.
+fn flat_id(wid: vec3<u32>, nwg: vec3<u32>, lid: vec3<u32>) -> u32 {
+    return (wid.y * nwg.x + wid.x) * 64u + lid.x;
+}
+
+fn sigmoid(x: f32) -> f32 {
+    return 1.0 / (1.0 + exp(-x));
+}
+
+fn silu(x: f32) -> f32 {
+    return x * sigmoid(x);
+}
+
+// erfc with fractional error below 1.2e-7 everywhere (Numerical Recipes' Chebyshev fit), so
+// that GELU keeps its relative accuracy for negative inputs too.
+fn erfc_approx(x: f32) -> f32 {
+    let z = abs(x);
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let poly = -z * z - 1.26551223 + t * (1.00002368 + t * (0.37409196 + t * (0.09678418
+        + t * (-0.18628806 + t * (0.27886807 + t * (-1.13520398 + t * (1.48851587
+        + t * (-0.82215223 + t * 0.17087277))))))));
+    let r = t * exp(poly);
+    return select(2.0 - r, r, x >= 0.0);
+}
+
+// Exact (erf) GELU: 0.5·x·erfc(−x/√2).
+fn gelu(x: f32) -> f32 {
+    return 0.5 * x * erfc_approx(-x * 0.70710678118654752);
+}
+
+const ACT_NONE: u32 = 0u;
+const ACT_SILU: u32 = 1u;
+const ACT_GELU: u32 = 2u;
+
+fn activate(x: f32, act: u32) -> f32 {
+    switch act {
+        case 1u: { return silu(x); }
+        case 2u: { return gelu(x); }
+        default: { return x; }
+    }
+}

@@ -1,0 +1,28 @@
+// Mean over the tokens of each image: x [batch, tokens, dim] → out [batch, dim].
+
+struct PoolParams {
+    batch: u32,
+    tokens: u32,
+    dim: u32,
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: PoolParams;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read_write> out: array<f32>;
+
+@compute @workgroup_size(64)
+fn token_mean(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+              @builtin(local_invocation_id) lid: vec3<u32>) {
+    let id = flat_id(wid, nwg, lid);
+    if (id >= p.batch * p.dim) {
+        return;
+    }
+    let d = id % p.dim;
+    let b = id / p.dim;
+    var sum = 0.0;
+    for (var t = 0u; t < p.tokens; t++) {
+        sum += x[(b * p.tokens + t) * p.dim + d];
+    }
+    out[id] = sum / f32(p.tokens);
+}

@@ -1,0 +1,195 @@
+//! The wgpu device: adapter choice, limits, and the plain buffer helpers everything else uses.
+
+use crate::error::{Error, Result};
+use std::sync::{Arc, Mutex};
+use wgpu::util::DeviceExt;
+
+/// The environment variable that picks an adapter by a substring of its name.
+pub const ADAPTER_ENV: &str = "THERMALLOC_ADAPTER";
+
+const NO_ADAPTER_HELP: &str =
+    "no GPU adapter found (Vulkan, Metal or DX12). On Linux without a GPU, \
+install the Mesa software rasteriser: `apt-get install mesa-vulkan-drivers` (lavapipe), \
+or run with `--backend cpu`.";
+
+pub struct GpuContext {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: wgpu::AdapterInfo,
+    pub limits: wgpu::Limits,
+    pub features: wgpu::Features,
+    /// The first validation or out-of-memory error the device raised, kept until read.
+    errors: Arc<Mutex<Option<String>>>,
+}
+
+fn backends() -> wgpu::Backends {
+    wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12
+}
+
+/// Every adapter on this machine, as "name (backend, type)".
+pub fn list_adapters() -> Vec<String> {
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
+    pollster::block_on(instance.enumerate_adapters(backends()))
+        .iter()
+        .map(|a| {
+            let i = a.get_info();
+            format!("{} ({:?}, {:?})", i.name, i.backend, i.device_type)
+        })
+        .collect()
+}
+
+impl GpuContext {
+    /// Opens the adapter named by `wanted` (a substring), else `THERMALLOC_ADAPTER`, else the
+    /// highest-performance one.
+    pub fn new(wanted: Option<&str>) -> Result<GpuContext> {
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+        desc.backends = backends();
+        let instance = wgpu::Instance::new(desc);
+        let wanted = wanted
+            .map(str::to_string)
+            .or_else(|| std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty()));
+        let adapter = match &wanted {
+            Some(name) => {
+                let all = pollster::block_on(instance.enumerate_adapters(backends()));
+                let names: Vec<String> = all.iter().map(|a| a.get_info().name).collect();
+                all.into_iter()
+                    .find(|a| {
+                        a.get_info()
+                            .name
+                            .to_lowercase()
+                            .contains(&name.to_lowercase())
+                    })
+                    .ok_or_else(|| {
+                        Error::NoAdapter(if names.is_empty() {
+                            NO_ADAPTER_HELP.to_string()
+                        } else {
+                            format!("no adapter matches {ADAPTER_ENV}={name:?}; found {names:?}")
+                        })
+                    })?
+            }
+            None => pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+                power_preference: wgpu::PowerPreference::HighPerformance,
+                ..Default::default()
+            }))
+            .map_err(|_| Error::NoAdapter(NO_ADAPTER_HELP.to_string()))?,
+        };
+        let info = adapter.get_info();
+        let limits = adapter.limits();
+        let features = adapter.features() & wgpu::Features::TIMESTAMP_QUERY;
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("thermalloc"),
+            required_features: features,
+            required_limits: limits.clone(),
+            ..Default::default()
+        }))
+        .map_err(|e| Error::Gpu(format!("cannot open {}: {e}", info.name)))?;
+        let errors: Arc<Mutex<Option<String>>> = Arc::default();
+        let sink = errors.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            let mut slot = sink.lock().unwrap_or_else(|p| p.into_inner());
+            slot.get_or_insert_with(|| e.to_string());
+        }));
+        Ok(GpuContext {
+            device,
+            queue,
+            info,
+            limits,
+            features,
+            errors,
+        })
+    }
+
+    /// "name (backend)": what the benchmarks and errors report.
+    pub fn adapter_name(&self) -> String {
+        format!("{} ({:?})", self.info.name, self.info.backend)
+    }
+
+    /// The error the device raised since the last check, as an `Err`.
+    pub fn check(&self) -> Result<()> {
+        let mut slot = self.errors.lock().unwrap_or_else(|p| p.into_inner());
+        match slot.take() {
+            Some(e) => Err(Error::Gpu(e)),
+            None => Ok(()),
+        }
+    }
+
+    /// The largest buffer one binding may see.
+    pub fn max_binding_bytes(&self) -> u64 {
+        (self.limits.max_storage_buffer_binding_size as u64).min(self.limits.max_buffer_size)
+    }
+
+    pub fn storage(&self, label: &str, data: &[f32]) -> wgpu::Buffer {
+        // A zero-sized binding is invalid: empty data gets one element.
+        let data: &[f32] = if data.is_empty() { &[0.0] } else { data };
+        self.device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: bytemuck::cast_slice(data),
+                usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_DST
+                    | wgpu::BufferUsages::COPY_SRC,
+            })
+    }
+
+    pub fn empty_storage(&self, label: &str, floats: usize) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: (floats.max(1) * 4) as u64,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_DST
+                | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        })
+    }
+
+    pub fn uniform(&self, label: &str, bytes: &[u8]) -> wgpu::Buffer {
+        self.device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: bytes,
+                usage: wgpu::BufferUsages::UNIFORM,
+            })
+    }
+
+    pub fn readback_buffer(&self, label: &str, floats: usize) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: (floats.max(1) * 4) as u64,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        })
+    }
+
+    /// Waits for the queue and reads the first `floats` numbers of a MAP_READ buffer.
+    pub fn read_mapped(&self, buffer: &wgpu::Buffer, floats: usize) -> Result<Vec<f32>> {
+        let slice = buffer.slice(..(floats.max(1) * 4) as u64);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::Gpu(format!("waiting for the GPU: {e}")))?;
+        rx.recv()
+            .map_err(|_| Error::Gpu("the map callback never ran".into()))?
+            .map_err(|e| Error::Gpu(format!("reading results back: {e}")))?;
+        let out = {
+            let view = slice
+                .get_mapped_range()
+                .map_err(|e| Error::Gpu(format!("reading results back: {e}")))?;
+            bytemuck::cast_slice::<u8, f32>(&view)[..floats].to_vec()
+        };
+        buffer.unmap();
+        self.check()?;
+        Ok(out)
+    }
+
+    /// Copies a storage buffer back to the CPU (tests and tools; the engine reads only poses).
+    pub fn read(&self, buffer: &wgpu::Buffer, floats: usize) -> Result<Vec<f32>> {
+        let staging = self.readback_buffer("readback", floats);
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        enc.copy_buffer_to_buffer(buffer, 0, &staging, 0, (floats.max(1) * 4) as u64);
+        self.queue.submit([enc.finish()]);
+        self.read_mapped(&staging, floats)
+    }
+}

@@ -1,0 +1,146 @@
+//! The `thermalloc` command line.
+
+use clap::{Parser, Subcommand, ValueEnum};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use thermalloc::frame::collect_frame_paths;
+use thermalloc::{Backend, Engine, EngineOptions, Frame};
+
+#[derive(Parser)]
+#[command(
+    name = "thermalloc",
+    version,
+    about = "ThermalLoc thermal-camera relocalization on any GPU"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum BackendArg {
+    Gpu,
+    Cpu,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the pose of each frame as CSV: frame,x,y,z,qw,qx,qy,qz.
+    Infer {
+        #[arg(long)]
+        weights: PathBuf,
+        #[arg(long, value_enum, default_value = "gpu")]
+        backend: BackendArg,
+        /// Frames per GPU submission.
+        #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=4096))]
+        batch: u32,
+        /// Write the CSV here instead of standard output.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// PNG frames, or directories of them (taken in name order).
+        #[arg(required = true)]
+        frames: Vec<PathBuf>,
+    },
+    /// Write the deterministic fixtures (tiny weights and frames) into a directory.
+    Fixtures {
+        #[arg(long, default_value = "weights-fixtures")]
+        out: PathBuf,
+        /// Also write default.safetensors, the contract's default config (~70 MB).
+        #[arg(long)]
+        default: bool,
+    },
+}
+
+fn write_atomically(path: &Path, text: &str) -> thermalloc::Result<()> {
+    let tmp = path.with_extension("partial");
+    std::fs::write(&tmp, text)
+        .map_err(|e| thermalloc::Error::Invalid(format!("{}: {e}", tmp.display())))?;
+    std::fs::rename(&tmp, path)
+        .map_err(|e| thermalloc::Error::Invalid(format!("{}: {e}", path.display())))
+}
+
+fn infer(
+    weights: &Path,
+    backend: BackendArg,
+    batch: u32,
+    out: Option<&Path>,
+    inputs: &[PathBuf],
+) -> thermalloc::Result<()> {
+    let paths = collect_frame_paths(inputs)?;
+    let options = EngineOptions {
+        backend: match backend {
+            BackendArg::Gpu => Backend::Gpu,
+            BackendArg::Cpu => Backend::Cpu,
+        },
+        max_batch: batch as usize,
+        adapter: None,
+    };
+    let mut engine = Engine::new(weights, &options)?;
+    eprintln!(
+        "thermalloc: {} frames on {}",
+        paths.len(),
+        engine.device_name()
+    );
+    let mut csv = String::from("frame,x,y,z,qw,qx,qy,qz\n");
+    let start = std::time::Instant::now();
+    for chunk in paths.chunks(batch as usize) {
+        let frames = chunk
+            .iter()
+            .map(|p| Frame::load(p))
+            .collect::<thermalloc::Result<Vec<_>>>()?;
+        for (path, pose) in chunk.iter().zip(engine.infer(&frames)?) {
+            let a = pose.to_array();
+            csv.push_str(&format!(
+                "{},{},{},{},{},{},{},{}\n",
+                path.display(),
+                a[0],
+                a[1],
+                a[2],
+                a[3],
+                a[4],
+                a[5],
+                a[6]
+            ));
+        }
+    }
+    let secs = start.elapsed().as_secs_f64();
+    eprintln!(
+        "thermalloc: {:.1} ms per frame ({} frames, {:.2} s, decoding included)",
+        1e3 * secs / paths.len() as f64,
+        paths.len(),
+        secs
+    );
+    match out {
+        Some(path) => write_atomically(path, &csv),
+        None => std::io::stdout()
+            .write_all(csv.as_bytes())
+            .map_err(|e| thermalloc::Error::Invalid(format!("standard output: {e}"))),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Infer {
+            weights,
+            backend,
+            batch,
+            out,
+            frames,
+        } => infer(&weights, backend, batch, out.as_deref(), &frames),
+        Command::Fixtures { out, default } => thermalloc::fixtures::write_fixtures(&out, default)
+            .map(|files| {
+                for f in files {
+                    println!("{}", f.display());
+                }
+            }),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("thermalloc: error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}

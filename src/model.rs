@@ -1,0 +1,405 @@
+//! The typed weights of one ThermalLoc model (§3), read from a [`TensorStore`] under any of the
+//! three backbone namings. Both backends build from this; BN is kept unfolded here.
+
+use crate::arch::{self, Block, HEAD_OUT, STEM_OUT};
+use crate::config::Config;
+use crate::error::{Error, Result};
+use crate::weights::TensorStore;
+use std::path::Path;
+
+#[derive(Clone, Debug)]
+pub struct BatchNorm {
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+    pub running_mean: Vec<f32>,
+    pub running_var: Vec<f32>,
+}
+
+/// A bias-free conv followed by BN, weight [out, in/groups, k, k].
+#[derive(Clone, Debug)]
+pub struct ConvBn {
+    pub weight: Vec<f32>,
+    pub out_ch: usize,
+    pub in_per_group: usize,
+    pub kernel: usize,
+    pub bn: BatchNorm,
+}
+
+/// y = x·Wᵀ + b, weight [out, in].
+#[derive(Clone, Debug)]
+pub struct Linear {
+    pub weight: Vec<f32>,
+    pub bias: Option<Vec<f32>>,
+    pub out_features: usize,
+    pub in_features: usize,
+}
+
+#[derive(Clone, Debug)]
+pub struct LayerNorm {
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+#[derive(Clone, Debug)]
+pub struct MbConv {
+    pub spec: Block,
+    pub expand: Option<ConvBn>,
+    pub depthwise: ConvBn,
+    /// SE reduce [squeeze, expanded] and expand [expanded, squeeze], both with bias.
+    pub se_reduce: Linear,
+    pub se_expand: Linear,
+    pub project: ConvBn,
+}
+
+#[derive(Clone, Debug)]
+pub struct TransformerLayer {
+    pub attn_norm: LayerNorm,
+    pub to_qkv: Linear,
+    pub to_out: Option<Linear>,
+    pub ff_norm: LayerNorm,
+    pub ff1: Linear,
+    pub ff2: Linear,
+}
+
+#[derive(Clone, Debug)]
+pub struct Model {
+    pub config: Config,
+    pub naming: Naming,
+    pub stem: ConvBn,
+    pub blocks: Vec<MbConv>,
+    pub head: ConvBn,
+    /// Token grid (h, w) for the config's input size.
+    pub grid: (usize, usize),
+    pub embed: Linear,
+    /// [N, dim].
+    pub pos_embedding: Vec<f32>,
+    pub layers: Vec<TransformerLayer>,
+    pub final_norm: LayerNorm,
+    /// One Linear, or Linear → GELU → Linear.
+    pub fc_position: Vec<Linear>,
+    pub fc_rotation: Vec<Linear>,
+    /// File keys nothing took.
+    pub unused_keys: Vec<String>,
+}
+
+impl Model {
+    pub fn tokens(&self) -> usize {
+        self.grid.0 * self.grid.1
+    }
+}
+
+/// Which EfficientNet implementation named the backbone's tensors.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Naming {
+    Torchvision,
+    Timm,
+    EfficientNetPytorch,
+}
+
+/// The names of one conv+BN pair.
+pub(crate) struct ConvNames {
+    pub(crate) conv: String,
+    pub(crate) bn: String,
+}
+
+impl Naming {
+    /// The stem key that tells each naming apart.
+    fn marker(self) -> &'static str {
+        match self {
+            Naming::Torchvision => "backbone.features.0.0.weight",
+            Naming::Timm => "backbone.conv_stem.weight",
+            Naming::EfficientNetPytorch => "backbone._conv_stem.weight",
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Naming::Torchvision => "torchvision",
+            Naming::Timm => "timm",
+            Naming::EfficientNetPytorch => "efficientnet_pytorch",
+        }
+    }
+
+    fn detect(store: &TensorStore) -> Result<Naming> {
+        let all = [
+            Naming::Torchvision,
+            Naming::Timm,
+            Naming::EfficientNetPytorch,
+        ];
+        let found: Vec<Naming> = all
+            .into_iter()
+            .filter(|n| store.contains(n.marker()))
+            .collect();
+        match found.as_slice() {
+            [one] => Ok(*one),
+            [] => Err(Error::WeightsFile {
+                path: store.path.clone(),
+                msg: format!(
+                    "no EfficientNet-B0 backbone found: expected one of the keys {:?}",
+                    all.map(Naming::marker)
+                ),
+            }),
+            many => Err(Error::WeightsFile {
+                path: store.path.clone(),
+                msg: format!(
+                    "the backbone mixes namings {:?}: keep exactly one",
+                    many.iter().map(|n| n.name()).collect::<Vec<_>>()
+                ),
+            }),
+        }
+    }
+
+    pub(crate) fn stem(self) -> ConvNames {
+        let (conv, bn) = match self {
+            Naming::Torchvision => ("features.0.0", "features.0.1"),
+            Naming::Timm => ("conv_stem", "bn1"),
+            Naming::EfficientNetPytorch => ("_conv_stem", "_bn0"),
+        };
+        ConvNames {
+            conv: format!("backbone.{conv}"),
+            bn: format!("backbone.{bn}"),
+        }
+    }
+
+    pub(crate) fn head(self) -> ConvNames {
+        let (conv, bn) = match self {
+            Naming::Torchvision => ("features.8.0", "features.8.1"),
+            Naming::Timm => ("conv_head", "bn2"),
+            Naming::EfficientNetPytorch => ("_conv_head", "_bn1"),
+        };
+        ConvNames {
+            conv: format!("backbone.{conv}"),
+            bn: format!("backbone.{bn}"),
+        }
+    }
+
+    /// Names of a block's (expand, depthwise, project) conv+BN pairs and its SE (reduce, expand).
+    pub(crate) fn block(
+        self,
+        b: &Block,
+        flat_index: usize,
+    ) -> (Option<ConvNames>, ConvNames, ConvNames, [String; 2]) {
+        let pair = |conv: String, bn: String| ConvNames { conv, bn };
+        match self {
+            Naming::Torchvision => {
+                let p = format!("backbone.features.{}.{}.block", b.stage + 1, b.index);
+                let off = usize::from(b.has_expand());
+                let expand = b
+                    .has_expand()
+                    .then(|| pair(format!("{p}.0.0"), format!("{p}.0.1")));
+                (
+                    expand,
+                    pair(format!("{p}.{off}.0"), format!("{p}.{off}.1")),
+                    pair(format!("{p}.{}.0", off + 2), format!("{p}.{}.1", off + 2)),
+                    [
+                        format!("{p}.{}.fc1", off + 1),
+                        format!("{p}.{}.fc2", off + 1),
+                    ],
+                )
+            }
+            Naming::Timm => {
+                let p = format!("backbone.blocks.{}.{}", b.stage, b.index);
+                let se = [format!("{p}.se.conv_reduce"), format!("{p}.se.conv_expand")];
+                if b.has_expand() {
+                    (
+                        Some(pair(format!("{p}.conv_pw"), format!("{p}.bn1"))),
+                        pair(format!("{p}.conv_dw"), format!("{p}.bn2")),
+                        pair(format!("{p}.conv_pwl"), format!("{p}.bn3")),
+                        se,
+                    )
+                } else {
+                    (
+                        None,
+                        pair(format!("{p}.conv_dw"), format!("{p}.bn1")),
+                        pair(format!("{p}.conv_pw"), format!("{p}.bn2")),
+                        se,
+                    )
+                }
+            }
+            Naming::EfficientNetPytorch => {
+                let p = format!("backbone._blocks.{flat_index}");
+                let expand = b
+                    .has_expand()
+                    .then(|| pair(format!("{p}._expand_conv"), format!("{p}._bn0")));
+                (
+                    expand,
+                    pair(format!("{p}._depthwise_conv"), format!("{p}._bn1")),
+                    pair(format!("{p}._project_conv"), format!("{p}._bn2")),
+                    [format!("{p}._se_reduce"), format!("{p}._se_expand")],
+                )
+            }
+        }
+    }
+}
+
+fn batch_norm(store: &mut TensorStore, prefix: &str, ch: usize) -> Result<BatchNorm> {
+    Ok(BatchNorm {
+        weight: store.take(&format!("{prefix}.weight"), &[ch])?,
+        bias: store.take(&format!("{prefix}.bias"), &[ch])?,
+        running_mean: store.take(&format!("{prefix}.running_mean"), &[ch])?,
+        running_var: store.take(&format!("{prefix}.running_var"), &[ch])?,
+    })
+}
+
+fn conv_bn(
+    store: &mut TensorStore,
+    names: &ConvNames,
+    out_ch: usize,
+    in_per_group: usize,
+    kernel: usize,
+) -> Result<ConvBn> {
+    Ok(ConvBn {
+        weight: store.take(
+            &format!("{}.weight", names.conv),
+            &[out_ch, in_per_group, kernel, kernel],
+        )?,
+        out_ch,
+        in_per_group,
+        kernel,
+        bn: batch_norm(store, &names.bn, out_ch)?,
+    })
+}
+
+/// A Linear stored as a 1×1 conv ([out, in, 1, 1]) with bias, as SE layers are.
+fn conv1x1_linear(store: &mut TensorStore, prefix: &str, out: usize, inp: usize) -> Result<Linear> {
+    Ok(Linear {
+        weight: store.take(&format!("{prefix}.weight"), &[out, inp, 1, 1])?,
+        bias: Some(store.take(&format!("{prefix}.bias"), &[out])?),
+        out_features: out,
+        in_features: inp,
+    })
+}
+
+fn linear(
+    store: &mut TensorStore,
+    prefix: &str,
+    out: usize,
+    inp: usize,
+    bias: bool,
+) -> Result<Linear> {
+    Ok(Linear {
+        weight: store.take(&format!("{prefix}.weight"), &[out, inp])?,
+        bias: if bias {
+            Some(store.take(&format!("{prefix}.bias"), &[out])?)
+        } else {
+            None
+        },
+        out_features: out,
+        in_features: inp,
+    })
+}
+
+fn layer_norm(store: &mut TensorStore, prefix: &str, dim: usize) -> Result<LayerNorm> {
+    Ok(LayerNorm {
+        weight: store.take(&format!("{prefix}.weight"), &[dim])?,
+        bias: store.take(&format!("{prefix}.bias"), &[dim])?,
+    })
+}
+
+fn pose_head(
+    store: &mut TensorStore,
+    name: &str,
+    c: &Config,
+    outputs: usize,
+) -> Result<Vec<Linear>> {
+    if c.head_hidden == 0 {
+        Ok(vec![linear(store, name, outputs, c.dim, true)?])
+    } else {
+        Ok(vec![
+            linear(store, &format!("{name}.0"), c.head_hidden, c.dim, true)?,
+            linear(store, &format!("{name}.2"), outputs, c.head_hidden, true)?,
+        ])
+    }
+}
+
+impl Model {
+    /// Reads and checks a weights file (§1–§3).
+    pub fn load(path: &Path) -> Result<Model> {
+        let mut store = TensorStore::open(path)?;
+        let config = store.config()?;
+        Model::from_store(&mut store, config)
+    }
+
+    /// Builds from a store with a given config (the file's, or one a caller overrides).
+    pub fn from_store(store: &mut TensorStore, config: Config) -> Result<Model> {
+        config.validate()?;
+        let naming = Naming::detect(store)?;
+        let c = &config;
+        let stem = conv_bn(store, &naming.stem(), STEM_OUT, 3, 3)?;
+        let mut blocks = Vec::new();
+        for (i, spec) in arch::blocks().into_iter().enumerate() {
+            let (expand_names, dw_names, proj_names, se_names) = naming.block(&spec, i);
+            let expand = match expand_names {
+                Some(n) => Some(conv_bn(store, &n, spec.expanded, spec.in_ch, 1)?),
+                None => None,
+            };
+            blocks.push(MbConv {
+                expand,
+                depthwise: conv_bn(store, &dw_names, spec.expanded, 1, spec.kernel)?,
+                se_reduce: conv1x1_linear(store, &se_names[0], spec.squeeze, spec.expanded)?,
+                se_expand: conv1x1_linear(store, &se_names[1], spec.expanded, spec.squeeze)?,
+                project: conv_bn(store, &proj_names, spec.out_ch, spec.expanded, 1)?,
+                spec,
+            });
+        }
+        let head = conv_bn(store, &naming.head(), HEAD_OUT, 320, 1)?;
+
+        let grid = arch::feature_size(c.padding, c.input_height, c.input_width);
+        let n = grid.0 * grid.1;
+        let embed = linear(store, "embed", c.dim, HEAD_OUT, true)?;
+        let pos = store.take_any("pos_embedding", &[1, n, c.dim])?;
+        if pos.shape != [1, n, c.dim] && pos.shape != [n, c.dim] {
+            return Err(Error::ShapeMismatch {
+                key: format!(
+                    "pos_embedding (input {}×{} gives a {}×{} grid, N = {n})",
+                    c.input_height, c.input_width, grid.0, grid.1
+                ),
+                expected: vec![1, n, c.dim],
+                found: pos.shape,
+            });
+        }
+
+        let inner = c.inner();
+        let mut layers = Vec::new();
+        for i in 0..c.depth {
+            let p = format!("transformer.layers.{i}");
+            layers.push(TransformerLayer {
+                attn_norm: layer_norm(store, &format!("{p}.0.norm"), c.dim)?,
+                to_qkv: linear(store, &format!("{p}.0.to_qkv"), 3 * inner, c.dim, false)?,
+                to_out: if c.has_to_out() {
+                    Some(linear(
+                        store,
+                        &format!("{p}.0.to_out.0"),
+                        c.dim,
+                        inner,
+                        true,
+                    )?)
+                } else {
+                    None
+                },
+                ff_norm: layer_norm(store, &format!("{p}.1.net.0"), c.dim)?,
+                ff1: linear(store, &format!("{p}.1.net.1"), c.mlp_dim, c.dim, true)?,
+                ff2: linear(store, &format!("{p}.1.net.4"), c.dim, c.mlp_dim, true)?,
+            });
+        }
+        let final_norm = layer_norm(store, "transformer.norm", c.dim)?;
+        let fc_position = pose_head(store, "fc_position", c, 3)?;
+        let fc_rotation = pose_head(store, "fc_rotation", c, c.rotation.outputs())?;
+        let unused_keys = store.unused().into_iter().map(String::from).collect();
+        Ok(Model {
+            config,
+            naming,
+            stem,
+            blocks,
+            head,
+            grid,
+            embed,
+            pos_embedding: pos.data,
+            layers,
+            final_norm,
+            fc_position,
+            fc_rotation,
+            unused_keys,
+        })
+    }
+}
