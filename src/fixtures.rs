@@ -9,6 +9,7 @@ use crate::model::{BatchNorm, ConvBn, LayerNorm, Linear, MbConv, Model, Naming, 
 use crate::weights::CONFIG_KEY;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
+use safetensors::Dtype;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -250,19 +251,65 @@ pub fn state_dict(m: &Model, naming: Naming) -> Vec<Entry> {
 
 /// Writes f32 tensors to safetensors, with the config as `thermalloc.config` when given.
 pub fn save(path: &Path, tensors: &[Entry], config: Option<&Config>) -> Result<()> {
+    save_with_metadata(
+        path,
+        tensors,
+        config.map(Config::to_json).as_deref(),
+        Dtype::F32,
+    )
+}
+
+/// The bytes of f32 values stored as `dtype` (F32, F16 or BF16), little-endian.
+pub fn encode(values: &[f32], dtype: Dtype) -> Vec<u8> {
+    match dtype {
+        Dtype::F16 => values
+            .iter()
+            .flat_map(|&v| half::f16::from_f32(v).to_le_bytes())
+            .collect(),
+        Dtype::BF16 => values
+            .iter()
+            .flat_map(|&v| half::bf16::from_f32(v).to_le_bytes())
+            .collect(),
+        _ => values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+    }
+}
+
+/// As `save`, with any `thermalloc.config` text (malformed ones too, for tests) and the
+/// tensors stored as `dtype` (F32, F16 or BF16).
+pub fn save_with_metadata(
+    path: &Path,
+    tensors: &[Entry],
+    config_json: Option<&str>,
+    dtype: Dtype,
+) -> Result<()> {
     let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
         .iter()
-        .map(|(k, s, d)| (k.clone(), s.clone(), bytemuck::cast_slice(d).to_vec()))
+        .map(|(k, s, d)| (k.clone(), s.clone(), encode(d, dtype)))
         .collect();
-    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
-        .iter()
-        .map(|(k, s, b)| {
-            let view = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)
+    save_raw(
+        path,
+        bytes
+            .iter()
+            .map(|(k, s, b)| (k.as_str(), dtype, s.clone(), b.as_slice())),
+        config_json,
+    )
+}
+
+/// Writes tensors given as raw bytes of any dtype.
+pub fn save_raw<'a>(
+    path: &Path,
+    tensors: impl IntoIterator<Item = (&'a str, Dtype, Vec<usize>, &'a [u8])>,
+    config_json: Option<&str>,
+) -> Result<()> {
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = tensors
+        .into_iter()
+        .map(|(k, dtype, s, b)| {
+            let view = safetensors::tensor::TensorView::new(dtype, s, b)
                 .map_err(|e| Error::Invalid(format!("tensor {k}: {e}")))?;
-            Ok((k.clone(), view))
+            Ok((k.to_string(), view))
         })
         .collect::<Result<_>>()?;
-    let meta = config.map(|c| HashMap::from([(CONFIG_KEY.to_string(), c.to_json())]));
+    let meta = config_json.map(|c| HashMap::from([(CONFIG_KEY.to_string(), c.to_string())]));
     safetensors::serialize_to_file(views, meta, path).map_err(|e| Error::WeightsFile {
         path: path.to_path_buf(),
         msg: format!("cannot write: {e}"),
@@ -286,8 +333,8 @@ pub fn synthetic_frame(width: usize, height: usize, sixteen_bit: bool, seed: u64
     let columns: Vec<f32> = (0..width).map(|_| rng.random_range(-0.02..0.02)).collect();
     let mut values = Vec::with_capacity(width * height);
     for y in 0..height {
-        for x in 0..width {
-            let mut v = 0.2 + 0.3 * y as f32 / height as f32 + columns[x];
+        for (x, column) in columns.iter().enumerate() {
+            let mut v = 0.2 + 0.3 * y as f32 / height as f32 + column;
             for &(bx, by, r, heat) in &blobs {
                 let d2 = ((x as f32 - bx).powi(2) + (y as f32 - by).powi(2)) / (r * r);
                 v += heat * (-d2).exp();

@@ -66,6 +66,7 @@ pub struct Pad2 {
 }
 
 /// `torch.nn.functional.conv2d` with zero padding: weight [out, in/groups, k, k].
+#[allow(clippy::too_many_arguments)] // F.conv2d's own argument list
 pub fn conv2d(
     x: &Tensor4,
     weight: &[f32],

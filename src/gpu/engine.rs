@@ -148,6 +148,7 @@ impl<'m> Builder<'m> {
         );
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn linear(
         &mut self,
         label: &str,

@@ -1,0 +1,103 @@
+//! The `thermalloc` program: CSV output, exit codes, errors that name the problem.
+
+mod common;
+
+use common::*;
+use std::process::Command;
+
+fn thermalloc() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_thermalloc"))
+}
+
+fn parse_csv(text: &str) -> Vec<(String, [f32; 7])> {
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("frame,x,y,z,qw,qx,qy,qz"));
+    lines
+        .map(|l| {
+            let cols: Vec<&str> = l.split(',').collect();
+            assert_eq!(cols.len(), 8, "{l}");
+            let mut v = [0.0; 7];
+            for (o, c) in v.iter_mut().zip(&cols[1..]) {
+                *o = c.parse().unwrap();
+            }
+            (cols[0].to_string(), v)
+        })
+        .collect()
+}
+
+#[test]
+fn infer_prints_one_row_per_frame_in_order_and_backends_agree() {
+    let weights = fixtures_dir().join("tiny.safetensors");
+    let frames = fixtures_dir().join("frames");
+    let single = frames.join("frame_002_16bit.png");
+    let mut rows = Vec::new();
+    for backend in ["gpu", "cpu"] {
+        let out = thermalloc()
+            .args(["infer", "--weights"])
+            .arg(&weights)
+            .args(["--backend", backend, "--batch", "3"])
+            .arg(&single)
+            .arg(&frames)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        rows.push(parse_csv(&String::from_utf8(out.stdout).unwrap()));
+    }
+    let names: Vec<&str> = rows[0].iter().map(|r| r.0.as_str()).collect();
+    assert_eq!(names.len(), 5);
+    assert!(names[0].ends_with("frame_002_16bit.png"));
+    assert!(
+        names[1].ends_with("frames/frame_000_8bit.png") && names[4].ends_with("frame_003_8bit.png")
+    );
+    for (g, c) in rows[0].iter().zip(&rows[1]) {
+        for (a, b) in g.1.iter().zip(&c.1) {
+            assert!(
+                (a - b).abs() <= 1e-4 * b.abs().max(1.0),
+                "{}: {a} vs {b}",
+                g.0
+            );
+        }
+    }
+}
+
+#[test]
+fn infer_writes_the_out_file() {
+    let out_path = std::env::temp_dir().join(format!("thermalloc-cli-{}.csv", std::process::id()));
+    let status = thermalloc()
+        .args(["infer", "--weights"])
+        .arg(fixtures_dir().join("tiny.safetensors"))
+        .arg("--out")
+        .arg(&out_path)
+        .arg(fixtures_dir().join("frames/frame_000_8bit.png"))
+        .status()
+        .unwrap();
+    assert!(status.success());
+    assert_eq!(
+        parse_csv(&std::fs::read_to_string(&out_path).unwrap()).len(),
+        1
+    );
+}
+
+#[test]
+fn errors_name_the_problem_with_exit_codes() {
+    let out = thermalloc()
+        .args(["infer", "--weights", "/nonexistent/w.safetensors", "x.png"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/w.safetensors"));
+    let out = thermalloc()
+        .args(["infer", "--weights"])
+        .arg(fixtures_dir().join("tiny.safetensors"))
+        .arg("/nonexistent/frame.png")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/frame.png"));
+    let out = thermalloc().args(["infer", "--bogus"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+}

@@ -1,0 +1,100 @@
+//! Helpers shared by the test files: a GPU context, random data, poisoned buffers, tolerances.
+#![allow(dead_code)]
+
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+use thermalloc::gpu::GpuContext;
+
+/// Mesa's lavapipe in CI; any adapter elsewhere.
+pub fn gpu() -> GpuContext {
+    GpuContext::new(None).expect("a GPU adapter (apt-get install mesa-vulkan-drivers)")
+}
+
+pub fn rng(seed: u64) -> Pcg64 {
+    Pcg64::seed_from_u64(seed)
+}
+
+pub fn random(rng: &mut Pcg64, n: usize, bound: f32) -> Vec<f32> {
+    (0..n).map(|_| rng.random_range(-bound..bound)).collect()
+}
+
+pub fn positive(rng: &mut Pcg64, n: usize, lo: f32, hi: f32) -> Vec<f32> {
+    (0..n).map(|_| rng.random_range(lo..hi)).collect()
+}
+
+/// An output buffer full of NaN, so an element the kernel never writes fails the comparison.
+pub fn poisoned(ctx: &GpuContext, floats: usize) -> wgpu::Buffer {
+    ctx.storage("poisoned", &vec![f32::NAN; floats])
+}
+
+/// Largest error of `got` against `want`, relative to max(|want|, RMS of want).
+pub fn max_rel_error(got: &[f32], want: &[f64]) -> f64 {
+    assert_eq!(got.len(), want.len(), "lengths differ");
+    let rms = (want.iter().map(|v| v * v).sum::<f64>() / want.len().max(1) as f64).sqrt();
+    let floor = rms.max(1e-30);
+    got.iter()
+        .zip(want)
+        .map(|(&g, &w)| {
+            let e = (g as f64 - w).abs() / w.abs().max(floor);
+            if e.is_nan() {
+                f64::INFINITY
+            } else {
+                e
+            }
+        })
+        .fold(0.0, f64::max)
+}
+
+#[track_caller]
+pub fn assert_close(what: &str, got: &[f32], want: &[f64], tolerance: f64) {
+    let e = max_rel_error(got, want);
+    assert!(
+        e <= tolerance,
+        "{what}: max relative error {e:.3e} > {tolerance:.1e}"
+    );
+    eprintln!("{what}: max relative error {e:.3e}");
+}
+
+/// Largest pose difference: position relative to max(1, |p|), quaternion absolute.
+pub fn pose_error(got: &[thermalloc::Pose], want: &[thermalloc::Pose]) -> (f64, f64) {
+    assert_eq!(got.len(), want.len());
+    let mut worst = (0.0f64, 0.0f64);
+    for (g, w) in got.iter().zip(want) {
+        let scale = w.position.length().max(1.0) as f64;
+        worst.0 = worst
+            .0
+            .max((g.position - w.position).length() as f64 / scale);
+        let dq = (g.rotation - w.rotation).length() as f64;
+        worst.1 = worst.1.max(if dq.is_nan() { f64::INFINITY } else { dq });
+    }
+    worst
+}
+
+#[track_caller]
+pub fn assert_poses_close(
+    what: &str,
+    got: &[thermalloc::Pose],
+    want: &[thermalloc::Pose],
+    tolerance: f64,
+) {
+    let (p, q) = pose_error(got, want);
+    assert!(
+        p <= tolerance && q <= tolerance,
+        "{what}: position error {p:.3e}, rotation error {q:.3e} > {tolerance:.1e}"
+    );
+    eprintln!("{what}: position error {p:.3e}, rotation error {q:.3e}");
+}
+
+pub fn fixtures_dir() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights-fixtures")
+}
+
+/// The committed fixture frames, in order.
+pub fn fixture_frames() -> Vec<thermalloc::Frame> {
+    thermalloc::fixtures::FIXTURE_FRAMES
+        .iter()
+        .map(|(name, ..)| {
+            thermalloc::Frame::load(&fixtures_dir().join("frames").join(name)).unwrap()
+        })
+        .collect()
+}

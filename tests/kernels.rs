@@ -1,0 +1,655 @@
+//! Every GPU kernel against the CPU reference on fresh random inputs at several shapes (odd sizes
+//! and sizes that are not multiples of the tile or workgroup included), output buffers poisoned.
+
+mod common;
+
+use common::*;
+use thermalloc::arch::axis_pad;
+use thermalloc::config::Padding;
+use thermalloc::cpu::ops::{self, Pad2, Tensor4};
+use thermalloc::gpu::engine::{fold_bn, transpose};
+use thermalloc::kernels::attention::AttentionParams;
+use thermalloc::kernels::depthwise::{Depthwise, DepthwiseParams};
+use thermalloc::kernels::gemm::{Act, Gemm, GemmParams};
+use thermalloc::kernels::layernorm::{LayerNorm as LnKernel, LayerNormParams};
+use thermalloc::kernels::pooling::{PoolParams, Pooling};
+use thermalloc::kernels::pose::{PoseKernel, PoseParams};
+use thermalloc::kernels::squeeze_excite::{SeParams, SqueezeExcite};
+use thermalloc::kernels::stem::{Stem, StemParams};
+use thermalloc::kernels::Kernels;
+use thermalloc::model::{BatchNorm, ConvBn, LayerNorm, Linear};
+
+const TOL: f64 = 1e-5;
+
+fn random_bn(r: &mut rand_pcg::Pcg64, n: usize) -> BatchNorm {
+    BatchNorm {
+        weight: positive(r, n, 0.5, 1.5),
+        bias: random(r, n, 0.5),
+        running_mean: random(r, n, 0.5),
+        running_var: positive(r, n, 0.3, 2.0),
+    }
+}
+
+fn tensor(r: &mut rand_pcg::Pcg64, n: usize, c: usize, h: usize, w: usize) -> Tensor4 {
+    let mut t = Tensor4::zeros(n, c, h, w);
+    t.data = random(r, n * c * h * w, 2.0)
+        .into_iter()
+        .map(f64::from)
+        .collect();
+    t
+}
+
+fn as_f32(t: &Tensor4) -> Tensor4 {
+    // Inputs are f32 on both sides: round the reference's copy the same way.
+    let mut out = t.clone();
+    out.data.iter_mut().for_each(|v| *v = *v as f32 as f64);
+    out
+}
+
+fn pads(padding: Padding, h: usize, w: usize, k: usize, s: usize) -> (Pad2, usize, usize) {
+    let (v, hz) = (axis_pad(padding, h, k, s), axis_pad(padding, w, k, s));
+    (
+        Pad2 {
+            top: v.before,
+            bottom: v.after,
+            left: hz.before,
+            right: hz.after,
+        },
+        v.out,
+        hz.out,
+    )
+}
+
+/// A 1×1 conv with BN (and SiLU or nothing) in NCHW against the GEMM on NHWC rows.
+#[test]
+fn gemm_as_conv1x1_matches_conv2d_bn() {
+    let ctx = gpu();
+    let k = Kernels::new(&ctx);
+    let mut r = rng(1);
+    for &(n, h, w, cin, cout, act) in &[
+        (1, 1, 1, 1, 1, Act::None),
+        (1, 3, 5, 7, 5, Act::Silu),
+        (2, 7, 9, 16, 24, Act::Silu),
+        (3, 5, 6, 65, 33, Act::None),
+        (1, 17, 15, 96, 40, Act::Silu),
+    ] {
+        let x = as_f32(&tensor(&mut r, n, cin, h, w));
+        let cb = ConvBn {
+            weight: random(&mut r, cout * cin, (3.0 / cin as f32).sqrt()),
+            out_ch: cout,
+            in_per_group: cin,
+            kernel: 1,
+            bn: random_bn(&mut r, cout),
+        };
+        let mut want = ops::conv2d(
+            &x,
+            &cb.weight,
+            cout,
+            1,
+            1,
+            Pad2 {
+                top: 0,
+                bottom: 0,
+                left: 0,
+                right: 0,
+            },
+            1,
+            None,
+        );
+        ops::batch_norm(&mut want, &cb.bn, 1e-5);
+        if act == Act::Silu {
+            ops::apply(&mut want.data, ops::silu);
+        }
+        let (wf, bf) = fold_bn(&cb, 1e-5);
+        let m = n * h * w;
+        let a = ctx.storage("a", &x.to_nhwc_f32());
+        let wb = ctx.storage("w", &transpose(&wf, cout, cin));
+        let bias = ctx.storage("b", &bf);
+        let unused = ctx.storage("unused", &[0.0]);
+        let out = poisoned(&ctx, m * cout);
+        let p = GemmParams {
+            m: m as u32,
+            n: cout as u32,
+            k: cin as u32,
+            act: act as u32,
+            has_bias: 1,
+            ..Default::default()
+        };
+        k.gemm
+            .kernel
+            .run(
+                &ctx,
+                bytemuck::bytes_of(&p),
+                Gemm::grid(&p),
+                &[&a, &wb, &bias, &unused, &unused, &out],
+            )
+            .unwrap();
+        let got = ctx.read(&out, m * cout).unwrap();
+        let want_nhwc: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
+        // Folding BN into f32 weights costs an f32 rounding per weight on top of the sum.
+        assert_close(
+            &format!("conv1x1 {n}x{cin}x{h}x{w}->{cout}"),
+            &got,
+            &want_nhwc,
+            2.0 * TOL,
+        );
+    }
+}
+
+/// The GEMM's epilogues: GELU, the SE gate per image, a same-shape residual and a residual
+/// broadcast over images; no bias.
+#[test]
+fn gemm_epilogues_match_linear() {
+    let ctx = gpu();
+    let k = Kernels::new(&ctx);
+    let mut r = rng(2);
+    for &(images, rows, inp, outp) in &[
+        (1, 1, 3, 2),
+        (2, 6, 32, 96),
+        (3, 7, 13, 9),
+        (2, 135, 40, 17),
+    ] {
+        let m = images * rows;
+        let x = random(&mut r, m * inp, 1.5);
+        let lin = Linear {
+            weight: random(&mut r, outp * inp, 1.0 / (inp as f32).sqrt()),
+            bias: Some(random(&mut r, outp, 0.3)),
+            out_features: outp,
+            in_features: inp,
+        };
+        let gate = positive(&mut r, images * inp, 0.0, 1.0);
+        let res_same = random(&mut r, m * outp, 1.0);
+        let res_image = random(&mut r, rows * outp, 1.0);
+        let xb = ctx.storage("x", &x);
+        let wb = ctx.storage("w", &transpose(&lin.weight, outp, inp));
+        let bb = ctx.storage("b", lin.bias.as_ref().unwrap());
+        let gb = ctx.storage("gate", &gate);
+        let unused = ctx.storage("unused", &[0.0]);
+        // (act, bias, gate, residual: 0 none / 1 same / 2 per image)
+        for &(act, bias, gated, residual) in &[
+            (Act::Gelu, true, false, 0),
+            (Act::None, false, false, 0),
+            (Act::None, true, true, 1),
+            (Act::Silu, true, true, 0),
+            (Act::None, true, false, 2),
+        ] {
+            let xin: Vec<f64> = (0..m * inp)
+                .map(|i| {
+                    let g = if gated {
+                        gate[(i / inp / rows) * inp + i % inp] as f64
+                    } else {
+                        1.0
+                    };
+                    x[i] as f64 * g
+                })
+                .collect();
+            let plain = Linear {
+                bias: if bias { lin.bias.clone() } else { None },
+                ..lin.clone()
+            };
+            let mut want = ops::linear(&xin, &plain);
+            match act {
+                Act::Gelu => ops::apply(&mut want, ops::gelu),
+                Act::Silu => ops::apply(&mut want, ops::silu),
+                Act::None => {}
+            }
+            for (i, v) in want.iter_mut().enumerate() {
+                *v += match residual {
+                    1 => res_same[i] as f64,
+                    2 => res_image[i % (rows * outp)] as f64,
+                    _ => 0.0,
+                };
+            }
+            let rb = match residual {
+                1 => ctx.storage("res", &res_same),
+                2 => ctx.storage("res", &res_image),
+                _ => ctx.storage("res", &[0.0]),
+            };
+            let out = poisoned(&ctx, m * outp);
+            let p = GemmParams {
+                m: m as u32,
+                n: outp as u32,
+                k: inp as u32,
+                act: act as u32,
+                has_bias: bias as u32,
+                residual_rows: match residual {
+                    1 => u32::MAX,
+                    2 => rows as u32,
+                    _ => 0,
+                },
+                gate_rows: if gated { rows as u32 } else { 0 },
+                _pad: 0,
+            };
+            let gate_buf = if gated { &gb } else { &unused };
+            k.gemm
+                .kernel
+                .run(
+                    &ctx,
+                    bytemuck::bytes_of(&p),
+                    Gemm::grid(&p),
+                    &[&xb, &wb, &bb, gate_buf, &rb, &out],
+                )
+                .unwrap();
+            let got = ctx.read(&out, m * outp).unwrap();
+            assert_close(
+                &format!(
+                    "gemm {m}x{inp}->{outp} {act:?} bias={bias} gate={gated} residual={residual}"
+                ),
+                &got,
+                &want,
+                TOL,
+            );
+        }
+    }
+}
+
+#[test]
+fn depthwise_matches_grouped_conv2d_bn_silu() {
+    let ctx = gpu();
+    let k = Kernels::new(&ctx);
+    let mut r = rng(3);
+    for &(n, c, h, w, kernel, stride, padding) in &[
+        (1, 3, 7, 5, 3, 1, Padding::Symmetric),
+        (2, 8, 9, 11, 5, 2, Padding::Symmetric),
+        (1, 24, 16, 24, 3, 2, Padding::TfSame),
+        (2, 13, 10, 7, 5, 1, Padding::TfSame),
+        (1, 40, 17, 15, 5, 2, Padding::TfSame),
+        (1, 5, 1, 1, 3, 2, Padding::Symmetric),
+    ] {
+        let x = as_f32(&tensor(&mut r, n, c, h, w));
+        let cb = ConvBn {
+            weight: random(&mut r, c * kernel * kernel, 0.5),
+            out_ch: c,
+            in_per_group: 1,
+            kernel,
+            bn: random_bn(&mut r, c),
+        };
+        let (pad, oh, ow) = pads(padding, h, w, kernel, stride);
+        let mut want = ops::conv2d(&x, &cb.weight, c, kernel, stride, pad, c, None);
+        ops::batch_norm(&mut want, &cb.bn, 1e-3);
+        ops::apply(&mut want.data, ops::silu);
+        let (wf, bf) = fold_bn(&cb, 1e-3);
+        let xb = ctx.storage("x", &x.to_nhwc_f32());
+        let wb = ctx.storage("w", &Depthwise::layout_weight(&wf, c, kernel));
+        let bb = ctx.storage("b", &bf);
+        let out = poisoned(&ctx, n * oh * ow * c);
+        let p = DepthwiseParams {
+            batch: n as u32,
+            height: h as u32,
+            width: w as u32,
+            channels: c as u32,
+            out_height: oh as u32,
+            out_width: ow as u32,
+            kernel: kernel as u32,
+            stride: stride as u32,
+            pad_top: pad.top as u32,
+            pad_left: pad.left as u32,
+            act: Act::Silu as u32,
+            _pad: 0,
+        };
+        k.depthwise
+            .kernel
+            .run(
+                &ctx,
+                bytemuck::bytes_of(&p),
+                Depthwise::grid(&p),
+                &[&xb, &wb, &bb, &out],
+            )
+            .unwrap();
+        let got = ctx.read(&out, n * oh * ow * c).unwrap();
+        let want: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
+        assert_close(
+            &format!("depthwise {n}x{c}x{h}x{w} k{kernel} s{stride} {padding:?}"),
+            &got,
+            &want,
+            2.0 * TOL,
+        );
+    }
+}
+
+#[test]
+fn stem_matches_conv2d_bn_silu() {
+    let ctx = gpu();
+    let k = Kernels::new(&ctx);
+    let mut r = rng(4);
+    for &(n, h, w, padding) in &[
+        (1, 17, 23, Padding::Symmetric),
+        (2, 32, 48, Padding::Symmetric),
+        (1, 33, 20, Padding::TfSame),
+        (3, 2, 3, Padding::TfSame),
+    ] {
+        let (cin, cout) = (3, 32);
+        let x = as_f32(&tensor(&mut r, n, cin, h, w));
+        let cb = ConvBn {
+            weight: random(&mut r, cout * cin * 9, 0.3),
+            out_ch: cout,
+            in_per_group: cin,
+            kernel: 3,
+            bn: random_bn(&mut r, cout),
+        };
+        let (pad, oh, ow) = pads(padding, h, w, 3, 2);
+        let mut want = ops::conv2d(&x, &cb.weight, cout, 3, 2, pad, 1, None);
+        ops::batch_norm(&mut want, &cb.bn, 1e-5);
+        ops::apply(&mut want.data, ops::silu);
+        let (wf, bf) = fold_bn(&cb, 1e-5);
+        let xb = ctx.storage("x", &x.to_nhwc_f32());
+        let wb = ctx.storage("w", &Stem::layout_weight(&wf, cout, cin, 3));
+        let bb = ctx.storage("b", &bf);
+        let out = poisoned(&ctx, n * oh * ow * cout);
+        let p = StemParams {
+            batch: n as u32,
+            height: h as u32,
+            width: w as u32,
+            in_channels: cin as u32,
+            out_height: oh as u32,
+            out_width: ow as u32,
+            out_channels: cout as u32,
+            kernel: 3,
+            stride: 2,
+            pad_top: pad.top as u32,
+            pad_left: pad.left as u32,
+            act: Act::Silu as u32,
+        };
+        k.stem
+            .kernel
+            .run(
+                &ctx,
+                bytemuck::bytes_of(&p),
+                Stem::grid(&p),
+                &[&xb, &wb, &bb, &out],
+            )
+            .unwrap();
+        let got = ctx.read(&out, n * oh * ow * cout).unwrap();
+        let want: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
+        assert_close(
+            &format!("stem {n}x{h}x{w} {padding:?}"),
+            &got,
+            &want,
+            2.0 * TOL,
+        );
+    }
+}
+
+#[test]
+fn squeeze_excite_gate_matches_reference() {
+    let ctx = gpu();
+    let k = Kernels::new(&ctx);
+    let mut r = rng(5);
+    for &(n, c, h, w, s) in &[
+        (1, 8, 1, 1, 1),
+        (2, 24, 5, 7, 4),
+        (3, 96, 11, 13, 6),
+        (1, 67, 3, 2, 17),
+    ] {
+        let x = as_f32(&tensor(&mut r, n, c, h, w));
+        let reduce = Linear {
+            weight: random(&mut r, s * c, 0.5),
+            bias: Some(random(&mut r, s, 0.5)),
+            out_features: s,
+            in_features: c,
+        };
+        let expand = Linear {
+            weight: random(&mut r, c * s, 0.5),
+            bias: Some(random(&mut r, c, 0.5)),
+            out_features: c,
+            in_features: s,
+        };
+        let want_pooled = ops::mean_hw(&x);
+        let want = thermalloc::cpu::se_gates(&x, &reduce, &expand);
+        let p = SeParams {
+            batch: n as u32,
+            pixels: (h * w) as u32,
+            channels: c as u32,
+            squeeze: s as u32,
+        };
+        let xb = ctx.storage("x", &x.to_nhwc_f32());
+        let pooled = poisoned(&ctx, n * c);
+        let hidden = poisoned(&ctx, n * s);
+        let gate = poisoned(&ctx, n * c);
+        let w1 = ctx.storage("w1", &reduce.weight);
+        let b1 = ctx.storage("b1", reduce.bias.as_ref().unwrap());
+        let w2 = ctx.storage("w2", &expand.weight);
+        let b2 = ctx.storage("b2", expand.bias.as_ref().unwrap());
+        let bytes = bytemuck::bytes_of(&p);
+        k.se.mean
+            .run(
+                &ctx,
+                bytes,
+                SqueezeExcite::channel_grid(&p),
+                &[&xb, &pooled],
+            )
+            .unwrap();
+        k.se.reduce
+            .run(
+                &ctx,
+                bytes,
+                SqueezeExcite::squeeze_grid(&p),
+                &[&pooled, &w1, &b1, &hidden],
+            )
+            .unwrap();
+        k.se.expand
+            .run(
+                &ctx,
+                bytes,
+                SqueezeExcite::channel_grid(&p),
+                &[&hidden, &w2, &b2, &gate],
+            )
+            .unwrap();
+        let shape = format!("{n}x{c}x{h}x{w} squeeze {s}");
+        assert_close(
+            &format!("se mean {shape}"),
+            &ctx.read(&pooled, n * c).unwrap(),
+            &want_pooled,
+            TOL,
+        );
+        assert_close(
+            &format!("se gate {shape}"),
+            &ctx.read(&gate, n * c).unwrap(),
+            &want,
+            TOL,
+        );
+    }
+}
+
+#[test]
+fn layernorm_matches_reference() {
+    let ctx = gpu();
+    let k = Kernels::new(&ctx);
+    let mut r = rng(6);
+    for &(rows, dim) in &[(1, 3), (7, 32), (130, 67), (65, 512)] {
+        let x: Vec<f32> = random(&mut r, rows * dim, 3.0)
+            .iter()
+            .map(|v| v + 1.0)
+            .collect();
+        let ln = LayerNorm {
+            weight: positive(&mut r, dim, 0.5, 1.5),
+            bias: random(&mut r, dim, 0.5),
+        };
+        let want = ops::layer_norm(&x.iter().map(|&v| v as f64).collect::<Vec<_>>(), &ln);
+        let p = LayerNormParams {
+            rows: rows as u32,
+            dim: dim as u32,
+            ..Default::default()
+        };
+        let xb = ctx.storage("x", &x);
+        let g = ctx.storage("g", &ln.weight);
+        let b = ctx.storage("b", &ln.bias);
+        let out = poisoned(&ctx, rows * dim);
+        k.layernorm
+            .kernel
+            .run(
+                &ctx,
+                bytemuck::bytes_of(&p),
+                LnKernel::grid(&p),
+                &[&xb, &g, &b, &out],
+            )
+            .unwrap();
+        assert_close(
+            &format!("layernorm {rows}x{dim}"),
+            &ctx.read(&out, rows * dim).unwrap(),
+            &want,
+            TOL,
+        );
+    }
+}
+
+#[test]
+fn attention_matches_reference() {
+    let ctx = gpu();
+    let k = Kernels::new(&ctx);
+    let mut r = rng(7);
+    for &(batch, tokens, heads, dim_head, scale) in &[
+        (1, 1, 1, 1, 1.0),
+        (2, 6, 2, 16, 1.0),
+        (3, 37, 3, 70, 3.0),
+        (1, 135, 8, 64, 2.0),
+        (2, 5, 1, 130, 1.0),
+    ] {
+        let inner = heads * dim_head;
+        // Large scores (×scale) exercise the running-max softmax.
+        let qkv: Vec<f32> = random(&mut r, batch * tokens * 3 * inner, scale);
+        let want = ops::attention(
+            &qkv.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+            batch,
+            tokens,
+            heads,
+            dim_head,
+        );
+        let p = AttentionParams {
+            batch: batch as u32,
+            tokens: tokens as u32,
+            heads: heads as u32,
+            dim_head: dim_head as u32,
+            scale: (dim_head as f32).powf(-0.5),
+            _pad: [0; 3],
+        };
+        let qb = ctx.storage("qkv", &qkv);
+        let out = poisoned(&ctx, batch * tokens * inner);
+        k.attention
+            .kernel
+            .run(
+                &ctx,
+                bytemuck::bytes_of(&p),
+                thermalloc::kernels::attention::Attention::grid(&p),
+                &[&qb, &out],
+            )
+            .unwrap();
+        assert_close(
+            &format!("attention b{batch} n{tokens} h{heads} d{dim_head}"),
+            &ctx.read(&out, batch * tokens * inner).unwrap(),
+            &want,
+            TOL,
+        );
+    }
+}
+
+#[test]
+fn token_mean_matches_reference() {
+    let ctx = gpu();
+    let k = Kernels::new(&ctx);
+    let mut r = rng(8);
+    for &(batch, tokens, dim) in &[(1, 1, 1), (2, 6, 32), (3, 135, 17), (9, 7, 65)] {
+        let x = random(&mut r, batch * tokens * dim, 2.0);
+        let want = ops::mean_tokens(
+            &x.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+            batch,
+            tokens,
+            dim,
+        );
+        let p = PoolParams {
+            batch: batch as u32,
+            tokens: tokens as u32,
+            dim: dim as u32,
+            _pad: 0,
+        };
+        let xb = ctx.storage("x", &x);
+        let out = poisoned(&ctx, batch * dim);
+        k.pooling
+            .kernel
+            .run(
+                &ctx,
+                bytemuck::bytes_of(&p),
+                Pooling::grid(&p),
+                &[&xb, &out],
+            )
+            .unwrap();
+        assert_close(
+            &format!("token mean {batch}x{tokens}x{dim}"),
+            &ctx.read(&out, batch * dim).unwrap(),
+            &want,
+            TOL,
+        );
+    }
+}
+
+#[test]
+fn pose_matches_reference_for_both_rotation_kinds() {
+    use thermalloc::config::{Config, Rotation};
+    let ctx = gpu();
+    let k = Kernels::new(&ctx);
+    let mut r = rng(9);
+    for rotation in [Rotation::Quaternion, Rotation::LogQuaternion] {
+        let ro = rotation.outputs();
+        let batch = 67;
+        let position = random(&mut r, batch * 3, 2.0);
+        let mut rot = random(&mut r, batch * ro, 2.0);
+        // A zero output, and (for quaternions) one with w < 0 and one with w = 0 exactly.
+        rot[..ro].fill(0.0);
+        rot[ro] = -0.5;
+        rot[2 * ro] = 0.0;
+        let config = Config {
+            rotation,
+            position_mean: [1.0, -2.0, 3.0],
+            position_std: [10.0, 20.0, 0.5],
+            ..Config::default()
+        };
+        let p = PoseParams {
+            batch: batch as u32,
+            log_quaternion: (rotation == Rotation::LogQuaternion) as u32,
+            _pad: [0; 2],
+            position_mean: [1.0, -2.0, 3.0, 0.0],
+            position_std: [10.0, 20.0, 0.5, 0.0],
+        };
+        let pb = ctx.storage("pos", &position);
+        let rb = ctx.storage("rot", &rot);
+        let out = poisoned(&ctx, batch * 7);
+        k.pose
+            .kernel
+            .run(
+                &ctx,
+                bytemuck::bytes_of(&p),
+                PoseKernel::grid(&p),
+                &[&pb, &rb, &out],
+            )
+            .unwrap();
+        let got = ctx.read(&out, batch * 7).unwrap();
+        let f64s = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
+        let mut want = Vec::new();
+        for b in 0..batch {
+            let pose = thermalloc::pose::finish_pose(
+                &f64s(&position[b * 3..][..3]),
+                &f64s(&rot[b * ro..][..ro]),
+                &config,
+            );
+            want.extend(pose.to_array().iter().map(|&v| v as f64));
+        }
+        assert_close(&format!("pose {rotation:?}"), &got, &want, TOL);
+        assert_eq!(
+            &got[3..7],
+            &[1.0, 0.0, 0.0, 0.0],
+            "a zero rotation output gives the identity"
+        );
+        assert!(
+            got.chunks(7).all(|q| q[3] >= 0.0),
+            "every quaternion on the w >= 0 hemisphere"
+        );
+        if rotation == Rotation::Quaternion {
+            approx::assert_relative_eq!(
+                got[7 + 3],
+                0.5 / (0.25 + rot[ro + 1].powi(2) + rot[ro + 2].powi(2) + rot[ro + 3].powi(2))
+                    .sqrt(),
+                max_relative = 1e-5
+            );
+        }
+    }
+}

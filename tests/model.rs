@@ -1,0 +1,179 @@
+//! The whole model, GPU against the CPU reference: preprocessing per pixel, the backbone's
+//! features, the poses, batches against single frames, and batches split to fit.
+
+mod common;
+
+use common::*;
+use thermalloc::config::{Config, RawRange};
+use thermalloc::cpu;
+use thermalloc::fixtures::{random_model, synthetic_frame, tiny_config, FIXTURE_FRAMES, TINY_SEED};
+use thermalloc::frame::Frame;
+use thermalloc::gpu::GpuEngine;
+use thermalloc::{Backend, Engine, EngineOptions, Model};
+
+fn tiny_file() -> std::path::PathBuf {
+    fixtures_dir().join("tiny.safetensors")
+}
+
+#[test]
+fn committed_fixture_is_what_the_generator_makes() {
+    let dir = tempdir();
+    thermalloc::fixtures::write_fixtures(&dir, false).unwrap();
+    let fresh = std::fs::read(dir.join("tiny.safetensors")).unwrap();
+    assert!(
+        fresh == std::fs::read(tiny_file()).unwrap(),
+        "weights-fixtures/tiny.safetensors is stale: run `thermalloc fixtures`"
+    );
+    for (name, ..) in FIXTURE_FRAMES {
+        let a = Frame::load(&dir.join("frames").join(name)).unwrap();
+        let b = Frame::load(&fixtures_dir().join("frames").join(name)).unwrap();
+        assert_eq!(a, b, "{name} is stale");
+    }
+}
+
+fn tempdir() -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!(
+        "thermalloc-test-{}-{:?}",
+        std::process::id(),
+        std::thread::current().id()
+    ));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn fixture_poses_gpu_match_cpu_reference() {
+    let frames = fixture_frames();
+    let gpu_opts = EngineOptions::default();
+    let cpu_opts = EngineOptions {
+        backend: Backend::Cpu,
+        ..EngineOptions::default()
+    };
+    let got = Engine::new(&tiny_file(), &gpu_opts)
+        .unwrap()
+        .infer(&frames)
+        .unwrap();
+    let want = Engine::new(&tiny_file(), &cpu_opts)
+        .unwrap()
+        .infer(&frames)
+        .unwrap();
+    assert_poses_close("tiny fixture, 4 frames", &got, &want, 1e-4);
+    // The poses differ from frame to frame: the network is not saturated.
+    assert!((got[0].position - got[1].position).length() > 0.1);
+}
+
+#[test]
+fn backbone_features_match_cpu_reference() {
+    let model = Model::load(&tiny_file()).unwrap();
+    let frames = fixture_frames();
+    let mut engine = GpuEngine::new_keeping(gpu(), &model, 4, &["input", "head"]).unwrap();
+    engine.infer(&frames).unwrap();
+    let input = cpu::preprocess_batch(&frames, &model.config);
+    let features = cpu::backbone(&model, &input);
+    let got = engine.read_tensor("head", frames.len()).unwrap();
+    let want: Vec<f64> = features.to_nhwc_f32().iter().map(|&v| v as f64).collect();
+    assert_close("backbone features 4x1280x2x3", &got, &want, 1e-4);
+}
+
+/// Preprocessing per pixel for every option of §4: both bit depths, minmax and fixed ranges,
+/// a constant 16-bit frame, no sharpening, a blur radius wider than the frame, up- and
+/// down-scaling and no resize.
+#[test]
+fn preprocessing_matches_cpu_per_pixel() {
+    let frames = vec![
+        synthetic_frame(96, 64, false, 11),
+        synthetic_frame(120, 80, true, 12),
+        synthetic_frame(33, 21, true, 13),
+        Frame::from_u16(40, 30, vec![777; 1200]).unwrap(),
+        synthetic_frame(5, 4, false, 14),
+        synthetic_frame(200, 131, true, 15),
+    ];
+    let configs = [
+        tiny_config(),
+        Config {
+            raw_range: RawRange::Fixed {
+                lo: 4500.0,
+                hi: 11000.0,
+            },
+            contrast: 0.8,
+            brightness: 30.0,
+            sharpen: 2.5,
+            sigma: 2.5,
+            ..tiny_config()
+        },
+        Config {
+            sharpen: 0.0,
+            pixel_mean: [0.5, 0.4, 0.3],
+            pixel_std: [0.2, 0.3, 0.4],
+            ..tiny_config()
+        },
+        Config {
+            input_height: 37,
+            input_width: 45,
+            sigma: 0.4,
+            ..tiny_config()
+        },
+    ];
+    for config in configs {
+        let model = random_model(&config, 5);
+        let mut engine = GpuEngine::new_keeping(gpu(), &model, frames.len(), &["input"]).unwrap();
+        engine.infer(&frames).unwrap();
+        let got = engine.read_tensor("input", frames.len()).unwrap();
+        let (h, w) = (config.input_height, config.input_width);
+        let want = cpu::preprocess_batch(&frames, &config);
+        let want: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
+        // Absolute on the normalised scale (~±2.5): 1e-4 of 255 grey levels is 4e-7.
+        let worst = got
+            .iter()
+            .zip(&want)
+            .map(|(g, w)| (*g as f64 - w).abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 2e-5, "{h}x{w} {config:?}: max abs error {worst:e}");
+        eprintln!("preprocess {h}x{w}: max abs error {worst:.3e}");
+        // The constant frame is defined (P = 0), not NaN.
+        assert!(got.iter().all(|v| v.is_finite()));
+    }
+}
+
+#[test]
+fn a_batch_equals_its_frames_one_at_a_time() {
+    let model = random_model(&tiny_config(), TINY_SEED);
+    let frames: Vec<Frame> = (0..5)
+        .map(|i| synthetic_frame(96 + i, 64 + 2 * i, i % 2 == 0, i as u64))
+        .collect();
+    let mut engine = GpuEngine::new(gpu(), &model, 8).unwrap();
+    let batched = engine.infer(&frames).unwrap();
+    let single: Vec<_> = frames
+        .iter()
+        .flat_map(|f| engine.infer(std::slice::from_ref(f)).unwrap())
+        .collect();
+    assert_eq!(
+        batched, single,
+        "a frame's pose must not depend on its batch"
+    );
+    // Split into submissions of 2: the same poses again.
+    let mut small = GpuEngine::new(gpu(), &model, 2).unwrap();
+    assert_eq!(small.capacity, 2);
+    assert_eq!(small.infer(&frames).unwrap(), batched);
+    let want = cpu::infer(&model, &frames);
+    assert_poses_close("5 frames, batched", &batched, &want, 1e-4);
+}
+
+#[test]
+fn activation_slots_are_reused() {
+    let model = random_model(&tiny_config(), TINY_SEED);
+    let engine = GpuEngine::new(gpu(), &model, 1).unwrap();
+    let tensors = engine.graph.tensors.len();
+    let slots = engine.plan.slot_floats.len();
+    assert!(slots * 4 < tensors, "{slots} slots for {tensors} tensors");
+    // No two tensors alive at once share a slot: checked by running the graph above; here,
+    // the planned memory is far below the sum of all tensors.
+    let planned: usize = engine.plan.slot_floats.iter().sum();
+    let all: usize = engine
+        .graph
+        .tensors
+        .iter()
+        .map(|t| t.floats_per_image)
+        .sum();
+    assert!(planned * 2 < all, "planned {planned} floats of {all}");
+}

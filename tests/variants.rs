@@ -1,0 +1,155 @@
+//! Every checkpoint variant of the contract loads from a file and runs on the GPU as on the CPU
+//! reference: three backbone namings, both paddings, both rotation heads, a single-Linear head,
+//! one full-width head without `to_out`, a 2-D `pos_embedding`, f16 and bf16 tensors.
+
+mod common;
+
+use common::*;
+use safetensors::Dtype;
+use thermalloc::arch::feature_size;
+use thermalloc::config::{Padding, Rotation};
+use thermalloc::fixtures::{
+    random_model, save_with_metadata, state_dict, synthetic_frame, tiny_config,
+};
+use thermalloc::gpu::GpuEngine;
+use thermalloc::model::Naming;
+use thermalloc::{cpu, Config, Model};
+
+struct Variant {
+    name: &'static str,
+    naming: Naming,
+    config: Config,
+    pos_2d: bool,
+    dtype: Dtype,
+}
+
+fn variants() -> Vec<Variant> {
+    let t = tiny_config;
+    let v = |name, naming, config, pos_2d, dtype| Variant {
+        name,
+        naming,
+        config,
+        pos_2d,
+        dtype,
+    };
+    vec![
+        v("torchvision", Naming::Torchvision, t(), false, Dtype::F32),
+        v(
+            "timm tf_same bn_eps 1e-3",
+            Naming::Timm,
+            Config {
+                padding: Padding::TfSame,
+                bn_eps: 1e-3,
+                ..t()
+            },
+            false,
+            Dtype::F32,
+        ),
+        v(
+            "efficientnet_pytorch tf_same log_quaternion",
+            Naming::EfficientNetPytorch,
+            Config {
+                padding: Padding::TfSame,
+                bn_eps: 1e-3,
+                rotation: Rotation::LogQuaternion,
+                ..t()
+            },
+            false,
+            Dtype::F32,
+        ),
+        v(
+            "head_hidden 0, pos [N, dim]",
+            Naming::Torchvision,
+            Config {
+                head_hidden: 0,
+                ..t()
+            },
+            true,
+            Dtype::F32,
+        ),
+        v(
+            "one head of full width, no to_out",
+            Naming::Timm,
+            Config {
+                heads: 1,
+                dim_head: 32,
+                ..t()
+            },
+            false,
+            Dtype::F32,
+        ),
+        v(
+            "f16",
+            Naming::Torchvision,
+            Config {
+                input_height: 50,
+                input_width: 70,
+                ..t()
+            },
+            false,
+            Dtype::F16,
+        ),
+        v("bf16", Naming::EfficientNetPytorch, t(), false, Dtype::BF16),
+    ]
+}
+
+#[test]
+fn every_variant_runs_on_gpu_as_on_cpu() {
+    let dir = std::env::temp_dir().join(format!("thermalloc-variants-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let frames = vec![
+        synthetic_frame(96, 64, true, 21),
+        synthetic_frame(81, 59, false, 22),
+    ];
+    for (i, v) in variants().into_iter().enumerate() {
+        let model = random_model(&v.config, 100 + i as u64);
+        let mut dict = state_dict(&model, v.naming);
+        if v.pos_2d {
+            let e = dict.iter_mut().find(|e| e.0 == "pos_embedding").unwrap();
+            e.1.remove(0);
+        }
+        let path = dir.join(format!("variant{i}.safetensors"));
+        save_with_metadata(&path, &dict, Some(&v.config.to_json()), v.dtype).unwrap();
+        let loaded = Model::load(&path).unwrap();
+        assert_eq!(loaded.naming, v.naming, "{}", v.name);
+        assert_eq!(
+            loaded.layers[0].to_out.is_some(),
+            v.config.has_to_out(),
+            "{}",
+            v.name
+        );
+        let want = cpu::infer(&loaded, &frames);
+        let got = GpuEngine::new(gpu(), &loaded, 2)
+            .unwrap()
+            .infer(&frames)
+            .unwrap();
+        assert_poses_close(v.name, &got, &want, 1e-4);
+    }
+}
+
+/// With odd kernels, TF SAME gives the same sizes as symmetric padding (ceil(in/s) both) but
+/// places the padding differently, so the numbers differ.
+#[test]
+fn tf_same_pads_differently_at_the_same_sizes() {
+    assert_eq!(feature_size(Padding::Symmetric, 270, 480), (9, 15));
+    assert_eq!(feature_size(Padding::TfSame, 270, 480), (9, 15));
+    let sym = random_model(&tiny_config(), 7);
+    let tf = Model {
+        config: Config {
+            padding: Padding::TfSame,
+            ..tiny_config()
+        },
+        ..sym.clone()
+    };
+    let frames = vec![synthetic_frame(96, 64, true, 1)];
+    let (a, b) = (cpu::infer(&sym, &frames), cpu::infer(&tf, &frames));
+    assert!(
+        (a[0].position - b[0].position).length() > 1e-3,
+        "padding placement must matter"
+    );
+    let got = GpuEngine::new(gpu(), &tf, 1)
+        .unwrap()
+        .infer(&frames)
+        .unwrap();
+    assert_poses_close("tf_same", &got, &b, 1e-4);
+}
