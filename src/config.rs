@@ -294,15 +294,18 @@ impl Config {
 
     /// The config as the JSON object that `thermalloc.config` holds.
     pub fn to_json(&self) -> String {
+        // f32 fields in their shortest decimal form (0.229, not 0.2290000021457672).
+        let short = |x: f32| -> f64 { x.to_string().parse().unwrap_or(x as f64) };
+        let short3 = |v: [f32; 3]| v.map(short);
         let raw_range = match self.raw_range {
             RawRange::MinMax => Value::from("minmax"),
-            RawRange::Fixed { lo, hi } => Value::from(vec![lo, hi]),
+            RawRange::Fixed { lo, hi } => Value::from(vec![short(lo), short(hi)]),
         };
         serde_json::json!({
             "input_height": self.input_height,
             "input_width": self.input_width,
             "padding": match self.padding { Padding::Symmetric => "symmetric", Padding::TfSame => "tf_same" },
-            "bn_eps": self.bn_eps,
+            "bn_eps": short(self.bn_eps),
             "dim": self.dim,
             "depth": self.depth,
             "heads": self.heads,
@@ -310,15 +313,15 @@ impl Config {
             "mlp_dim": self.mlp_dim,
             "head_hidden": self.head_hidden,
             "rotation": match self.rotation { Rotation::Quaternion => "quaternion", Rotation::LogQuaternion => "log_quaternion" },
-            "position_mean": self.position_mean,
-            "position_std": self.position_std,
-            "pixel_mean": self.pixel_mean,
-            "pixel_std": self.pixel_std,
+            "position_mean": short3(self.position_mean),
+            "position_std": short3(self.position_std),
+            "pixel_mean": short3(self.pixel_mean),
+            "pixel_std": short3(self.pixel_std),
             "raw_range": raw_range,
-            "contrast": self.contrast,
-            "brightness": self.brightness,
-            "sharpen": self.sharpen,
-            "sigma": self.sigma,
+            "contrast": short(self.contrast),
+            "brightness": short(self.brightness),
+            "sharpen": short(self.sharpen),
+            "sigma": short(self.sigma),
         })
         .to_string()
     }

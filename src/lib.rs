@@ -14,6 +14,7 @@ pub mod gpu;
 pub mod kernels;
 pub mod model;
 pub mod pose;
+pub mod stats;
 pub mod weights;
 
 pub use config::Config;

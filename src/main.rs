@@ -42,6 +42,19 @@ enum Command {
         #[arg(required = true)]
         frames: Vec<PathBuf>,
     },
+    /// What a weights file holds: naming, config, tokens, parameters, FLOPs, memory, batch limits.
+    Info {
+        #[arg(long)]
+        weights: PathBuf,
+        /// Figures for this input height instead of the config's (with --width).
+        #[arg(long, requires = "width", value_parser = clap::value_parser!(u32).range(1..=8192))]
+        height: Option<u32>,
+        #[arg(long, requires = "height", value_parser = clap::value_parser!(u32).range(1..=8192))]
+        width: Option<u32>,
+        /// List the file's keys that the model does not use.
+        #[arg(long)]
+        verbose: bool,
+    },
     /// Write the deterministic fixtures (tiny weights and frames) into a directory.
     Fixtures {
         #[arg(long, default_value = "weights-fixtures")]
@@ -129,6 +142,19 @@ fn main() -> ExitCode {
             out,
             frames,
         } => infer(&weights, backend, batch, out.as_deref(), &frames),
+        Command::Info {
+            weights,
+            height,
+            width,
+            verbose,
+        } => {
+            let size = height.zip(width).map(|(h, w)| (h as usize, w as usize));
+            let adapter = thermalloc::gpu::GpuContext::new(None)
+                .map(|ctx| (ctx.adapter_name(), ctx.limits.clone()))
+                .map_err(|e| e.to_string());
+            thermalloc::stats::info_report(&weights, size, adapter, verbose)
+                .map(|text| print!("{text}"))
+        }
         Command::Fixtures { out, default } => thermalloc::fixtures::write_fixtures(&out, default)
             .map(|files| {
                 for f in files {

@@ -115,7 +115,9 @@ impl GpuContext {
 
     /// The largest buffer one binding may see.
     pub fn max_binding_bytes(&self) -> u64 {
-        self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size)
+        self.limits
+            .max_storage_buffer_binding_size
+            .min(self.limits.max_buffer_size)
     }
 
     pub fn storage(&self, label: &str, data: &[f32]) -> wgpu::Buffer {

@@ -558,6 +558,42 @@ impl<'m> Builder<'m> {
     }
 }
 
+/// The graph of a model with the contents of its weight buffers, made without a device.
+pub struct BuiltGraph {
+    pub graph: Graph,
+    pub weights: Vec<(String, Vec<f32>)>,
+    /// The [B, 7] output.
+    pub pose: TensorId,
+}
+
+pub fn build_graph(model: &Model) -> BuiltGraph {
+    let (graph, weights, pose) = Builder {
+        model,
+        graph: Graph::default(),
+        weights: Vec::new(),
+    }
+    .build();
+    BuiltGraph {
+        graph,
+        weights,
+        pose,
+    }
+}
+
+/// Bytes of GPU memory one frame needs: planned activation slots plus the preprocessing
+/// buffers at the input size.
+pub fn activation_bytes_per_frame(plan: &Plan, config: &Config) -> u64 {
+    let slots: usize = plan.slot_floats.iter().sum();
+    (slots + 3 * config.input_height * config.input_width) as u64 * 4
+}
+
+/// The largest single buffer one frame needs (an activation slot or a preprocessing plane): the
+/// figure a storage-binding limit divides into the batch that fits.
+pub fn largest_buffer_per_frame(plan: &Plan, config: &Config) -> u64 {
+    let slot = plan.slot_floats.iter().max().copied().unwrap_or(1);
+    slot.max(config.input_height * config.input_width) as u64 * 4
+}
+
 /// The bind groups and uniforms of every op for one batch size.
 struct Prepared {
     bind_groups: Vec<wgpu::BindGroup>,
@@ -608,12 +644,11 @@ impl GpuEngine {
         max_batch: usize,
         keep: &[&str],
     ) -> Result<GpuEngine> {
-        let builder = Builder {
-            model,
-            graph: Graph::default(),
-            weights: Vec::new(),
-        };
-        let (graph, weight_data, pose_tensor) = builder.build();
+        let BuiltGraph {
+            graph,
+            weights: weight_data,
+            pose: pose_tensor,
+        } = build_graph(model);
         let mut kept = vec![pose_tensor];
         for label in keep {
             kept.push(graph.tensor_id(label)?);
@@ -621,9 +656,7 @@ impl GpuEngine {
         let plan = graph.plan(&kept);
         let limit = ctx.max_binding_bytes();
         let c = &model.config;
-        let largest = plan.slot_floats.iter().max().copied().unwrap_or(1) as u64 * 4;
-        let frame_bytes = (c.input_height * c.input_width * 4) as u64;
-        let per_frame = largest.max(frame_bytes);
+        let per_frame = largest_buffer_per_frame(&plan, c);
         let fits = (limit / per_frame) as usize;
         if fits == 0 {
             return Err(Error::Gpu(format!(

@@ -1,0 +1,96 @@
+//! `thermalloc info`: its figures against hand-computed values for the tiny config.
+
+mod common;
+
+use common::*;
+use thermalloc::fixtures::{random_model, tiny_config};
+use thermalloc::gpu::engine::build_graph;
+use thermalloc::stats::{flops_per_frame, parameter_counts, ParameterCounts};
+use thermalloc::{Config, Model};
+
+#[test]
+fn parameter_counts_are_exact() {
+    let m = Model::load(&fixtures_dir().join("tiny.safetensors")).unwrap();
+    // torchvision's efficientnet_b0().features has 4,007,548 parameters (5,288,548 with the
+    // 1280→1000 classifier). Bridge: 1280·32 + 32 + 6·32. Transformer, per layer: two
+    // LayerNorms 2·64, to_qkv 32·96, to_out 32·32 + 32, ff 32·64 + 64 + 64·32 + 32; and the
+    // final norm 64. Heads: 32·16 + 16 + 16·3 + 3 and 32·16 + 16 + 16·4 + 4.
+    let want = ParameterCounts {
+        backbone: 4_007_548,
+        bridge: 1280 * 32 + 32 + 6 * 32,
+        transformer: 2 * (2 * 64 + 32 * 96 + 32 * 32 + 32 + 32 * 64 + 64 + 64 * 32 + 32) + 64,
+        heads: (32 * 16 + 16 + 16 * 3 + 3) + (32 * 16 + 16 + 16 * 4 + 4),
+    };
+    assert_eq!(parameter_counts(&m), want);
+}
+
+#[test]
+fn flops_agree_with_hand_count_and_with_the_gpu_graph() {
+    let c = tiny_config();
+    let n = 6;
+    // Bridge and transformer by hand: embed 2·6·1280·32; per layer qkv 2·6·32·96, QKᵀ and AV
+    // 2·2·(2·6·6·16), to_out 2·6·32·32, ff 2·(2·6·32·64); heads 2·(32·16 + 16·3 + 32·16 + 16·4).
+    let top = 2 * n * 1280 * 32
+        + 2 * (2 * n * 32 * 96
+            + 2 * 2 * (2 * n * n * 16)
+            + 2 * n * 32 * 32
+            + 2 * (2 * n * 32 * 64))
+        + 2 * (32 * 16 + 16 * 3 + 32 * 16 + 16 * 4);
+    let narrow = Config {
+        dim: 1,
+        heads: 1,
+        dim_head: 1,
+        mlp_dim: 1,
+        head_hidden: 0,
+        depth: 1,
+        ..c.clone()
+    };
+    let backbone =
+        flops_per_frame(&narrow) - (2 * n * 1280 + 2 * (3 * n + 2 * n * n + 2 * n) + 2 * 7) as u64;
+    assert_eq!(flops_per_frame(&c), backbone + top as u64);
+    // The GPU graph counts from its own op shapes: the same total.
+    let graph = build_graph(&random_model(&c, 1)).graph;
+    assert_eq!(graph.flops_per_image(), flops_per_frame(&c));
+    // The contract's default at 270×480 is the 5.8 GFLOP frame.
+    assert_eq!(flops_per_frame(&Config::default()) / 10_000_000, 583);
+}
+
+#[test]
+fn info_prints_the_figures() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_thermalloc"))
+        .args(["info", "--verbose", "--weights"])
+        .arg(fixtures_dir().join("tiny.safetensors"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    for line in [
+        "backbone naming: torchvision",
+        "tokens: N = 6 (2×3 grid at 64×96 input)",
+        "parameters: backbone 4007548, bridge 41184, transformer 16960, heads 1175, total 4066867",
+        "FLOPs per frame: 95972192",
+        "largest batch the limits allow:",
+        "unused keys (0):",
+    ] {
+        assert!(text.contains(line), "missing {line:?} in\n{text}");
+    }
+    assert!(
+        text.contains("contrast       1.2 ") && text.contains("(file)"),
+        "{text}"
+    );
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_thermalloc"))
+        .args(["info", "--height", "96", "--width", "128", "--weights"])
+        .arg(fixtures_dir().join("tiny.safetensors"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.contains("tokens: N = 12 (3×4 grid at 96×128 input)")
+            && text.contains("refuses 96×128"),
+        "{text}"
+    );
+}
