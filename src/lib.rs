@@ -4,6 +4,7 @@
 //! The contract of a weights file is `shared/spec/model.md`; [`model::Model::load`] follows it.
 
 pub mod arch;
+pub mod bench;
 pub mod config;
 pub mod cpu;
 pub mod engine;

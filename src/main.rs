@@ -55,6 +55,29 @@ enum Command {
         #[arg(long)]
         verbose: bool,
     },
+    /// Frames per second and GFLOP/s: warm-up, then timed batches (rotating and same inputs).
+    Bench {
+        #[arg(long)]
+        weights: PathBuf,
+        #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=4096))]
+        batch: u32,
+        /// Frames timed in each mode.
+        #[arg(long, default_value_t = 32, value_parser = clap::value_parser!(u32).range(1..))]
+        frames: u32,
+        #[arg(long, value_enum, default_value = "gpu")]
+        backend: BackendArg,
+        /// Another input size than the config's (the position embedding is zeroed: speed only).
+        #[arg(long, requires = "width", value_parser = clap::value_parser!(u32).range(1..=8192))]
+        height: Option<u32>,
+        #[arg(long, requires = "height", value_parser = clap::value_parser!(u32).range(1..=8192))]
+        width: Option<u32>,
+        /// GPU time per op and per kernel family, from timestamp queries.
+        #[arg(long)]
+        profile: bool,
+        /// The figures as one JSON object on standard output.
+        #[arg(long)]
+        json: bool,
+    },
     /// Write the deterministic fixtures (tiny weights and frames) into a directory.
     Fixtures {
         #[arg(long, default_value = "weights-fixtures")]
@@ -132,6 +155,39 @@ fn infer(
     }
 }
 
+fn bench(
+    weights: &Path,
+    batch: u32,
+    frames: u32,
+    backend: BackendArg,
+    size: Option<(u32, u32)>,
+    profile: bool,
+    json: bool,
+) -> thermalloc::Result<()> {
+    use thermalloc::bench::{BenchBackend, BenchOptions};
+    let mut model = thermalloc::Model::load(weights)?;
+    if let Some((h, w)) = size {
+        model = model.resized_for_figures(h as usize, w as usize)?;
+    }
+    let options = BenchOptions {
+        backend: match backend {
+            BackendArg::Gpu => BenchBackend::Gpu,
+            BackendArg::Cpu => BenchBackend::Cpu,
+        },
+        batch: batch as usize,
+        frames: frames as usize,
+        warmup_batches: 2,
+        profile,
+    };
+    let report = thermalloc::bench::run(&model, None, &options)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report).expect("serialisable"));
+    } else {
+        print!("{}", thermalloc::bench::render(&report));
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
@@ -155,6 +211,16 @@ fn main() -> ExitCode {
             thermalloc::stats::info_report(&weights, size, adapter, verbose)
                 .map(|text| print!("{text}"))
         }
+        Command::Bench {
+            weights,
+            batch,
+            frames,
+            backend,
+            height,
+            width,
+            profile,
+            json,
+        } => bench(&weights, batch, frames, backend, height.zip(width), profile, json),
         Command::Fixtures { out, default } => thermalloc::fixtures::write_fixtures(&out, default)
             .map(|files| {
                 for f in files {

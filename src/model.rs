@@ -86,6 +86,23 @@ impl Model {
     pub fn tokens(&self) -> usize {
         self.grid.0 * self.grid.1
     }
+
+    /// The same weights at another input size, for speed and memory figures only: the
+    /// position embedding, which fits one token count, is replaced by zeros.
+    pub fn resized_for_figures(&self, height: usize, width: usize) -> Result<Model> {
+        let mut m = self.clone();
+        m.config.input_height = height;
+        m.config.input_width = width;
+        if height == 0 || width == 0 || height > crate::config::MAX_INPUT_SIDE || width > crate::config::MAX_INPUT_SIDE {
+            return Err(Error::Invalid(format!(
+                "input size {height}×{width} is outside 1..={}",
+                crate::config::MAX_INPUT_SIDE
+            )));
+        }
+        m.grid = arch::feature_size(m.config.padding, height, width);
+        m.pos_embedding = vec![0.0; m.tokens() * m.config.dim];
+        Ok(m)
+    }
 }
 
 /// Which EfficientNet implementation named the backbone's tensors.

@@ -163,11 +163,7 @@ pub fn info_report(
         .unwrap();
     }
     if let Some((h, w)) = size {
-        m.config.input_height = h;
-        m.config.input_width = w;
-        m.config.validate()?;
-        m.grid = crate::arch::feature_size(m.config.padding, h, w);
-        m.pos_embedding = vec![0.0; m.tokens() * m.config.dim];
+        m = m.resized_for_figures(h, w)?;
     }
     let c = &m.config;
     writeln!(

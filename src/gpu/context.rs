@@ -75,7 +75,8 @@ impl GpuContext {
         };
         let info = adapter.get_info();
         let limits = adapter.limits();
-        let features = adapter.features() & wgpu::Features::TIMESTAMP_QUERY;
+        // Timestamps where the adapter has them, for `bench --profile`.
+        let features = adapter.features() & (wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES);
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("thermalloc"),
             required_features: features,
@@ -97,6 +98,12 @@ impl GpuContext {
             features,
             errors,
         })
+    }
+
+    /// Whether per-dispatch GPU timestamps can be taken.
+    pub fn has_timestamps(&self) -> bool {
+        self.features
+            .contains(wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES)
     }
 
     /// "name (backend)": what the benchmarks and errors report.

@@ -558,6 +558,17 @@ impl<'m> Builder<'m> {
     }
 }
 
+/// GPU time of one op of a profiled batch.
+#[derive(Clone, Debug)]
+pub struct OpTiming {
+    pub label: String,
+    /// The kernel (entry point) it ran.
+    pub family: &'static str,
+    pub seconds: f64,
+    pub flops: u64,
+    pub bytes: u64,
+}
+
 /// The graph of a model with the contents of its weight buffers, made without a device.
 pub struct BuiltGraph {
     pub graph: Graph,
@@ -768,8 +779,8 @@ impl GpuEngine {
         Ok(out)
     }
 
-    fn run_batch(&mut self, frames: &[Frame]) -> Result<Vec<Pose>> {
-        let b = frames.len();
+    /// Stages a batch's pixels and frame table on the queue.
+    fn upload(&mut self, frames: &[Frame]) -> Result<()> {
         let limit = self.ctx.max_binding_bytes() as usize / 4;
         self.upload.clear();
         self.infos.clear();
@@ -789,17 +800,21 @@ impl GpuEngine {
             )));
         }
         self.reserve_pixels(self.upload.len());
-        let max_pixels = frames.iter().map(Frame::pixel_count).max().unwrap_or(0) as u32;
-        self.ctx
-            .queue
-            .write_buffer(&self.io.frames, 0, bytemuck::cast_slice(&self.infos));
-        self.ctx
-            .queue
-            .write_buffer(&self.io.raw, 0, bytemuck::cast_slice(&self.upload));
+        self.ctx.queue.write_buffer(&self.io.frames, 0, bytemuck::cast_slice(&self.infos));
+        self.ctx.queue.write_buffer(&self.io.raw, 0, bytemuck::cast_slice(&self.upload));
+        let b = frames.len();
         if !self.prepared.contains_key(&b) {
             let p = self.prepare(b);
             self.prepared.insert(b, p);
         }
+        Ok(())
+    }
+
+    /// Encodes the whole graph for the uploaded batch as one compute pass and submits it, with
+    /// a timestamp around every dispatch when `timestamps` is given.
+    fn submit(&self, timestamps: Option<&wgpu::QuerySet>) {
+        let b = self.infos.len();
+        let max_pixels = self.infos.iter().map(|f| f.width * f.height).max().unwrap_or(0);
         let prepared = &self.prepared[&b];
         let mut enc = self.ctx.device.create_command_encoder(&Default::default());
         {
@@ -807,19 +822,104 @@ impl GpuEngine {
                 label: Some("thermalloc batch"),
                 timestamp_writes: None,
             });
-            for (op, bg) in self.graph.ops.iter().zip(&prepared.bind_groups) {
+            for (i, (op, bg)) in self.graph.ops.iter().zip(&prepared.bind_groups).enumerate() {
+                if let Some(q) = timestamps {
+                    pass.write_timestamp(q, i as u32);
+                }
                 let grid = op.params.grid(b as u32, max_pixels);
                 op.params.kernel(&self.kernels).encode(&mut pass, bg, grid);
+            }
+            if let Some(q) = timestamps {
+                pass.write_timestamp(q, self.graph.ops.len() as u32);
             }
         }
         let pose = self.buffer(Arg::Tensor(self.pose_tensor));
         enc.copy_buffer_to_buffer(pose, 0, &self.staging, 0, (b * 7 * 4) as u64);
         self.ctx.queue.submit([enc.finish()]);
-        let values = self.ctx.read_mapped(&self.staging, b * 7)?;
+    }
+
+    fn read_poses(&self) -> Result<Vec<Pose>> {
+        let values = self.ctx.read_mapped(&self.staging, self.infos.len() * 7)?;
         Ok(values
             .chunks_exact(7)
             .map(|c| Pose::from_array([c[0], c[1], c[2], c[3], c[4], c[5], c[6]]))
             .collect())
+    }
+
+    fn run_batch(&mut self, frames: &[Frame]) -> Result<Vec<Pose>> {
+        self.upload(frames)?;
+        self.submit(None);
+        self.read_poses()
+    }
+
+    /// Runs the last batch again on the inputs already on the GPU (benchmarks).
+    pub fn rerun(&mut self) -> Result<Vec<Pose>> {
+        if self.infos.is_empty() {
+            return Err(Error::Invalid("rerun before any batch was run".into()));
+        }
+        self.submit(None);
+        self.read_poses()
+    }
+
+    /// Runs one batch (at most `capacity` frames) with a GPU timestamp around every op.
+    pub fn profile(&mut self, frames: &[Frame]) -> Result<Vec<OpTiming>> {
+        if !self.ctx.has_timestamps() {
+            return Err(Error::Gpu(format!(
+                "{} has no timestamp queries inside passes: no per-op profile",
+                self.ctx.adapter_name()
+            )));
+        }
+        let frames = &frames[..frames.len().min(self.capacity)];
+        self.upload(frames)?;
+        let ops = self.graph.ops.len();
+        let queries = self.ctx.device.create_query_set(&wgpu::QuerySetDescriptor {
+            label: Some("profile"),
+            ty: wgpu::QueryType::Timestamp,
+            count: ops as u32 + 1,
+        });
+        self.submit(Some(&queries));
+        self.read_poses()?;
+        let resolved = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("timestamps"),
+            size: 8 * (ops as u64 + 1),
+            usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        let readback = self.ctx.readback_buffer("timestamps", 2 * (ops + 1));
+        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+        enc.resolve_query_set(&queries, 0..ops as u32 + 1, &resolved, 0);
+        enc.copy_buffer_to_buffer(&resolved, 0, &readback, 0, 8 * (ops as u64 + 1));
+        self.ctx.queue.submit([enc.finish()]);
+        let words = self.ctx.read_mapped(&readback, 2 * (ops + 1))?;
+        let ticks: Vec<u64> = words
+            .chunks_exact(2)
+            .map(|w| w[0].to_bits() as u64 | ((w[1].to_bits() as u64) << 32))
+            .collect();
+        let period = self.ctx.queue.get_timestamp_period() as f64;
+        let b = frames.len() as u64;
+        Ok(self
+            .graph
+            .ops
+            .iter()
+            .enumerate()
+            .map(|(i, op)| OpTiming {
+                label: op.label.clone(),
+                family: op.params.kernel(&self.kernels).label,
+                seconds: ticks[i + 1].saturating_sub(ticks[i]) as f64 * period * 1e-9,
+                flops: op.params.flops_per_image() * b,
+                bytes: op.args.iter().map(|&a| self.arg_bytes(a, b)).sum(),
+            })
+            .collect())
+    }
+
+    /// Bytes an op's binding covers for a batch of `b`: what it reads or writes at most.
+    fn arg_bytes(&self, arg: Arg, b: u64) -> u64 {
+        match arg {
+            Arg::Tensor(t) => self.graph.tensors[t].floats_per_image as u64 * 4 * b,
+            Arg::Weight(w) => self.weights[w].size(),
+            Arg::Io(IoBuffer::Raw | IoBuffer::Pre | IoBuffer::Tmp) => self.upload.len() as u64 * 4,
+            Arg::Io(_) | Arg::Unused => 0,
+        }
     }
 
     /// Reads back a tensor named in `new_keeping` after a run, for `batch` images.

@@ -1,0 +1,294 @@
+//! `thermalloc bench`: frames per second and achieved GFLOP/s, measured the same way every time.
+
+use crate::error::Result;
+use crate::fixtures::synthetic_frame;
+use crate::frame::Frame;
+use crate::gpu::engine::OpTiming;
+use crate::gpu::{GpuContext, GpuEngine};
+use crate::model::Model;
+use crate::stats::flops_per_frame;
+use serde::Serialize;
+use std::time::Instant;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BenchBackend {
+    Gpu,
+    Cpu,
+}
+
+pub struct BenchOptions {
+    pub backend: BenchBackend,
+    pub batch: usize,
+    /// Frames timed in each mode.
+    pub frames: usize,
+    pub warmup_batches: usize,
+    pub profile: bool,
+}
+
+/// Timing over batches: per-frame figures from each batch's wall time divided by its size.
+#[derive(Clone, Debug, Serialize)]
+pub struct Timing {
+    pub frames_per_second: f64,
+    pub ms_per_frame_median: f64,
+    pub ms_per_frame_p90: f64,
+    pub gflops_per_second: f64,
+    pub batches: usize,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct FamilyTime {
+    pub family: String,
+    pub ms: f64,
+    pub share: f64,
+    pub gflops_per_second: f64,
+    pub gb_per_second: f64,
+    pub ops: usize,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct OpTime {
+    pub op: String,
+    pub family: String,
+    pub ms: f64,
+    pub share: f64,
+    pub gflops_per_second: f64,
+    pub gb_per_second: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Profile {
+    pub batch: usize,
+    pub gpu_ms_total: f64,
+    pub families: Vec<FamilyTime>,
+    pub ops: Vec<OpTime>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchReport {
+    pub adapter: String,
+    pub backend: String,
+    pub batch: usize,
+    pub height: usize,
+    pub width: usize,
+    pub gflop_per_frame: f64,
+    /// The headline figures: inputs that change every batch (uploaded each time).
+    pub frames_per_second: f64,
+    pub ms_per_frame_median: f64,
+    pub ms_per_frame_p90: f64,
+    pub gflops_per_second: f64,
+    pub rotating_inputs: Timing,
+    /// The same inputs, already uploaded, run again.
+    pub same_inputs: Option<Timing>,
+    pub profile: Option<Profile>,
+    /// Why there is no profile, where one was asked for and none could be taken.
+    pub profile_note: Option<String>,
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i]
+}
+
+fn timing(batch_seconds: &[f64], batch: usize, gflop: f64) -> Timing {
+    let mut per_frame: Vec<f64> = batch_seconds.iter().map(|s| s * 1e3 / batch as f64).collect();
+    per_frame.sort_by(f64::total_cmp);
+    let median = percentile(&per_frame, 0.5);
+    Timing {
+        frames_per_second: 1e3 / median,
+        ms_per_frame_median: median,
+        ms_per_frame_p90: percentile(&per_frame, 0.9),
+        gflops_per_second: gflop * 1e3 / median,
+        batches: batch_seconds.len(),
+    }
+}
+
+fn summarise(timings: &[OpTiming], batch: usize) -> Profile {
+    let total: f64 = timings.iter().map(|t| t.seconds).sum();
+    let rate = |x: u64, s: f64| if s > 0.0 { x as f64 / s * 1e-9 } else { 0.0 };
+    let mut families: Vec<FamilyTime> = Vec::new();
+    for t in timings {
+        match families.iter_mut().find(|f| f.family == t.family) {
+            Some(f) => {
+                f.ms += t.seconds * 1e3;
+                f.gflops_per_second += t.flops as f64;
+                f.gb_per_second += t.bytes as f64;
+                f.ops += 1;
+            }
+            None => families.push(FamilyTime {
+                family: t.family.to_string(),
+                ms: t.seconds * 1e3,
+                share: 0.0,
+                gflops_per_second: t.flops as f64,
+                gb_per_second: t.bytes as f64,
+                ops: 1,
+            }),
+        }
+    }
+    for f in &mut families {
+        // Accumulated as FLOPs and bytes above; rates now.
+        let s = f.ms * 1e-3;
+        f.gflops_per_second = if s > 0.0 { f.gflops_per_second / s * 1e-9 } else { 0.0 };
+        f.gb_per_second = if s > 0.0 { f.gb_per_second / s * 1e-9 } else { 0.0 };
+        f.share = f.ms * 1e-3 / total;
+    }
+    families.sort_by(|a, b| b.ms.total_cmp(&a.ms));
+    let mut ops: Vec<OpTime> = timings
+        .iter()
+        .map(|t| OpTime {
+            op: t.label.clone(),
+            family: t.family.to_string(),
+            ms: t.seconds * 1e3,
+            share: t.seconds / total,
+            gflops_per_second: rate(t.flops, t.seconds),
+            gb_per_second: rate(t.bytes, t.seconds),
+        })
+        .collect();
+    ops.sort_by(|a, b| b.ms.total_cmp(&a.ms));
+    Profile {
+        batch,
+        gpu_ms_total: total * 1e3,
+        families,
+        ops,
+    }
+}
+
+/// Warm-up, then timed batches; the model's config fixes the input size.
+pub fn run(model: &Model, ctx: Option<GpuContext>, o: &BenchOptions) -> Result<BenchReport> {
+    let c = &model.config;
+    let gflop = flops_per_frame(c) as f64 * 1e-9;
+    let batch = o.batch.max(1);
+    let batches = o.frames.div_ceil(batch).max(1);
+    // Twice a batch of distinct frames, so consecutive batches never repeat their inputs.
+    let pool: Vec<Frame> = (0..2 * batch)
+        .map(|i| synthetic_frame(c.input_width, c.input_height, true, 1000 + i as u64))
+        .collect();
+    let batch_of = |i: usize| -> Vec<Frame> { (0..batch).map(|j| pool[(i * batch + j) % pool.len()].clone()).collect() };
+    let mut report = BenchReport {
+        adapter: String::new(),
+        backend: String::new(),
+        batch,
+        height: c.input_height,
+        width: c.input_width,
+        gflop_per_frame: gflop,
+        frames_per_second: 0.0,
+        ms_per_frame_median: 0.0,
+        ms_per_frame_p90: 0.0,
+        gflops_per_second: 0.0,
+        rotating_inputs: timing(&[1.0], 1, 0.0),
+        same_inputs: None,
+        profile: None,
+        profile_note: None,
+    };
+    let mut rotating = Vec::new();
+    match o.backend {
+        BenchBackend::Cpu => {
+            report.adapter = "CPU reference (f64)".into();
+            report.backend = "cpu".into();
+            crate::cpu::infer(model, &batch_of(0));
+            for i in 0..batches {
+                let frames = batch_of(i + 1);
+                let t = Instant::now();
+                crate::cpu::infer(model, &frames);
+                rotating.push(t.elapsed().as_secs_f64());
+            }
+        }
+        BenchBackend::Gpu => {
+            let ctx = match ctx {
+                Some(ctx) => ctx,
+                None => GpuContext::new(None)?,
+            };
+            report.adapter = ctx.adapter_name();
+            report.backend = "gpu".into();
+            let mut engine = GpuEngine::new(ctx, model, batch)?;
+            report.batch = engine.capacity;
+            for i in 0..o.warmup_batches {
+                engine.infer(&batch_of(i))?;
+            }
+            for i in 0..batches {
+                let frames = batch_of(i + 1);
+                let t = Instant::now();
+                engine.infer(&frames)?;
+                rotating.push(t.elapsed().as_secs_f64());
+            }
+            let mut same = Vec::new();
+            for _ in 0..batches {
+                let t = Instant::now();
+                engine.rerun()?;
+                same.push(t.elapsed().as_secs_f64());
+            }
+            report.same_inputs = Some(timing(&same, engine.capacity, gflop));
+            if o.profile {
+                match engine.profile(&batch_of(0)) {
+                    Ok(t) => report.profile = Some(summarise(&t, engine.capacity)),
+                    Err(e) => report.profile_note = Some(e.to_string()),
+                }
+            }
+        }
+    }
+    let t = timing(&rotating, report.batch, gflop);
+    report.frames_per_second = t.frames_per_second;
+    report.ms_per_frame_median = t.ms_per_frame_median;
+    report.ms_per_frame_p90 = t.ms_per_frame_p90;
+    report.gflops_per_second = t.gflops_per_second;
+    report.rotating_inputs = t;
+    Ok(report)
+}
+
+/// The report as text for a terminal.
+pub fn render(r: &BenchReport) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    writeln!(s, "adapter: {}", r.adapter).unwrap();
+    writeln!(
+        s,
+        "input {}×{}, batch {}, {:.3} GFLOP per frame (a multiply-add counted as 2)",
+        r.height, r.width, r.batch, r.gflop_per_frame
+    )
+    .unwrap();
+    let row = |s: &mut String, name: &str, t: &Timing| {
+        writeln!(
+            s,
+            "{name:<16} {:>9.2} frames/s  {:>9.2} ms/frame median  {:>9.2} p90  {:>7.2} GFLOP/s  ({} batches)",
+            t.frames_per_second, t.ms_per_frame_median, t.ms_per_frame_p90, t.gflops_per_second, t.batches
+        )
+        .unwrap();
+    };
+    row(&mut s, "rotating inputs", &r.rotating_inputs);
+    if let Some(t) = &r.same_inputs {
+        row(&mut s, "same inputs", t);
+    }
+    if let Some(note) = &r.profile_note {
+        writeln!(s, "profile: {note}").unwrap();
+    }
+    if let Some(p) = &r.profile {
+        writeln!(s, "\nGPU time per kernel family, batch {} ({:.2} ms in all):", p.batch, p.gpu_ms_total).unwrap();
+        for f in &p.families {
+            writeln!(
+                s,
+                "  {:<18} {:>9.3} ms {:>6.1}%  {:>8.2} GFLOP/s {:>8.2} GB/s  ({} ops)",
+                f.family,
+                f.ms,
+                100.0 * f.share,
+                f.gflops_per_second,
+                f.gb_per_second,
+                f.ops
+            )
+            .unwrap();
+        }
+        writeln!(s, "\nGPU time per op:").unwrap();
+        for o in &p.ops {
+            writeln!(
+                s,
+                "  {:<26} {:<18} {:>9.3} ms {:>6.1}%  {:>8.2} GFLOP/s {:>8.2} GB/s",
+                o.op,
+                o.family,
+                o.ms,
+                100.0 * o.share,
+                o.gflops_per_second,
+                o.gb_per_second
+            )
+            .unwrap();
+        }
+    }
+    s
+}
