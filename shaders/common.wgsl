@@ -6,6 +6,11 @@ fn flat_id(wid: vec3<u32>, nwg: vec3<u32>, lid: vec3<u32>) -> u32 {
     return (wid.y * nwg.x + wid.x) * 64u + lid.x;
 }
 
+// Row tile of a Grid::Tiles dispatch, whose y count is folded into y and z.
+fn tile_row(wid: vec3<u32>, nwg: vec3<u32>) -> u32 {
+    return wid.z * nwg.y + wid.y;
+}
+
 fn sigmoid(x: f32) -> f32 {
     return 1.0 / (1.0 + exp(-x));
 }

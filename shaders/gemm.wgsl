@@ -1,7 +1,10 @@
 // out[m, n] = act(Σ_k (a[m, k]·gate[image(m), k]) · w[k, n] + bias[n]) + residual[m mod R, n]
-// Every 1×1 conv (NHWC activations are [rows, channels]) and every Linear. Each invocation
-// holds a 4×4 register tile; edge tiles clamp their loads and mask their stores, so any m, n, k
-// works in one pass.
+// Every 1×1 conv (NHWC activations are [rows, channels]) and every Linear. Edge tiles clamp
+// their loads and mask their stores, so any m (and, in gemm, any n and k) works in one pass.
+//   gemm_vec4: k and n multiples of 4 (every conv of B0). Each invocation holds 4 rows ×
+//     4·COLUMN_VEC4S columns; the column tile comes from the workgroup id, so every weight load
+//     is uniform across the subgroup (one load feeds all lanes), and a is read as vec4 along k.
+//   gemm: any shape, a 4×4 tile of scalar loads.
 
 struct GemmParams {
     m: u32,
@@ -26,6 +29,128 @@ struct GemmParams {
 
 const TM: u32 = 4u;
 const TN: u32 = 4u;
+
+// Columns per invocation of gemm_vec4, in vec4s (2 or 4), and rows in blocks of 4 (1 or 2),
+// fixed per pipeline.
+override COLUMN_VEC4S: u32 = 4u;
+override ROW_BLOCKS: u32 = 1u;
+
+@group(0) @binding(7) var<storage, read> a4: array<vec4<f32>>;
+@group(0) @binding(8) var<storage, read> w4: array<vec4<f32>>;
+@group(0) @binding(9) var<storage, read> bias4: array<vec4<f32>>;
+@group(0) @binding(10) var<storage, read> gate4: array<vec4<f32>>;
+@group(0) @binding(11) var<storage, read> residual4: array<vec4<f32>>;
+@group(0) @binding(12) var<storage, read_write> out4: array<vec4<f32>>;
+
+fn activate4(v: vec4<f32>, act: u32) -> vec4<f32> {
+    return vec4<f32>(activate(v.x, act), activate(v.y, act), activate(v.z, act), activate(v.w, act));
+}
+
+// The 4×4 block of w at rows k4·4.. and vec4 column c, as a matrix whose column t is row t.
+fn w_block(k4: u32, c: u32, n4: u32) -> mat4x4<f32> {
+    let base = k4 * 4u * n4 + c;
+    return mat4x4<f32>(w4[base], w4[base + n4], w4[base + 2u * n4], w4[base + 3u * n4]);
+}
+
+fn store4(r: u32, c: u32, n4: u32, acc: vec4<f32>) {
+    var v = acc;
+    if (p.has_bias != 0u) {
+        v += bias4[c];
+    }
+    v = activate4(v, p.act);
+    if (p.residual_rows != 0u) {
+        v += residual4[(r % p.residual_rows) * n4 + c];
+    }
+    out4[r * n4 + c] = v;
+}
+
+fn a_block(rows: vec4<u32>, gates: vec4<u32>, kk: u32) -> mat4x4<f32> {
+    var a = mat4x4<f32>(a4[rows.x + kk], a4[rows.y + kk], a4[rows.z + kk], a4[rows.w + kk]);
+    if (p.gate_rows != 0u) {
+        a = mat4x4<f32>(a[0] * gate4[gates.x + kk], a[1] * gate4[gates.y + kk],
+                        a[2] * gate4[gates.z + kk], a[3] * gate4[gates.w + kk]);
+    }
+    return a;
+}
+
+fn store_rows(r0: u32, c: u32, n4: u32, acc: mat4x4<f32>) {
+    for (var i = 0u; i < 4u; i++) {
+        if (r0 + i < p.m && c < n4) {
+            store4(r0 + i, c, n4, acc[i]);
+        }
+    }
+}
+
+// Workgroups: x = column tiles of 4·COLUMN_VEC4S, y (folded with z) = row tiles of
+// 64·4·ROW_BLOCKS. The tile lives in matrices, not arrays: llvmpipe keeps indexed private
+// arrays in memory, while acc += W · A is straight-line vector code. Column r of lo_j (hi_j)
+// is output row r0 + r (r0 + 4 + r) at vec4 column c0 + j.
+@compute @workgroup_size(64)
+fn gemm_vec4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+             @builtin(local_invocation_id) lid: vec3<u32>) {
+    let n4 = p.n / 4u;
+    let k4 = p.k / 4u;
+    let r0 = (tile_row(wid, nwg) * 64u + lid.x) * 4u * ROW_BLOCKS;
+    if (r0 >= p.m) {
+        return;
+    }
+    let c0 = wid.x * COLUMN_VEC4S;
+    let last = n4 - 1u;
+    let cols = min(vec4<u32>(c0, c0 + 1u, c0 + 2u, c0 + 3u), vec4<u32>(last));
+    let last_row = vec4<u32>(p.m - 1u);
+    let rows_lo = min(vec4<u32>(r0, r0 + 1u, r0 + 2u, r0 + 3u), last_row);
+    let rows_hi = min(vec4<u32>(r0 + 4u, r0 + 5u, r0 + 6u, r0 + 7u), last_row);
+    let gate_div = max(p.gate_rows, 1u);
+    let a_lo = rows_lo * k4;
+    let a_hi = rows_hi * k4;
+    let g_lo = (rows_lo / gate_div) * k4;
+    let g_hi = (rows_hi / gate_div) * k4;
+    var lo0 = mat4x4<f32>();
+    var lo1 = mat4x4<f32>();
+    var lo2 = mat4x4<f32>();
+    var lo3 = mat4x4<f32>();
+    var hi0 = mat4x4<f32>();
+    var hi1 = mat4x4<f32>();
+    var hi2 = mat4x4<f32>();
+    var hi3 = mat4x4<f32>();
+    for (var kk = 0u; kk < k4; kk++) {
+        let am_lo = a_block(a_lo, g_lo, kk);
+        let w0 = w_block(kk, cols.x, n4);
+        let w1 = w_block(kk, cols.y, n4);
+        lo0 += w0 * am_lo;
+        lo1 += w1 * am_lo;
+        if (COLUMN_VEC4S == 4u) {
+            let w2 = w_block(kk, cols.z, n4);
+            let w3 = w_block(kk, cols.w, n4);
+            lo2 += w2 * am_lo;
+            lo3 += w3 * am_lo;
+            if (ROW_BLOCKS == 2u) {
+                let am_hi = a_block(a_hi, g_hi, kk);
+                hi2 += w2 * am_hi;
+                hi3 += w3 * am_hi;
+            }
+        }
+        if (ROW_BLOCKS == 2u) {
+            let am_hi = a_block(a_hi, g_hi, kk);
+            hi0 += w0 * am_hi;
+            hi1 += w1 * am_hi;
+        }
+    }
+    store_rows(r0, c0, n4, lo0);
+    store_rows(r0, c0 + 1u, n4, lo1);
+    if (COLUMN_VEC4S == 4u) {
+        store_rows(r0, c0 + 2u, n4, lo2);
+        store_rows(r0, c0 + 3u, n4, lo3);
+    }
+    if (ROW_BLOCKS == 2u) {
+        store_rows(r0 + 4u, c0, n4, hi0);
+        store_rows(r0 + 4u, c0 + 1u, n4, hi1);
+        if (COLUMN_VEC4S == 4u) {
+            store_rows(r0 + 4u, c0 + 2u, n4, hi2);
+            store_rows(r0 + 4u, c0 + 3u, n4, hi3);
+        }
+    }
+}
 
 @compute @workgroup_size(64)
 fn gemm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,

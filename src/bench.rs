@@ -90,7 +90,10 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 }
 
 fn timing(batch_seconds: &[f64], batch: usize, gflop: f64) -> Timing {
-    let mut per_frame: Vec<f64> = batch_seconds.iter().map(|s| s * 1e3 / batch as f64).collect();
+    let mut per_frame: Vec<f64> = batch_seconds
+        .iter()
+        .map(|s| s * 1e3 / batch as f64)
+        .collect();
     per_frame.sort_by(f64::total_cmp);
     let median = percentile(&per_frame, 0.5);
     Timing {
@@ -127,8 +130,16 @@ fn summarise(timings: &[OpTiming], batch: usize) -> Profile {
     for f in &mut families {
         // Accumulated as FLOPs and bytes above; rates now.
         let s = f.ms * 1e-3;
-        f.gflops_per_second = if s > 0.0 { f.gflops_per_second / s * 1e-9 } else { 0.0 };
-        f.gb_per_second = if s > 0.0 { f.gb_per_second / s * 1e-9 } else { 0.0 };
+        f.gflops_per_second = if s > 0.0 {
+            f.gflops_per_second / s * 1e-9
+        } else {
+            0.0
+        };
+        f.gb_per_second = if s > 0.0 {
+            f.gb_per_second / s * 1e-9
+        } else {
+            0.0
+        };
         f.share = f.ms * 1e-3 / total;
     }
     families.sort_by(|a, b| b.ms.total_cmp(&a.ms));
@@ -162,7 +173,11 @@ pub fn run(model: &Model, ctx: Option<GpuContext>, o: &BenchOptions) -> Result<B
     let pool: Vec<Frame> = (0..2 * batch)
         .map(|i| synthetic_frame(c.input_width, c.input_height, true, 1000 + i as u64))
         .collect();
-    let batch_of = |i: usize| -> Vec<Frame> { (0..batch).map(|j| pool[(i * batch + j) % pool.len()].clone()).collect() };
+    let batch_of = |i: usize| -> Vec<Frame> {
+        (0..batch)
+            .map(|j| pool[(i * batch + j) % pool.len()].clone())
+            .collect()
+    };
     let mut report = BenchReport {
         adapter: String::new(),
         backend: String::new(),
@@ -261,7 +276,12 @@ pub fn render(r: &BenchReport) -> String {
         writeln!(s, "profile: {note}").unwrap();
     }
     if let Some(p) = &r.profile {
-        writeln!(s, "\nGPU time per kernel family, batch {} ({:.2} ms in all):", p.batch, p.gpu_ms_total).unwrap();
+        writeln!(
+            s,
+            "\nGPU time per kernel family, batch {} ({:.2} ms in all):",
+            p.batch, p.gpu_ms_total
+        )
+        .unwrap();
         for f in &p.families {
             writeln!(
                 s,

@@ -181,7 +181,10 @@ fn bench(
     };
     let report = thermalloc::bench::run(&model, None, &options)?;
     if json {
-        println!("{}", serde_json::to_string_pretty(&report).expect("serialisable"));
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&report).expect("serialisable")
+        );
     } else {
         print!("{}", thermalloc::bench::render(&report));
     }
@@ -220,7 +223,15 @@ fn main() -> ExitCode {
             width,
             profile,
             json,
-        } => bench(&weights, batch, frames, backend, height.zip(width), profile, json),
+        } => bench(
+            &weights,
+            batch,
+            frames,
+            backend,
+            height.zip(width),
+            profile,
+            json,
+        ),
         Command::Fixtures { out, default } => thermalloc::fixtures::write_fixtures(&out, default)
             .map(|files| {
                 for f in files {

@@ -93,7 +93,11 @@ impl Model {
         let mut m = self.clone();
         m.config.input_height = height;
         m.config.input_width = width;
-        if height == 0 || width == 0 || height > crate::config::MAX_INPUT_SIDE || width > crate::config::MAX_INPUT_SIDE {
+        if height == 0
+            || width == 0
+            || height > crate::config::MAX_INPUT_SIDE
+            || width > crate::config::MAX_INPUT_SIDE
+        {
             return Err(Error::Invalid(format!(
                 "input size {height}×{width} is outside 1..={}",
                 crate::config::MAX_INPUT_SIDE

@@ -115,7 +115,8 @@ pub struct MemoryFigures {
 }
 
 pub fn memory(m: &Model) -> MemoryFigures {
-    let built = build_graph(m);
+    // Memory does not depend on the kernel variants.
+    let built = build_graph(m, Default::default());
     let plan = built.graph.plan(&[built.pose]);
     MemoryFigures {
         activations_per_frame: activation_bytes_per_frame(&plan, &m.config),

@@ -49,7 +49,7 @@ fn flops_agree_with_hand_count_and_with_the_gpu_graph() {
         flops_per_frame(&narrow) - (2 * n * 1280 + 2 * (3 * n + 2 * n * n + 2 * n) + 2 * 7) as u64;
     assert_eq!(flops_per_frame(&c), backbone + top as u64);
     // The GPU graph counts from its own op shapes: the same total.
-    let graph = build_graph(&random_model(&c, 1)).graph;
+    let graph = build_graph(&random_model(&c, 1), Default::default()).graph;
     assert_eq!(graph.flops_per_image(), flops_per_frame(&c));
     // The contract's default at 270×480 is the 5.8 GFLOP frame.
     assert_eq!(flops_per_frame(&Config::default()) / 10_000_000, 583);

@@ -8,9 +8,10 @@ use thermalloc::arch::axis_pad;
 use thermalloc::config::Padding;
 use thermalloc::cpu::ops::{self, Pad2, Tensor4};
 use thermalloc::gpu::engine::{fold_bn, transpose};
+use thermalloc::gpu::kernel::Grid;
 use thermalloc::kernels::attention::AttentionParams;
 use thermalloc::kernels::depthwise::{Depthwise, DepthwiseParams};
-use thermalloc::kernels::gemm::{Act, Gemm, GemmParams};
+use thermalloc::kernels::gemm::{Act, Gemm, GemmParams, GemmVariant};
 use thermalloc::kernels::layernorm::{LayerNorm as LnKernel, LayerNormParams};
 use thermalloc::kernels::pooling::{PoolParams, Pooling};
 use thermalloc::kernels::pose::{PoseKernel, PoseParams};
@@ -60,6 +61,45 @@ fn pads(padding: Padding, h: usize, w: usize, k: usize, s: usize) -> (Pad2, usiz
     )
 }
 
+/// Runs every GEMM variant the shape allows on poisoned outputs and checks each.
+fn check_gemm_variants(
+    ctx: &thermalloc::gpu::GpuContext,
+    k: &Kernels,
+    p: &GemmParams,
+    inputs: [&wgpu::Buffer; 5],
+    want: &[f64],
+    tolerance: f64,
+    what: &str,
+) {
+    let mut variants = vec![GemmVariant::Scalar];
+    if p.n % 4 == 0 && p.k % 4 == 0 {
+        variants.extend([GemmVariant::Vec4Narrow, GemmVariant::Vec4Wide]);
+        // The subgroup variant wherever the adapter has it (llvmpipe does: subgroups of 8).
+        if k.gemm.subgroup.is_some() {
+            variants.push(GemmVariant::Subgroup);
+        }
+    }
+    for v in variants {
+        let out = poisoned(ctx, want.len());
+        let [a, w, b, g, r] = inputs;
+        k.gemm
+            .kernel(v)
+            .run(
+                ctx,
+                bytemuck::bytes_of(p),
+                Gemm::grid(p, v),
+                &[a, w, b, g, r, &out],
+            )
+            .unwrap();
+        assert_close(
+            &format!("{what} {v:?}"),
+            &ctx.read(&out, want.len()).unwrap(),
+            want,
+            tolerance,
+        );
+    }
+}
+
 /// A 1×1 conv with BN (and SiLU or nothing) in NCHW against the GEMM on NHWC rows.
 #[test]
 fn gemm_as_conv1x1_matches_conv2d_bn() {
@@ -72,6 +112,9 @@ fn gemm_as_conv1x1_matches_conv2d_bn() {
         (2, 7, 9, 16, 24, Act::Silu),
         (3, 5, 6, 65, 33, Act::None),
         (1, 17, 15, 96, 40, Act::Silu),
+        (2, 9, 13, 24, 48, Act::None),
+        (1, 11, 7, 144, 24, Act::Silu),
+        (1, 3, 3, 320, 1280, Act::Silu),
     ] {
         let x = as_f32(&tensor(&mut r, n, cin, h, w));
         let cb = ConvBn {
@@ -105,8 +148,7 @@ fn gemm_as_conv1x1_matches_conv2d_bn() {
         let a = ctx.storage("a", &x.to_nhwc_f32());
         let wb = ctx.storage("w", &transpose(&wf, cout, cin));
         let bias = ctx.storage("b", &bf);
-        let unused = ctx.storage("unused", &[0.0]);
-        let out = poisoned(&ctx, m * cout);
+        let unused = ctx.storage("unused", &[0.0; 4]);
         let p = GemmParams {
             m: m as u32,
             n: cout as u32,
@@ -115,23 +157,16 @@ fn gemm_as_conv1x1_matches_conv2d_bn() {
             has_bias: 1,
             ..Default::default()
         };
-        k.gemm
-            .kernel
-            .run(
-                &ctx,
-                bytemuck::bytes_of(&p),
-                Gemm::grid(&p),
-                &[&a, &wb, &bias, &unused, &unused, &out],
-            )
-            .unwrap();
-        let got = ctx.read(&out, m * cout).unwrap();
         let want_nhwc: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
         // Folding BN into f32 weights costs an f32 rounding per weight on top of the sum.
-        assert_close(
-            &format!("conv1x1 {n}x{cin}x{h}x{w}->{cout}"),
-            &got,
+        check_gemm_variants(
+            &ctx,
+            &k,
+            &p,
+            [&a, &wb, &bias, &unused, &unused],
             &want_nhwc,
             2.0 * TOL,
+            &format!("conv1x1 {n}x{cin}x{h}x{w}->{cout}"),
         );
     }
 }
@@ -164,7 +199,7 @@ fn gemm_epilogues_match_linear() {
         let wb = ctx.storage("w", &transpose(&lin.weight, outp, inp));
         let bb = ctx.storage("b", lin.bias.as_ref().unwrap());
         let gb = ctx.storage("gate", &gate);
-        let unused = ctx.storage("unused", &[0.0]);
+        let unused = ctx.storage("unused", &[0.0; 4]);
         // (act, bias, gate, residual: 0 none / 1 same / 2 per image)
         for &(act, bias, gated, residual) in &[
             (Act::Gelu, true, false, 0),
@@ -203,9 +238,8 @@ fn gemm_epilogues_match_linear() {
             let rb = match residual {
                 1 => ctx.storage("res", &res_same),
                 2 => ctx.storage("res", &res_image),
-                _ => ctx.storage("res", &[0.0]),
+                _ => ctx.storage("res", &[0.0; 4]),
             };
-            let out = poisoned(&ctx, m * outp);
             let p = GemmParams {
                 m: m as u32,
                 n: outp as u32,
@@ -221,23 +255,16 @@ fn gemm_epilogues_match_linear() {
                 _pad: 0,
             };
             let gate_buf = if gated { &gb } else { &unused };
-            k.gemm
-                .kernel
-                .run(
-                    &ctx,
-                    bytemuck::bytes_of(&p),
-                    Gemm::grid(&p),
-                    &[&xb, &wb, &bb, gate_buf, &rb, &out],
-                )
-                .unwrap();
-            let got = ctx.read(&out, m * outp).unwrap();
-            assert_close(
+            check_gemm_variants(
+                &ctx,
+                &k,
+                &p,
+                [&xb, &wb, &bb, gate_buf, &rb],
+                &want,
+                TOL,
                 &format!(
                     "gemm {m}x{inp}->{outp} {act:?} bias={bias} gate={gated} residual={residual}"
                 ),
-                &got,
-                &want,
-                TOL,
             );
         }
     }
@@ -255,6 +282,10 @@ fn depthwise_matches_grouped_conv2d_bn_silu() {
         (2, 13, 10, 7, 5, 1, Padding::TfSame),
         (1, 40, 17, 15, 5, 2, Padding::TfSame),
         (1, 5, 1, 1, 3, 2, Padding::Symmetric),
+        (2, 12, 9, 13, 3, 1, Padding::Symmetric),
+        (1, 96, 17, 23, 5, 2, Padding::TfSame),
+        (1, 16, 2, 2, 5, 1, Padding::Symmetric),
+        (3, 32, 11, 10, 3, 2, Padding::Symmetric),
     ] {
         let x = as_f32(&tensor(&mut r, n, c, h, w));
         let cb = ConvBn {
@@ -272,7 +303,6 @@ fn depthwise_matches_grouped_conv2d_bn_silu() {
         let xb = ctx.storage("x", &x.to_nhwc_f32());
         let wb = ctx.storage("w", &Depthwise::layout_weight(&wf, c, kernel));
         let bb = ctx.storage("b", &bf);
-        let out = poisoned(&ctx, n * oh * ow * c);
         let p = DepthwiseParams {
             batch: n as u32,
             height: h as u32,
@@ -287,23 +317,30 @@ fn depthwise_matches_grouped_conv2d_bn_silu() {
             act: Act::Silu as u32,
             _pad: 0,
         };
-        k.depthwise
-            .kernel
-            .run(
-                &ctx,
-                bytemuck::bytes_of(&p),
-                Depthwise::grid(&p),
-                &[&xb, &wb, &bb, &out],
-            )
-            .unwrap();
-        let got = ctx.read(&out, n * oh * ow * c).unwrap();
         let want: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
-        assert_close(
-            &format!("depthwise {n}x{c}x{h}x{w} k{kernel} s{stride} {padding:?}"),
-            &got,
-            &want,
-            2.0 * TOL,
+        let scalar = (
+            &k.depthwise.scalar,
+            Grid::Flat(n as u32 * p.out_height * p.out_width * p.channels),
         );
+        let chosen = (k.depthwise.kernel(&p), Depthwise::grid(&p));
+        assert_eq!(Depthwise::uses_vec4(&p), c % 4 == 0);
+        for (kernel, grid) in [scalar, chosen] {
+            let out = poisoned(&ctx, n * oh * ow * c);
+            kernel
+                .run(&ctx, bytemuck::bytes_of(&p), grid, &[&xb, &wb, &bb, &out])
+                .unwrap();
+            let got = ctx.read(&out, n * oh * ow * c).unwrap();
+            assert_close(
+                &format!(
+                    "{} {n}x{c}x{h}x{w} k{ks} s{stride} {padding:?}",
+                    kernel.label,
+                    ks = p.kernel
+                ),
+                &got,
+                &want,
+                2.0 * TOL,
+            );
+        }
     }
 }
 

@@ -76,7 +76,10 @@ impl GpuContext {
         let info = adapter.get_info();
         let limits = adapter.limits();
         // Timestamps where the adapter has them, for `bench --profile`.
-        let features = adapter.features() & (wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES);
+        let features = adapter.features()
+            & (wgpu::Features::TIMESTAMP_QUERY
+                | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES
+                | wgpu::Features::SUBGROUP);
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("thermalloc"),
             required_features: features,
@@ -102,8 +105,14 @@ impl GpuContext {
 
     /// Whether per-dispatch GPU timestamps can be taken.
     pub fn has_timestamps(&self) -> bool {
-        self.features
-            .contains(wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES)
+        self.features.contains(
+            wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES,
+        )
+    }
+
+    /// Whether subgroup operations exist with at least `lanes` lanes per subgroup.
+    pub fn has_subgroups_of(&self, lanes: u32) -> bool {
+        self.features.contains(wgpu::Features::SUBGROUP) && self.info.subgroup_min_size >= lanes
     }
 
     /// "name (backend)": what the benchmarks and errors report.

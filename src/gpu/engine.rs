@@ -12,7 +12,7 @@ use crate::gpu::graph::{Arg, Graph, IoBuffer, OpParams, Plan, Residual, TensorId
 use crate::gpu::kernel::Kernel;
 use crate::kernels::attention::AttentionParams;
 use crate::kernels::depthwise::{Depthwise, DepthwiseParams};
-use crate::kernels::gemm::{Act, GemmParams};
+use crate::kernels::gemm::{Act, GemmParams, GemmPolicy, GemmVariant};
 use crate::kernels::layernorm::LayerNormParams;
 use crate::kernels::pooling::PoolParams;
 use crate::kernels::pose::PoseParams;
@@ -77,6 +77,7 @@ pub fn pre_params(c: &Config) -> PreParams {
 /// Builds the graph and its weight buffers' contents.
 struct Builder<'m> {
     model: &'m Model,
+    gemm: GemmPolicy,
     graph: Graph,
     weights: Vec<(String, Vec<f32>)>,
 }
@@ -143,6 +144,7 @@ impl<'m> Builder<'m> {
             OpParams::Gemm {
                 p,
                 residual: residual.0,
+                variant: GemmVariant::choose(n, k, self.gemm),
             },
             vec![Arg::Tensor(x), w, b, gate_arg, residual.1, Arg::Tensor(out)],
         );
@@ -577,9 +579,10 @@ pub struct BuiltGraph {
     pub pose: TensorId,
 }
 
-pub fn build_graph(model: &Model) -> BuiltGraph {
+pub fn build_graph(model: &Model, gemm: GemmPolicy) -> BuiltGraph {
     let (graph, weights, pose) = Builder {
         model,
+        gemm,
         graph: Graph::default(),
         weights: Vec::new(),
     }
@@ -659,7 +662,7 @@ impl GpuEngine {
             graph,
             weights: weight_data,
             pose: pose_tensor,
-        } = build_graph(model);
+        } = build_graph(model, GemmPolicy::for_adapter(&ctx)?);
         let mut kept = vec![pose_tensor];
         for label in keep {
             kept.push(graph.tensor_id(label)?);
@@ -700,7 +703,8 @@ impl GpuEngine {
         };
         let kernels = Kernels::new(&ctx);
         let engine = GpuEngine {
-            unused: ctx.empty_storage("unused", 1),
+            // Four floats: a vec4 binding needs 16 bytes.
+            unused: ctx.empty_storage("unused", 4),
             staging: ctx.readback_buffer("poses", 7 * capacity),
             kernels,
             config: model.config.clone(),
@@ -800,8 +804,12 @@ impl GpuEngine {
             )));
         }
         self.reserve_pixels(self.upload.len());
-        self.ctx.queue.write_buffer(&self.io.frames, 0, bytemuck::cast_slice(&self.infos));
-        self.ctx.queue.write_buffer(&self.io.raw, 0, bytemuck::cast_slice(&self.upload));
+        self.ctx
+            .queue
+            .write_buffer(&self.io.frames, 0, bytemuck::cast_slice(&self.infos));
+        self.ctx
+            .queue
+            .write_buffer(&self.io.raw, 0, bytemuck::cast_slice(&self.upload));
         let b = frames.len();
         if !self.prepared.contains_key(&b) {
             let p = self.prepare(b);
@@ -814,7 +822,12 @@ impl GpuEngine {
     /// a timestamp around every dispatch when `timestamps` is given.
     fn submit(&self, timestamps: Option<&wgpu::QuerySet>) {
         let b = self.infos.len();
-        let max_pixels = self.infos.iter().map(|f| f.width * f.height).max().unwrap_or(0);
+        let max_pixels = self
+            .infos
+            .iter()
+            .map(|f| f.width * f.height)
+            .max()
+            .unwrap_or(0);
         let prepared = &self.prepared[&b];
         let mut enc = self.ctx.device.create_command_encoder(&Default::default());
         {

@@ -4,7 +4,7 @@
 use crate::gpu::kernel::{Grid, Kernel};
 use crate::kernels::attention::{Attention, AttentionParams};
 use crate::kernels::depthwise::{Depthwise, DepthwiseParams};
-use crate::kernels::gemm::{Gemm, GemmParams};
+use crate::kernels::gemm::{Gemm, GemmParams, GemmVariant};
 use crate::kernels::layernorm::{LayerNorm, LayerNormParams};
 use crate::kernels::pooling::{PoolParams, Pooling};
 use crate::kernels::pose::{PoseKernel, PoseParams};
@@ -67,6 +67,7 @@ pub enum OpParams {
     Gemm {
         p: GemmParams,
         residual: Residual,
+        variant: GemmVariant,
     },
     /// `rows` is rows per image.
     LayerNorm(LayerNormParams),
@@ -84,11 +85,11 @@ impl OpParams {
             OpParams::BlurColsSharpen(_) => &k.preprocess.blur_cols_sharpen,
             OpParams::ResizeNormalize(_) => &k.preprocess.resize_normalize,
             OpParams::Stem(_) => &k.stem.kernel,
-            OpParams::Depthwise(_) => &k.depthwise.kernel,
+            OpParams::Depthwise(p) => k.depthwise.kernel(p),
             OpParams::SeMean(_) => &k.se.mean,
             OpParams::SeReduce(_) => &k.se.reduce,
             OpParams::SeExpand(_) => &k.se.expand,
-            OpParams::Gemm { .. } => &k.gemm.kernel,
+            OpParams::Gemm { variant, .. } => k.gemm.kernel(*variant),
             OpParams::LayerNorm(_) => &k.layernorm.kernel,
             OpParams::Attention(_) => &k.attention.kernel,
             OpParams::Pool(_) => &k.pooling.kernel,
@@ -118,7 +119,9 @@ impl OpParams {
                 p.batch = b;
                 bytes(bytemuck::bytes_of(&p))
             }
-            OpParams::Gemm { mut p, residual } => {
+            OpParams::Gemm {
+                mut p, residual, ..
+            } => {
                 p.m *= b;
                 p.residual_rows = match residual {
                     Residual::None => 0,
@@ -161,7 +164,9 @@ impl OpParams {
                 SqueezeExcite::channel_grid(&SeParams { batch: b, ..*p })
             }
             OpParams::SeReduce(p) => SqueezeExcite::squeeze_grid(&SeParams { batch: b, ..*p }),
-            OpParams::Gemm { p, .. } => Gemm::grid(&GemmParams { m: p.m * b, ..*p }),
+            OpParams::Gemm { p, variant, .. } => {
+                Gemm::grid(&GemmParams { m: p.m * b, ..*p }, *variant)
+            }
             OpParams::LayerNorm(p) => LayerNorm::grid(&LayerNormParams {
                 rows: p.rows * b,
                 ..*p

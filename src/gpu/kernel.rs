@@ -26,6 +26,9 @@ pub enum Grid {
     PerFrame { invocations: u32, frames: u32 },
     /// One workgroup per frame.
     WorkgroupPerFrame(u32),
+    /// Explicit workgroup counts (x: column tiles, y: row tiles, folded into y and z; shaders
+    /// read the row tile with `tile_row`).
+    Tiles { x: u32, y: u32 },
 }
 
 impl Grid {
@@ -43,6 +46,10 @@ impl Grid {
                 frames,
             } => fold(invocations, frames),
             Grid::WorkgroupPerFrame(frames) => [1, 1, frames],
+            Grid::Tiles { x, y } => {
+                let rows = y.clamp(1, 65535);
+                [x.max(1), rows, y.div_ceil(rows).max(1)]
+            }
         }
     }
 }
@@ -62,6 +69,18 @@ impl Kernel {
         source: &str,
         entry: &str,
         storage: &[(u32, Access)],
+    ) -> Kernel {
+        Kernel::with_constants(ctx, label, source, entry, storage, &[])
+    }
+
+    /// As `new`, with values for the shader's `override` constants.
+    pub fn with_constants(
+        ctx: &GpuContext,
+        label: &'static str,
+        source: &str,
+        entry: &str,
+        storage: &[(u32, Access)],
+        constants: &[(&str, f64)],
     ) -> Kernel {
         let device = &ctx.device;
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -106,7 +125,11 @@ impl Kernel {
             layout: Some(&pipeline_layout),
             module: &module,
             entry_point: Some(entry),
-            compilation_options: Default::default(),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants,
+                // Nothing reads workgroup memory before writing it.
+                zero_initialize_workgroup_memory: false,
+            },
             cache: None,
         });
         Kernel {

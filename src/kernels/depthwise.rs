@@ -24,26 +24,74 @@ pub struct DepthwiseParams {
 }
 
 pub struct Depthwise {
-    pub kernel: Kernel,
+    /// Any channel count, kernel and stride.
+    pub scalar: Kernel,
+    /// Channels a multiple of 4, one pipeline per (kernel, stride) of B0.
+    pub vec4: Vec<((u32, u32), Kernel)>,
 }
 
+/// The (kernel, stride) pairs of EfficientNet-B0's depthwise convs.
+pub const VEC4_SHAPES: [(u32, u32); 4] = [(3, 1), (3, 2), (5, 1), (5, 2)];
+
 impl Depthwise {
-    /// Buffers: x NHWC, weight [k·k, C], bias [C], out NHWC.
+    /// Buffers, for every variant: x NHWC, weight [k·k, C], bias [C], out NHWC.
     pub fn new(ctx: &GpuContext) -> Depthwise {
         use Access::*;
+        let vec4 = VEC4_SHAPES
+            .iter()
+            .map(|&(k, s)| {
+                let constants = [("KERNEL", k as f64), ("STRIDE", s as f64)];
+                let storage = [(5, Read), (6, Read), (7, Read), (8, ReadWrite)];
+                (
+                    (k, s),
+                    Kernel::with_constants(
+                        ctx,
+                        "depthwise_vec4",
+                        SOURCE,
+                        "depthwise_vec4",
+                        &storage,
+                        &constants,
+                    ),
+                )
+            })
+            .collect();
         Depthwise {
-            kernel: Kernel::new(
+            scalar: Kernel::new(
                 ctx,
                 "depthwise",
                 SOURCE,
                 "depthwise",
                 &[(1, Read), (2, Read), (3, Read), (4, ReadWrite)],
             ),
+            vec4,
+        }
+    }
+
+    /// Whether this shape has a vec4 pipeline.
+    pub fn uses_vec4(p: &DepthwiseParams) -> bool {
+        p.channels % 4 == 0 && VEC4_SHAPES.contains(&(p.kernel, p.stride))
+    }
+
+    pub fn kernel(&self, p: &DepthwiseParams) -> &Kernel {
+        match self
+            .vec4
+            .iter()
+            .find(|(ks, _)| Depthwise::uses_vec4(p) && *ks == (p.kernel, p.stride))
+        {
+            Some((_, k)) => k,
+            None => &self.scalar,
         }
     }
 
     pub fn grid(p: &DepthwiseParams) -> Grid {
-        Grid::Flat(p.batch * p.out_height * p.out_width * p.channels)
+        if Depthwise::uses_vec4(p) {
+            Grid::Tiles {
+                x: p.channels / 4,
+                y: (p.batch * p.out_height * p.out_width.div_ceil(4)).div_ceil(64),
+            }
+        } else {
+            Grid::Flat(p.batch * p.out_height * p.out_width * p.channels)
+        }
     }
 
     /// PyTorch's [C, 1, k, k] as the kernel's [k·k, C].

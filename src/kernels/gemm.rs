@@ -6,6 +6,8 @@ use crate::gpu::kernel::{Access, Grid, Kernel};
 use bytemuck::{Pod, Zeroable};
 
 pub const SOURCE: &str = include_str!("../../shaders/gemm.wgsl");
+/// The variant for adapters with subgroups of at least 8 lanes.
+pub const SUBGROUP_SOURCE: &str = include_str!("../../shaders/gemm_subgroup.wgsl");
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable, PartialEq)]
@@ -29,16 +31,112 @@ pub enum Act {
     Gelu = 2,
 }
 
+/// Which GEMM kernel an op runs, chosen from its shape.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GemmVariant {
+    /// Any shape: a 4×4 tile of scalar loads.
+    Scalar,
+    /// k and n multiples of 4: 4 rows × 8 columns per invocation.
+    Vec4Narrow,
+    /// The same with 8 rows × 16 columns.
+    Vec4Wide,
+    /// k and n multiples of 4, subgroups of ≥ 8 lanes: 8 rows × 16 columns, weights loaded
+    /// once per subgroup and broadcast.
+    Subgroup,
+}
+
+/// The environment variable that forces one GEMM variant (`scalar`, `vec4`, `subgroup`)
+/// wherever the shape allows it.
+pub const GEMM_VARIANT_ENV: &str = "THERMALLOC_GEMM";
+
+/// How GEMM variants are picked for an adapter: from its properties, unless forced.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GemmPolicy {
+    /// Subgroups of ≥ 8 lanes exist (the subgroup variant can run).
+    pub subgroups: bool,
+    pub forced: Option<GemmVariant>,
+}
+
+impl GemmPolicy {
+    /// The policy for this adapter, `THERMALLOC_GEMM` applied.
+    pub fn for_adapter(ctx: &GpuContext) -> crate::Result<GemmPolicy> {
+        let forced = match std::env::var(GEMM_VARIANT_ENV).ok().as_deref() {
+            None | Some("") => None,
+            Some("scalar") => Some(GemmVariant::Scalar),
+            Some("vec4") => Some(GemmVariant::Vec4Wide),
+            Some("subgroup") if ctx.has_subgroups_of(8) => Some(GemmVariant::Subgroup),
+            Some(other) => return Err(crate::Error::Invalid(format!(
+                "{GEMM_VARIANT_ENV}={other:?}: expected scalar, vec4 or subgroup (subgroup needs \
+                     subgroups of at least 8 lanes, which {} lacks)",
+                ctx.adapter_name()
+            ))),
+        };
+        Ok(GemmPolicy {
+            subgroups: ctx.has_subgroups_of(8),
+            forced,
+        })
+    }
+}
+
+impl GemmVariant {
+    /// The variant for an n×k weight: the fastest the shape and the policy allow.
+    pub fn choose(n: usize, k: usize, policy: GemmPolicy) -> GemmVariant {
+        let tiled = n % 4 == 0 && k % 4 == 0;
+        let narrow = (n / 4) % 4 != 0;
+        match policy.forced {
+            _ if !tiled => GemmVariant::Scalar,
+            Some(GemmVariant::Vec4Wide) if narrow => GemmVariant::Vec4Narrow,
+            Some(v) => v,
+            None if policy.subgroups => GemmVariant::Subgroup,
+            None if narrow => GemmVariant::Vec4Narrow,
+            None => GemmVariant::Vec4Wide,
+        }
+    }
+
+    fn column_vec4s(self) -> u32 {
+        match self {
+            GemmVariant::Vec4Wide | GemmVariant::Subgroup => 4,
+            _ => 2,
+        }
+    }
+
+    fn rows_per_invocation(self) -> u32 {
+        match self {
+            GemmVariant::Subgroup | GemmVariant::Vec4Wide => 8,
+            _ => 4,
+        }
+    }
+}
+
 pub struct Gemm {
-    pub kernel: Kernel,
+    pub scalar: Kernel,
+    pub vec4_narrow: Kernel,
+    pub vec4_wide: Kernel,
+    /// None where the adapter has no subgroups of ≥ 8 lanes.
+    pub subgroup: Option<Kernel>,
 }
 
 impl Gemm {
-    /// Buffers: a [m, k], w [k, n], bias [n], gate, residual, out [m, n].
+    /// Buffers, for every variant: a [m, k], w [k, n], bias [n], gate, residual, out [m, n].
     pub fn new(ctx: &GpuContext) -> Gemm {
         use Access::*;
+        let vec4 = [
+            (7, Read),
+            (8, Read),
+            (9, Read),
+            (10, Read),
+            (11, Read),
+            (12, ReadWrite),
+        ];
+        let tiled = |label, v: GemmVariant| {
+            let constants = [
+                ("COLUMN_VEC4S", v.column_vec4s() as f64),
+                ("ROW_BLOCKS", (v.rows_per_invocation() / 4) as f64),
+            ];
+            Kernel::with_constants(ctx, label, SOURCE, "gemm_vec4", &vec4, &constants)
+        };
         Gemm {
-            kernel: Kernel::new(
+            scalar: Kernel::new(
                 ctx,
                 "gemm",
                 SOURCE,
@@ -52,10 +150,39 @@ impl Gemm {
                     (6, ReadWrite),
                 ],
             ),
+            vec4_narrow: tiled("gemm_vec4x2", GemmVariant::Vec4Narrow),
+            vec4_wide: tiled("gemm_vec4x4", GemmVariant::Vec4Wide),
+            subgroup: ctx.has_subgroups_of(8).then(|| {
+                Kernel::new(
+                    ctx,
+                    "gemm_subgroup",
+                    SUBGROUP_SOURCE,
+                    "gemm_subgroup",
+                    &vec4,
+                )
+            }),
         }
     }
 
-    pub fn grid(p: &GemmParams) -> Grid {
-        Grid::Flat(p.m.div_ceil(4) * p.n.div_ceil(4))
+    pub fn kernel(&self, v: GemmVariant) -> &Kernel {
+        match v {
+            GemmVariant::Scalar => &self.scalar,
+            GemmVariant::Vec4Narrow => &self.vec4_narrow,
+            GemmVariant::Vec4Wide => &self.vec4_wide,
+            GemmVariant::Subgroup => self
+                .subgroup
+                .as_ref()
+                .expect("subgroup GEMM chosen without subgroups"),
+        }
+    }
+
+    pub fn grid(p: &GemmParams, v: GemmVariant) -> Grid {
+        match v {
+            GemmVariant::Scalar => Grid::Flat(p.m.div_ceil(4) * p.n.div_ceil(4)),
+            _ => Grid::Tiles {
+                x: (p.n / 4).div_ceil(v.column_vec4s()),
+                y: p.m.div_ceil(v.rows_per_invocation() * 64),
+            },
+        }
     }
 }

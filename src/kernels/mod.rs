@@ -17,6 +17,7 @@ pub const SOURCES: &[(&str, &str)] = &[
     ("attention.wgsl", attention::SOURCE),
     ("depthwise.wgsl", depthwise::SOURCE),
     ("gemm.wgsl", gemm::SOURCE),
+    ("gemm_subgroup.wgsl", gemm::SUBGROUP_SOURCE),
     ("layernorm.wgsl", layernorm::SOURCE),
     ("pooling.wgsl", pooling::SOURCE),
     ("pose.wgsl", pose::SOURCE),
