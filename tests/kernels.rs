@@ -72,7 +72,7 @@ fn check_gemm_variants(
     what: &str,
 ) {
     let mut variants = vec![GemmVariant::Scalar];
-    if p.n % 4 == 0 && p.k % 4 == 0 {
+    if p.n.is_multiple_of(4) && p.k.is_multiple_of(4) {
         variants.extend([GemmVariant::Vec4Narrow, GemmVariant::Vec4Wide]);
         // The subgroup variant wherever the adapter has it (llvmpipe does: subgroups of 8).
         if k.gemm.subgroup.is_some() {

@@ -69,7 +69,7 @@ impl Depthwise {
 
     /// Whether this shape has a vec4 pipeline.
     pub fn uses_vec4(p: &DepthwiseParams) -> bool {
-        p.channels % 4 == 0 && VEC4_SHAPES.contains(&(p.kernel, p.stride))
+        p.channels.is_multiple_of(4) && VEC4_SHAPES.contains(&(p.kernel, p.stride))
     }
 
     pub fn kernel(&self, p: &DepthwiseParams) -> &Kernel {

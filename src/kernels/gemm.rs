@@ -81,8 +81,8 @@ impl GemmPolicy {
 impl GemmVariant {
     /// The variant for an n×k weight: the fastest the shape and the policy allow.
     pub fn choose(n: usize, k: usize, policy: GemmPolicy) -> GemmVariant {
-        let tiled = n % 4 == 0 && k % 4 == 0;
-        let narrow = (n / 4) % 4 != 0;
+        let tiled = n.is_multiple_of(4) && k.is_multiple_of(4);
+        let narrow = !(n / 4).is_multiple_of(4);
         match policy.forced {
             _ if !tiled => GemmVariant::Scalar,
             Some(GemmVariant::Vec4Wide) if narrow => GemmVariant::Vec4Narrow,
