@@ -2,13 +2,15 @@
 // qkv is [batch·tokens, 3·inner]: q, k, v in that order, each head-major (feature j of head h
 // at column h·dim_head + j). One invocation per (image, head, query) runs an online softmax
 // (running max and sum) over the keys, so no tokens×tokens matrix is written; the output is
-// accumulated in chunks of 64 features, so any dim_head works.
+// accumulated in chunks of 64 features, so any dim_head works (attention); attention_vec4 below
+// is the fast path for dim_head 16, 32 and 64.
 
 struct AttentionParams {
     batch: u32,
     tokens: u32,
     heads: u32,
     dim_head: u32,
+    // dim_head^-0.5.
     scale: f32,
     _pad0: u32,
     _pad1: u32,
@@ -60,5 +62,97 @@ fn attention(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
         for (var d = 0u; d < width; d++) {
             out[out_base + d0 + d] = acc[d] / running_sum;
         }
+    }
+}
+
+// attention_vec4: dim_head = 16·BLOCKS (16, 32 or 64), fixed per pipeline. q and the running
+// output live in 4×4 matrices (16 features each) rather than arrays, which llvmpipe would keep
+// in memory; q is loaded once, and each key and value is read as vec4s.
+override BLOCKS: u32 = 4u;
+
+@group(0) @binding(3) var<storage, read> qkv4: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> out4: array<vec4<f32>>;
+
+fn block16(base: u32) -> mat4x4<f32> {
+    return mat4x4<f32>(qkv4[base], qkv4[base + 1u], qkv4[base + 2u], qkv4[base + 3u]);
+}
+
+fn dot16(a: mat4x4<f32>, b: mat4x4<f32>) -> f32 {
+    let v = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3];
+    return v.x + v.y + v.z + v.w;
+}
+
+fn store16(base: u32, m: mat4x4<f32>, scale: f32) {
+    out4[base] = m[0] * scale;
+    out4[base + 1u] = m[1] * scale;
+    out4[base + 2u] = m[2] * scale;
+    out4[base + 3u] = m[3] * scale;
+}
+
+@compute @workgroup_size(64)
+fn attention_vec4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                  @builtin(local_invocation_id) lid: vec3<u32>) {
+    let id = flat_id(wid, nwg, lid);
+    if (id >= p.batch * p.heads * p.tokens) {
+        return;
+    }
+    let i = id % p.tokens;
+    let h = (id / p.tokens) % p.heads;
+    let b = id / (p.tokens * p.heads);
+    // In vec4s: a row of qkv, one head, and the offsets of k and v within a row.
+    let inner4 = p.heads * BLOCKS * 4u;
+    let head4 = h * BLOCKS * 4u;
+    let row4 = 3u * inner4;
+    let q_base = (b * p.tokens + i) * row4 + head4;
+    let q0 = block16(q_base) * p.scale;
+    var q1 = mat4x4<f32>();
+    var q2 = mat4x4<f32>();
+    var q3 = mat4x4<f32>();
+    if (BLOCKS > 1u) {
+        q1 = block16(q_base + 4u) * p.scale;
+    }
+    if (BLOCKS > 2u) {
+        q2 = block16(q_base + 8u) * p.scale;
+        q3 = block16(q_base + 12u) * p.scale;
+    }
+    var o0 = mat4x4<f32>();
+    var o1 = mat4x4<f32>();
+    var o2 = mat4x4<f32>();
+    var o3 = mat4x4<f32>();
+    var running_max = -3.0e38;
+    var running_sum = 0.0;
+    for (var j = 0u; j < p.tokens; j++) {
+        let k_base = (b * p.tokens + j) * row4 + inner4 + head4;
+        let v_base = k_base + inner4;
+        var s = dot16(q0, block16(k_base));
+        if (BLOCKS > 1u) {
+            s += dot16(q1, block16(k_base + 4u));
+        }
+        if (BLOCKS > 2u) {
+            s += dot16(q2, block16(k_base + 8u)) + dot16(q3, block16(k_base + 12u));
+        }
+        let new_max = max(running_max, s);
+        let correction = exp(running_max - new_max);
+        let weight = exp(s - new_max);
+        running_sum = running_sum * correction + weight;
+        running_max = new_max;
+        o0 = o0 * correction + block16(v_base) * weight;
+        if (BLOCKS > 1u) {
+            o1 = o1 * correction + block16(v_base + 4u) * weight;
+        }
+        if (BLOCKS > 2u) {
+            o2 = o2 * correction + block16(v_base + 8u) * weight;
+            o3 = o3 * correction + block16(v_base + 12u) * weight;
+        }
+    }
+    let out_base = (b * p.tokens + i) * inner4 + head4;
+    let inv = 1.0 / running_sum;
+    store16(out_base, o0, inv);
+    if (BLOCKS > 1u) {
+        store16(out_base + 4u, o1, inv);
+    }
+    if (BLOCKS > 2u) {
+        store16(out_base + 8u, o2, inv);
+        store16(out_base + 12u, o3, inv);
     }
 }

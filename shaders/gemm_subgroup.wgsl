@@ -61,14 +61,15 @@ fn store_rows(r0: u32, c: u32, n4: u32, acc: mat4x4<f32>) {
     store4(r0 + 3u, c, n4, acc[3]);
 }
 
-// Workgroups: x = column tiles of 16, y (folded with z) = row tiles of 64·8.
-@compute @workgroup_size(64)
+// Workgroups of one 8-lane subgroup: x = column tiles of 16, y (folded with z) = row tiles of
+// 8·8, small enough that a few hundred rows do not leave most lanes of a last tile idle.
+@compute @workgroup_size(8)
 fn gemm_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                  @builtin(local_invocation_id) lid: vec3<u32>,
                  @builtin(subgroup_invocation_id) lane_id: u32) {
     let n4 = p.n / 4u;
     let k4 = p.k / 4u;
-    let r0 = (tile_row(wid, nwg) * 64u + lid.x) * 8u;
+    let r0 = (tile_row(wid, nwg) * 8u + lid.x) * 8u;
     let c0 = wid.x * 4u;
     let last_row = vec4<u32>(p.m - 1u);
     let rows_lo = min(vec4<u32>(r0, r0 + 1u, r0 + 2u, r0 + 3u), last_row);

@@ -9,7 +9,7 @@ use thermalloc::config::Padding;
 use thermalloc::cpu::ops::{self, Pad2, Tensor4};
 use thermalloc::gpu::engine::{fold_bn, transpose};
 use thermalloc::gpu::kernel::Grid;
-use thermalloc::kernels::attention::AttentionParams;
+use thermalloc::kernels::attention::{Attention, AttentionParams};
 use thermalloc::kernels::depthwise::{Depthwise, DepthwiseParams};
 use thermalloc::kernels::gemm::{Act, Gemm, GemmParams, GemmVariant};
 use thermalloc::kernels::layernorm::{LayerNorm as LnKernel, LayerNormParams};
@@ -541,6 +541,8 @@ fn attention_matches_reference() {
         (3, 37, 3, 70, 3.0),
         (1, 135, 8, 64, 2.0),
         (2, 5, 1, 130, 1.0),
+        (2, 9, 3, 32, 2.0),
+        (3, 7, 2, 16, 4.0),
     ] {
         let inner = heads * dim_head;
         // Large scores (×scale) exercise the running-max softmax.
@@ -561,22 +563,18 @@ fn attention_matches_reference() {
             _pad: [0; 3],
         };
         let qb = ctx.storage("qkv", &qkv);
-        let out = poisoned(&ctx, batch * tokens * inner);
-        k.attention
-            .kernel
-            .run(
-                &ctx,
-                bytemuck::bytes_of(&p),
-                thermalloc::kernels::attention::Attention::grid(&p),
-                &[&qb, &out],
-            )
-            .unwrap();
-        assert_close(
-            &format!("attention b{batch} n{tokens} h{heads} d{dim_head}"),
-            &ctx.read(&out, batch * tokens * inner).unwrap(),
-            &want,
-            TOL,
-        );
+        let chosen = k.attention.kernel(&p);
+        assert_eq!(chosen.label == "attention_vec4", [16, 32, 64].contains(&dim_head));
+        for kernel in [&k.attention.scalar, chosen] {
+            let out = poisoned(&ctx, batch * tokens * inner);
+            kernel.run(&ctx, bytemuck::bytes_of(&p), Attention::grid(&p), &[&qb, &out]).unwrap();
+            assert_close(
+                &format!("{} b{batch} n{tokens} h{heads} d{dim_head}", kernel.label),
+                &ctx.read(&out, batch * tokens * inner).unwrap(),
+                &want,
+                TOL,
+            );
+        }
     }
 }
 

@@ -136,6 +136,7 @@ impl GpuContext {
             .min(self.limits.max_buffer_size)
     }
 
+    /// A buffer holding `data`, bindable as storage or (when small) as a uniform buffer.
     pub fn storage(&self, label: &str, data: &[f32]) -> wgpu::Buffer {
         // A zero-sized binding is invalid: empty data gets one element.
         let data: &[f32] = if data.is_empty() { &[0.0] } else { data };
@@ -144,6 +145,7 @@ impl GpuContext {
                 label: Some(label),
                 contents: bytemuck::cast_slice(data),
                 usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::UNIFORM
                     | wgpu::BufferUsages::COPY_DST
                     | wgpu::BufferUsages::COPY_SRC,
             })

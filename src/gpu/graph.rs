@@ -91,7 +91,7 @@ impl OpParams {
             OpParams::SeExpand(_) => &k.se.expand,
             OpParams::Gemm { variant, .. } => k.gemm.kernel(*variant),
             OpParams::LayerNorm(_) => &k.layernorm.kernel,
-            OpParams::Attention(_) => &k.attention.kernel,
+            OpParams::Attention(p) => k.attention.kernel(p),
             OpParams::Pool(_) => &k.pooling.kernel,
             OpParams::Pose(_) => &k.pose.kernel,
         }

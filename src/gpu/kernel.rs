@@ -15,6 +15,8 @@ pub fn with_prelude(source: &str) -> String {
 pub enum Access {
     Read,
     ReadWrite,
+    /// A uniform buffer beside the params (small, read by every lane alike).
+    Uniform,
 }
 
 /// How many workgroups a dispatch needs, before folding into x and y.
@@ -58,7 +60,7 @@ pub struct Kernel {
     pub label: &'static str,
     pub pipeline: wgpu::ComputePipeline,
     pub layout: wgpu::BindGroupLayout,
-    /// Binding number and access of each storage buffer, in the order `bind` takes them.
+    /// Binding number and access of each buffer after the params, in the order `bind` takes them.
     pub storage: Vec<(u32, Access)>,
 }
 
@@ -102,8 +104,11 @@ impl Kernel {
                 binding,
                 visibility: wgpu::ShaderStages::COMPUTE,
                 ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Storage {
-                        read_only: access == Access::Read,
+                    ty: match access {
+                        Access::Uniform => wgpu::BufferBindingType::Uniform,
+                        _ => wgpu::BufferBindingType::Storage {
+                            read_only: access == Access::Read,
+                        },
                     },
                     has_dynamic_offset: false,
                     min_binding_size: None,

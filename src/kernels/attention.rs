@@ -18,22 +18,36 @@ pub struct AttentionParams {
 }
 
 pub struct Attention {
-    pub kernel: Kernel,
+    /// Any dim_head.
+    pub scalar: Kernel,
+    /// dim_head 16, 32, 64: (dim_head, pipeline).
+    pub vec4: Vec<(u32, Kernel)>,
 }
 
 impl Attention {
-    /// Buffers: qkv [B·N, 3·inner], out [B·N, inner].
+    /// Buffers, for every variant: qkv [B·N, 3·inner], out [B·N, inner].
     pub fn new(ctx: &GpuContext) -> Attention {
         use Access::*;
+        let vec4 = [16u32, 32, 64]
+            .into_iter()
+            .map(|dh| {
+                let constants = [("BLOCKS", (dh / 16) as f64)];
+                let storage = [(3, Read), (4, ReadWrite)];
+                (dh, Kernel::with_constants(ctx, "attention_vec4", SOURCE, "attention_vec4", &storage, &constants))
+            })
+            .collect();
         Attention {
-            kernel: Kernel::new(
-                ctx,
-                "attention",
-                SOURCE,
-                "attention",
-                &[(1, Read), (2, ReadWrite)],
-            ),
+            scalar: Kernel::new(ctx, "attention", SOURCE, "attention", &[(1, Read), (2, ReadWrite)]),
+            vec4,
         }
+    }
+
+    /// The fast path for this dim_head, else the any-width kernel.
+    pub fn kernel(&self, p: &AttentionParams) -> &Kernel {
+        self.vec4
+            .iter()
+            .find(|(dh, _)| *dh == p.dim_head)
+            .map_or(&self.scalar, |(_, k)| k)
     }
 
     pub fn grid(p: &AttentionParams) -> Grid {

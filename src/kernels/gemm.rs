@@ -100,6 +100,13 @@ impl GemmVariant {
         }
     }
 
+    fn workgroup_size(self) -> u32 {
+        match self {
+            GemmVariant::Subgroup => 8,
+            _ => 64,
+        }
+    }
+
     fn rows_per_invocation(self) -> u32 {
         match self {
             GemmVariant::Subgroup | GemmVariant::Vec4Wide => 8,
@@ -181,7 +188,7 @@ impl Gemm {
             GemmVariant::Scalar => Grid::Flat(p.m.div_ceil(4) * p.n.div_ceil(4)),
             _ => Grid::Tiles {
                 x: (p.n / 4).div_ceil(v.column_vec4s()),
-                y: p.m.div_ceil(v.rows_per_invocation() * 64),
+                y: p.m.div_ceil(v.rows_per_invocation() * v.workgroup_size()),
             },
         }
     }

@@ -1,4 +1,4 @@
-//! `shaders/stem.wgsl`: the dense 3×3 stride-2 stem conv with folded BN and SiLU.
+//! `shaders/stem.wgsl`: the dense 3×3 stem conv (3 → 32 channels) with folded BN and SiLU.
 
 use crate::gpu::context::GpuContext;
 use crate::gpu::kernel::{Access, Grid, Kernel};
@@ -28,7 +28,7 @@ pub struct Stem {
 }
 
 impl Stem {
-    /// Buffers: x NHWC, weight [k, k, in, out], bias [out], out NHWC.
+    /// Buffers: x NHWC, weight [k, k, in, out] and bias [out] (uniform buffers), out NHWC.
     pub fn new(ctx: &GpuContext) -> Stem {
         use Access::*;
         Stem {
@@ -37,13 +37,13 @@ impl Stem {
                 "stem",
                 SOURCE,
                 "stem_conv",
-                &[(1, Read), (2, Read), (3, Read), (4, ReadWrite)],
+                &[(1, Read), (2, Uniform), (3, Uniform), (4, ReadWrite)],
             ),
         }
     }
 
     pub fn grid(p: &StemParams) -> Grid {
-        Grid::Flat(p.batch * p.out_height * p.out_width * p.out_channels)
+        Grid::Flat(p.batch * p.out_height * p.out_width.div_ceil(2))
     }
 
     /// PyTorch's [out, in, k, k] as the kernel's [k, k, in, out].
