@@ -62,12 +62,18 @@ impl Frame {
 
     /// Decodes a single-channel 8- or 16-bit PNG.
     pub fn load(path: &Path) -> Result<Frame> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        Frame::decode(&bytes, path)
+    }
+
+    /// Decodes PNG bytes; `origin` names them in errors.
+    pub fn decode(bytes: &[u8], origin: &Path) -> Result<Frame> {
+        let path = origin;
         let bad = |msg: String| Error::Frame {
             path: path.to_path_buf(),
             msg,
         };
-        let mut reader = image::ImageReader::open(path)
-            .map_err(|e| Error::io(path, e))?
+        let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
             .with_guessed_format()
             .map_err(|e| Error::io(path, e))?;
         let mut limits = image::Limits::default();

@@ -14,6 +14,7 @@ pub mod frame;
 pub mod gpu;
 pub mod kernels;
 pub mod model;
+pub mod output;
 pub mod pose;
 pub mod stats;
 pub mod weights;

@@ -35,9 +35,12 @@ enum Command {
         /// Frames per GPU submission.
         #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=4096))]
         batch: u32,
-        /// Write the CSV here instead of standard output.
+        /// Write the CSV here instead of standard output (atomically: a temporary file renamed).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Report a frame that cannot be read and go on without it, instead of stopping.
+        #[arg(long)]
+        keep_going: bool,
         /// PNG frames, or directories of them (taken in name order).
         #[arg(required = true)]
         frames: Vec<PathBuf>,
@@ -88,19 +91,12 @@ enum Command {
     },
 }
 
-fn write_atomically(path: &Path, text: &str) -> thermalloc::Result<()> {
-    let tmp = path.with_extension("partial");
-    std::fs::write(&tmp, text)
-        .map_err(|e| thermalloc::Error::Invalid(format!("{}: {e}", tmp.display())))?;
-    std::fs::rename(&tmp, path)
-        .map_err(|e| thermalloc::Error::Invalid(format!("{}: {e}", path.display())))
-}
-
 fn infer(
     weights: &Path,
     backend: BackendArg,
     batch: u32,
     out: Option<&Path>,
+    keep_going: bool,
     inputs: &[PathBuf],
 ) -> thermalloc::Result<()> {
     let paths = collect_frame_paths(inputs)?;
@@ -120,35 +116,43 @@ fn infer(
     );
     let mut csv = String::from("frame,x,y,z,qw,qx,qy,qz\n");
     let start = std::time::Instant::now();
+    let mut skipped = 0;
     for chunk in paths.chunks(batch as usize) {
-        let frames = chunk
-            .iter()
-            .map(|p| Frame::load(p))
-            .collect::<thermalloc::Result<Vec<_>>>()?;
-        for (path, pose) in chunk.iter().zip(engine.infer(&frames)?) {
+        let mut frames = Vec::with_capacity(chunk.len());
+        let mut names = Vec::with_capacity(chunk.len());
+        for path in chunk {
+            match Frame::load(path) {
+                Ok(f) => {
+                    frames.push(f);
+                    names.push(path);
+                }
+                Err(e) if keep_going => {
+                    eprintln!("thermalloc: skipped: {e}");
+                    skipped += 1;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        for (path, pose) in names.iter().zip(engine.infer(&frames)?) {
             let a = pose.to_array();
-            csv.push_str(&format!(
-                "{},{},{},{},{},{},{},{}\n",
-                path.display(),
-                a[0],
-                a[1],
-                a[2],
-                a[3],
-                a[4],
-                a[5],
-                a[6]
-            ));
+            let cols: Vec<String> = a.iter().map(f32::to_string).collect();
+            csv.push_str(&format!("{},{}\n", path.display(), cols.join(",")));
         }
     }
     let secs = start.elapsed().as_secs_f64();
+    let done = paths.len() - skipped;
     eprintln!(
-        "thermalloc: {:.1} ms per frame ({} frames, {:.2} s, decoding included)",
-        1e3 * secs / paths.len() as f64,
-        paths.len(),
-        secs
+        "thermalloc: {:.1} ms per frame ({done} frames, {:.2} s, decoding included){}",
+        1e3 * secs / done.max(1) as f64,
+        secs,
+        if skipped > 0 {
+            format!("; {skipped} bad frames skipped")
+        } else {
+            String::new()
+        }
     );
     match out {
-        Some(path) => write_atomically(path, &csv),
+        Some(path) => thermalloc::output::write_atomically(path, csv.as_bytes()),
         None => std::io::stdout()
             .write_all(csv.as_bytes())
             .map_err(|e| thermalloc::Error::Invalid(format!("standard output: {e}"))),
@@ -199,8 +203,16 @@ fn main() -> ExitCode {
             backend,
             batch,
             out,
+            keep_going,
             frames,
-        } => infer(&weights, backend, batch, out.as_deref(), &frames),
+        } => infer(
+            &weights,
+            backend,
+            batch,
+            out.as_deref(),
+            keep_going,
+            &frames,
+        ),
         Command::Info {
             weights,
             height,

@@ -82,6 +82,26 @@ pub struct Model {
     pub unused_keys: Vec<String>,
 }
 
+/// An input size whose grid has `tokens` cells, the grid's aspect as close to the config's
+/// input as the factors of `tokens` allow (each side 32× its grid side: B0 divides by 32).
+pub fn input_size_for_tokens(c: &Config, tokens: usize) -> Option<(usize, usize)> {
+    let aspect = c.input_width as f64 / c.input_height as f64;
+    (1..=tokens)
+        .filter(|h| tokens % h == 0)
+        .map(|h| (h, tokens / h))
+        .filter(|&(h, w)| {
+            32 * h <= crate::config::MAX_INPUT_SIDE && 32 * w <= crate::config::MAX_INPUT_SIDE
+        })
+        .min_by(|a, b| {
+            let off = |(h, w): (usize, usize)| ((w as f64 / h as f64) / aspect).ln().abs();
+            off(*a).total_cmp(&off(*b))
+        })
+        .map(|(h, w)| (32 * h, 32 * w))
+        .filter(|&(h, w)| {
+            arch::feature_size(c.padding, h, w).0 * arch::feature_size(c.padding, h, w).1 == tokens
+        })
+}
+
 impl Model {
     pub fn tokens(&self) -> usize {
         self.grid.0 * self.grid.1
@@ -370,9 +390,22 @@ impl Model {
         let embed = linear(store, "embed", c.dim, HEAD_OUT, true)?;
         let pos = store.take_any("pos_embedding", &[1, n, c.dim])?;
         if pos.shape != [1, n, c.dim] && pos.shape != [n, c.dim] {
+            let found_n = match pos.shape.as_slice() {
+                [1, t, d] | [t, d] if *d == c.dim => Some(*t),
+                _ => None,
+            };
+            let fits = found_n
+                .and_then(|t| input_size_for_tokens(c, t))
+                .map(|(h, w)| {
+                    format!(
+                        "; its N = {} fits an input of {h}×{w}",
+                        found_n.unwrap_or(0)
+                    )
+                })
+                .unwrap_or_default();
             return Err(Error::ShapeMismatch {
                 key: format!(
-                    "pos_embedding (input {}×{} gives a {}×{} grid, N = {n})",
+                    "pos_embedding (input {}×{} gives a {}×{} grid, N = {n}{fits})",
                     c.input_height, c.input_width, grid.0, grid.1
                 ),
                 expected: vec![1, n, c.dim],

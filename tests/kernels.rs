@@ -564,10 +564,20 @@ fn attention_matches_reference() {
         };
         let qb = ctx.storage("qkv", &qkv);
         let chosen = k.attention.kernel(&p);
-        assert_eq!(chosen.label == "attention_vec4", [16, 32, 64].contains(&dim_head));
+        assert_eq!(
+            chosen.label == "attention_vec4",
+            [16, 32, 64].contains(&dim_head)
+        );
         for kernel in [&k.attention.scalar, chosen] {
             let out = poisoned(&ctx, batch * tokens * inner);
-            kernel.run(&ctx, bytemuck::bytes_of(&p), Attention::grid(&p), &[&qb, &out]).unwrap();
+            kernel
+                .run(
+                    &ctx,
+                    bytemuck::bytes_of(&p),
+                    Attention::grid(&p),
+                    &[&qb, &out],
+                )
+                .unwrap();
             assert_close(
                 &format!("{} b{batch} n{tokens} h{heads} d{dim_head}", kernel.label),
                 &ctx.read(&out, batch * tokens * inner).unwrap(),

@@ -20,6 +20,8 @@ pub struct GpuContext {
     pub features: wgpu::Features,
     /// The first validation or out-of-memory error the device raised, kept until read.
     errors: Arc<Mutex<Option<String>>>,
+    /// Why the device was lost, once it is: every later call fails with it.
+    lost: Arc<Mutex<Option<String>>>,
 }
 
 fn backends() -> wgpu::Backends {
@@ -93,6 +95,14 @@ impl GpuContext {
             let mut slot = sink.lock().unwrap_or_else(|p| p.into_inner());
             slot.get_or_insert_with(|| e.to_string());
         }));
+        let lost: Arc<Mutex<Option<String>>> = Arc::default();
+        let lost_sink = lost.clone();
+        device.set_device_lost_callback(move |reason, message| {
+            let mut slot = lost_sink.lock().unwrap_or_else(|p| p.into_inner());
+            *slot = Some(format!(
+                "the GPU device was lost ({reason:?}): {message}; build a new engine"
+            ));
+        });
         Ok(GpuContext {
             device,
             queue,
@@ -100,6 +110,7 @@ impl GpuContext {
             limits,
             features,
             errors,
+            lost,
         })
     }
 
@@ -120,8 +131,17 @@ impl GpuContext {
         format!("{} ({:?})", self.info.name, self.info.backend)
     }
 
-    /// The error the device raised since the last check, as an `Err`.
+    /// Err once the device is lost.
+    pub fn check_alive(&self) -> Result<()> {
+        match self.lost.lock().unwrap_or_else(|p| p.into_inner()).as_ref() {
+            Some(why) => Err(Error::Gpu(why.clone())),
+            None => Ok(()),
+        }
+    }
+
+    /// The error the device raised since the last check (or its loss), as an `Err`.
     pub fn check(&self) -> Result<()> {
+        self.check_alive()?;
         let mut slot = self.errors.lock().unwrap_or_else(|p| p.into_inner());
         match slot.take() {
             Some(e) => Err(Error::Gpu(e)),
@@ -190,9 +210,14 @@ impl GpuContext {
         self.device
             .poll(wgpu::PollType::wait_indefinitely())
             .map_err(|e| Error::Gpu(format!("waiting for the GPU: {e}")))?;
-        rx.recv()
-            .map_err(|_| Error::Gpu("the map callback never ran".into()))?
-            .map_err(|e| Error::Gpu(format!("reading results back: {e}")))?;
+        let mapped = rx
+            .recv()
+            .map_err(|_| Error::Gpu("the map callback never ran".into()))?;
+        if let Err(e) = mapped {
+            // A lost device is the likely cause, and the more useful message.
+            self.check_alive()?;
+            return Err(Error::Gpu(format!("reading results back: {e}")));
+        }
         let out = {
             let view = slice
                 .get_mapped_range()

@@ -785,6 +785,7 @@ impl GpuEngine {
 
     /// Stages a batch's pixels and frame table on the queue.
     fn upload(&mut self, frames: &[Frame]) -> Result<()> {
+        self.ctx.check_alive()?;
         let limit = self.ctx.max_binding_bytes() as usize / 4;
         self.upload.clear();
         self.infos.clear();

@@ -33,11 +33,27 @@ impl Attention {
             .map(|dh| {
                 let constants = [("BLOCKS", (dh / 16) as f64)];
                 let storage = [(3, Read), (4, ReadWrite)];
-                (dh, Kernel::with_constants(ctx, "attention_vec4", SOURCE, "attention_vec4", &storage, &constants))
+                (
+                    dh,
+                    Kernel::with_constants(
+                        ctx,
+                        "attention_vec4",
+                        SOURCE,
+                        "attention_vec4",
+                        &storage,
+                        &constants,
+                    ),
+                )
             })
             .collect();
         Attention {
-            scalar: Kernel::new(ctx, "attention", SOURCE, "attention", &[(1, Read), (2, ReadWrite)]),
+            scalar: Kernel::new(
+                ctx,
+                "attention",
+                SOURCE,
+                "attention",
+                &[(1, Read), (2, ReadWrite)],
+            ),
             vec4,
         }
     }

@@ -65,11 +65,13 @@ impl GemmPolicy {
             Some("scalar") => Some(GemmVariant::Scalar),
             Some("vec4") => Some(GemmVariant::Vec4Wide),
             Some("subgroup") if ctx.has_subgroups_of(8) => Some(GemmVariant::Subgroup),
-            Some(other) => return Err(crate::Error::Invalid(format!(
+            Some(other) => {
+                return Err(crate::Error::Invalid(format!(
                 "{GEMM_VARIANT_ENV}={other:?}: expected scalar, vec4 or subgroup (subgroup needs \
                      subgroups of at least 8 lanes, which {} lacks)",
                 ctx.adapter_name()
-            ))),
+            )))
+            }
         };
         Ok(GemmPolicy {
             subgroups: ctx.has_subgroups_of(8),

@@ -1,0 +1,109 @@
+//! Property-based fuzzing of what reads untrusted bytes: the safetensors loader with its
+//! metadata, the config parser and the frame decoder. Whatever the bytes, the answer is a
+//! value or an error, never a panic. Bounded case counts keep it to seconds in CI; raise
+//! PROPTEST_CASES for a longer hunt.
+
+use proptest::prelude::*;
+use std::path::Path;
+use thermalloc::fixtures::{save_with_metadata, synthetic_frame, Entry};
+use thermalloc::weights::TensorStore;
+use thermalloc::{Config, Frame, Model};
+
+fn small_safetensors() -> Vec<u8> {
+    let path = std::env::temp_dir().join(format!(
+        "thermalloc-fuzz-{}.safetensors",
+        std::process::id()
+    ));
+    let tensors: Vec<Entry> = vec![
+        (
+            "backbone.features.0.0.weight".into(),
+            vec![2, 3],
+            vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
+        ),
+        ("embed.bias".into(), vec![4], vec![0.5; 4]),
+    ];
+    save_with_metadata(
+        &path,
+        &tensors,
+        Some(r#"{"dim": 4, "depth": 1}"#),
+        safetensors::Dtype::F32,
+    )
+    .unwrap();
+    std::fs::read(&path).unwrap()
+}
+
+fn png_bytes(sixteen: bool) -> Vec<u8> {
+    let path = std::env::temp_dir().join(format!(
+        "thermalloc-fuzz-{}-{sixteen}.png",
+        std::process::id()
+    ));
+    synthetic_frame(13, 7, sixteen, 5).save_png(&path).unwrap();
+    std::fs::read(&path).unwrap()
+}
+
+/// Everything the loader does with a file, errors allowed, panics not.
+fn load_all(bytes: Vec<u8>) {
+    if let Ok(mut store) = TensorStore::from_bytes(Path::new("fuzz.safetensors"), bytes) {
+        if let Ok(config) = store.config() {
+            let _ = Model::from_store(&mut store, config);
+        }
+    }
+}
+
+fn mutate(mut bytes: Vec<u8>, edits: &[(usize, u8)], cut: Option<usize>) -> Vec<u8> {
+    for &(at, value) in edits {
+        let i = at % bytes.len();
+        bytes[i] = value;
+    }
+    if let Some(c) = cut {
+        bytes.truncate(c % (bytes.len() + 1));
+    }
+    bytes
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
+
+    #[test]
+    fn random_bytes_never_panic_the_loader(bytes in proptest::collection::vec(any::<u8>(), 0..512)) {
+        load_all(bytes);
+    }
+
+    #[test]
+    fn mutated_safetensors_never_panic_the_loader(
+        edits in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..8),
+        cut in proptest::option::of(any::<usize>()),
+    ) {
+        load_all(mutate(small_safetensors(), &edits, cut));
+    }
+
+    #[test]
+    fn any_config_json_is_a_value_or_an_error(text in "\\PC{0,80}") {
+        let _ = Config::from_json(&text);
+    }
+
+    #[test]
+    fn config_fields_with_any_values_never_panic(
+        field in proptest::sample::select(thermalloc::config::FIELDS.to_vec()),
+        value in prop_oneof![
+            any::<i64>().prop_map(|v| v.to_string()),
+            any::<f64>().prop_map(|v| format!("{v:e}")),
+            "\"[a-z_]{0,12}\"",
+            Just("[1, 2]".to_string()),
+            Just("[1e39, -1e39]".to_string()),
+            Just("[0.0, 0.0, 0.0]".to_string()),
+            Just("null".to_string()),
+        ],
+    ) {
+        let _ = Config::from_json(&format!("{{\"{field}\": {value}}}"));
+    }
+
+    #[test]
+    fn mutated_pngs_never_panic_the_decoder(
+        sixteen in any::<bool>(),
+        edits in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..6),
+        cut in proptest::option::of(any::<usize>()),
+    ) {
+        let _ = Frame::decode(&mutate(png_bytes(sixteen), &edits, cut), Path::new("fuzz.png"));
+    }
+}
