@@ -87,7 +87,7 @@ pub struct Model {
 pub fn input_size_for_tokens(c: &Config, tokens: usize) -> Option<(usize, usize)> {
     let aspect = c.input_width as f64 / c.input_height as f64;
     (1..=tokens)
-        .filter(|h| tokens % h == 0)
+        .filter(|h| tokens.is_multiple_of(*h))
         .map(|h| (h, tokens / h))
         .filter(|&(h, w)| {
             32 * h <= crate::config::MAX_INPUT_SIDE && 32 * w <= crate::config::MAX_INPUT_SIDE
