@@ -14,16 +14,15 @@ use thermalloc::kernels::Kernels;
 
 const BATCH: u32 = 8;
 
-fn time(
-    c: &mut Criterion,
-    ctx: &GpuContext,
-    name: &str,
-    flops: u64,
-    kernel: &Kernel,
-    params: &[u8],
+/// One dispatch to time: the kernel, its params, its grid and its buffers (output last).
+struct Run<'a> {
+    kernel: &'a Kernel,
+    params: &'a [u8],
     grid: Grid,
-    buffers: &[&wgpu::Buffer],
-) {
+    buffers: &'a [&'a wgpu::Buffer],
+}
+
+fn time(c: &mut Criterion, ctx: &GpuContext, name: &str, flops: u64, run: Run<'_>) {
     let mut g = c.benchmark_group("kernels");
     g.sample_size(10);
     g.throughput(Throughput::Elements(flops));
@@ -34,8 +33,10 @@ fn time(
     );
     g.bench_function(name, |b| {
         b.iter(|| {
-            kernel.run(ctx, params, grid, buffers).unwrap();
-            ctx.read(buffers[buffers.len() - 1], 1).unwrap();
+            run.kernel
+                .run(ctx, run.params, run.grid, run.buffers)
+                .unwrap();
+            ctx.read(run.buffers[run.buffers.len() - 1], 1).unwrap();
         })
     });
     g.finish();
@@ -72,10 +73,12 @@ fn kernels(c: &mut Criterion) {
             &ctx,
             &name,
             2 * (m * n * kk) as u64,
-            k.gemm.kernel(v),
-            bytemuck::bytes_of(&p),
-            Gemm::grid(&p, v),
-            &[&a, &w, &b, &u, &u, &out],
+            Run {
+                kernel: k.gemm.kernel(v),
+                params: bytemuck::bytes_of(&p),
+                grid: Gemm::grid(&p, v),
+                buffers: &[&a, &w, &b, &u, &u, &out],
+            },
         );
     }
     // Depthwise 3×3 and 5×5 at stride 1 and 2 on B0's shapes.
@@ -116,10 +119,12 @@ fn kernels(c: &mut Criterion) {
             &ctx,
             name,
             flops,
-            k.depthwise.kernel(&p),
-            bytemuck::bytes_of(&p),
-            Depthwise::grid(&p),
-            &[&x, &wt, &bias, &out],
+            Run {
+                kernel: k.depthwise.kernel(&p),
+                params: bytemuck::bytes_of(&p),
+                grid: Depthwise::grid(&p),
+                buffers: &[&x, &wt, &bias, &out],
+            },
         );
     }
     // Squeeze-excitation of the widest block at 9×15.
@@ -135,10 +140,12 @@ fn kernels(c: &mut Criterion) {
         &ctx,
         "se mean 9x15x1152",
         8 * 135 * 1152,
-        &k.se.mean,
-        bytemuck::bytes_of(&p),
-        SqueezeExcite::channel_grid(&p),
-        &[&x, &pooled],
+        Run {
+            kernel: &k.se.mean,
+            params: bytemuck::bytes_of(&p),
+            grid: SqueezeExcite::channel_grid(&p),
+            buffers: &[&x, &pooled],
+        },
     );
     // Attention at N = 135, 8 heads of 64, and the transformer's layernorm.
     let p = AttentionParams {
@@ -156,10 +163,12 @@ fn kernels(c: &mut Criterion) {
         &ctx,
         "attention n135 h8 d64",
         flops,
-        k.attention.kernel(&p),
-        bytemuck::bytes_of(&p),
-        Attention::grid(&p),
-        &[&qkv, &att],
+        Run {
+            kernel: k.attention.kernel(&p),
+            params: bytemuck::bytes_of(&p),
+            grid: Attention::grid(&p),
+            buffers: &[&qkv, &att],
+        },
     );
     let p = LayerNormParams {
         rows: 8 * 135,
@@ -172,10 +181,12 @@ fn kernels(c: &mut Criterion) {
         &ctx,
         "layernorm 1080x512",
         8 * 135 * 512,
-        &k.layernorm.kernel,
-        bytemuck::bytes_of(&p),
-        LayerNorm::grid(&p),
-        &[&x, &g, &b, &out],
+        Run {
+            kernel: &k.layernorm.kernel,
+            params: bytemuck::bytes_of(&p),
+            grid: LayerNorm::grid(&p),
+            buffers: &[&x, &g, &b, &out],
+        },
     );
 }
 
