@@ -81,6 +81,69 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The paper's error table on datasets (a poses.csv folder or the STheReO layout), with
+    /// predictions.csv, errors.csv, summary.json and trajectory.png.
+    Eval {
+        #[arg(long)]
+        weights: PathBuf,
+        /// A sequence folder; give several for several rows.
+        #[arg(long = "dataset", required = true)]
+        datasets: Vec<PathBuf>,
+        #[arg(long, default_value = "eval-output")]
+        out: PathBuf,
+        #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=4096))]
+        batch: u32,
+        #[arg(long, value_enum, default_value = "gpu")]
+        backend: BackendArg,
+        /// STheReO: frames further than this from every pose are skipped (seconds).
+        #[arg(long, default_value_t = thermalloc::dataset::DEFAULT_TOLERANCE_S)]
+        tolerance: f64,
+    },
+    /// A synthetic thermal sequence: a procedural town seen from a moving camera, 16-bit PNGs
+    /// (14-bit values) and poses.csv.
+    Synth {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 200)]
+        frames: usize,
+        /// The scene.
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        /// The pass over the scene: trajectory and time of day differ per pass.
+        #[arg(long, default_value_t = 0)]
+        pass: u32,
+        #[arg(long, default_value_t = 144)]
+        width: usize,
+        #[arg(long, default_value_t = 96)]
+        height: usize,
+    },
+    /// The raw frame (on the 8-bit scale) and the preprocessed one side by side, to tune the
+    /// preprocessing; the flags override the file's config.
+    Preprocess {
+        #[arg(long)]
+        weights: PathBuf,
+        frame: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        contrast: Option<f32>,
+        #[arg(long)]
+        brightness: Option<f32>,
+        #[arg(long)]
+        sharpen: Option<f32>,
+        #[arg(long)]
+        sigma: Option<f32>,
+    },
+    /// Make a short synthetic sequence, run the bundled model on it, print the table and the
+    /// throughput, and write the plot.
+    Demo {
+        #[arg(long, default_value = DEMO_WEIGHTS)]
+        weights: PathBuf,
+        #[arg(long, default_value = "demo-output")]
+        out: PathBuf,
+        #[arg(long, default_value_t = 48)]
+        frames: usize,
+    },
     /// Write the deterministic fixtures (tiny weights and frames) into a directory.
     Fixtures {
         #[arg(long, default_value = "weights-fixtures")]
@@ -157,6 +220,114 @@ fn infer(
             .write_all(csv.as_bytes())
             .map_err(|e| thermalloc::Error::Invalid(format!("standard output: {e}"))),
     }
+}
+
+/// The bundled model `demo` runs.
+const DEMO_WEIGHTS: &str = "weights-fixtures/tiny.safetensors";
+
+fn eval(
+    weights: &Path,
+    datasets: &[PathBuf],
+    out: &Path,
+    batch: u32,
+    backend: BackendArg,
+    tolerance: f64,
+    progress: bool,
+) -> thermalloc::Result<thermalloc::eval::Report> {
+    let sequences = datasets
+        .iter()
+        .map(|d| thermalloc::dataset::open(d, tolerance))
+        .collect::<thermalloc::Result<Vec<_>>>()?;
+    let options = EngineOptions {
+        backend: match backend {
+            BackendArg::Gpu => Backend::Gpu,
+            BackendArg::Cpu => Backend::Cpu,
+        },
+        max_batch: batch as usize,
+        adapter: None,
+    };
+    let mut engine = Engine::new(weights, &options)?;
+    let report = thermalloc::eval::evaluate(&mut engine, sequences, batch as usize, progress)?;
+    thermalloc::eval::write_outputs(&report, out)?;
+    Ok(report)
+}
+
+fn preprocess(
+    weights: &Path,
+    frame: &Path,
+    out: &Path,
+    overrides: [Option<f32>; 4],
+) -> thermalloc::Result<()> {
+    let mut config = thermalloc::weights::TensorStore::open(weights)?.config()?;
+    let [contrast, brightness, sharpen, sigma] = overrides;
+    config.contrast = contrast.unwrap_or(config.contrast);
+    config.brightness = brightness.unwrap_or(config.brightness);
+    config.sharpen = sharpen.unwrap_or(config.sharpen);
+    config.sigma = sigma.unwrap_or(config.sigma);
+    config.validate()?;
+    let f = Frame::load(frame)?;
+    let raw_only = thermalloc::Config {
+        contrast: 1.0,
+        brightness: 0.0,
+        sharpen: 0.0,
+        ..config.clone()
+    };
+    let left = thermalloc::cpu::preprocess::sharpened(&f, &raw_only);
+    let right = thermalloc::cpu::preprocess::sharpened(&f, &config);
+    let (w, h) = (f.width, f.height);
+    let mut side = vec![0u8; 2 * w * h];
+    for y in 0..h {
+        for x in 0..w {
+            side[y * 2 * w + x] = left[y * w + x].round() as u8;
+            side[y * 2 * w + w + x] = right[y * w + x].round() as u8;
+        }
+    }
+    Frame::from_u8(2 * w, h, side)?.save_png(out)?;
+    println!(
+        "{}: raw (left) and preprocessed (right): contrast {}, brightness {}, sharpen {}, sigma {}",
+        out.display(),
+        config.contrast,
+        config.brightness,
+        config.sharpen,
+        config.sigma
+    );
+    Ok(())
+}
+
+fn demo(weights: &Path, out: &Path, frames: usize) -> thermalloc::Result<()> {
+    let sequence = out.join("synthetic-pass2");
+    println!(
+        "thermalloc demo: rendering {frames} synthetic thermal frames into {}",
+        sequence.display()
+    );
+    let o = thermalloc::synth::SynthOptions {
+        frames,
+        pass: 2,
+        ..Default::default()
+    };
+    thermalloc::synth::write_sequence(&sequence, &o)?;
+    let report = eval(
+        weights,
+        &[sequence],
+        out,
+        8,
+        BackendArg::Gpu,
+        thermalloc::dataset::DEFAULT_TOLERANCE_S,
+        true,
+    )?;
+    print!("{}", thermalloc::eval::render_table(&report));
+    println!(
+        "throughput: {:.2} frames/s on {} (decoding included)",
+        report.frames_per_second, report.device
+    );
+    println!("plot: {}", out.join("trajectory.png").display());
+    if weights == Path::new(DEMO_WEIGHTS) {
+        println!(
+            "note: {DEMO_WEIGHTS} holds untrained random fixture weights, so these errors show the \
+             pipeline working end to end, not localization accuracy."
+        );
+    }
+    Ok(())
 }
 
 fn bench(
@@ -244,6 +415,59 @@ fn main() -> ExitCode {
             profile,
             json,
         ),
+        Command::Eval {
+            weights,
+            datasets,
+            out,
+            batch,
+            backend,
+            tolerance,
+        } => eval(&weights, &datasets, &out, batch, backend, tolerance, true).map(|report| {
+            print!("{}", thermalloc::eval::render_table(&report));
+            println!(
+                "{:.2} frames/s on {}; outputs in {}",
+                report.frames_per_second,
+                report.device,
+                out.display()
+            );
+        }),
+        Command::Synth {
+            out,
+            frames,
+            seed,
+            pass,
+            width,
+            height,
+        } => {
+            let o = thermalloc::synth::SynthOptions {
+                frames,
+                seed,
+                pass,
+                width,
+                height,
+            };
+            thermalloc::synth::write_sequence(&out, &o)
+                .map(|()| println!("{} frames in {}", frames, out.display()))
+        }
+        Command::Preprocess {
+            weights,
+            frame,
+            out,
+            contrast,
+            brightness,
+            sharpen,
+            sigma,
+        } => preprocess(
+            &weights,
+            &frame,
+            &out,
+            [contrast, brightness, sharpen, sigma],
+        ),
+        Command::Demo {
+            weights,
+            out,
+            frames,
+        } => demo(&weights, &out, frames),
         Command::Fixtures { out, default } => thermalloc::fixtures::write_fixtures(&out, default)
             .map(|files| {
                 for f in files {
