@@ -227,13 +227,13 @@ fn render(
     let focal = (o.width as f64 / 2.0) / (50f64.to_radians() / 2.0).tan();
     let mut pixels = Vec::with_capacity(o.width * o.height);
     for y in 0..o.height {
-        for x in 0..o.width {
+        for (x, column) in columns.iter().enumerate() {
             let u = (o.width as f64 / 2.0 - x as f64 - 0.5) / focal;
             let v = (o.height as f64 / 2.0 - y as f64 - 0.5) / focal;
             let d = (forward + left * u + up * v).normalize();
             let kelvin = radiance(scene, pos, d, warmth);
             let noise: f64 = rng.random_range(-1.0..1.0) + rng.random_range(-1.0..1.0);
-            let raw = 3000.0 + (kelvin - 250.0) * 110.0 + columns[x] + 12.0 * noise;
+            let raw = 3000.0 + (kelvin - 250.0) * 110.0 + column + 12.0 * noise;
             pixels.push(raw.clamp(0.0, 16383.0) as u16);
         }
     }
