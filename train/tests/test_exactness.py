@@ -1,0 +1,76 @@
+"""A randomly initialised ThermalLoc saved by `save` gives the same poses in PyTorch (eval,
+float64) and in `thermalloc infer` on the GPU and the CPU backends."""
+
+import csv
+import io
+import subprocess
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import random_frame, write_png
+from thermalloc_train import ThermalLoc, ThermalLocConfig, save
+from thermalloc_train.data import read_frame
+from thermalloc_train.preprocess import preprocess
+
+TINY = dict(input_height=64, input_width=96, dim=32, depth=2, heads=2, dim_head=16, mlp_dim=64, head_hidden=16,
+            position_mean=[10.0, -5.0, 2.0], position_std=[50.0, 30.0, 5.0], contrast=1.2, brightness=-10.0)
+
+
+def randomise(model, generator):
+    """Weights whose outputs depend on the input, as a trained net's do: a fresh torchvision
+    B0 with (0, 1) BN statistics gives nearly the same pose for every frame, which would make
+    the comparison weak. Convs get variance-preserving uniform weights (the SE gates and BN get
+    plausible values), and the position embedding is scaled down."""
+    with torch.no_grad():
+        for name, m in model.named_modules():
+            if isinstance(m, torch.nn.Conv2d):
+                fan_in = m.in_channels // m.groups * m.kernel_size[0] * m.kernel_size[1]
+                gain = 1.0 if (m.out_channels < m.in_channels or m.in_channels == 3) else 1.5
+                m.weight.uniform_(-1, 1, generator=generator).mul_(gain * (3.0 / fan_in) ** 0.5)
+                if m.bias is not None:
+                    lo = 0.5 if name.endswith("fc2") else -0.1
+                    m.bias.uniform_(lo, lo + 1.0 if lo > 0 else 0.1, generator=generator)
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.1, 0.1, generator=generator)
+                m.running_var.uniform_(0.5, 1.5, generator=generator)
+                m.weight.uniform_(0.8, 1.2, generator=generator)
+                m.bias.uniform_(-0.1, 0.1, generator=generator)
+        model.pos_embedding.mul_(0.5)
+
+
+def engine_poses(binary, weights, frames, backend):
+    out = subprocess.run([binary, "infer", "--weights", weights, "--backend", backend, *frames],
+                         check=True, capture_output=True, text=True).stdout
+    rows = list(csv.reader(io.StringIO(out)))
+    assert rows[0] == ["frame", "x", "y", "z", "qw", "qx", "qy", "qz"]
+    return np.array([[float(v) for v in r[1:]] for r in rows[1:]])
+
+
+@pytest.mark.parametrize("name,fields,sizes", [
+    ("tiny", TINY, [(64, 96, False), (80, 120, True), (53, 77, True)]),
+    ("default", {}, [(270, 480, True), (300, 500, False)]),
+])
+def test_pytorch_and_engine_agree(tmp_path, thermalloc_bin, name, fields, sizes):
+    torch.manual_seed(1)
+    cfg = ThermalLocConfig(**fields)
+    model = ThermalLoc(cfg)
+    randomise(model, torch.Generator().manual_seed(2))
+    model.eval()
+    weights = str(tmp_path / f"{name}.safetensors")
+    save(model, weights)
+    rng = np.random.default_rng(3)
+    frames = [write_png(str(tmp_path / f"f{i}.png"), random_frame(rng, h, w, s)) for i, (h, w, s) in enumerate(sizes)]
+    with torch.no_grad():
+        m64 = model.double()
+        x = torch.stack([preprocess(read_frame(f), cfg, torch.float64) for f in frames])
+        pos, quat = m64.poses(x)
+    want = torch.cat([pos, quat], dim=1).numpy()
+    # The frames give different poses: the check is not between constants.
+    assert np.ptp(want[:, 0]) > 1e-3, want
+    for backend in ["cpu", "gpu"]:
+        got = engine_poses(thermalloc_bin, weights, frames, backend)
+        scale = np.maximum(1.0, np.abs(want[:, :3]))
+        assert np.max(np.abs(got[:, :3] - want[:, :3]) / scale) < 1e-4, (backend, got, want)
+        assert np.max(np.abs(got[:, 3:] - want[:, 3:])) < 1e-4, (backend, got, want)

@@ -1,0 +1,43 @@
+"""The loss against hand-computed values, and a few training steps that lower it."""
+
+import math
+
+import torch
+
+from thermalloc_train import ThermalLoc, ThermalLocConfig, ThermalLocLoss, log_quaternion
+
+
+def test_loss_by_hand():
+    # Position off by (3, 0, 0): mean |Δ| = 1. Rotation 0.2 rad about x: log q = (0.1, 0, 0),
+    # mean |Δ| = 0.1/3. β = −3, γ = 0.
+    loss = ThermalLocLoss(-3.0, 0.0)
+    half = 0.1
+    q = torch.tensor([[math.cos(half), math.sin(half), 0.0, 0.0]])
+    value = loss(torch.tensor([[3.0, 0, 0]]), q, torch.zeros(1, 3), torch.tensor([[1.0, 0, 0, 0]]))
+    assert abs(value.item() - (math.exp(3.0) - 3.0 + 0.1 / 3.0)) < 1e-5
+    # q and −q have the same log; identity's is zero.
+    assert torch.allclose(log_quaternion(q), log_quaternion(-q))
+    assert torch.equal(log_quaternion(torch.tensor([[1.0, 0, 0, 0]])), torch.zeros(1, 3))
+    same = loss(torch.zeros(1, 3), q, torch.zeros(1, 3), q)
+    assert abs(same.item() - (-3.0)) < 1e-6
+
+
+def test_a_few_steps_lower_the_loss():
+    torch.manual_seed(0)
+    cfg = ThermalLocConfig(input_height=64, input_width=96, dim=32, depth=1, heads=2, dim_head=16, mlp_dim=64,
+                           head_hidden=16)
+    model = ThermalLoc(cfg, dropout=0.0)
+    loss_fn = ThermalLocLoss()
+    opt = torch.optim.Adam(list(model.parameters()) + list(loss_fn.parameters()), lr=1e-3)
+    x = torch.randn(4, 3, 64, 96)
+    pos = torch.randn(4, 3)
+    quat = torch.nn.functional.normalize(torch.randn(4, 4), dim=-1)
+    losses = []
+    for _ in range(12):
+        p, r = model(x)
+        loss = loss_fn(p, r, pos, quat)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < losses[0] - 1.0, losses

@@ -1,0 +1,114 @@
+"""`python -m thermalloc_train fit`: the paper's recipe (Adam, lr 5e-5, batch 8, dropout 0.1,
+the learnable-weight L1 loss from β = −3, γ = 0, positions normalised by the training set),
+with a checkpoint per epoch, resume, and the validation error table after each epoch."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+
+import numpy as np
+import torch
+
+from .config import ThermalLocConfig
+from .data import read_frame, read_sequence
+from .loss import ThermalLocLoss
+from .model import ThermalLoc, save
+from .preprocess import preprocess
+
+
+def load_split(folders, cfg):
+    samples = [s for f in folders for s in read_sequence(f)]
+    x = torch.stack([preprocess(read_frame(s.frame), cfg) for s in samples])
+    pos = torch.tensor(np.stack([s.position for s in samples]), dtype=torch.float32)
+    quat = torch.tensor(np.stack([s.quaternion for s in samples]), dtype=torch.float32)
+    return x, pos, quat
+
+
+def errors(model, x, pos, quat, batch=32):
+    """§5 per frame: position error (m), rotation error (°)."""
+    model.eval()
+    p_err, r_err = [], []
+    with torch.no_grad():
+        for i in range(0, len(x), batch):
+            p, q = model.poses(x[i:i + batch])
+            p_err.append((p - pos[i:i + batch]).norm(dim=-1))
+            dot = (q * quat[i:i + batch]).sum(-1).abs().clamp(max=1.0)
+            r_err.append(2 * torch.rad2deg(torch.acos(dot)))
+    return torch.cat(p_err).numpy(), torch.cat(r_err).numpy()
+
+
+def table(p_err, r_err) -> str:
+    return (f"median {np.median(p_err):.3f} m {np.median(r_err):.3f}°, "
+            f"mean {np.mean(p_err):.3f} m {np.mean(r_err):.3f}°")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m thermalloc_train")
+    sub = ap.add_subparsers(dest="command", required=True)
+    f = sub.add_parser("fit", help="train on sequence folders and save a weights file for thermalloc")
+    f.add_argument("--train", nargs="+", required=True, help="training sequence folders")
+    f.add_argument("--val", required=True, help="validation sequence folder")
+    f.add_argument("--out", required=True, help="the .safetensors file to write")
+    f.add_argument("--epochs", type=int, default=30)
+    f.add_argument("--batch", type=int, default=8)
+    f.add_argument("--lr", type=float, default=5e-5)
+    f.add_argument("--dropout", type=float, default=0.1)
+    f.add_argument("--beta", type=float, default=-3.0)
+    f.add_argument("--gamma", type=float, default=0.0)
+    f.add_argument("--config", default="{}", help="JSON overriding config fields (§2)")
+    f.add_argument("--pretrained", action="store_true", help="ImageNet backbone weights, if cached")
+    f.add_argument("--half", action="store_true", help="store the weights as f16")
+    f.add_argument("--resume", action="store_true", help="continue from the last epoch checkpoint")
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's choice)")
+    a = ap.parse_args(argv)
+
+    torch.manual_seed(a.seed)
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    cfg = ThermalLocConfig(**{**ThermalLocConfig().__dict__, **json.loads(a.config)})
+    train_x, train_p, train_q = load_split(a.train, cfg)
+    cfg.position_mean = train_p.mean(0).tolist()
+    cfg.position_std = train_p.std(0).clamp(min=1e-6).tolist()
+    val_x, val_p, val_q = load_split([a.val], cfg)
+    print(f"train: {len(train_x)} frames from {len(a.train)} sequences; val: {len(val_x)} frames", flush=True)
+
+    model = ThermalLoc(cfg, pretrained=a.pretrained, dropout=a.dropout)
+    loss_fn = ThermalLocLoss(a.beta, a.gamma, cfg.rotation)
+    opt = torch.optim.Adam(list(model.parameters()) + list(loss_fn.parameters()), lr=a.lr)
+    checkpoint = a.out + ".checkpoint.pt"
+    start = 0
+    if a.resume and os.path.exists(checkpoint):
+        state = torch.load(checkpoint, weights_only=False)
+        model.load_state_dict(state["model"])
+        loss_fn.load_state_dict(state["loss"])
+        opt.load_state_dict(state["optimizer"])
+        start = state["epoch"] + 1
+        print(f"resumed after epoch {start}", flush=True)
+    mean, std = torch.tensor(cfg.position_mean), torch.tensor(cfg.position_std)
+    steps = math.ceil(len(train_x) / a.batch)
+    for epoch in range(start, a.epochs):
+        model.train()
+        t0, total = time.time(), 0.0
+        order = torch.randperm(len(train_x))
+        for step in range(steps):
+            idx = order[step * a.batch:(step + 1) * a.batch]
+            pos, rot = model(train_x[idx])
+            loss = loss_fn(pos, rot, (train_p[idx] - mean) / std, train_q[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item()
+            if (step + 1) % max(1, steps // 4) == 0:
+                print(f"  epoch {epoch + 1} step {step + 1}/{steps} loss {total / (step + 1):.4f}", flush=True)
+        p_err, r_err = errors(model, val_x, val_p, val_q)
+        print(f"epoch {epoch + 1}/{a.epochs}: loss {total / steps:.4f}, {time.time() - t0:.0f} s; "
+              f"val {table(p_err, r_err)}", flush=True)
+        torch.save({"model": model.state_dict(), "loss": loss_fn.state_dict(), "optimizer": opt.state_dict(),
+                    "epoch": epoch}, checkpoint)
+    save(model, a.out, torch.float16 if a.half else torch.float32)
+    print(f"wrote {a.out}", flush=True)
