@@ -6,60 +6,7 @@
 // hand them round with subgroupBroadcast. Each invocation holds 8 rows × 16 columns in eight
 // 4×4 matrices (indexed private arrays would live in memory on llvmpipe).
 // Every lane reaches every broadcast: rows past the end are clamped, not returned early.
-
-struct GemmParams {
-    m: u32,
-    n: u32,
-    k: u32,
-    act: u32,
-    has_bias: u32,
-    residual_rows: u32,
-    gate_rows: u32,
-    _pad: u32,
-}
-
-@group(0) @binding(0) var<uniform> p: GemmParams;
-@group(0) @binding(7) var<storage, read> a4: array<vec4<f32>>;
-@group(0) @binding(8) var<storage, read> w4: array<vec4<f32>>;
-@group(0) @binding(9) var<storage, read> bias4: array<vec4<f32>>;
-@group(0) @binding(10) var<storage, read> gate4: array<vec4<f32>>;
-@group(0) @binding(11) var<storage, read> residual4: array<vec4<f32>>;
-@group(0) @binding(12) var<storage, read_write> out4: array<vec4<f32>>;
-
-fn activate4(v: vec4<f32>, act: u32) -> vec4<f32> {
-    return vec4<f32>(activate(v.x, act), activate(v.y, act), activate(v.z, act), activate(v.w, act));
-}
-
-fn store4(r: u32, c: u32, n4: u32, acc: vec4<f32>) {
-    if (r >= p.m || c >= n4) {
-        return;
-    }
-    var v = acc;
-    if (p.has_bias != 0u) {
-        v += bias4[c];
-    }
-    v = activate4(v, p.act);
-    if (p.residual_rows != 0u) {
-        v += residual4[(r % p.residual_rows) * n4 + c];
-    }
-    out4[r * n4 + c] = v;
-}
-
-fn a_block(rows: vec4<u32>, gates: vec4<u32>, kk: u32) -> mat4x4<f32> {
-    var a = mat4x4<f32>(a4[rows.x + kk], a4[rows.y + kk], a4[rows.z + kk], a4[rows.w + kk]);
-    if (p.gate_rows != 0u) {
-        a = mat4x4<f32>(a[0] * gate4[gates.x + kk], a[1] * gate4[gates.y + kk],
-                        a[2] * gate4[gates.z + kk], a[3] * gate4[gates.w + kk]);
-    }
-    return a;
-}
-
-fn store_rows(r0: u32, c: u32, n4: u32, acc: mat4x4<f32>) {
-    store4(r0, c, n4, acc[0]);
-    store4(r0 + 1u, c, n4, acc[1]);
-    store4(r0 + 2u, c, n4, acc[2]);
-    store4(r0 + 3u, c, n4, acc[3]);
-}
+// Compiled after gemm.wgsl, whose params, bindings and helpers (a_block, store4) it uses.
 
 // Workgroups of one 8-lane subgroup: x = column tiles of 16, y (folded with z) = row tiles of
 // 8·8, small enough that a few hundred rows do not leave most lanes of a last tile idle.

@@ -154,6 +154,17 @@ enum Command {
     },
 }
 
+fn engine_options(backend: BackendArg, batch: u32) -> EngineOptions {
+    EngineOptions {
+        backend: match backend {
+            BackendArg::Gpu => Backend::Gpu,
+            BackendArg::Cpu => Backend::Cpu,
+        },
+        max_batch: batch as usize,
+        adapter: None,
+    }
+}
+
 fn infer(
     weights: &Path,
     backend: BackendArg,
@@ -163,15 +174,7 @@ fn infer(
     inputs: &[PathBuf],
 ) -> thermalloc::Result<()> {
     let paths = collect_frame_paths(inputs)?;
-    let options = EngineOptions {
-        backend: match backend {
-            BackendArg::Gpu => Backend::Gpu,
-            BackendArg::Cpu => Backend::Cpu,
-        },
-        max_batch: batch as usize,
-        adapter: None,
-    };
-    let mut engine = Engine::new(weights, &options)?;
+    let mut engine = Engine::new(weights, &engine_options(backend, batch))?;
     eprintln!(
         "thermalloc: {} frames on {}",
         paths.len(),
@@ -238,15 +241,7 @@ fn eval(
         .iter()
         .map(|d| thermalloc::dataset::open(d, tolerance))
         .collect::<thermalloc::Result<Vec<_>>>()?;
-    let options = EngineOptions {
-        backend: match backend {
-            BackendArg::Gpu => Backend::Gpu,
-            BackendArg::Cpu => Backend::Cpu,
-        },
-        max_batch: batch as usize,
-        adapter: None,
-    };
-    let mut engine = Engine::new(weights, &options)?;
+    let mut engine = Engine::new(weights, &engine_options(backend, batch))?;
     let report = thermalloc::eval::evaluate(&mut engine, sequences, batch as usize, progress)?;
     thermalloc::eval::write_outputs(&report, out)?;
     Ok(report)

@@ -6,8 +6,14 @@ use crate::gpu::kernel::{Access, Grid, Kernel};
 use bytemuck::{Pod, Zeroable};
 
 pub const SOURCE: &str = include_str!("../../shaders/gemm.wgsl");
-/// The variant for adapters with subgroups of at least 8 lanes.
-pub const SUBGROUP_SOURCE: &str = include_str!("../../shaders/gemm_subgroup.wgsl");
+/// The entry point for adapters with subgroups of at least 8 lanes, compiled after `SOURCE`
+/// (its own module, since a module that uses subgroups needs the feature).
+pub const SUBGROUP_ENTRY: &str = include_str!("../../shaders/gemm_subgroup.wgsl");
+
+/// The subgroup module's text: gemm.wgsl, then the subgroup entry point.
+pub fn subgroup_source() -> String {
+    format!("{SOURCE}\n{SUBGROUP_ENTRY}")
+}
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable, PartialEq)]
@@ -165,7 +171,7 @@ impl Gemm {
                 Kernel::new(
                     ctx,
                     "gemm_subgroup",
-                    SUBGROUP_SOURCE,
+                    &subgroup_source(),
                     "gemm_subgroup",
                     &vec4,
                 )

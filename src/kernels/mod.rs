@@ -12,19 +12,23 @@ pub mod stem;
 
 use crate::gpu::context::GpuContext;
 
-/// Every kernel file by name, for validation without a GPU.
-pub const SOURCES: &[(&str, &str)] = &[
-    ("attention.wgsl", attention::SOURCE),
-    ("depthwise.wgsl", depthwise::SOURCE),
-    ("gemm.wgsl", gemm::SOURCE),
-    ("gemm_subgroup.wgsl", gemm::SUBGROUP_SOURCE),
-    ("layernorm.wgsl", layernorm::SOURCE),
-    ("pooling.wgsl", pooling::SOURCE),
-    ("pose.wgsl", pose::SOURCE),
-    ("preprocess.wgsl", preprocess::SOURCE),
-    ("squeeze_excite.wgsl", squeeze_excite::SOURCE),
-    ("stem.wgsl", stem::SOURCE),
-];
+/// Every kernel module by the file it comes from, for validation without a GPU.
+pub fn sources() -> Vec<(&'static str, String)> {
+    let files = [
+        ("attention.wgsl", attention::SOURCE),
+        ("depthwise.wgsl", depthwise::SOURCE),
+        ("gemm.wgsl", gemm::SOURCE),
+        ("layernorm.wgsl", layernorm::SOURCE),
+        ("pooling.wgsl", pooling::SOURCE),
+        ("pose.wgsl", pose::SOURCE),
+        ("preprocess.wgsl", preprocess::SOURCE),
+        ("squeeze_excite.wgsl", squeeze_excite::SOURCE),
+        ("stem.wgsl", stem::SOURCE),
+    ];
+    let mut all: Vec<(&str, String)> = files.iter().map(|&(n, s)| (n, s.to_string())).collect();
+    all.push(("gemm_subgroup.wgsl", gemm::subgroup_source()));
+    all
+}
 
 /// All pipelines, compiled once per device.
 pub struct Kernels {
