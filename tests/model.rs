@@ -177,3 +177,33 @@ fn activation_slots_are_reused() {
         .sum();
     assert!(planned * 2 < all, "planned {planned} floats of {all}");
 }
+
+#[test]
+fn running_frames_creates_no_gpu_objects() {
+    let model = random_model(&tiny_config(), TINY_SEED);
+    let mut engine = GpuEngine::new(gpu(), &model, 4).unwrap();
+    let frames: Vec<Frame> = (0..4)
+        .map(|i| synthetic_frame(96, 64, i % 2 == 1, 60 + i as u64))
+        .collect();
+    // The first batch of each size prepares its bind groups and uniforms, once.
+    engine.infer(&frames).unwrap();
+    engine.infer(&frames[..3]).unwrap();
+    let before = engine.ctx.created.snapshot();
+    for _ in 0..3 {
+        engine.infer(&frames).unwrap();
+        engine.infer(&frames[..3]).unwrap();
+        engine.rerun().unwrap();
+    }
+    assert_eq!(
+        engine.ctx.created.snapshot(),
+        before,
+        "(buffers, bind groups, pipelines) made per frame"
+    );
+    // A frame larger than any so far grows the pixel buffers once, then no more.
+    let big = vec![synthetic_frame(400, 300, true, 1)];
+    engine.infer(&big).unwrap();
+    let after_growth = engine.ctx.created.snapshot();
+    assert!(after_growth.0 > before.0);
+    engine.infer(&big).unwrap();
+    assert_eq!(engine.ctx.created.snapshot(), after_growth);
+}

@@ -22,6 +22,32 @@ pub struct GpuContext {
     errors: Arc<Mutex<Option<String>>>,
     /// Why the device was lost, once it is: every later call fails with it.
     lost: Arc<Mutex<Option<String>>>,
+    /// GPU objects made through this context, so tests can check that running frames makes none.
+    pub created: Created,
+}
+
+/// Counts of the GPU objects made through a context.
+#[derive(Debug, Default)]
+pub struct Created {
+    pub buffers: std::sync::atomic::AtomicUsize,
+    pub bind_groups: std::sync::atomic::AtomicUsize,
+    pub pipelines: std::sync::atomic::AtomicUsize,
+}
+
+impl Created {
+    pub(crate) fn count(counter: &std::sync::atomic::AtomicUsize) {
+        counter.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// (buffers, bind groups, pipelines) so far.
+    pub fn snapshot(&self) -> (usize, usize, usize) {
+        use std::sync::atomic::Ordering::Relaxed;
+        (
+            self.buffers.load(Relaxed),
+            self.bind_groups.load(Relaxed),
+            self.pipelines.load(Relaxed),
+        )
+    }
 }
 
 fn backends() -> wgpu::Backends {
@@ -111,6 +137,7 @@ impl GpuContext {
             features,
             errors,
             lost,
+            created: Created::default(),
         })
     }
 
@@ -160,6 +187,7 @@ impl GpuContext {
     pub fn storage(&self, label: &str, data: &[f32]) -> wgpu::Buffer {
         // A zero-sized binding is invalid: empty data gets one element.
         let data: &[f32] = if data.is_empty() { &[0.0] } else { data };
+        Created::count(&self.created.buffers);
         self.device
             .create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some(label),
@@ -172,6 +200,7 @@ impl GpuContext {
     }
 
     pub fn empty_storage(&self, label: &str, floats: usize) -> wgpu::Buffer {
+        Created::count(&self.created.buffers);
         self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(label),
             size: (floats.max(1) * 4) as u64,
@@ -183,6 +212,7 @@ impl GpuContext {
     }
 
     pub fn uniform(&self, label: &str, bytes: &[u8]) -> wgpu::Buffer {
+        Created::count(&self.created.buffers);
         self.device
             .create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some(label),
@@ -192,6 +222,7 @@ impl GpuContext {
     }
 
     pub fn readback_buffer(&self, label: &str, floats: usize) -> wgpu::Buffer {
+        Created::count(&self.created.buffers);
         self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(label),
             size: (floats.max(1) * 4) as u64,

@@ -893,6 +893,7 @@ impl GpuEngine {
         });
         self.submit(Some(&queries));
         self.read_poses()?;
+        // Profiling only: these two are made per profiled batch, on purpose.
         let resolved = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("timestamps"),
             size: 8 * (ops as u64 + 1),

@@ -1,7 +1,7 @@
 //! One compute pipeline with its explicit bind-group layout: binding 0 is the params uniform,
 //! then the storage buffers in binding order.
 
-use crate::gpu::context::GpuContext;
+use crate::gpu::context::{Created, GpuContext};
 
 /// The common prelude (dispatch convention, activations) every kernel file is compiled with.
 pub const COMMON: &str = include_str!("../../shaders/common.wgsl");
@@ -125,6 +125,7 @@ impl Kernel {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
+        Created::count(&ctx.created.pipelines);
         let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some(label),
             layout: Some(&pipeline_layout),
@@ -168,6 +169,7 @@ impl Kernel {
                 resource: buf.as_entire_binding(),
             });
         }
+        Created::count(&ctx.created.bind_groups);
         ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some(self.label),
             layout: &self.layout,
