@@ -200,14 +200,17 @@ fn radiance(scene: &Scene, o: DVec3, d: DVec3, warmth: f64) -> f64 {
 
 /// The camera's pose at frame i of a pass: position, heading along the loop, a slight pitch.
 fn camera(scene: &Scene, o: &SynthOptions, i: usize) -> (DVec3, DQuat) {
-    let lateral = [0.0, 2.5, -2.0, 1.2][o.pass as usize % 4];
-    let start = 0.07 * o.pass as f64;
+    // Pass 2 lies between passes 0 and 1 in offset, height and temperature: trained on 0 and
+    // 1, a model is tested on a trajectory within what it saw, as the paper's test routes are.
+    let k = o.pass as usize % 4;
+    let lateral = [-2.0, 2.0, 0.0, 1.0][k];
+    let start = [0.0, 0.05, 0.025, 0.0125][k];
     let s = start + i as f64 / o.frames.max(1) as f64;
     let p = path_point(scene, s, lateral);
     let ahead = path_point(scene, s + 0.004, lateral);
     let yaw = (ahead.y - p.y).atan2(ahead.x - p.x) + 0.08 * (s * 37.0).sin();
     let pitch = 0.05 + 0.02 * (s * 23.0).cos();
-    let position = DVec3::new(p.x, p.y, 1.7 + 0.2 * o.pass as f64);
+    let position = DVec3::new(p.x, p.y, [1.7, 2.1, 1.9, 1.8][k]);
     (
         position,
         DQuat::from_rotation_z(yaw) * DQuat::from_rotation_y(pitch),
@@ -223,7 +226,7 @@ fn render(
 ) -> (Frame, Pose) {
     let (pos, rot) = camera(scene, o, i);
     let (forward, left, up) = (rot * DVec3::X, rot * DVec3::Y, rot * DVec3::Z);
-    let warmth = [4.0, 0.0, -4.0, 2.0][o.pass as usize % 4];
+    let warmth = [4.0, -4.0, 0.0, 2.0][o.pass as usize % 4];
     let focal = (o.width as f64 / 2.0) / (50f64.to_radians() / 2.0).tan();
     let mut pixels = Vec::with_capacity(o.width * o.height);
     for y in 0..o.height {

@@ -774,11 +774,31 @@ impl GpuEngine {
         self.prepared.clear();
     }
 
-    /// Poses of any number of frames, `capacity` per submission.
+    /// Poses of any number of frames: at most `capacity` per submission, and fewer where
+    /// their raw pixels would pass the adapter's binding limit.
     pub fn infer(&mut self, frames: &[Frame]) -> Result<Vec<Pose>> {
+        let limit = self.ctx.max_binding_bytes() as usize / 4;
         let mut out = Vec::with_capacity(frames.len());
-        for chunk in frames.chunks(self.capacity) {
-            out.extend(self.run_batch(chunk)?);
+        let mut start = 0;
+        while start < frames.len() {
+            let mut end = start;
+            let mut pixels = 0;
+            while end < frames.len() && end - start < self.capacity && pixels + frames[end].pixel_count() <= limit {
+                pixels += frames[end].pixel_count();
+                end += 1;
+            }
+            if end == start {
+                let f = &frames[start];
+                return Err(Error::Invalid(format!(
+                    "a {}×{} frame needs {} bytes, above this adapter's max_storage_buffer_binding_size of {} bytes",
+                    f.width,
+                    f.height,
+                    f.pixel_count() * 4,
+                    limit * 4
+                )));
+            }
+            out.extend(self.run_batch(&frames[start..end])?);
+            start = end;
         }
         Ok(out)
     }
@@ -798,9 +818,10 @@ impl GpuEngine {
             });
             self.upload.extend(f.values_f32());
         }
+        // `infer` splits batches by this limit; `profile` checks it here.
         if self.upload.len() > limit {
             return Err(Error::Invalid(format!(
-                "{} raw pixels in one batch exceed the adapter's binding limit of {limit}; use a smaller batch",
+                "{} raw pixels in one batch exceed the adapter's binding limit of {limit} floats",
                 self.upload.len()
             )));
         }

@@ -30,7 +30,7 @@ def randomise(model, generator):
                 gain = 1.0 if (m.out_channels < m.in_channels or m.in_channels == 3) else 1.5
                 m.weight.uniform_(-1, 1, generator=generator).mul_(gain * (3.0 / fan_in) ** 0.5)
                 if m.bias is not None:
-                    lo = 0.5 if name.endswith("fc2") else -0.1
+                    lo = 0.5 if name.endswith(("fc2", "conv_expand", "_se_expand")) else -0.1
                     m.bias.uniform_(lo, lo + 1.0 if lo > 0 else 0.1, generator=generator)
             if isinstance(m, torch.nn.BatchNorm2d):
                 m.running_mean.uniform_(-0.1, 0.1, generator=generator)

@@ -47,9 +47,8 @@ class ThermalLocConfig:
         return self.heads * self.dim_head
 
     def grid(self) -> tuple[int, int]:
-        """Token grid after the backbone: five stride-2 stages, each ceil(n / 2)."""
-        if self.padding != "symmetric":
-            raise ValueError("the PyTorch module builds torchvision's backbone: padding 'symmetric' only")
+        """Token grid after the backbone: five stride-2 stages, each ceil(n / 2) (both paddings
+        give that with B0's odd kernels)."""
         h, w = self.input_height, self.input_width
         for _ in range(5):
             h, w = (h + 1) // 2, (w + 1) // 2

@@ -20,6 +20,8 @@ class Backbone(nn.Module):
 
     def __init__(self, pretrained: bool, bn_eps: float):
         super().__init__()
+        # torchvision pads symmetrically; "tf_same" checkpoints come from timm's tf_ models or
+        # efficientnet_pytorch, which the engine reads but this module does not build.
         weights = None
         if pretrained:
             # ImageNet weights when the user has them cached; nothing is downloaded otherwise.
@@ -44,6 +46,8 @@ class ThermalLoc(nn.Module):
         super().__init__()
         self.cfg = cfg
         h, w = cfg.grid()
+        if cfg.padding != "symmetric":
+            raise ValueError("ThermalLoc builds torchvision's backbone, which pads symmetrically")
         self.backbone = Backbone(pretrained, cfg.bn_eps)
         self.embed = nn.Linear(1280, cfg.dim)
         self.pos_embedding = nn.Parameter(torch.randn(1, h * w, cfg.dim))
