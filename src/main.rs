@@ -225,8 +225,10 @@ fn infer(
     }
 }
 
-/// The bundled model `demo` runs.
-const DEMO_WEIGHTS: &str = "weights-fixtures/tiny.safetensors";
+/// The bundled model `demo` runs: trained on passes 0 and 1 of the synthetic scene (seed 7).
+const DEMO_WEIGHTS: &str = "weights-fixtures/synth-trained.safetensors";
+/// The untrained fixture, whose errors say nothing of accuracy.
+const UNTRAINED_WEIGHTS: &str = "weights-fixtures/tiny.safetensors";
 
 fn eval(
     weights: &Path,
@@ -318,8 +320,13 @@ fn demo(weights: &Path, out: &Path, frames: usize) -> thermalloc::Result<()> {
     println!("plot: {}", out.join("trajectory.png").display());
     if weights == Path::new(DEMO_WEIGHTS) {
         println!(
-            "note: {DEMO_WEIGHTS} holds untrained random fixture weights, so these errors show the \
-             pipeline working end to end, not localization accuracy."
+            "note: {DEMO_WEIGHTS} was trained on passes 0 and 1 of this synthetic scene; pass 2, \
+             rendered here, was held out. It is a small model of a synthetic town, not of your city."
+        );
+    } else if weights == Path::new(UNTRAINED_WEIGHTS) {
+        println!(
+            "note: {UNTRAINED_WEIGHTS} holds untrained random fixture weights, so these errors show \
+             the pipeline working end to end, not localization accuracy."
         );
     }
     Ok(())

@@ -265,8 +265,52 @@ fn preprocess_and_demo_run() {
     );
     let text = String::from_utf8(run.stdout).unwrap();
     assert!(
-        text.contains("synthetic-pass2") && text.contains("frames/s") && text.contains("untrained"),
+        text.contains("synthetic-pass2") && text.contains("frames/s") && text.contains("held out"),
         "{text}"
     );
     assert!(d.join("demo/trajectory.png").is_file());
+}
+
+/// The bundled model localizes on the pass it never saw: far below the untrained fixture's
+/// errors (tens of metres, ~120°) on the same frames.
+#[test]
+fn the_bundled_model_localizes_on_the_held_out_pass() {
+    let seq = dir("held-out");
+    write_sequence(
+        &seq,
+        &SynthOptions {
+            frames: 48,
+            pass: 2,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let run = |weights: &str| {
+        let out = dir(&format!("held-out-{weights}"));
+        let r = thermalloc()
+            .args(["eval", "--weights"])
+            .arg(fixtures_dir().join(weights))
+            .arg("--dataset")
+            .arg(&seq)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap())
+                .unwrap();
+        (
+            s["average"]["median_position_m"].as_f64().unwrap(),
+            s["average"]["median_rotation_deg"].as_f64().unwrap(),
+        )
+    };
+    let trained = run("synth-trained.safetensors");
+    let untrained = run("tiny.safetensors");
+    eprintln!("held-out pass 2: trained {trained:?}, untrained {untrained:?}");
+    assert!(trained.0 < 15.0 && trained.1 < 20.0, "{trained:?}");
+    assert!(
+        trained.0 * 3.0 < untrained.0 && trained.1 * 3.0 < untrained.1,
+        "{trained:?} vs {untrained:?}"
+    );
 }

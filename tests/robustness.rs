@@ -194,11 +194,24 @@ fn batches_past_the_binding_limit_are_split_and_a_frame_past_it_is_refused() {
     let limit = engine.ctx.max_binding_bytes() as usize / 4;
     // Two frames that each fit the limit but not together (lavapipe: 128 MiB, 33.5M floats).
     let (w, h) = (6000, limit / 6000 * 3 / 5);
-    let big: Vec<Frame> = (0..2).map(|i| synthetic_frame(w, h, true, 70 + i)).collect();
+    let big: Vec<Frame> = (0..2)
+        .map(|i| synthetic_frame(w, h, true, 70 + i))
+        .collect();
     let together = engine.infer(&big).unwrap();
-    let apart: Vec<_> = big.iter().map(|f| engine.infer(std::slice::from_ref(f)).unwrap()[0]).collect();
+    let apart: Vec<_> = big
+        .iter()
+        .map(|f| engine.infer(std::slice::from_ref(f)).unwrap()[0])
+        .collect();
     assert_eq!(together, apart);
-    let too_big = Frame::from_u16(8192, limit / 8192 + 1, vec![1000; 8192 * (limit / 8192 + 1)]).unwrap();
+    let too_big = Frame::from_u16(
+        8192,
+        limit / 8192 + 1,
+        vec![1000; 8192 * (limit / 8192 + 1)],
+    )
+    .unwrap();
     let msg = engine.infer(&[too_big]).unwrap_err().to_string();
-    assert!(msg.contains("max_storage_buffer_binding_size") && msg.contains("8192×"), "{msg}");
+    assert!(
+        msg.contains("max_storage_buffer_binding_size") && msg.contains("8192×"),
+        "{msg}"
+    );
 }

@@ -783,7 +783,10 @@ impl GpuEngine {
         while start < frames.len() {
             let mut end = start;
             let mut pixels = 0;
-            while end < frames.len() && end - start < self.capacity && pixels + frames[end].pixel_count() <= limit {
+            while end < frames.len()
+                && end - start < self.capacity
+                && pixels + frames[end].pixel_count() <= limit
+            {
                 pixels += frames[end].pixel_count();
                 end += 1;
             }
