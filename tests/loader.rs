@@ -300,3 +300,24 @@ fn namings_are_told_apart_and_never_mixed() {
         "{msg}"
     );
 }
+
+#[test]
+fn a_header_that_lies_about_offsets_is_refused() {
+    // The header promises 16 bytes of data; the file holds 8.
+    let header = br#"{"embed.bias":{"dtype":"F32","shape":[4],"data_offsets":[0,16]}}"#;
+    let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
+    bytes.extend_from_slice(header);
+    bytes.extend_from_slice(&[0u8; 8]);
+    let path = dir().join("lies.safetensors");
+    std::fs::write(&path, &bytes).unwrap();
+    let msg = error_text(Model::load(&path));
+    assert!(
+        msg.contains("lies.safetensors") && msg.contains("not a valid safetensors"),
+        "{msg}"
+    );
+    // And a header length past the end of the file.
+    let mut bytes = 1_000_000u64.to_le_bytes().to_vec();
+    bytes.extend_from_slice(b"{}");
+    std::fs::write(&path, &bytes).unwrap();
+    assert!(error_text(Model::load(&path)).contains("not a valid safetensors"));
+}

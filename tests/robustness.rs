@@ -215,3 +215,15 @@ fn batches_past_the_binding_limit_are_split_and_a_frame_past_it_is_refused() {
         "{msg}"
     );
 }
+
+#[test]
+fn an_adapter_that_is_not_there_is_named_with_what_is() {
+    let msg = thermalloc::gpu::GpuContext::new(Some("no-such-adapter-xyz"))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        msg.contains("no-such-adapter-xyz") && msg.contains("llvmpipe"),
+        "{msg}"
+    );
+}

@@ -41,3 +41,36 @@ def test_a_few_steps_lower_the_loss():
         opt.step()
         losses.append(loss.item())
     assert losses[-1] < losses[0] - 1.0, losses
+
+
+def test_fit_writes_checkpoints_and_resumes(tmp_path):
+    import json
+    import os
+
+    import numpy as np
+    from PIL import Image
+
+    from thermalloc_train import load
+    from thermalloc_train.fit import main
+
+    rng = np.random.default_rng(0)
+    for name in ["a", "b"]:
+        d = tmp_path / name
+        (d / "f").mkdir(parents=True)
+        rows = ["frame,x,y,z,qw,qx,qy,qz"]
+        for i in range(4):
+            Image.fromarray((rng.uniform(0, 1, (32, 48)) * 60000).astype(np.uint16)).save(d / "f" / f"{i}.png")
+            rows.append(f"f/{i}.png,{i},{2 * i},0.5,1,0,0,0")
+        (d / "poses.csv").write_text("\n".join(rows) + "\n")
+    out = str(tmp_path / "m.safetensors")
+    config = json.dumps(dict(input_height=32, input_width=48, dim=16, depth=1, heads=2, dim_head=8, mlp_dim=16,
+                             head_hidden=8))
+    common = ["fit", "--train", str(tmp_path / "a"), "--val", str(tmp_path / "b"), "--out", out,
+              "--batch", "4", "--config", config]
+    main(common + ["--epochs", "1"])
+    assert os.path.exists(out + ".checkpoint.pt")
+    main(common + ["--epochs", "2", "--resume"])
+    model = load(out)
+    # Positions are normalised by the training set: mean of x over 0..3 is 1.5.
+    assert abs(model.cfg.position_mean[0] - 1.5) < 1e-6
+    assert model.cfg.input_width == 48
