@@ -158,15 +158,16 @@ fn kernels(c: &mut Criterion) {
     };
     let (qkv, att) = (buf(8 * 135 * 1536), buf(8 * 135 * 512));
     let flops = 4 * 8 * 8 * 135 * 135 * 64;
+    let variant = Attention::variant(&p, policy.subgroups);
     time(
         c,
         &ctx,
-        "attention n135 h8 d64",
+        &format!("attention n135 h8 d64 {variant:?}"),
         flops,
         Run {
-            kernel: k.attention.kernel(&p),
+            kernel: k.attention.kernel(&p, variant),
             params: bytemuck::bytes_of(&p),
-            grid: Attention::grid(&p),
+            grid: Attention::grid(&p, variant),
             buffers: &[&qkv, &att],
         },
     );

@@ -9,7 +9,7 @@ use thermalloc::config::Padding;
 use thermalloc::cpu::ops::{self, Pad2, Tensor4};
 use thermalloc::gpu::engine::{fold_bn, transpose};
 use thermalloc::gpu::kernel::Grid;
-use thermalloc::kernels::attention::{Attention, AttentionParams};
+use thermalloc::kernels::attention::{Attention, AttentionParams, AttentionVariant};
 use thermalloc::kernels::depthwise::{Depthwise, DepthwiseParams};
 use thermalloc::kernels::gemm::{Act, Gemm, GemmParams, GemmVariant};
 use thermalloc::kernels::layernorm::{LayerNorm as LnKernel, LayerNormParams};
@@ -563,18 +563,21 @@ fn attention_matches_reference() {
             _pad: [0; 3],
         };
         let qb = ctx.storage("qkv", &qkv);
-        let chosen = k.attention.kernel(&p);
-        assert_eq!(
-            chosen.label == "attention_vec4",
-            [16, 32, 64].contains(&dim_head)
-        );
-        for kernel in [&k.attention.scalar, chosen] {
+        let mut variants = vec![AttentionVariant::Scalar];
+        if [16, 32, 64].contains(&dim_head) {
+            variants.push(AttentionVariant::Vec4);
+            if !k.attention.subgroup.is_empty() {
+                variants.push(AttentionVariant::Subgroup);
+            }
+        }
+        for v in variants {
+            let kernel = k.attention.kernel(&p, v);
             let out = poisoned(&ctx, batch * tokens * inner);
             kernel
                 .run(
                     &ctx,
                     bytemuck::bytes_of(&p),
-                    Attention::grid(&p),
+                    Attention::grid(&p, v),
                     &[&qb, &out],
                 )
                 .unwrap();

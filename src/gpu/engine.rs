@@ -10,7 +10,7 @@ use crate::frame::Frame;
 use crate::gpu::context::GpuContext;
 use crate::gpu::graph::{Arg, Graph, IoBuffer, OpParams, Plan, Residual, TensorId};
 use crate::gpu::kernel::Kernel;
-use crate::kernels::attention::AttentionParams;
+use crate::kernels::attention::{Attention, AttentionParams};
 use crate::kernels::depthwise::{Depthwise, DepthwiseParams};
 use crate::kernels::gemm::{Act, GemmParams, GemmPolicy, GemmVariant};
 use crate::kernels::layernorm::LayerNormParams;
@@ -435,7 +435,10 @@ impl<'m> Builder<'m> {
             };
             self.graph.push(
                 format!("{name}.attention"),
-                OpParams::Attention(p),
+                OpParams::Attention {
+                    variant: Attention::variant(&p, self.gemm.subgroups),
+                    p,
+                },
                 vec![Arg::Tensor(qkv), Arg::Tensor(att)],
             );
             let x1 = self.graph.tensor(format!("{name}.attn.out"), n * dim);

@@ -2,7 +2,7 @@
 //! liveness, slot reuse) and turned into params for a batch size on demand.
 
 use crate::gpu::kernel::{Grid, Kernel};
-use crate::kernels::attention::{Attention, AttentionParams};
+use crate::kernels::attention::{Attention, AttentionParams, AttentionVariant};
 use crate::kernels::depthwise::{Depthwise, DepthwiseParams};
 use crate::kernels::gemm::{Gemm, GemmParams, GemmVariant};
 use crate::kernels::layernorm::{LayerNorm, LayerNormParams};
@@ -71,7 +71,10 @@ pub enum OpParams {
     },
     /// `rows` is rows per image.
     LayerNorm(LayerNormParams),
-    Attention(AttentionParams),
+    Attention {
+        p: AttentionParams,
+        variant: AttentionVariant,
+    },
     Pool(PoolParams),
     Pose(PoseParams),
 }
@@ -91,7 +94,7 @@ impl OpParams {
             OpParams::SeExpand(_) => &k.se.expand,
             OpParams::Gemm { variant, .. } => k.gemm.kernel(*variant),
             OpParams::LayerNorm(_) => &k.layernorm.kernel,
-            OpParams::Attention(p) => k.attention.kernel(p),
+            OpParams::Attention { p, variant } => k.attention.kernel(p, *variant),
             OpParams::Pool(_) => &k.pooling.kernel,
             OpParams::Pose(_) => &k.pose.kernel,
         }
@@ -134,7 +137,7 @@ impl OpParams {
                 p.rows *= b;
                 bytes(bytemuck::bytes_of(&p))
             }
-            OpParams::Attention(mut p) => {
+            OpParams::Attention { mut p, .. } => {
                 p.batch = b;
                 bytes(bytemuck::bytes_of(&p))
             }
@@ -171,7 +174,9 @@ impl OpParams {
                 rows: p.rows * b,
                 ..*p
             }),
-            OpParams::Attention(p) => Attention::grid(&AttentionParams { batch: b, ..*p }),
+            OpParams::Attention { p, variant } => {
+                Attention::grid(&AttentionParams { batch: b, ..*p }, *variant)
+            }
             OpParams::Pool(p) => Pooling::grid(&PoolParams { batch: b, ..*p }),
             OpParams::Pose(p) => PoseKernel::grid(&PoseParams { batch: b, ..*p }),
         }
@@ -190,7 +195,9 @@ impl OpParams {
             }
             OpParams::SeReduce(p) | OpParams::SeExpand(p) => 2 * f(p.channels) * f(p.squeeze),
             OpParams::Gemm { p, .. } => 2 * f(p.m) * f(p.n) * f(p.k),
-            OpParams::Attention(p) => 4 * f(p.heads) * f(p.tokens) * f(p.tokens) * f(p.dim_head),
+            OpParams::Attention { p, .. } => {
+                4 * f(p.heads) * f(p.tokens) * f(p.tokens) * f(p.dim_head)
+            }
             _ => 0,
         }
     }

@@ -5,6 +5,12 @@ use crate::gpu::kernel::{Access, Grid, Kernel};
 use bytemuck::{Pod, Zeroable};
 
 pub const SOURCE: &str = include_str!("../../shaders/attention.wgsl");
+/// The entry point for subgroups of ≥ 8 lanes, compiled after `SOURCE` in a module of its own.
+pub const SUBGROUP_ENTRY: &str = include_str!("../../shaders/attention_subgroup.wgsl");
+
+pub fn subgroup_source() -> String {
+    format!("{SOURCE}\n{SUBGROUP_ENTRY}")
+}
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, Pod, Zeroable, PartialEq)]
@@ -22,30 +28,30 @@ pub struct Attention {
     pub scalar: Kernel,
     /// dim_head 16, 32, 64: (dim_head, pipeline).
     pub vec4: Vec<(u32, Kernel)>,
+    /// The same for subgroups of ≥ 8 lanes; empty where the adapter has none.
+    pub subgroup: Vec<(u32, Kernel)>,
 }
+
+/// The fast paths' head widths.
+const FAST_DIM_HEADS: [u32; 3] = [16, 32, 64];
 
 impl Attention {
     /// Buffers, for every variant: qkv [B·N, 3·inner], out [B·N, inner].
     pub fn new(ctx: &GpuContext) -> Attention {
         use Access::*;
-        let vec4 = [16u32, 32, 64]
-            .into_iter()
-            .map(|dh| {
-                let constants = [("BLOCKS", (dh / 16) as f64)];
-                let storage = [(3, Read), (4, ReadWrite)];
-                (
-                    dh,
-                    Kernel::with_constants(
-                        ctx,
-                        "attention_vec4",
-                        SOURCE,
-                        "attention_vec4",
-                        &storage,
-                        &constants,
-                    ),
-                )
-            })
-            .collect();
+        let storage = [(3, Read), (4, ReadWrite)];
+        let fast = |entry: &'static str, source: &str| -> Vec<(u32, Kernel)> {
+            FAST_DIM_HEADS
+                .iter()
+                .map(|&dh| {
+                    let constants = [("BLOCKS", (dh / 16) as f64)];
+                    (
+                        dh,
+                        Kernel::with_constants(ctx, entry, source, entry, &storage, &constants),
+                    )
+                })
+                .collect()
+        };
         Attention {
             scalar: Kernel::new(
                 ctx,
@@ -54,19 +60,54 @@ impl Attention {
                 "attention",
                 &[(1, Read), (2, ReadWrite)],
             ),
-            vec4,
+            vec4: fast("attention_vec4", SOURCE),
+            subgroup: if ctx.has_subgroups_of(8) {
+                fast("attention_subgroup", &subgroup_source())
+            } else {
+                Vec::new()
+            },
         }
     }
 
-    /// The fast path for this dim_head, else the any-width kernel.
-    pub fn kernel(&self, p: &AttentionParams) -> &Kernel {
-        self.vec4
-            .iter()
-            .find(|(dh, _)| *dh == p.dim_head)
-            .map_or(&self.scalar, |(_, k)| k)
+    /// Which kernel runs: the subgroup or vec4 fast path for dim_head 16/32/64, else the
+    /// any-width one. `subgroup` asks for the subgroup path where it exists.
+    pub fn variant(p: &AttentionParams, subgroup: bool) -> AttentionVariant {
+        match FAST_DIM_HEADS.contains(&p.dim_head) {
+            false => AttentionVariant::Scalar,
+            true if subgroup => AttentionVariant::Subgroup,
+            true => AttentionVariant::Vec4,
+        }
     }
 
-    pub fn grid(p: &AttentionParams) -> Grid {
-        Grid::Flat(p.batch * p.heads * p.tokens)
+    pub fn kernel(&self, p: &AttentionParams, v: AttentionVariant) -> &Kernel {
+        let chosen = match v {
+            AttentionVariant::Scalar => None,
+            AttentionVariant::Vec4 => pick(&self.vec4, p.dim_head),
+            AttentionVariant::Subgroup => {
+                pick(&self.subgroup, p.dim_head).or_else(|| pick(&self.vec4, p.dim_head))
+            }
+        };
+        chosen.unwrap_or(&self.scalar)
     }
+
+    pub fn grid(p: &AttentionParams, v: AttentionVariant) -> Grid {
+        match v {
+            AttentionVariant::Subgroup => Grid::Tiles {
+                x: 1,
+                y: p.batch * p.heads * p.tokens.div_ceil(8),
+            },
+            _ => Grid::Flat(p.batch * p.heads * p.tokens),
+        }
+    }
+}
+
+fn pick(list: &[(u32, Kernel)], dim_head: u32) -> Option<&Kernel> {
+    list.iter().find(|(dh, _)| *dh == dim_head).map(|(_, k)| k)
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AttentionVariant {
+    Scalar,
+    Vec4,
+    Subgroup,
 }

@@ -55,7 +55,8 @@ pub enum GemmVariant {
 /// wherever the shape allows it.
 pub const GEMM_VARIANT_ENV: &str = "THERMALLOC_GEMM";
 
-/// How GEMM variants are picked for an adapter: from its properties, unless forced.
+/// How kernel variants are picked for an adapter: from its properties, unless forced (the
+/// subgroup flag also picks the subgroup attention).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct GemmPolicy {
     /// Subgroups of ≥ 8 lanes exist (the subgroup variant can run).

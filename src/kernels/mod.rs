@@ -27,6 +27,7 @@ pub fn sources() -> Vec<(&'static str, String)> {
     ];
     let mut all: Vec<(&str, String)> = files.iter().map(|&(n, s)| (n, s.to_string())).collect();
     all.push(("gemm_subgroup.wgsl", gemm::subgroup_source()));
+    all.push(("attention_subgroup.wgsl", attention::subgroup_source()));
     all
 }
 
