@@ -89,6 +89,37 @@ fn store16(base: u32, m: mat4x4<f32>, scale: f32) {
     out4[base + 3u] = m[3] * scale;
 }
 
+// One head's 16·BLOCKS features as up to four 4×4 matrices (unused ones zero).
+struct Head {
+    m0: mat4x4<f32>,
+    m1: mat4x4<f32>,
+    m2: mat4x4<f32>,
+    m3: mat4x4<f32>,
+}
+
+fn scaled_query(base: u32) -> Head {
+    var h = Head(block16(base) * p.scale, mat4x4<f32>(), mat4x4<f32>(), mat4x4<f32>());
+    if (BLOCKS > 1u) {
+        h.m1 = block16(base + 4u) * p.scale;
+    }
+    if (BLOCKS > 2u) {
+        h.m2 = block16(base + 8u) * p.scale;
+        h.m3 = block16(base + 12u) * p.scale;
+    }
+    return h;
+}
+
+fn store_head(base: u32, o: Head, scale: f32) {
+    store16(base, o.m0, scale);
+    if (BLOCKS > 1u) {
+        store16(base + 4u, o.m1, scale);
+    }
+    if (BLOCKS > 2u) {
+        store16(base + 8u, o.m2, scale);
+        store16(base + 12u, o.m3, scale);
+    }
+}
+
 @compute @workgroup_size(64)
 fn attention_vec4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                   @builtin(local_invocation_id) lid: vec3<u32>) {
@@ -104,17 +135,11 @@ fn attention_vec4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
     let head4 = h * BLOCKS * 4u;
     let row4 = 3u * inner4;
     let q_base = (b * p.tokens + i) * row4 + head4;
-    let q0 = block16(q_base) * p.scale;
-    var q1 = mat4x4<f32>();
-    var q2 = mat4x4<f32>();
-    var q3 = mat4x4<f32>();
-    if (BLOCKS > 1u) {
-        q1 = block16(q_base + 4u) * p.scale;
-    }
-    if (BLOCKS > 2u) {
-        q2 = block16(q_base + 8u) * p.scale;
-        q3 = block16(q_base + 12u) * p.scale;
-    }
+    let q = scaled_query(q_base);
+    let q0 = q.m0;
+    let q1 = q.m1;
+    let q2 = q.m2;
+    let q3 = q.m3;
     var o0 = mat4x4<f32>();
     var o1 = mat4x4<f32>();
     var o2 = mat4x4<f32>();
@@ -146,13 +171,5 @@ fn attention_vec4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
         }
     }
     let out_base = (b * p.tokens + i) * inner4 + head4;
-    let inv = 1.0 / running_sum;
-    store16(out_base, o0, inv);
-    if (BLOCKS > 1u) {
-        store16(out_base + 4u, o1, inv);
-    }
-    if (BLOCKS > 2u) {
-        store16(out_base + 8u, o2, inv);
-        store16(out_base + 12u, o3, inv);
-    }
+    store_head(out_base, Head(o0, o1, o2, o3), 1.0 / running_sum);
 }

@@ -48,17 +48,11 @@ fn attention_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgr
     let last4 = BLOCKS * 4u - 1u;
     let lane = lane_id & 7u;
     let q_base = (b * p.tokens + i) * row4 + head4;
-    let q0 = block16(q_base) * p.scale;
-    var q1 = mat4x4<f32>();
-    var q2 = mat4x4<f32>();
-    var q3 = mat4x4<f32>();
-    if (BLOCKS > 1u) {
-        q1 = block16(q_base + 4u) * p.scale;
-    }
-    if (BLOCKS > 2u) {
-        q2 = block16(q_base + 8u) * p.scale;
-        q3 = block16(q_base + 12u) * p.scale;
-    }
+    let q = scaled_query(q_base);
+    let q0 = q.m0;
+    let q1 = q.m1;
+    let q2 = q.m2;
+    let q3 = q.m3;
     var o0 = mat4x4<f32>();
     var o1 = mat4x4<f32>();
     var o2 = mat4x4<f32>();
@@ -97,13 +91,5 @@ fn attention_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgr
         return;
     }
     let out_base = (b * p.tokens + i) * inner4 + head4;
-    let inv = 1.0 / running_sum;
-    store16(out_base, o0, inv);
-    if (BLOCKS > 1u) {
-        store16(out_base + 4u, o1, inv);
-    }
-    if (BLOCKS > 2u) {
-        store16(out_base + 8u, o2, inv);
-        store16(out_base + 12u, o3, inv);
-    }
+    store_head(out_base, Head(o0, o1, o2, o3), 1.0 / running_sum);
 }
