@@ -35,6 +35,16 @@ pub struct Timing {
     pub batches: usize,
 }
 
+/// All timed frames passed to one `infer` call: each batch is uploaded while the one before
+/// runs, so this is the throughput of a stream of frames.
+#[derive(Clone, Debug, Serialize)]
+pub struct Streamed {
+    pub frames: usize,
+    pub frames_per_second: f64,
+    pub ms_per_frame: f64,
+    pub gflops_per_second: f64,
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct FamilyTime {
     pub family: String,
@@ -79,6 +89,7 @@ pub struct BenchReport {
     pub rotating_inputs: Timing,
     /// The same inputs, already uploaded, run again.
     pub same_inputs: Option<Timing>,
+    pub streamed: Option<Streamed>,
     pub profile: Option<Profile>,
     /// Why there is no profile, where one was asked for and none could be taken.
     pub profile_note: Option<String>,
@@ -191,6 +202,7 @@ pub fn run(model: &Model, ctx: Option<GpuContext>, o: &BenchOptions) -> Result<B
         gflops_per_second: 0.0,
         rotating_inputs: timing(&[1.0], 1, 0.0),
         same_inputs: None,
+        streamed: None,
         profile: None,
         profile_note: None,
     };
@@ -232,6 +244,16 @@ pub fn run(model: &Model, ctx: Option<GpuContext>, o: &BenchOptions) -> Result<B
                 same.push(t.elapsed().as_secs_f64());
             }
             report.same_inputs = Some(timing(&same, engine.capacity, gflop));
+            let stream: Vec<Frame> = (0..batches).flat_map(|i| batch_of(i + 1)).collect();
+            let t = Instant::now();
+            engine.infer(&stream)?;
+            let seconds = t.elapsed().as_secs_f64();
+            report.streamed = Some(Streamed {
+                frames: stream.len(),
+                frames_per_second: stream.len() as f64 / seconds,
+                ms_per_frame: seconds * 1e3 / stream.len() as f64,
+                gflops_per_second: gflop * stream.len() as f64 / seconds,
+            });
             if o.profile {
                 match engine.profile(&batch_of(0)) {
                     Ok(t) => report.profile = Some(summarise(&t, engine.capacity)),
@@ -271,6 +293,14 @@ pub fn render(r: &BenchReport) -> String {
     row(&mut s, "rotating inputs", &r.rotating_inputs);
     if let Some(t) = &r.same_inputs {
         row(&mut s, "same inputs", t);
+    }
+    if let Some(t) = &r.streamed {
+        writeln!(
+            s,
+            "{:<16} {:>9.2} frames/s  {:>9.2} ms/frame (all {} frames in one call, each batch uploaded while the last runs)  {:>7.2} GFLOP/s",
+            "streamed", t.frames_per_second, t.ms_per_frame, t.frames, t.gflops_per_second
+        )
+        .unwrap();
     }
     if let Some(note) = &r.profile_note {
         writeln!(s, "profile: {note}").unwrap();

@@ -101,3 +101,56 @@ fn errors_name_the_problem_with_exit_codes() {
     let out = thermalloc().args(["infer", "--bogus"]).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
+
+#[test]
+fn bench_json_has_the_figures_and_a_profile_that_adds_up() {
+    let weights = fixtures_dir().join("tiny.safetensors");
+    let out = thermalloc()
+        .args(["bench", "--weights"])
+        .arg(&weights)
+        .args(["--batch", "2", "--frames", "4", "--profile", "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let num = |key: &str| {
+        v[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{key} missing: {v}"))
+    };
+    assert!(!v["adapter"].as_str().unwrap().is_empty());
+    assert_eq!(
+        (num("batch"), num("height"), num("width")),
+        (2.0, 64.0, 96.0)
+    );
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs();
+    let (gflop, fps, median) = (
+        num("gflop_per_frame"),
+        num("frames_per_second"),
+        num("ms_per_frame_median"),
+    );
+    assert!(
+        gflop > 0.05 && gflop < 0.2,
+        "tiny is ~0.1 GFLOP per frame: {gflop}"
+    );
+    assert!(close(fps * median, 1e3) && close(num("gflops_per_second"), gflop * fps));
+    assert!(num("ms_per_frame_p90") >= median);
+    assert_eq!(v["streamed"]["frames"], 4);
+    let profile = &v["profile"];
+    let ops = profile["ops"].as_array().unwrap();
+    let total = profile["gpu_ms_total"].as_f64().unwrap();
+    let op_ms: f64 = ops.iter().map(|o| o["ms"].as_f64().unwrap()).sum();
+    let family_ms: f64 = profile["families"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["ms"].as_f64().unwrap())
+        .sum();
+    assert!(total > 0.0 && (op_ms - total).abs() < 1e-6 * total);
+    assert!((family_ms - total).abs() < 1e-6 * total);
+    assert!(ops.iter().any(|o| o["op"] == "stem") && ops.iter().any(|o| o["op"] == "pose"));
+}

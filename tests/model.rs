@@ -188,9 +188,11 @@ fn running_frames_creates_no_gpu_objects() {
     // The first batch of each size prepares its bind groups and uniforms, once.
     engine.infer(&frames).unwrap();
     engine.infer(&frames[..3]).unwrap();
+    let three_batches: Vec<Frame> = frames.iter().cycle().take(12).cloned().collect();
     let before = engine.ctx.created.snapshot();
     for _ in 0..3 {
         engine.infer(&frames).unwrap();
+        engine.infer(&three_batches).unwrap();
         engine.infer(&frames[..3]).unwrap();
         engine.rerun().unwrap();
     }

@@ -233,13 +233,27 @@ impl GpuContext {
 
     /// Waits for the queue and reads the first `floats` numbers of a MAP_READ buffer.
     pub fn read_mapped(&self, buffer: &wgpu::Buffer, floats: usize) -> Result<Vec<f32>> {
+        self.read_mapped_after(buffer, floats, None)
+    }
+
+    /// As `read_mapped`, waiting only for `submission` (None: everything submitted), so that
+    /// later submissions keep the GPU busy meanwhile.
+    pub fn read_mapped_after(
+        &self,
+        buffer: &wgpu::Buffer,
+        floats: usize,
+        submission: Option<wgpu::SubmissionIndex>,
+    ) -> Result<Vec<f32>> {
         let slice = buffer.slice(..(floats.max(1) * 4) as u64);
         let (tx, rx) = std::sync::mpsc::channel();
         slice.map_async(wgpu::MapMode::Read, move |r| {
             let _ = tx.send(r);
         });
         self.device
-            .poll(wgpu::PollType::wait_indefinitely())
+            .poll(wgpu::PollType::Wait {
+                submission_index: submission,
+                timeout: None,
+            })
             .map_err(|e| Error::Gpu(format!("waiting for the GPU: {e}")))?;
         let mapped = rx
             .recv()

@@ -23,6 +23,7 @@ use crate::kernels::Kernels;
 use crate::model::{ConvBn, Linear, Model};
 use crate::pose::Pose;
 use std::collections::HashMap;
+use std::ops::Range;
 
 /// BN folded into the conv before it: (scaled weight, bias), weight still [out, …].
 pub fn fold_bn(cb: &ConvBn, eps: f32) -> (Vec<f32>, Vec<f32>) {
@@ -612,6 +613,13 @@ pub fn largest_buffer_per_frame(plan: &Plan, config: &Config) -> u64 {
 }
 
 /// The bind groups and uniforms of every op for one batch size.
+/// A submitted batch whose poses are still to be read.
+struct InFlight {
+    submission: wgpu::SubmissionIndex,
+    staging: usize,
+    frames: usize,
+}
+
 struct Prepared {
     bind_groups: Vec<wgpu::BindGroup>,
     // Kept alive for the bind groups.
@@ -642,7 +650,10 @@ pub struct GpuEngine {
     io: IoBuffers,
     pose_tensor: TensorId,
     kept: Vec<TensorId>,
-    staging: wgpu::Buffer,
+    /// Two readback buffers, so a batch can be submitted while the last one's poses are
+    /// still to be read.
+    staging: [wgpu::Buffer; 2],
+    next_staging: usize,
     prepared: HashMap<usize, Prepared>,
     /// Reused host-side staging of raw pixels.
     upload: Vec<f32>,
@@ -708,7 +719,8 @@ impl GpuEngine {
         let engine = GpuEngine {
             // Four floats: a vec4 binding needs 16 bytes.
             unused: ctx.empty_storage("unused", 4),
-            staging: ctx.readback_buffer("poses", 7 * capacity),
+            staging: [0, 1].map(|_| ctx.readback_buffer("poses", 7 * capacity)),
+            next_staging: 0,
             kernels,
             config: model.config.clone(),
             graph,
@@ -778,10 +790,29 @@ impl GpuEngine {
     }
 
     /// Poses of any number of frames: at most `capacity` per submission, and fewer where
-    /// their raw pixels would pass the adapter's binding limit.
+    /// their raw pixels would pass the adapter's binding limit. Each batch is uploaded and
+    /// submitted before the previous one's poses are read, so the host's share of a batch
+    /// (pixel conversion, upload) overlaps the GPU's work on the one before.
     pub fn infer(&mut self, frames: &[Frame]) -> Result<Vec<Pose>> {
-        let limit = self.ctx.max_binding_bytes() as usize / 4;
         let mut out = Vec::with_capacity(frames.len());
+        let mut in_flight: Option<InFlight> = None;
+        for range in self.batches(frames)? {
+            self.upload(&frames[range])?;
+            let submitted = self.submit(None);
+            if let Some(previous) = in_flight.replace(submitted) {
+                out.extend(self.read_poses(previous)?);
+            }
+        }
+        if let Some(last) = in_flight {
+            out.extend(self.read_poses(last)?);
+        }
+        Ok(out)
+    }
+
+    /// The frames of each submission, in order.
+    fn batches(&self, frames: &[Frame]) -> Result<Vec<Range<usize>>> {
+        let limit = self.ctx.max_binding_bytes() as usize / 4;
+        let mut batches = Vec::new();
         let mut start = 0;
         while start < frames.len() {
             let mut end = start;
@@ -803,10 +834,10 @@ impl GpuEngine {
                     limit * 4
                 )));
             }
-            out.extend(self.run_batch(&frames[start..end])?);
+            batches.push(start..end);
             start = end;
         }
-        Ok(out)
+        Ok(batches)
     }
 
     /// Stages a batch's pixels and frame table on the queue.
@@ -847,8 +878,9 @@ impl GpuEngine {
     }
 
     /// Encodes the whole graph for the uploaded batch as one compute pass and submits it, with
-    /// a timestamp around every dispatch when `timestamps` is given.
-    fn submit(&self, timestamps: Option<&wgpu::QuerySet>) {
+    /// a timestamp around every dispatch when `timestamps` is given; the poses go to the next
+    /// of the two readback buffers.
+    fn submit(&mut self, timestamps: Option<&wgpu::QuerySet>) -> InFlight {
         let b = self.infos.len();
         let max_pixels = self
             .infos
@@ -874,23 +906,28 @@ impl GpuEngine {
                 pass.write_timestamp(q, self.graph.ops.len() as u32);
             }
         }
+        let staging = self.next_staging;
+        self.next_staging = 1 - staging;
         let pose = self.buffer(Arg::Tensor(self.pose_tensor));
-        enc.copy_buffer_to_buffer(pose, 0, &self.staging, 0, (b * 7 * 4) as u64);
-        self.ctx.queue.submit([enc.finish()]);
+        enc.copy_buffer_to_buffer(pose, 0, &self.staging[staging], 0, (b * 7 * 4) as u64);
+        InFlight {
+            submission: self.ctx.queue.submit([enc.finish()]),
+            staging,
+            frames: b,
+        }
     }
 
-    fn read_poses(&self) -> Result<Vec<Pose>> {
-        let values = self.ctx.read_mapped(&self.staging, self.infos.len() * 7)?;
+    /// Waits for a submitted batch and reads its poses.
+    fn read_poses(&self, batch: InFlight) -> Result<Vec<Pose>> {
+        let values = self.ctx.read_mapped_after(
+            &self.staging[batch.staging],
+            batch.frames * 7,
+            Some(batch.submission),
+        )?;
         Ok(values
             .chunks_exact(7)
             .map(|c| Pose::from_array([c[0], c[1], c[2], c[3], c[4], c[5], c[6]]))
             .collect())
-    }
-
-    fn run_batch(&mut self, frames: &[Frame]) -> Result<Vec<Pose>> {
-        self.upload(frames)?;
-        self.submit(None);
-        self.read_poses()
     }
 
     /// Runs the last batch again on the inputs already on the GPU (benchmarks).
@@ -898,8 +935,8 @@ impl GpuEngine {
         if self.infos.is_empty() {
             return Err(Error::Invalid("rerun before any batch was run".into()));
         }
-        self.submit(None);
-        self.read_poses()
+        let submitted = self.submit(None);
+        self.read_poses(submitted)
     }
 
     /// Runs one batch (at most `capacity` frames) with a GPU timestamp around every op.
@@ -918,8 +955,8 @@ impl GpuEngine {
             ty: wgpu::QueryType::Timestamp,
             count: ops as u32 + 1,
         });
-        self.submit(Some(&queries));
-        self.read_poses()?;
+        let submitted = self.submit(Some(&queries));
+        self.read_poses(submitted)?;
         // Profiling only: these two are made per profiled batch, on purpose.
         let resolved = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("timestamps"),
