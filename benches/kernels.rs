@@ -74,7 +74,7 @@ fn kernels(c: &mut Criterion) {
             &name,
             2 * (m * n * kk) as u64,
             Run {
-                kernel: k.gemm.kernel(v),
+                kernel: k.gemm.kernel(v, &p),
                 params: bytemuck::bytes_of(&p),
                 grid: Gemm::grid(&p, v),
                 buffers: &[&a, &w, &b, &u, &u, &out],

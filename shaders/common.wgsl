@@ -40,10 +40,15 @@ const ACT_NONE: u32 = 0u;
 const ACT_SILU: u32 = 1u;
 const ACT_GELU: u32 = 2u;
 
-fn activate(x: f32, act: u32) -> f32 {
-    switch act {
-        case 1u: { return silu(x); }
-        case 2u: { return gelu(x); }
+// The activation of kernels that end in one, fixed per pipeline: llvmpipe evaluates every case
+// of a switch on a runtime value (GELU's polynomial for a SiLU conv made the small-K expand
+// convs twice as slow), while a constant leaves one case.
+override ACT: u32 = ACT_NONE;
+
+fn activate(x: f32) -> f32 {
+    switch ACT {
+        case ACT_SILU: { return silu(x); }
+        case ACT_GELU: { return gelu(x); }
         default: { return x; }
     }
 }

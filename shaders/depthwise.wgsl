@@ -1,4 +1,4 @@
-// Depthwise k×k conv, NHWC, with the folded BN as bias and SiLU. weight is [k·k, C] (tap-major).
+// Depthwise k×k conv, NHWC, with the folded BN as bias and the pipeline's ACT (SiLU in B0). weight is [k·k, C] (tap-major).
 //   depthwise_vec4: C a multiple of 4 (all of B0), KERNEL and STRIDE fixed per pipeline so the
 //     loops unroll. Each invocation makes 4 neighbouring output pixels of 4 channels; the
 //     channel group comes from the workgroup id (uniform weight loads) and each input row strip
@@ -16,7 +16,8 @@ struct DepthwiseParams {
     stride: u32,
     pad_top: u32,
     pad_left: u32,
-    act: u32,
+    // The activation is the pipeline's ACT; this word keeps the layout shared with Rust.
+    _act: u32,
     _pad: u32,
 }
 
@@ -54,7 +55,7 @@ fn depthwise(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
             acc += x[src] * weight[(ky * p.kernel + kx) * p.channels + c];
         }
     }
-    out[id] = activate(acc, p.act);
+    out[id] = activate(acc);
 }
 
 override KERNEL: u32 = 3u;
@@ -111,8 +112,7 @@ fn depthwise_vec4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
         let ox = ox0 + t;
         if (ox < p.out_width) {
             let v = acc[t];
-            let a = vec4<f32>(activate(v.x, p.act), activate(v.y, p.act), activate(v.z, p.act),
-                              activate(v.w, p.act));
+            let a = vec4<f32>(activate(v.x), activate(v.y), activate(v.z), activate(v.w));
             out4[((b * p.out_height + oy) * p.out_width + ox) * c4n + c4] = a;
         }
     }

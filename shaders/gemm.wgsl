@@ -1,4 +1,4 @@
-// out[m, n] = act(Σ_k (a[m, k]·gate[image(m), k]) · w[k, n] + bias[n]) + residual[m mod R, n]
+// out[m, n] = ACT(Σ_k (a[m, k]·gate[image(m), k]) · w[k, n] + bias[n]) + residual[m mod R, n]
 // Every 1×1 conv (NHWC activations are [rows, channels]) and every Linear. Edge tiles clamp
 // their loads and mask their stores, so any m (and, in gemm, any n and k) works in one pass.
 //   gemm_vec4: k and n multiples of 4 (every conv of B0). Each invocation holds 4 rows ×
@@ -10,7 +10,8 @@ struct GemmParams {
     m: u32,
     n: u32,
     k: u32,
-    act: u32,
+    // The activation is the pipeline's ACT; this word keeps the layout shared with Rust.
+    _act: u32,
     has_bias: u32,
     // 0: no residual; else the residual row of output row r is r % residual_rows.
     residual_rows: u32,
@@ -42,8 +43,8 @@ override ROW_BLOCKS: u32 = 1u;
 @group(0) @binding(11) var<storage, read> residual4: array<vec4<f32>>;
 @group(0) @binding(12) var<storage, read_write> out4: array<vec4<f32>>;
 
-fn activate4(v: vec4<f32>, act: u32) -> vec4<f32> {
-    return vec4<f32>(activate(v.x, act), activate(v.y, act), activate(v.z, act), activate(v.w, act));
+fn activate4(v: vec4<f32>) -> vec4<f32> {
+    return vec4<f32>(activate(v.x), activate(v.y), activate(v.z), activate(v.w));
 }
 
 // The 4×4 block of w at rows k4·4.. and vec4 column c, as a matrix whose column t is row t.
@@ -57,7 +58,7 @@ fn store4(r: u32, c: u32, n4: u32, acc: vec4<f32>) {
     if (p.has_bias != 0u) {
         v += bias4[c];
     }
-    v = activate4(v, p.act);
+    v = activate4(v);
     if (p.residual_rows != 0u) {
         v += residual4[(r % p.residual_rows) * n4 + c];
     }
@@ -197,7 +198,7 @@ fn gemm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             if (p.has_bias != 0u) {
                 v += bias[c];
             }
-            v = activate(v, p.act);
+            v = activate(v);
             if (p.residual_rows != 0u) {
                 v += residual[(r % p.residual_rows) * p.n + c];
             }

@@ -1,5 +1,5 @@
 // The stem of EfficientNet-B0: a dense 3×3 conv, 3 → 32 channels, NHWC, folded BN as bias,
-// then SiLU; the stride and padding come from the params. Each invocation makes 2 neighbouring
+// then the pipeline's ACT (SiLU in B0); the stride and padding come from the params. Each invocation makes 2 neighbouring
 // output pixels × 32 channels, held in four 4×4 matrices. The weights (3.4 KB) sit in a
 // uniform buffer and the tap loops have constant bounds, so once unrolled every weight read is
 // a constant-offset uniform load, which llvmpipe does once for all lanes.
@@ -16,7 +16,8 @@ struct StemParams {
     stride: u32,
     pad_top: u32,
     pad_left: u32,
-    act: u32,
+    // The activation is the pipeline's ACT; this word keeps the layout shared with Rust.
+    _act: u32,
 }
 
 const TAPS: u32 = 3u;
@@ -45,8 +46,7 @@ fn weights16(base: u32) -> mat4x4<f32> {
 fn store16(base: u32, m: mat4x4<f32>) {
     for (var i = 0u; i < 4u; i++) {
         let v = m[i];
-        out4[base + i] = vec4<f32>(activate(v.x, p.act), activate(v.y, p.act), activate(v.z, p.act),
-                                   activate(v.w, p.act));
+        out4[base + i] = vec4<f32>(activate(v.x), activate(v.y), activate(v.z), activate(v.w));
     }
 }
 

@@ -83,7 +83,7 @@ fn check_gemm_variants(
         let out = poisoned(ctx, want.len());
         let [a, w, b, g, r] = inputs;
         k.gemm
-            .kernel(v)
+            .kernel(v, p)
             .run(
                 ctx,
                 bytemuck::bytes_of(p),
@@ -271,7 +271,7 @@ fn gemm_epilogues_match_linear() {
 }
 
 #[test]
-fn depthwise_matches_grouped_conv2d_bn_silu() {
+fn depthwise_matches_grouped_conv2d_bn_and_activation() {
     let ctx = gpu();
     let k = Kernels::new(&ctx);
     let mut r = rng(3);
@@ -298,7 +298,11 @@ fn depthwise_matches_grouped_conv2d_bn_silu() {
         let (pad, oh, ow) = pads(padding, h, w, kernel, stride);
         let mut want = ops::conv2d(&x, &cb.weight, c, kernel, stride, pad, c, None);
         ops::batch_norm(&mut want, &cb.bn, 1e-3);
-        ops::apply(&mut want.data, ops::silu);
+        // SiLU as in B0; every third shape without, so each activation's pipeline is checked.
+        let act = if c % 3 == 0 { Act::None } else { Act::Silu };
+        if act == Act::Silu {
+            ops::apply(&mut want.data, ops::silu);
+        }
         let (wf, bf) = fold_bn(&cb, 1e-3);
         let xb = ctx.storage("x", &x.to_nhwc_f32());
         let wb = ctx.storage("w", &Depthwise::layout_weight(&wf, c, kernel));
@@ -314,12 +318,12 @@ fn depthwise_matches_grouped_conv2d_bn_silu() {
             stride: stride as u32,
             pad_top: pad.top as u32,
             pad_left: pad.left as u32,
-            act: Act::Silu as u32,
+            act: act as u32,
             _pad: 0,
         };
         let want: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
         let scalar = (
-            &k.depthwise.scalar,
+            k.depthwise.scalar.get(p.act),
             Grid::Flat(n as u32 * p.out_height * p.out_width * p.channels),
         );
         let chosen = (k.depthwise.kernel(&p), Depthwise::grid(&p));
@@ -332,7 +336,7 @@ fn depthwise_matches_grouped_conv2d_bn_silu() {
             let got = ctx.read(&out, n * oh * ow * c).unwrap();
             assert_close(
                 &format!(
-                    "{} {n}x{c}x{h}x{w} k{ks} s{stride} {padding:?}",
+                    "{} {n}x{c}x{h}x{w} k{ks} s{stride} {padding:?} {act:?}",
                     kernel.label,
                     ks = p.kernel
                 ),
@@ -388,7 +392,7 @@ fn stem_matches_conv2d_bn_silu() {
             act: Act::Silu as u32,
         };
         k.stem
-            .kernel
+            .kernel(&p)
             .run(
                 &ctx,
                 bytemuck::bytes_of(&p),

@@ -254,7 +254,15 @@ impl GpuContext {
                 submission_index: submission,
                 timeout: None,
             })
-            .map_err(|e| Error::Gpu(format!("waiting for the GPU: {e}")))?;
+            .map_err(|e| {
+                // A lost device fails the submission; its loss, reported once the device has
+                // been polled, is the more useful message.
+                let _ = self.device.poll(wgpu::PollType::Poll);
+                match self.check_alive() {
+                    Err(lost) => lost,
+                    Ok(()) => Error::Gpu(format!("waiting for the GPU: {e}")),
+                }
+            })?;
         let mapped = rx
             .recv()
             .map_err(|_| Error::Gpu("the map callback never ran".into()))?;

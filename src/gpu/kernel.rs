@@ -208,3 +208,29 @@ impl Kernel {
         ctx.check()
     }
 }
+
+/// A kernel compiled once per activation code (`ACT` in `shaders/common.wgsl`, `Act` here), so
+/// each pipeline has its activation fixed at compile time.
+pub struct PerActivation([Kernel; 3]);
+
+impl PerActivation {
+    pub fn new(
+        ctx: &GpuContext,
+        label: &'static str,
+        source: &str,
+        entry: &str,
+        storage: &[(u32, Access)],
+        constants: &[(&str, f64)],
+    ) -> PerActivation {
+        PerActivation([0u32, 1, 2].map(|act| {
+            let mut with_act = constants.to_vec();
+            with_act.push(("ACT", act as f64));
+            Kernel::with_constants(ctx, label, source, entry, storage, &with_act)
+        }))
+    }
+
+    /// The pipeline for an activation code of the params structs (`Act as u32`).
+    pub fn get(&self, act: u32) -> &Kernel {
+        &self.0[act as usize]
+    }
+}

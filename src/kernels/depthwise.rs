@@ -1,7 +1,7 @@
 //! `shaders/depthwise.wgsl`: depthwise k×k conv, stride 1 or 2, folded BN and SiLU fused.
 
 use crate::gpu::context::GpuContext;
-use crate::gpu::kernel::{Access, Grid, Kernel};
+use crate::gpu::kernel::{Access, Grid, Kernel, PerActivation};
 use bytemuck::{Pod, Zeroable};
 
 pub const SOURCE: &str = include_str!("../../shaders/depthwise.wgsl");
@@ -25,9 +25,9 @@ pub struct DepthwiseParams {
 
 pub struct Depthwise {
     /// Any channel count, kernel and stride.
-    pub scalar: Kernel,
+    pub scalar: PerActivation,
     /// Channels a multiple of 4, one pipeline per (kernel, stride) of B0.
-    pub vec4: Vec<((u32, u32), Kernel)>,
+    pub vec4: Vec<((u32, u32), PerActivation)>,
 }
 
 /// The (kernel, stride) pairs of EfficientNet-B0's depthwise convs.
@@ -44,7 +44,7 @@ impl Depthwise {
                 let storage = [(5, Read), (6, Read), (7, Read), (8, ReadWrite)];
                 (
                     (k, s),
-                    Kernel::with_constants(
+                    PerActivation::new(
                         ctx,
                         "depthwise_vec4",
                         SOURCE,
@@ -56,12 +56,13 @@ impl Depthwise {
             })
             .collect();
         Depthwise {
-            scalar: Kernel::new(
+            scalar: PerActivation::new(
                 ctx,
                 "depthwise",
                 SOURCE,
                 "depthwise",
                 &[(1, Read), (2, Read), (3, Read), (4, ReadWrite)],
+                &[],
             ),
             vec4,
         }
@@ -72,15 +73,17 @@ impl Depthwise {
         p.channels.is_multiple_of(4) && VEC4_SHAPES.contains(&(p.kernel, p.stride))
     }
 
+    /// The vec4 pipeline where the shape has one, else the scalar one; for `p`'s activation.
     pub fn kernel(&self, p: &DepthwiseParams) -> &Kernel {
-        match self
+        let per_act = match self
             .vec4
             .iter()
             .find(|(ks, _)| Depthwise::uses_vec4(p) && *ks == (p.kernel, p.stride))
         {
             Some((_, k)) => k,
             None => &self.scalar,
-        }
+        };
+        per_act.get(p.act)
     }
 
     pub fn grid(p: &DepthwiseParams) -> Grid {

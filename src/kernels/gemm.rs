@@ -2,7 +2,7 @@
 //! fused.
 
 use crate::gpu::context::GpuContext;
-use crate::gpu::kernel::{Access, Grid, Kernel};
+use crate::gpu::kernel::{Access, Grid, Kernel, PerActivation};
 use bytemuck::{Pod, Zeroable};
 
 pub const SOURCE: &str = include_str!("../../shaders/gemm.wgsl");
@@ -125,11 +125,11 @@ impl GemmVariant {
 }
 
 pub struct Gemm {
-    pub scalar: Kernel,
-    pub vec4_narrow: Kernel,
-    pub vec4_wide: Kernel,
+    pub scalar: PerActivation,
+    pub vec4_narrow: PerActivation,
+    pub vec4_wide: PerActivation,
     /// None where the adapter has no subgroups of ≥ 8 lanes.
-    pub subgroup: Option<Kernel>,
+    pub subgroup: Option<PerActivation>,
 }
 
 impl Gemm {
@@ -149,10 +149,10 @@ impl Gemm {
                 ("COLUMN_VEC4S", v.column_vec4s() as f64),
                 ("ROW_BLOCKS", (v.rows_per_invocation() / 4) as f64),
             ];
-            Kernel::with_constants(ctx, label, SOURCE, "gemm_vec4", &vec4, &constants)
+            PerActivation::new(ctx, label, SOURCE, "gemm_vec4", &vec4, &constants)
         };
         Gemm {
-            scalar: Kernel::new(
+            scalar: PerActivation::new(
                 ctx,
                 "gemm",
                 SOURCE,
@@ -165,23 +165,26 @@ impl Gemm {
                     (5, Read),
                     (6, ReadWrite),
                 ],
+                &[],
             ),
             vec4_narrow: tiled("gemm_vec4x2", GemmVariant::Vec4Narrow),
             vec4_wide: tiled("gemm_vec4x4", GemmVariant::Vec4Wide),
             subgroup: ctx.has_subgroups_of(8).then(|| {
-                Kernel::new(
+                PerActivation::new(
                     ctx,
                     "gemm_subgroup",
                     &subgroup_source(),
                     "gemm_subgroup",
                     &vec4,
+                    &[],
                 )
             }),
         }
     }
 
-    pub fn kernel(&self, v: GemmVariant) -> &Kernel {
-        match v {
+    /// The pipeline of a variant for `p`'s activation.
+    pub fn kernel(&self, v: GemmVariant, p: &GemmParams) -> &Kernel {
+        let per_act = match v {
             GemmVariant::Scalar => &self.scalar,
             GemmVariant::Vec4Narrow => &self.vec4_narrow,
             GemmVariant::Vec4Wide => &self.vec4_wide,
@@ -189,7 +192,8 @@ impl Gemm {
                 .subgroup
                 .as_ref()
                 .expect("subgroup GEMM chosen without subgroups"),
-        }
+        };
+        per_act.get(p.act)
     }
 
     pub fn grid(p: &GemmParams, v: GemmVariant) -> Grid {

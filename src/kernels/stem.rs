@@ -1,7 +1,7 @@
 //! `shaders/stem.wgsl`: the dense 3×3 stem conv (3 → 32 channels) with folded BN and SiLU.
 
 use crate::gpu::context::GpuContext;
-use crate::gpu::kernel::{Access, Grid, Kernel};
+use crate::gpu::kernel::{Access, Grid, Kernel, PerActivation};
 use bytemuck::{Pod, Zeroable};
 
 pub const SOURCE: &str = include_str!("../../shaders/stem.wgsl");
@@ -24,7 +24,7 @@ pub struct StemParams {
 }
 
 pub struct Stem {
-    pub kernel: Kernel,
+    kernels: PerActivation,
 }
 
 impl Stem {
@@ -32,14 +32,20 @@ impl Stem {
     pub fn new(ctx: &GpuContext) -> Stem {
         use Access::*;
         Stem {
-            kernel: Kernel::new(
+            kernels: PerActivation::new(
                 ctx,
                 "stem",
                 SOURCE,
                 "stem_conv",
                 &[(1, Read), (2, Uniform), (3, Uniform), (4, ReadWrite)],
+                &[],
             ),
         }
+    }
+
+    /// The pipeline for `p`'s activation.
+    pub fn kernel(&self, p: &StemParams) -> &Kernel {
+        self.kernels.get(p.act)
     }
 
     pub fn grid(p: &StemParams) -> Grid {
