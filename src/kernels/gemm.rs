@@ -59,7 +59,7 @@ pub const GEMM_VARIANT_ENV: &str = "THERMALLOC_GEMM";
 /// subgroup flag also picks the subgroup attention).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct GemmPolicy {
-    /// Subgroups of ≥ 8 lanes exist (the subgroup variant can run).
+    /// Take the subgroup kernels: a CPU adapter with subgroups of ≥ 8 lanes, or forced.
     pub subgroups: bool,
     pub forced: Option<GemmVariant>,
 }
@@ -80,10 +80,26 @@ impl GemmPolicy {
             )))
             }
         };
-        Ok(GemmPolicy {
-            subgroups: ctx.has_subgroups_of(8),
+        Ok(GemmPolicy::new(
+            ctx.info.device_type,
+            ctx.has_subgroups_of(8),
             forced,
-        })
+        ))
+    }
+
+    /// The subgroup kernels trade per-lane storage loads for broadcasts, which pays where
+    /// every non-uniform load is a loop over the lanes (llvmpipe); on a GPU their
+    /// 8-invocation workgroups would leave most of each warp idle.
+    pub fn new(
+        device: wgpu::DeviceType,
+        subgroups_of_8: bool,
+        forced: Option<GemmVariant>,
+    ) -> GemmPolicy {
+        let cpu = device == wgpu::DeviceType::Cpu;
+        GemmPolicy {
+            subgroups: forced == Some(GemmVariant::Subgroup) || (cpu && subgroups_of_8),
+            forced,
+        }
     }
 }
 
@@ -204,5 +220,24 @@ impl Gemm {
                 y: p.m.div_ceil(v.rows_per_invocation() * v.workgroup_size()),
             },
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use wgpu::DeviceType::{Cpu, DiscreteGpu};
+
+    #[test]
+    fn subgroup_kernels_for_cpu_adapters_or_when_forced() {
+        let policy = |device, has8, forced| GemmPolicy::new(device, has8, forced).subgroups;
+        assert!(policy(Cpu, true, None));
+        assert!(!policy(Cpu, false, None));
+        assert!(!policy(DiscreteGpu, true, None));
+        assert!(policy(DiscreteGpu, true, Some(GemmVariant::Subgroup)));
+        let gpu = GemmPolicy::new(DiscreteGpu, true, None);
+        assert_eq!(GemmVariant::choose(80, 480, gpu), GemmVariant::Vec4Wide);
+        assert_eq!(GemmVariant::choose(24, 480, gpu), GemmVariant::Vec4Narrow);
+        assert_eq!(GemmVariant::choose(7, 480, gpu), GemmVariant::Scalar);
     }
 }
