@@ -1,14 +1,15 @@
 // Needs the SUBGROUP feature (naga takes subgroup builtins without `enable subgroups`).
-// The GEMM of gemm.wgsl (same params, same buffers, k and n multiples of 4) for adapters
+// The GEMM of gemm.wgsl (same params, same buffers, k and n multiples of 4) for CPU adapters
 // whose subgroups have at least 8 lanes, such as llvmpipe. llvmpipe runs each storage load
 // lane by lane, so a load that every lane makes costs as much as eight different ones: here
-// the eight lanes of a subgroup each load one vec4 of the 4×16 weight block of a k step and
-// hand them round with subgroupBroadcast. Each invocation holds 8 rows × 16 columns in eight
-// 4×4 matrices (indexed private arrays would live in memory on llvmpipe).
+// each of the eight lanes of a subgroup loads one vec4 column of the 4×32 weight block of a
+// k step and hands it round with subgroupBroadcast. Each invocation holds 8 rows × 32 columns
+// in sixteen 4×4 matrices (indexed private arrays would live in memory on llvmpipe); 8 × 16
+// was 10–35% slower, 16 × 32 slower still.
 // Every lane reaches every broadcast: rows past the end are clamped, not returned early.
-// Compiled after gemm.wgsl, whose params, bindings and helpers (a_block, store4) it uses.
+// Compiled after gemm.wgsl, whose params, bindings and helpers (a_block, store_rows) it uses.
 
-// Workgroups of one 8-lane subgroup: x = column tiles of 16, y (folded with z) = row tiles of
+// Workgroups of one 8-lane subgroup: x = column tiles of 32, y (folded with z) = row tiles of
 // 8·8, small enough that a few hundred rows do not leave most lanes of a last tile idle.
 @compute @workgroup_size(8)
 fn gemm_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -17,7 +18,7 @@ fn gemm_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
     let n4 = p.n / 4u;
     let k4 = p.k / 4u;
     let r0 = (tile_row(wid, nwg) * 8u + lid.x) * 8u;
-    let c0 = wid.x * 4u;
+    let c0 = wid.x * 8u;
     let last_row = vec4<u32>(p.m - 1u);
     let rows_lo = min(vec4<u32>(r0, r0 + 1u, r0 + 2u, r0 + 3u), last_row);
     let rows_hi = min(vec4<u32>(r0 + 4u, r0 + 5u, r0 + 6u, r0 + 7u), last_row);
@@ -26,47 +27,81 @@ fn gemm_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
     let a_hi = rows_hi * k4;
     let g_lo = (rows_lo / gate_div) * k4;
     let g_hi = (rows_hi / gate_div) * k4;
-    // This lane's share of each weight block: row lane/4 (and 2 + lane/4), vec4 column lane%4.
-    let lane = lane_id & 7u;
-    let w_col = min(c0 + lane % 4u, n4 - 1u);
-    let w_row = lane / 4u;
+    // This lane's vec4 column of each weight block (clamped past the end; its stores are not).
+    let w_col = min(c0 + (lane_id & 7u), n4 - 1u);
+    // lo_j (hi_j): rows r0.. (r0 + 4..) at vec4 column c0 + j, column r of the matrix = row r.
     var lo0 = mat4x4<f32>();
-    var lo1 = mat4x4<f32>();
-    var lo2 = mat4x4<f32>();
-    var lo3 = mat4x4<f32>();
     var hi0 = mat4x4<f32>();
+    var lo1 = mat4x4<f32>();
     var hi1 = mat4x4<f32>();
+    var lo2 = mat4x4<f32>();
     var hi2 = mat4x4<f32>();
+    var lo3 = mat4x4<f32>();
     var hi3 = mat4x4<f32>();
+    var lo4 = mat4x4<f32>();
+    var hi4 = mat4x4<f32>();
+    var lo5 = mat4x4<f32>();
+    var hi5 = mat4x4<f32>();
+    var lo6 = mat4x4<f32>();
+    var hi6 = mat4x4<f32>();
+    var lo7 = mat4x4<f32>();
+    var hi7 = mat4x4<f32>();
     for (var kk = 0u; kk < k4; kk++) {
-        let base = (kk * 4u + w_row) * n4 + w_col;
-        let w_lo = w4[base];
-        let w_hi = w4[base + 2u * n4];
+        let base = kk * 4u * n4 + w_col;
+        let w0 = w4[base];
+        let w1 = w4[base + n4];
+        let w2 = w4[base + 2u * n4];
+        let w3 = w4[base + 3u * n4];
         let am_lo = a_block(a_lo, g_lo, kk);
         let am_hi = a_block(a_hi, g_hi, kk);
-        let w0 = mat4x4<f32>(subgroupBroadcast(w_lo, 0u), subgroupBroadcast(w_lo, 4u),
-                             subgroupBroadcast(w_hi, 0u), subgroupBroadcast(w_hi, 4u));
-        lo0 += w0 * am_lo;
-        hi0 += w0 * am_hi;
-        let w1 = mat4x4<f32>(subgroupBroadcast(w_lo, 1u), subgroupBroadcast(w_lo, 5u),
-                             subgroupBroadcast(w_hi, 1u), subgroupBroadcast(w_hi, 5u));
-        lo1 += w1 * am_lo;
-        hi1 += w1 * am_hi;
-        let w2 = mat4x4<f32>(subgroupBroadcast(w_lo, 2u), subgroupBroadcast(w_lo, 6u),
-                             subgroupBroadcast(w_hi, 2u), subgroupBroadcast(w_hi, 6u));
-        lo2 += w2 * am_lo;
-        hi2 += w2 * am_hi;
-        let w3 = mat4x4<f32>(subgroupBroadcast(w_lo, 3u), subgroupBroadcast(w_lo, 7u),
-                             subgroupBroadcast(w_hi, 3u), subgroupBroadcast(w_hi, 7u));
-        lo3 += w3 * am_lo;
-        hi3 += w3 * am_hi;
+        // Column block j is lane j's four vec4s (the broadcast lane must be a constant).
+        let b0 = mat4x4<f32>(subgroupBroadcast(w0, 0u), subgroupBroadcast(w1, 0u),
+                             subgroupBroadcast(w2, 0u), subgroupBroadcast(w3, 0u));
+        lo0 += b0 * am_lo;
+        hi0 += b0 * am_hi;
+        let b1 = mat4x4<f32>(subgroupBroadcast(w0, 1u), subgroupBroadcast(w1, 1u),
+                             subgroupBroadcast(w2, 1u), subgroupBroadcast(w3, 1u));
+        lo1 += b1 * am_lo;
+        hi1 += b1 * am_hi;
+        let b2 = mat4x4<f32>(subgroupBroadcast(w0, 2u), subgroupBroadcast(w1, 2u),
+                             subgroupBroadcast(w2, 2u), subgroupBroadcast(w3, 2u));
+        lo2 += b2 * am_lo;
+        hi2 += b2 * am_hi;
+        let b3 = mat4x4<f32>(subgroupBroadcast(w0, 3u), subgroupBroadcast(w1, 3u),
+                             subgroupBroadcast(w2, 3u), subgroupBroadcast(w3, 3u));
+        lo3 += b3 * am_lo;
+        hi3 += b3 * am_hi;
+        let b4 = mat4x4<f32>(subgroupBroadcast(w0, 4u), subgroupBroadcast(w1, 4u),
+                             subgroupBroadcast(w2, 4u), subgroupBroadcast(w3, 4u));
+        lo4 += b4 * am_lo;
+        hi4 += b4 * am_hi;
+        let b5 = mat4x4<f32>(subgroupBroadcast(w0, 5u), subgroupBroadcast(w1, 5u),
+                             subgroupBroadcast(w2, 5u), subgroupBroadcast(w3, 5u));
+        lo5 += b5 * am_lo;
+        hi5 += b5 * am_hi;
+        let b6 = mat4x4<f32>(subgroupBroadcast(w0, 6u), subgroupBroadcast(w1, 6u),
+                             subgroupBroadcast(w2, 6u), subgroupBroadcast(w3, 6u));
+        lo6 += b6 * am_lo;
+        hi6 += b6 * am_hi;
+        let b7 = mat4x4<f32>(subgroupBroadcast(w0, 7u), subgroupBroadcast(w1, 7u),
+                             subgroupBroadcast(w2, 7u), subgroupBroadcast(w3, 7u));
+        lo7 += b7 * am_lo;
+        hi7 += b7 * am_hi;
     }
-    store_rows(r0, c0, n4, lo0);
+    store_rows(r0, c0 + 0u, n4, lo0);
+    store_rows(r0 + 4u, c0 + 0u, n4, hi0);
     store_rows(r0, c0 + 1u, n4, lo1);
-    store_rows(r0, c0 + 2u, n4, lo2);
-    store_rows(r0, c0 + 3u, n4, lo3);
-    store_rows(r0 + 4u, c0, n4, hi0);
     store_rows(r0 + 4u, c0 + 1u, n4, hi1);
+    store_rows(r0, c0 + 2u, n4, lo2);
     store_rows(r0 + 4u, c0 + 2u, n4, hi2);
+    store_rows(r0, c0 + 3u, n4, lo3);
     store_rows(r0 + 4u, c0 + 3u, n4, hi3);
+    store_rows(r0, c0 + 4u, n4, lo4);
+    store_rows(r0 + 4u, c0 + 4u, n4, hi4);
+    store_rows(r0, c0 + 5u, n4, lo5);
+    store_rows(r0 + 4u, c0 + 5u, n4, hi5);
+    store_rows(r0, c0 + 6u, n4, lo6);
+    store_rows(r0 + 4u, c0 + 6u, n4, hi6);
+    store_rows(r0, c0 + 7u, n4, lo7);
+    store_rows(r0 + 4u, c0 + 7u, n4, hi7);
 }

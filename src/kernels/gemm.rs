@@ -46,7 +46,7 @@ pub enum GemmVariant {
     Vec4Narrow,
     /// The same with 8 rows × 16 columns.
     Vec4Wide,
-    /// k and n multiples of 4, subgroups of ≥ 8 lanes: 8 rows × 16 columns, weights loaded
+    /// k and n multiples of 4, subgroups of ≥ 8 lanes: 8 rows × 32 columns, weights loaded
     /// once per subgroup and broadcast.
     Subgroup,
 }
@@ -120,7 +120,8 @@ impl GemmVariant {
 
     fn column_vec4s(self) -> u32 {
         match self {
-            GemmVariant::Vec4Wide | GemmVariant::Subgroup => 4,
+            GemmVariant::Subgroup => 8,
+            GemmVariant::Vec4Wide => 4,
             _ => 2,
         }
     }
