@@ -1,9 +1,10 @@
 // out[m, n] = ACT(Σ_k (a[m, k]·gate[image(m), k]) · w[k, n] + bias[n]) + residual[m mod R, n]
 // Every 1×1 conv (NHWC activations are [rows, channels]) and every Linear. Edge tiles clamp
 // their loads and mask their stores, so any m (and, in gemm, any n and k) works in one pass.
-//   gemm_vec4: k and n multiples of 4 (every conv of B0). Each invocation holds 4 rows ×
-//     4·COLUMN_VEC4S columns; the column tile comes from the workgroup id, so every weight load
-//     is uniform across the subgroup (one load feeds all lanes), and a is read as vec4 along k.
+//   gemm_vec4_wide / gemm_vec4_narrow: k and n multiples of 4 (every conv of B0). Each
+//     invocation holds 8 rows × 32 columns (4 × 8 where n/4 is not a multiple of 4) in 4×4
+//     matrices; the column tile comes from the workgroup id, so every weight load is uniform
+//     across the subgroup (one load feeds all lanes), and a is read as vec4 along k.
 //   gemm: any shape, a 4×4 tile of scalar loads.
 
 struct GemmParams {
@@ -30,11 +31,6 @@ struct GemmParams {
 
 const TM: u32 = 4u;
 const TN: u32 = 4u;
-
-// Columns per invocation of gemm_vec4, in vec4s (2 or 4), and rows in blocks of 4 (1 or 2),
-// fixed per pipeline.
-override COLUMN_VEC4S: u32 = 4u;
-override ROW_BLOCKS: u32 = 1u;
 
 @group(0) @binding(7) var<storage, read> a4: array<vec4<f32>>;
 @group(0) @binding(8) var<storage, read> w4: array<vec4<f32>>;
@@ -82,22 +78,47 @@ fn store_rows(r0: u32, c: u32, n4: u32, acc: mat4x4<f32>) {
     }
 }
 
-// Workgroups: x = column tiles of 4·COLUMN_VEC4S, y (folded with z) = row tiles of
-// 64·4·ROW_BLOCKS. The tile lives in matrices, not arrays: llvmpipe keeps indexed private
-// arrays in memory, while acc += W · A is straight-line vector code. Column r of lo_j (hi_j)
-// is output row r0 + r (r0 + 4 + r) at vec4 column c0 + j.
+// Workgroups of gemm_vec4_narrow and gemm_vec4_wide: x = column tiles (of 8 and 32), y
+// (folded with z) = row tiles of 64 invocations. The tile lives in matrices, not arrays:
+// llvmpipe keeps indexed private arrays in memory, while acc += W · A is straight-line vector
+// code. Column r of acc_j (lo_j, hi_j) is output row r0 + r (r0 + 4 + r) at vec4 column c0 + j.
 @compute @workgroup_size(64)
-fn gemm_vec4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-             @builtin(local_invocation_id) lid: vec3<u32>) {
+fn gemm_vec4_narrow(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                    @builtin(local_invocation_id) lid: vec3<u32>) {
     let n4 = p.n / 4u;
     let k4 = p.k / 4u;
-    let r0 = (tile_row(wid, nwg) * 64u + lid.x) * 4u * ROW_BLOCKS;
+    let r0 = (tile_row(wid, nwg) * 64u + lid.x) * 4u;
     if (r0 >= p.m) {
         return;
     }
-    let c0 = wid.x * COLUMN_VEC4S;
+    let c0 = wid.x * 2u;
+    let c1 = min(c0 + 1u, n4 - 1u);
+    let rows = min(vec4<u32>(r0, r0 + 1u, r0 + 2u, r0 + 3u), vec4<u32>(p.m - 1u));
+    let a_rows = rows * k4;
+    let g_rows = (rows / max(p.gate_rows, 1u)) * k4;
+    var acc0 = mat4x4<f32>();
+    var acc1 = mat4x4<f32>();
+    for (var kk = 0u; kk < k4; kk++) {
+        let am = a_block(a_rows, g_rows, kk);
+        acc0 += w_block(kk, c0, n4) * am;
+        acc1 += w_block(kk, c1, n4) * am;
+    }
+    store_rows(r0, c0, n4, acc0);
+    store_rows(r0, c0 + 1u, n4, acc1);
+}
+
+// 8 × 32 was as fast as 8 × 16 on the project convs and 1.2–1.7× faster elsewhere.
+@compute @workgroup_size(64)
+fn gemm_vec4_wide(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                  @builtin(local_invocation_id) lid: vec3<u32>) {
+    let n4 = p.n / 4u;
+    let k4 = p.k / 4u;
+    let r0 = (tile_row(wid, nwg) * 64u + lid.x) * 8u;
+    if (r0 >= p.m) {
+        return;
+    }
+    let c0 = wid.x * 8u;
     let last = n4 - 1u;
-    let cols = min(vec4<u32>(c0, c0 + 1u, c0 + 2u, c0 + 3u), vec4<u32>(last));
     let last_row = vec4<u32>(p.m - 1u);
     let rows_lo = min(vec4<u32>(r0, r0 + 1u, r0 + 2u, r0 + 3u), last_row);
     let rows_hi = min(vec4<u32>(r0 + 4u, r0 + 5u, r0 + 6u, r0 + 7u), last_row);
@@ -107,50 +128,65 @@ fn gemm_vec4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
     let g_lo = (rows_lo / gate_div) * k4;
     let g_hi = (rows_hi / gate_div) * k4;
     var lo0 = mat4x4<f32>();
-    var lo1 = mat4x4<f32>();
-    var lo2 = mat4x4<f32>();
-    var lo3 = mat4x4<f32>();
     var hi0 = mat4x4<f32>();
+    var lo1 = mat4x4<f32>();
     var hi1 = mat4x4<f32>();
+    var lo2 = mat4x4<f32>();
     var hi2 = mat4x4<f32>();
+    var lo3 = mat4x4<f32>();
     var hi3 = mat4x4<f32>();
+    var lo4 = mat4x4<f32>();
+    var hi4 = mat4x4<f32>();
+    var lo5 = mat4x4<f32>();
+    var hi5 = mat4x4<f32>();
+    var lo6 = mat4x4<f32>();
+    var hi6 = mat4x4<f32>();
+    var lo7 = mat4x4<f32>();
+    var hi7 = mat4x4<f32>();
     for (var kk = 0u; kk < k4; kk++) {
         let am_lo = a_block(a_lo, g_lo, kk);
-        let w0 = w_block(kk, cols.x, n4);
-        let w1 = w_block(kk, cols.y, n4);
+        let am_hi = a_block(a_hi, g_hi, kk);
+        let w0 = w_block(kk, c0, n4);
         lo0 += w0 * am_lo;
+        hi0 += w0 * am_hi;
+        let w1 = w_block(kk, min(c0 + 1u, last), n4);
         lo1 += w1 * am_lo;
-        if (COLUMN_VEC4S == 4u) {
-            let w2 = w_block(kk, cols.z, n4);
-            let w3 = w_block(kk, cols.w, n4);
-            lo2 += w2 * am_lo;
-            lo3 += w3 * am_lo;
-            if (ROW_BLOCKS == 2u) {
-                let am_hi = a_block(a_hi, g_hi, kk);
-                hi2 += w2 * am_hi;
-                hi3 += w3 * am_hi;
-            }
-        }
-        if (ROW_BLOCKS == 2u) {
-            let am_hi = a_block(a_hi, g_hi, kk);
-            hi0 += w0 * am_hi;
-            hi1 += w1 * am_hi;
-        }
+        hi1 += w1 * am_hi;
+        let w2 = w_block(kk, min(c0 + 2u, last), n4);
+        lo2 += w2 * am_lo;
+        hi2 += w2 * am_hi;
+        let w3 = w_block(kk, min(c0 + 3u, last), n4);
+        lo3 += w3 * am_lo;
+        hi3 += w3 * am_hi;
+        let w4 = w_block(kk, min(c0 + 4u, last), n4);
+        lo4 += w4 * am_lo;
+        hi4 += w4 * am_hi;
+        let w5 = w_block(kk, min(c0 + 5u, last), n4);
+        lo5 += w5 * am_lo;
+        hi5 += w5 * am_hi;
+        let w6 = w_block(kk, min(c0 + 6u, last), n4);
+        lo6 += w6 * am_lo;
+        hi6 += w6 * am_hi;
+        let w7 = w_block(kk, min(c0 + 7u, last), n4);
+        lo7 += w7 * am_lo;
+        hi7 += w7 * am_hi;
     }
-    store_rows(r0, c0, n4, lo0);
+    store_rows(r0, c0 + 0u, n4, lo0);
+    store_rows(r0 + 4u, c0 + 0u, n4, hi0);
     store_rows(r0, c0 + 1u, n4, lo1);
-    if (COLUMN_VEC4S == 4u) {
-        store_rows(r0, c0 + 2u, n4, lo2);
-        store_rows(r0, c0 + 3u, n4, lo3);
-    }
-    if (ROW_BLOCKS == 2u) {
-        store_rows(r0 + 4u, c0, n4, hi0);
-        store_rows(r0 + 4u, c0 + 1u, n4, hi1);
-        if (COLUMN_VEC4S == 4u) {
-            store_rows(r0 + 4u, c0 + 2u, n4, hi2);
-            store_rows(r0 + 4u, c0 + 3u, n4, hi3);
-        }
-    }
+    store_rows(r0 + 4u, c0 + 1u, n4, hi1);
+    store_rows(r0, c0 + 2u, n4, lo2);
+    store_rows(r0 + 4u, c0 + 2u, n4, hi2);
+    store_rows(r0, c0 + 3u, n4, lo3);
+    store_rows(r0 + 4u, c0 + 3u, n4, hi3);
+    store_rows(r0, c0 + 4u, n4, lo4);
+    store_rows(r0 + 4u, c0 + 4u, n4, hi4);
+    store_rows(r0, c0 + 5u, n4, lo5);
+    store_rows(r0 + 4u, c0 + 5u, n4, hi5);
+    store_rows(r0, c0 + 6u, n4, lo6);
+    store_rows(r0 + 4u, c0 + 6u, n4, hi6);
+    store_rows(r0, c0 + 7u, n4, lo7);
+    store_rows(r0 + 4u, c0 + 7u, n4, hi7);
 }
 
 @compute @workgroup_size(64)

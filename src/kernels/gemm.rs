@@ -42,9 +42,9 @@ pub enum Act {
 pub enum GemmVariant {
     /// Any shape: a 4×4 tile of scalar loads.
     Scalar,
-    /// k and n multiples of 4: 4 rows × 8 columns per invocation.
+    /// k and n multiples of 4, n/4 not a multiple of 4: 4 rows × 8 columns per invocation.
     Vec4Narrow,
-    /// The same with 8 rows × 16 columns.
+    /// k and n/4 multiples of 4: 8 rows × 32 columns per invocation.
     Vec4Wide,
     /// k and n multiples of 4, subgroups of ≥ 8 lanes: 8 rows × 32 columns, weights loaded
     /// once per subgroup and broadcast.
@@ -120,8 +120,7 @@ impl GemmVariant {
 
     fn column_vec4s(self) -> u32 {
         match self {
-            GemmVariant::Subgroup => 8,
-            GemmVariant::Vec4Wide => 4,
+            GemmVariant::Vec4Wide | GemmVariant::Subgroup => 8,
             _ => 2,
         }
     }
@@ -161,13 +160,6 @@ impl Gemm {
             (11, Read),
             (12, ReadWrite),
         ];
-        let tiled = |label, v: GemmVariant| {
-            let constants = [
-                ("COLUMN_VEC4S", v.column_vec4s() as f64),
-                ("ROW_BLOCKS", (v.rows_per_invocation() / 4) as f64),
-            ];
-            PerActivation::new(ctx, label, SOURCE, "gemm_vec4", &vec4, &constants)
-        };
         Gemm {
             scalar: PerActivation::new(
                 ctx,
@@ -184,8 +176,15 @@ impl Gemm {
                 ],
                 &[],
             ),
-            vec4_narrow: tiled("gemm_vec4x2", GemmVariant::Vec4Narrow),
-            vec4_wide: tiled("gemm_vec4x4", GemmVariant::Vec4Wide),
+            vec4_narrow: PerActivation::new(
+                ctx,
+                "gemm_vec4x2",
+                SOURCE,
+                "gemm_vec4_narrow",
+                &vec4,
+                &[],
+            ),
+            vec4_wide: PerActivation::new(ctx, "gemm_vec4x8", SOURCE, "gemm_vec4_wide", &vec4, &[]),
             subgroup: ctx.has_subgroups_of(8).then(|| {
                 PerActivation::new(
                     ctx,
