@@ -40,11 +40,7 @@ fn infer_prints_one_row_per_frame_in_order_and_backends_agree() {
             .arg(&frames)
             .output()
             .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        assert_succeeded(&out);
         rows.push(parse_csv(&String::from_utf8(out.stdout).unwrap()));
     }
     let names: Vec<&str> = rows[0].iter().map(|r| r.0.as_str()).collect();
@@ -111,11 +107,7 @@ fn bench_json_has_the_figures_and_a_profile_that_adds_up() {
         .args(["--batch", "2", "--frames", "4", "--profile", "--json"])
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let num = |key: &str| {
         v[key]

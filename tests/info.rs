@@ -62,11 +62,7 @@ fn info_prints_the_figures() {
         .arg(fixtures_dir().join("tiny.safetensors"))
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     let text = String::from_utf8(out.stdout).unwrap();
     for line in [
         "backbone naming: torchvision",

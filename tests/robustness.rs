@@ -176,11 +176,7 @@ fn a_bad_frame_stops_infer_or_is_skipped_with_keep_going() {
         .to_string_lossy()
         .contains("partial")));
     let out = run(&["--keep-going"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_succeeded(&out);
     assert!(String::from_utf8_lossy(&out.stderr).contains("1 bad frames skipped"));
     let csv = std::fs::read_to_string(&out_path).unwrap();
     assert_eq!(csv.lines().count(), 3, "{csv}");

@@ -98,3 +98,12 @@ pub fn fixture_frames() -> Vec<thermalloc::Frame> {
         })
         .collect()
 }
+
+/// Panics with the program's stderr unless it exited 0.
+pub fn assert_succeeded(out: &std::process::Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
