@@ -612,7 +612,6 @@ pub fn largest_buffer_per_frame(plan: &Plan, config: &Config) -> u64 {
     slot.max(config.input_height * config.input_width) as u64 * 4
 }
 
-/// The bind groups and uniforms of every op for one batch size.
 /// A submitted batch whose poses are still to be read.
 struct InFlight {
     submission: wgpu::SubmissionIndex,
@@ -620,6 +619,7 @@ struct InFlight {
     frames: usize,
 }
 
+/// The bind groups and uniforms of every op for one batch size.
 struct Prepared {
     bind_groups: Vec<wgpu::BindGroup>,
     // Kept alive for the bind groups.
