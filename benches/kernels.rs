@@ -74,7 +74,7 @@ fn kernels(c: &mut Criterion) {
             &name,
             2 * (m * n * kk) as u64,
             Run {
-                kernel: k.gemm.kernel(v, &p),
+                kernel: k.gemm.kernel(&ctx, v, &p),
                 params: bytemuck::bytes_of(&p),
                 grid: Gemm::grid(&p, v),
                 buffers: &[&a, &w, &b, &u, &u, &out],
@@ -120,7 +120,7 @@ fn kernels(c: &mut Criterion) {
             name,
             flops,
             Run {
-                kernel: k.depthwise.kernel(&p),
+                kernel: k.depthwise.kernel(&ctx, &p),
                 params: bytemuck::bytes_of(&p),
                 grid: Depthwise::grid(&p),
                 buffers: &[&x, &wt, &bias, &out],
@@ -165,7 +165,7 @@ fn kernels(c: &mut Criterion) {
         &format!("attention n135 h8 d64 {variant:?}"),
         flops,
         Run {
-            kernel: k.attention.kernel(&p, variant),
+            kernel: k.attention.kernel(&ctx, &p, variant),
             params: bytemuck::bytes_of(&p),
             grid: Attention::grid(&p, variant),
             buffers: &[&qkv, &att],

@@ -83,7 +83,7 @@ fn check_gemm_variants(
         let out = poisoned(ctx, want.len());
         let [a, w, b, g, r] = inputs;
         k.gemm
-            .kernel(v, p)
+            .kernel(ctx, v, p)
             .run(
                 ctx,
                 bytemuck::bytes_of(p),
@@ -323,10 +323,10 @@ fn depthwise_matches_grouped_conv2d_bn_and_activation() {
         };
         let want: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
         let scalar = (
-            k.depthwise.scalar.get(p.act),
+            k.depthwise.scalar.get(&ctx, p.act),
             Grid::Flat(n as u32 * p.out_height * p.out_width * p.channels),
         );
-        let chosen = (k.depthwise.kernel(&p), Depthwise::grid(&p));
+        let chosen = (k.depthwise.kernel(&ctx, &p), Depthwise::grid(&p));
         assert_eq!(Depthwise::uses_vec4(&p), c % 4 == 0);
         for (kernel, grid) in [scalar, chosen] {
             let out = poisoned(&ctx, n * oh * ow * c);
@@ -392,7 +392,7 @@ fn stem_matches_conv2d_bn_silu() {
             act: Act::Silu as u32,
         };
         k.stem
-            .kernel(&p)
+            .kernel(&ctx, &p)
             .run(
                 &ctx,
                 bytemuck::bytes_of(&p),
@@ -575,7 +575,7 @@ fn attention_matches_reference() {
             }
         }
         for v in variants {
-            let kernel = k.attention.kernel(&p, v);
+            let kernel = k.attention.kernel(&ctx, &p, v);
             let out = poisoned(&ctx, batch * tokens * inner);
             kernel
                 .run(

@@ -716,6 +716,10 @@ impl GpuEngine {
             pixel_capacity: pixels,
         };
         let kernels = Kernels::new(&ctx);
+        // The pipelines compiled on first use: all of this graph's now, none on a first frame.
+        for op in &graph.ops {
+            op.params.kernel(&kernels, &ctx);
+        }
         let engine = GpuEngine {
             // Four floats: a vec4 binding needs 16 bytes.
             unused: ctx.empty_storage("unused", 4),
@@ -764,7 +768,7 @@ impl GpuEngine {
         let mut uniforms = Vec::new();
         let mut bind_groups = Vec::new();
         for op in &self.graph.ops {
-            let kernel: &Kernel = op.params.kernel(&self.kernels);
+            let kernel: &Kernel = op.params.kernel(&self.kernels, &self.ctx);
             let uniform = self.ctx.uniform(&op.label, &op.params.bytes(batch as u32));
             let buffers: Vec<&wgpu::Buffer> = op.args.iter().map(|&a| self.buffer(a)).collect();
             bind_groups.push(kernel.bind(&self.ctx, &uniform, &buffers));
@@ -900,7 +904,9 @@ impl GpuEngine {
                     pass.write_timestamp(q, i as u32);
                 }
                 let grid = op.params.grid(b as u32, max_pixels);
-                op.params.kernel(&self.kernels).encode(&mut pass, bg, grid);
+                op.params
+                    .kernel(&self.kernels, &self.ctx)
+                    .encode(&mut pass, bg, grid);
             }
             if let Some(q) = timestamps {
                 pass.write_timestamp(q, self.graph.ops.len() as u32);
@@ -983,7 +989,7 @@ impl GpuEngine {
             .enumerate()
             .map(|(i, op)| OpTiming {
                 label: op.label.clone(),
-                family: op.params.kernel(&self.kernels).label,
+                family: op.params.kernel(&self.kernels, &self.ctx).label,
                 seconds: ticks[i + 1].saturating_sub(ticks[i]) as f64 * period * 1e-9,
                 flops: op.params.flops_per_image() * b,
                 bytes: op.args.iter().map(|&a| self.arg_bytes(a, b)).sum(),

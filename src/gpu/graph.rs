@@ -1,6 +1,7 @@
 //! The graph as data: ops with their buffers and per-image shapes, planned once (tensor sizes,
 //! liveness, slot reuse) and turned into params for a batch size on demand.
 
+use crate::gpu::context::GpuContext;
 use crate::gpu::kernel::{Grid, Kernel};
 use crate::kernels::attention::{Attention, AttentionParams, AttentionVariant};
 use crate::kernels::depthwise::{Depthwise, DepthwiseParams};
@@ -80,21 +81,21 @@ pub enum OpParams {
 }
 
 impl OpParams {
-    pub fn kernel<'a>(&self, k: &'a Kernels) -> &'a Kernel {
+    pub fn kernel<'a>(&self, k: &'a Kernels, ctx: &GpuContext) -> &'a Kernel {
         match self {
             OpParams::FrameRange(_) => &k.preprocess.frame_range,
             OpParams::ScaleContrast(_) => &k.preprocess.scale_contrast,
             OpParams::BlurRows(_) => &k.preprocess.blur_rows,
             OpParams::BlurColsSharpen(_) => &k.preprocess.blur_cols_sharpen,
             OpParams::ResizeNormalize(_) => &k.preprocess.resize_normalize,
-            OpParams::Stem(p) => k.stem.kernel(p),
-            OpParams::Depthwise(p) => k.depthwise.kernel(p),
+            OpParams::Stem(p) => k.stem.kernel(ctx, p),
+            OpParams::Depthwise(p) => k.depthwise.kernel(ctx, p),
             OpParams::SeMean(_) => &k.se.mean,
             OpParams::SeReduce(_) => &k.se.reduce,
             OpParams::SeExpand(_) => &k.se.expand,
-            OpParams::Gemm { p, variant, .. } => k.gemm.kernel(*variant, p),
+            OpParams::Gemm { p, variant, .. } => k.gemm.kernel(ctx, *variant, p),
             OpParams::LayerNorm(_) => &k.layernorm.kernel,
-            OpParams::Attention { p, variant } => k.attention.kernel(p, *variant),
+            OpParams::Attention { p, variant } => k.attention.kernel(ctx, p, *variant),
             OpParams::Pool(_) => &k.pooling.kernel,
             OpParams::Pose(_) => &k.pose.kernel,
         }

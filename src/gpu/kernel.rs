@@ -2,6 +2,7 @@
 //! then the storage buffers in binding order.
 
 use crate::gpu::context::{Created, GpuContext};
+use std::sync::OnceLock;
 
 /// The common prelude (dispatch convention, activations) every kernel file is compiled with.
 pub const COMMON: &str = include_str!("../../shaders/common.wgsl");
@@ -209,28 +210,71 @@ impl Kernel {
     }
 }
 
-/// A kernel compiled once per activation code (`ACT` in `shaders/common.wgsl`, `Act` here), so
-/// each pipeline has its activation fixed at compile time.
-pub struct PerActivation([Kernel; 3]);
+/// A kernel compiled on first use: an engine runs few of the variants a family offers, and
+/// compiling is most of an engine's build time on llvmpipe.
+pub struct LazyKernel {
+    label: &'static str,
+    source: String,
+    entry: &'static str,
+    storage: Vec<(u32, Access)>,
+    constants: Vec<(&'static str, f64)>,
+    kernel: OnceLock<Kernel>,
+}
+
+impl LazyKernel {
+    pub fn new(
+        label: &'static str,
+        source: &str,
+        entry: &'static str,
+        storage: &[(u32, Access)],
+        constants: &[(&'static str, f64)],
+    ) -> LazyKernel {
+        LazyKernel {
+            label,
+            source: source.to_string(),
+            entry,
+            storage: storage.to_vec(),
+            constants: constants.to_vec(),
+            kernel: OnceLock::new(),
+        }
+    }
+
+    pub fn get(&self, ctx: &GpuContext) -> &Kernel {
+        self.kernel.get_or_init(|| {
+            let (label, entry) = (self.label, self.entry);
+            Kernel::with_constants(
+                ctx,
+                label,
+                &self.source,
+                entry,
+                &self.storage,
+                &self.constants,
+            )
+        })
+    }
+}
+
+/// A kernel once per activation code (`ACT` in `shaders/common.wgsl`, `Act` here), so each
+/// pipeline has its activation fixed at compile time.
+pub struct PerActivation([LazyKernel; 3]);
 
 impl PerActivation {
     pub fn new(
-        ctx: &GpuContext,
         label: &'static str,
         source: &str,
-        entry: &str,
+        entry: &'static str,
         storage: &[(u32, Access)],
-        constants: &[(&str, f64)],
+        constants: &[(&'static str, f64)],
     ) -> PerActivation {
         PerActivation([0u32, 1, 2].map(|act| {
             let mut with_act = constants.to_vec();
             with_act.push(("ACT", act as f64));
-            Kernel::with_constants(ctx, label, source, entry, storage, &with_act)
+            LazyKernel::new(label, source, entry, storage, &with_act)
         }))
     }
 
     /// The pipeline for an activation code of the params structs (`Act as u32`).
-    pub fn get(&self, act: u32) -> &Kernel {
-        &self.0[act as usize]
+    pub fn get(&self, ctx: &GpuContext, act: u32) -> &Kernel {
+        self.0[act as usize].get(ctx)
     }
 }

@@ -1,7 +1,7 @@
 //! `shaders/attention.wgsl`: fused multi-head attention on the to_qkv output.
 
 use crate::gpu::context::GpuContext;
-use crate::gpu::kernel::{Access, Grid, Kernel};
+use crate::gpu::kernel::{Access, Grid, Kernel, LazyKernel};
 use bytemuck::{Pod, Zeroable};
 
 pub const SOURCE: &str = include_str!("../../shaders/attention.wgsl");
@@ -25,11 +25,11 @@ pub struct AttentionParams {
 
 pub struct Attention {
     /// Any dim_head.
-    pub scalar: Kernel,
+    pub scalar: LazyKernel,
     /// dim_head 16, 32, 64: (dim_head, pipeline).
-    pub vec4: Vec<(u32, Kernel)>,
+    pub vec4: Vec<(u32, LazyKernel)>,
     /// The same for subgroups of ≥ 8 lanes; empty where the adapter has none.
-    pub subgroup: Vec<(u32, Kernel)>,
+    pub subgroup: Vec<(u32, LazyKernel)>,
 }
 
 /// The fast paths' head widths.
@@ -40,25 +40,25 @@ impl Attention {
     pub fn new(ctx: &GpuContext) -> Attention {
         use Access::*;
         let storage = [(3, Read), (4, ReadWrite)];
-        let fast = |entry: &'static str, source: &str| -> Vec<(u32, Kernel)> {
+        let fast = |entry: &'static str, source: &str| -> Vec<(u32, LazyKernel)> {
             FAST_DIM_HEADS
                 .iter()
                 .map(|&dh| {
                     let constants = [("BLOCKS", (dh / 16) as f64)];
                     (
                         dh,
-                        Kernel::with_constants(ctx, entry, source, entry, &storage, &constants),
+                        LazyKernel::new(entry, source, entry, &storage, &constants),
                     )
                 })
                 .collect()
         };
         Attention {
-            scalar: Kernel::new(
-                ctx,
+            scalar: LazyKernel::new(
                 "attention",
                 SOURCE,
                 "attention",
                 &[(1, Read), (2, ReadWrite)],
+                &[],
             ),
             vec4: fast("attention_vec4", SOURCE),
             subgroup: if ctx.has_subgroups_of(8) {
@@ -79,7 +79,7 @@ impl Attention {
         }
     }
 
-    pub fn kernel(&self, p: &AttentionParams, v: AttentionVariant) -> &Kernel {
+    pub fn kernel(&self, ctx: &GpuContext, p: &AttentionParams, v: AttentionVariant) -> &Kernel {
         let chosen = match v {
             AttentionVariant::Scalar => None,
             AttentionVariant::Vec4 => pick(&self.vec4, p.dim_head),
@@ -87,7 +87,7 @@ impl Attention {
                 pick(&self.subgroup, p.dim_head).or_else(|| pick(&self.vec4, p.dim_head))
             }
         };
-        chosen.unwrap_or(&self.scalar)
+        chosen.unwrap_or(&self.scalar).get(ctx)
     }
 
     pub fn grid(p: &AttentionParams, v: AttentionVariant) -> Grid {
@@ -101,7 +101,7 @@ impl Attention {
     }
 }
 
-fn pick(list: &[(u32, Kernel)], dim_head: u32) -> Option<&Kernel> {
+fn pick(list: &[(u32, LazyKernel)], dim_head: u32) -> Option<&LazyKernel> {
     list.iter().find(|(dh, _)| *dh == dim_head).map(|(_, k)| k)
 }
 

@@ -33,9 +33,15 @@ pub struct Depthwise {
 /// The (kernel, stride) pairs of EfficientNet-B0's depthwise convs.
 pub const VEC4_SHAPES: [(u32, u32); 4] = [(3, 1), (3, 2), (5, 1), (5, 2)];
 
+impl Default for Depthwise {
+    fn default() -> Depthwise {
+        Depthwise::new()
+    }
+}
+
 impl Depthwise {
     /// Buffers, for every variant: x NHWC, weight [k·k, C], bias [C], out NHWC.
-    pub fn new(ctx: &GpuContext) -> Depthwise {
+    pub fn new() -> Depthwise {
         use Access::*;
         let vec4 = VEC4_SHAPES
             .iter()
@@ -45,7 +51,6 @@ impl Depthwise {
                 (
                     (k, s),
                     PerActivation::new(
-                        ctx,
                         "depthwise_vec4",
                         SOURCE,
                         "depthwise_vec4",
@@ -57,7 +62,6 @@ impl Depthwise {
             .collect();
         Depthwise {
             scalar: PerActivation::new(
-                ctx,
                 "depthwise",
                 SOURCE,
                 "depthwise",
@@ -74,7 +78,7 @@ impl Depthwise {
     }
 
     /// The vec4 pipeline where the shape has one, else the scalar one; for `p`'s activation.
-    pub fn kernel(&self, p: &DepthwiseParams) -> &Kernel {
+    pub fn kernel(&self, ctx: &GpuContext, p: &DepthwiseParams) -> &Kernel {
         let per_act = match self
             .vec4
             .iter()
@@ -83,7 +87,7 @@ impl Depthwise {
             Some((_, k)) => k,
             None => &self.scalar,
         };
-        per_act.get(p.act)
+        per_act.get(ctx, p.act)
     }
 
     pub fn grid(p: &DepthwiseParams) -> Grid {

@@ -162,7 +162,6 @@ impl Gemm {
         ];
         Gemm {
             scalar: PerActivation::new(
-                ctx,
                 "gemm",
                 SOURCE,
                 "gemm",
@@ -176,18 +175,10 @@ impl Gemm {
                 ],
                 &[],
             ),
-            vec4_narrow: PerActivation::new(
-                ctx,
-                "gemm_vec4x2",
-                SOURCE,
-                "gemm_vec4_narrow",
-                &vec4,
-                &[],
-            ),
-            vec4_wide: PerActivation::new(ctx, "gemm_vec4x8", SOURCE, "gemm_vec4_wide", &vec4, &[]),
+            vec4_narrow: PerActivation::new("gemm_vec4x2", SOURCE, "gemm_vec4_narrow", &vec4, &[]),
+            vec4_wide: PerActivation::new("gemm_vec4x8", SOURCE, "gemm_vec4_wide", &vec4, &[]),
             subgroup: ctx.has_subgroups_of(8).then(|| {
                 PerActivation::new(
-                    ctx,
                     "gemm_subgroup",
                     &subgroup_source(),
                     "gemm_subgroup",
@@ -199,7 +190,7 @@ impl Gemm {
     }
 
     /// The pipeline of a variant for `p`'s activation.
-    pub fn kernel(&self, v: GemmVariant, p: &GemmParams) -> &Kernel {
+    pub fn kernel(&self, ctx: &GpuContext, v: GemmVariant, p: &GemmParams) -> &Kernel {
         let per_act = match v {
             GemmVariant::Scalar => &self.scalar,
             GemmVariant::Vec4Narrow => &self.vec4_narrow,
@@ -209,7 +200,7 @@ impl Gemm {
                 .as_ref()
                 .expect("subgroup GEMM chosen without subgroups"),
         };
-        per_act.get(p.act)
+        per_act.get(ctx, p.act)
     }
 
     pub fn grid(p: &GemmParams, v: GemmVariant) -> Grid {

@@ -48,8 +48,8 @@ impl Kernels {
     pub fn new(ctx: &GpuContext) -> Kernels {
         Kernels {
             gemm: gemm::Gemm::new(ctx),
-            stem: stem::Stem::new(ctx),
-            depthwise: depthwise::Depthwise::new(ctx),
+            stem: stem::Stem::new(),
+            depthwise: depthwise::Depthwise::new(),
             se: squeeze_excite::SqueezeExcite::new(ctx),
             layernorm: layernorm::LayerNorm::new(ctx),
             attention: attention::Attention::new(ctx),

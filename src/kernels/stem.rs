@@ -27,13 +27,18 @@ pub struct Stem {
     kernels: PerActivation,
 }
 
+impl Default for Stem {
+    fn default() -> Stem {
+        Stem::new()
+    }
+}
+
 impl Stem {
     /// Buffers: x NHWC, weight [k, k, in, out] and bias [out] (uniform buffers), out NHWC.
-    pub fn new(ctx: &GpuContext) -> Stem {
+    pub fn new() -> Stem {
         use Access::*;
         Stem {
             kernels: PerActivation::new(
-                ctx,
                 "stem",
                 SOURCE,
                 "stem_conv",
@@ -44,8 +49,8 @@ impl Stem {
     }
 
     /// The pipeline for `p`'s activation.
-    pub fn kernel(&self, p: &StemParams) -> &Kernel {
-        self.kernels.get(p.act)
+    pub fn kernel(&self, ctx: &GpuContext, p: &StemParams) -> &Kernel {
+        self.kernels.get(ctx, p.act)
     }
 
     pub fn grid(p: &StemParams) -> Grid {
