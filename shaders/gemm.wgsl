@@ -78,6 +78,30 @@ fn store_rows(r0: u32, c: u32, n4: u32, acc: mat4x4<f32>) {
     }
 }
 
+// An 8 × 32 tile: lo_j (hi_j) holds rows r0.. (r0 + 4..) at vec4 column c0 + j.
+fn store_8x32(r0: u32, c0: u32, n4: u32,
+              lo0: mat4x4<f32>, hi0: mat4x4<f32>, lo1: mat4x4<f32>, hi1: mat4x4<f32>,
+              lo2: mat4x4<f32>, hi2: mat4x4<f32>, lo3: mat4x4<f32>, hi3: mat4x4<f32>,
+              lo4: mat4x4<f32>, hi4: mat4x4<f32>, lo5: mat4x4<f32>, hi5: mat4x4<f32>,
+              lo6: mat4x4<f32>, hi6: mat4x4<f32>, lo7: mat4x4<f32>, hi7: mat4x4<f32>) {
+    store_rows(r0, c0, n4, lo0);
+    store_rows(r0 + 4u, c0, n4, hi0);
+    store_rows(r0, c0 + 1u, n4, lo1);
+    store_rows(r0 + 4u, c0 + 1u, n4, hi1);
+    store_rows(r0, c0 + 2u, n4, lo2);
+    store_rows(r0 + 4u, c0 + 2u, n4, hi2);
+    store_rows(r0, c0 + 3u, n4, lo3);
+    store_rows(r0 + 4u, c0 + 3u, n4, hi3);
+    store_rows(r0, c0 + 4u, n4, lo4);
+    store_rows(r0 + 4u, c0 + 4u, n4, hi4);
+    store_rows(r0, c0 + 5u, n4, lo5);
+    store_rows(r0 + 4u, c0 + 5u, n4, hi5);
+    store_rows(r0, c0 + 6u, n4, lo6);
+    store_rows(r0 + 4u, c0 + 6u, n4, hi6);
+    store_rows(r0, c0 + 7u, n4, lo7);
+    store_rows(r0 + 4u, c0 + 7u, n4, hi7);
+}
+
 // Workgroups of gemm_vec4_narrow and gemm_vec4_wide: x = column tiles (of 8 and 32), y
 // (folded with z) = row tiles of 64 invocations. The tile lives in matrices, not arrays:
 // llvmpipe keeps indexed private arrays in memory, while acc += W · A is straight-line vector
@@ -171,22 +195,8 @@ fn gemm_vec4_wide(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
         lo7 += w7 * am_lo;
         hi7 += w7 * am_hi;
     }
-    store_rows(r0, c0 + 0u, n4, lo0);
-    store_rows(r0 + 4u, c0 + 0u, n4, hi0);
-    store_rows(r0, c0 + 1u, n4, lo1);
-    store_rows(r0 + 4u, c0 + 1u, n4, hi1);
-    store_rows(r0, c0 + 2u, n4, lo2);
-    store_rows(r0 + 4u, c0 + 2u, n4, hi2);
-    store_rows(r0, c0 + 3u, n4, lo3);
-    store_rows(r0 + 4u, c0 + 3u, n4, hi3);
-    store_rows(r0, c0 + 4u, n4, lo4);
-    store_rows(r0 + 4u, c0 + 4u, n4, hi4);
-    store_rows(r0, c0 + 5u, n4, lo5);
-    store_rows(r0 + 4u, c0 + 5u, n4, hi5);
-    store_rows(r0, c0 + 6u, n4, lo6);
-    store_rows(r0 + 4u, c0 + 6u, n4, hi6);
-    store_rows(r0, c0 + 7u, n4, lo7);
-    store_rows(r0 + 4u, c0 + 7u, n4, hi7);
+    store_8x32(r0, c0, n4, lo0, hi0, lo1, hi1, lo2, hi2, lo3, hi3, lo4, hi4, lo5, hi5, lo6, hi6, lo7,
+               hi7);
 }
 
 @compute @workgroup_size(64)

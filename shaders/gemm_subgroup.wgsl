@@ -7,7 +7,7 @@
 // in sixteen 4×4 matrices (indexed private arrays would live in memory on llvmpipe); 8 × 16
 // was 10–35% slower, 16 × 32 slower still.
 // Every lane reaches every broadcast: rows past the end are clamped, not returned early.
-// Compiled after gemm.wgsl, whose params, bindings and helpers (a_block, store_rows) it uses.
+// Compiled after gemm.wgsl, whose params, bindings and helpers (a_block, store_8x32) it uses.
 
 // Workgroups of one 8-lane subgroup: x = column tiles of 32, y (folded with z) = row tiles of
 // 8·8, small enough that a few hundred rows do not leave most lanes of a last tile idle.
@@ -88,20 +88,6 @@ fn gemm_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
         lo7 += b7 * am_lo;
         hi7 += b7 * am_hi;
     }
-    store_rows(r0, c0 + 0u, n4, lo0);
-    store_rows(r0 + 4u, c0 + 0u, n4, hi0);
-    store_rows(r0, c0 + 1u, n4, lo1);
-    store_rows(r0 + 4u, c0 + 1u, n4, hi1);
-    store_rows(r0, c0 + 2u, n4, lo2);
-    store_rows(r0 + 4u, c0 + 2u, n4, hi2);
-    store_rows(r0, c0 + 3u, n4, lo3);
-    store_rows(r0 + 4u, c0 + 3u, n4, hi3);
-    store_rows(r0, c0 + 4u, n4, lo4);
-    store_rows(r0 + 4u, c0 + 4u, n4, hi4);
-    store_rows(r0, c0 + 5u, n4, lo5);
-    store_rows(r0 + 4u, c0 + 5u, n4, hi5);
-    store_rows(r0, c0 + 6u, n4, lo6);
-    store_rows(r0 + 4u, c0 + 6u, n4, hi6);
-    store_rows(r0, c0 + 7u, n4, lo7);
-    store_rows(r0 + 4u, c0 + 7u, n4, hi7);
+    store_8x32(r0, c0, n4, lo0, hi0, lo1, hi1, lo2, hi2, lo3, hi3, lo4, hi4, lo5, hi5, lo6, hi6, lo7,
+               hi7);
 }
