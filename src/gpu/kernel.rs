@@ -252,6 +252,19 @@ impl LazyKernel {
             )
         })
     }
+
+    /// The same kernel with one more override constant, not yet compiled.
+    fn with_constant(&self, name: &'static str, value: f64) -> LazyKernel {
+        let mut constants = self.constants.clone();
+        constants.push((name, value));
+        LazyKernel::new(
+            self.label,
+            &self.source,
+            self.entry,
+            &self.storage,
+            &constants,
+        )
+    }
 }
 
 /// A kernel once per activation code (`ACT` in `shaders/common.wgsl`, `Act` here), so each
@@ -259,18 +272,8 @@ impl LazyKernel {
 pub struct PerActivation([LazyKernel; 3]);
 
 impl PerActivation {
-    pub fn new(
-        label: &'static str,
-        source: &str,
-        entry: &'static str,
-        storage: &[(u32, Access)],
-        constants: &[(&'static str, f64)],
-    ) -> PerActivation {
-        PerActivation([0u32, 1, 2].map(|act| {
-            let mut with_act = constants.to_vec();
-            with_act.push(("ACT", act as f64));
-            LazyKernel::new(label, source, entry, storage, &with_act)
-        }))
+    pub fn new(kernel: LazyKernel) -> PerActivation {
+        PerActivation([0u32, 1, 2].map(|act| kernel.with_constant("ACT", act as f64)))
     }
 
     /// The pipeline for an activation code of the params structs (`Act as u32`).

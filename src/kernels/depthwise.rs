@@ -1,7 +1,7 @@
 //! `shaders/depthwise.wgsl`: depthwise k×k conv, stride 1 or 2, folded BN and SiLU fused.
 
 use crate::gpu::context::GpuContext;
-use crate::gpu::kernel::{Access, Grid, Kernel, PerActivation};
+use crate::gpu::kernel::{Access, Grid, Kernel, LazyKernel, PerActivation};
 use bytemuck::{Pod, Zeroable};
 
 pub const SOURCE: &str = include_str!("../../shaders/depthwise.wgsl");
@@ -50,24 +50,24 @@ impl Depthwise {
                 let storage = [(5, Read), (6, Read), (7, Read), (8, ReadWrite)];
                 (
                     (k, s),
-                    PerActivation::new(
+                    PerActivation::new(LazyKernel::new(
                         "depthwise_vec4",
                         SOURCE,
                         "depthwise_vec4",
                         &storage,
                         &constants,
-                    ),
+                    )),
                 )
             })
             .collect();
         Depthwise {
-            scalar: PerActivation::new(
+            scalar: PerActivation::new(LazyKernel::new(
                 "depthwise",
                 SOURCE,
                 "depthwise",
                 &[(1, Read), (2, Read), (3, Read), (4, ReadWrite)],
                 &[],
-            ),
+            )),
             vec4,
         }
     }

@@ -2,7 +2,7 @@
 //! fused.
 
 use crate::gpu::context::GpuContext;
-use crate::gpu::kernel::{Access, Grid, Kernel, PerActivation};
+use crate::gpu::kernel::{Access, Grid, Kernel, LazyKernel, PerActivation};
 use bytemuck::{Pod, Zeroable};
 
 pub const SOURCE: &str = include_str!("../../shaders/gemm.wgsl");
@@ -161,7 +161,7 @@ impl Gemm {
             (12, ReadWrite),
         ];
         Gemm {
-            scalar: PerActivation::new(
+            scalar: PerActivation::new(LazyKernel::new(
                 "gemm",
                 SOURCE,
                 "gemm",
@@ -174,17 +174,29 @@ impl Gemm {
                     (6, ReadWrite),
                 ],
                 &[],
-            ),
-            vec4_narrow: PerActivation::new("gemm_vec4x2", SOURCE, "gemm_vec4_narrow", &vec4, &[]),
-            vec4_wide: PerActivation::new("gemm_vec4x8", SOURCE, "gemm_vec4_wide", &vec4, &[]),
+            )),
+            vec4_narrow: PerActivation::new(LazyKernel::new(
+                "gemm_vec4x2",
+                SOURCE,
+                "gemm_vec4_narrow",
+                &vec4,
+                &[],
+            )),
+            vec4_wide: PerActivation::new(LazyKernel::new(
+                "gemm_vec4x8",
+                SOURCE,
+                "gemm_vec4_wide",
+                &vec4,
+                &[],
+            )),
             subgroup: ctx.has_subgroups_of(8).then(|| {
-                PerActivation::new(
+                PerActivation::new(LazyKernel::new(
                     "gemm_subgroup",
                     &subgroup_source(),
                     "gemm_subgroup",
                     &vec4,
                     &[],
-                )
+                ))
             }),
         }
     }

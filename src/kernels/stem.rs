@@ -1,7 +1,7 @@
 //! `shaders/stem.wgsl`: the dense 3×3 stem conv (3 → 32 channels) with folded BN and SiLU.
 
 use crate::gpu::context::GpuContext;
-use crate::gpu::kernel::{Access, Grid, Kernel, PerActivation};
+use crate::gpu::kernel::{Access, Grid, Kernel, LazyKernel, PerActivation};
 use bytemuck::{Pod, Zeroable};
 
 pub const SOURCE: &str = include_str!("../../shaders/stem.wgsl");
@@ -38,13 +38,13 @@ impl Stem {
     pub fn new() -> Stem {
         use Access::*;
         Stem {
-            kernels: PerActivation::new(
+            kernels: PerActivation::new(LazyKernel::new(
                 "stem",
                 SOURCE,
                 "stem_conv",
                 &[(1, Read), (2, Uniform), (3, Uniform), (4, ReadWrite)],
                 &[],
-            ),
+            )),
         }
     }
 
