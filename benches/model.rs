@@ -1,24 +1,26 @@
 //! The whole model, frames to poses, at batch 1 and 8 for 64×96 and 270×480 (random weights of
-//! those configs; the adapter is printed). Throughput is in frames.
+//! those configs; the adapter and the FLOPs per frame are printed). Throughput is in frames.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use thermalloc::fixtures::{random_model, synthetic_frame, tiny_config};
-use thermalloc::gpu::{GpuContext, GpuEngine};
-use thermalloc::stats::flops_per_frame;
-use thermalloc::Config;
+use thermalloc::data::test_frames::synthetic_frame;
+use thermalloc::model::cost::flops_per_frame;
+use thermalloc::model::fixtures::{random_model, tiny_config};
+use thermalloc::{Config, Engine, EngineOptions};
 
 fn model(c: &mut Criterion) {
     for (name, config) in [("64x96", tiny_config()), ("270x480", Config::default())] {
-        let model = random_model(&config, 1);
         for batch in [1usize, 8] {
-            let ctx =
-                GpuContext::new(None).expect("a GPU adapter (apt-get install mesa-vulkan-drivers)");
+            let options = EngineOptions {
+                max_batch: batch,
+                ..Default::default()
+            };
+            let mut engine = Engine::from_model(random_model(&config, 1), &options)
+                .expect("a GPU adapter (apt-get install mesa-vulkan-drivers)");
             eprintln!(
                 "{name} batch {batch}: {:.3} GFLOP per frame on {}",
                 flops_per_frame(&config) as f64 * 1e-9,
-                ctx.adapter_name()
+                engine.device_name()
             );
-            let mut engine = GpuEngine::new(ctx, &model, batch).unwrap();
             let frames: Vec<_> = (0..batch)
                 .map(|i| synthetic_frame(config.input_width, config.input_height, true, i as u64))
                 .collect();

@@ -1,7 +1,8 @@
 // Prepended to every kernel file: the dispatch convention and the activations.
 
-// Dispatches are 1-D grids of 64-wide workgroups folded into x and y (each ≤ 65535);
-// z, where used, is the frame of the batch.
+// Flat dispatches are 1-D grids of 64-wide workgroups, their count folded into x and y (each
+// ≤ 65535); z is the frame of the batch in per-frame dispatches. Tiles dispatches (Grid::Tiles)
+// give x to column tiles and fold their row tiles into y and z.
 fn flat_id(wid: vec3<u32>, nwg: vec3<u32>, lid: vec3<u32>) -> u32 {
     return (wid.y * nwg.x + wid.x) * 64u + lid.x;
 }

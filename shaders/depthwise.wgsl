@@ -16,9 +16,8 @@ struct DepthwiseParams {
     stride: u32,
     pad_top: u32,
     pad_left: u32,
-    // The activation is the pipeline's ACT; this word keeps the layout shared with Rust.
-    _act: u32,
-    _pad: u32,
+    _pad0: u32,
+    _pad1: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: DepthwiseParams;

@@ -11,14 +11,13 @@ struct GemmParams {
     m: u32,
     n: u32,
     k: u32,
-    // The activation is the pipeline's ACT; this word keeps the layout shared with Rust.
-    _act: u32,
     has_bias: u32,
     // 0: no residual; else the residual row of output row r is r % residual_rows.
     residual_rows: u32,
     // 0: no gate; else row r is scaled per k by gate[r / gate_rows, k] (the SE channel gate).
     gate_rows: u32,
-    _pad: u32,
+    _pad0: u32,
+    _pad1: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: GemmParams;

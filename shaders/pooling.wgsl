@@ -4,7 +4,7 @@ struct PoolParams {
     batch: u32,
     tokens: u32,
     dim: u32,
-    _pad: u32,
+    _pad0: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: PoolParams;

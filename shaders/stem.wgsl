@@ -8,16 +8,11 @@ struct StemParams {
     batch: u32,
     height: u32,
     width: u32,
-    in_channels: u32,
     out_height: u32,
     out_width: u32,
-    out_channels: u32,
-    kernel: u32,
     stride: u32,
     pad_top: u32,
     pad_left: u32,
-    // The activation is the pipeline's ACT; this word keeps the layout shared with Rust.
-    _act: u32,
 }
 
 const TAPS: u32 = 3u;

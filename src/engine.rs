@@ -1,23 +1,31 @@
 //! The library's front door: load a weights file once, then frames in, poses out, on the GPU
-//! or on the CPU reference.
+//! or on the CPU reference — with what a benchmark or a report needs to see of the engine.
 
-use crate::error::Result;
-use crate::frame::Frame;
+use crate::data::frame::Frame;
+use crate::error::{Error, Result};
 use crate::gpu::{GpuContext, GpuEngine};
+use crate::model::config::Config;
 use crate::model::Model;
 use crate::pose::Pose;
 use std::path::Path;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub use crate::gpu::lowering::MemoryFigures;
+pub use crate::gpu::OpTiming;
+
+/// What runs the model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Backend {
+    /// The wgpu engine, on the adapter picked.
     Gpu,
+    /// The f64 CPU reference.
     Cpu,
 }
 
 #[derive(Clone, Debug)]
 pub struct EngineOptions {
     pub backend: Backend,
-    /// Frames per GPU submission (fewer if the adapter's limits require).
+    /// Frames per GPU submission (fewer if the adapter's limits require), and frames decoded at
+    /// a time by [`Engine::infer_files`].
     pub max_batch: usize,
     /// A substring of the adapter name; else `THERMALLOC_ADAPTER`, else the fastest adapter.
     pub adapter: Option<String>,
@@ -35,12 +43,45 @@ impl Default for EngineOptions {
 
 enum Runner {
     Gpu(Box<GpuEngine>),
-    Cpu,
+    /// The last frames run, for [`Engine::rerun`].
+    Cpu(Vec<Frame>),
 }
 
 pub struct Engine {
     model: Model,
     runner: Runner,
+    max_batch: usize,
+}
+
+/// An adapter as `info` reports it.
+#[derive(Clone, Debug)]
+pub struct AdapterReport {
+    pub name: String,
+    pub limits: wgpu::Limits,
+}
+
+/// Opens the adapter an engine would take (a substring of its name, else
+/// `THERMALLOC_ADAPTER`, else the fastest), to report it.
+pub fn probe_adapter(adapter: Option<&str>) -> Result<AdapterReport> {
+    let ctx = GpuContext::new(adapter)?;
+    Ok(AdapterReport {
+        name: ctx.adapter_name(),
+        limits: ctx.limits.clone(),
+    })
+}
+
+/// GPU memory the model needs per frame, from its planned graph; no device is opened.
+pub fn memory_figures(model: &Model) -> MemoryFigures {
+    crate::gpu::lowering::memory_figures(model)
+}
+
+/// §4 steps 1–3 as the reference computes them: the sharpened frame on the 8-bit scale at the
+/// frame's own size, row-major, rounded to 8 bits (what `preprocess` shows).
+pub fn sharpened_8bit(frame: &Frame, config: &Config) -> Vec<u8> {
+    crate::cpu::preprocess::sharpened(frame, config)
+        .iter()
+        .map(|v| v.round() as u8)
+        .collect()
 }
 
 impl Engine {
@@ -50,24 +91,55 @@ impl Engine {
 
     pub fn from_model(model: Model, options: &EngineOptions) -> Result<Engine> {
         let runner = match options.backend {
-            Backend::Cpu => Runner::Cpu,
+            Backend::Cpu => Runner::Cpu(Vec::new()),
             Backend::Gpu => {
                 let ctx = GpuContext::new(options.adapter.as_deref())?;
                 Runner::Gpu(Box::new(GpuEngine::new(ctx, &model, options.max_batch)?))
             }
         };
-        Ok(Engine { model, runner })
+        Ok(Engine {
+            model,
+            runner,
+            max_batch: options.max_batch.max(1),
+        })
     }
 
     pub fn model(&self) -> &Model {
         &self.model
     }
 
+    pub fn backend(&self) -> Backend {
+        match self.runner {
+            Runner::Gpu(_) => Backend::Gpu,
+            Runner::Cpu(_) => Backend::Cpu,
+        }
+    }
+
     /// What runs the model: the adapter's name, or the CPU reference.
     pub fn device_name(&self) -> String {
         match &self.runner {
             Runner::Gpu(g) => g.ctx.adapter_name(),
-            Runner::Cpu => "CPU reference (f64)".to_string(),
+            Runner::Cpu(_) => "CPU reference (f64)".to_string(),
+        }
+    }
+
+    /// Frames per submission: the requested batch, or fewer where the adapter's limits say so.
+    pub fn capacity(&self) -> usize {
+        match &self.runner {
+            Runner::Gpu(g) => g.capacity,
+            Runner::Cpu(_) => self.max_batch,
+        }
+    }
+
+    /// The kernel variant of every op, (op, family, variant) in graph order; empty on the CPU.
+    pub fn variants(&self) -> Vec<(String, &'static str, &'static str)> {
+        match &self.runner {
+            Runner::Gpu(g) => g
+                .variants()
+                .into_iter()
+                .map(|(op, family, variant)| (op.to_string(), family, variant))
+                .collect(),
+            Runner::Cpu(_) => Vec::new(),
         }
     }
 
@@ -75,7 +147,67 @@ impl Engine {
     pub fn infer(&mut self, frames: &[Frame]) -> Result<Vec<Pose>> {
         match &mut self.runner {
             Runner::Gpu(g) => g.infer(frames),
-            Runner::Cpu => Ok(crate::cpu::infer(&self.model, frames)),
+            Runner::Cpu(last) => {
+                last.clear();
+                last.extend_from_slice(frames);
+                Ok(crate::cpu::infer(&self.model, frames))
+            }
         }
+    }
+
+    /// Runs the last batch again on the inputs already uploaded (for benchmarks).
+    pub fn rerun(&mut self) -> Result<Vec<Pose>> {
+        match &mut self.runner {
+            Runner::Gpu(g) => g.rerun(),
+            Runner::Cpu(last) if last.is_empty() => {
+                Err(Error::Invalid("rerun before any batch was run".into()))
+            }
+            Runner::Cpu(last) => Ok(crate::cpu::infer(&self.model, last)),
+        }
+    }
+
+    /// One batch (at most [`Engine::capacity`] frames) with GPU time per op, where the adapter
+    /// has timestamp queries inside passes.
+    pub fn profile(&mut self, frames: &[Frame]) -> Result<Vec<OpTiming>> {
+        match &mut self.runner {
+            Runner::Gpu(g) => g.profile(frames),
+            Runner::Cpu(_) => Err(Error::Invalid(
+                "the CPU reference has no per-op GPU profile".into(),
+            )),
+        }
+    }
+
+    /// Poses of frame files, decoded `max_batch` at a time: `each` gets every path's index and
+    /// its pose, in order. A file that cannot be read stops the run with its error, or, where
+    /// `skip` is given, goes to it with its index and the run goes on.
+    pub fn infer_files<P: AsRef<Path>>(
+        &mut self,
+        paths: &[P],
+        mut skip: Option<&mut dyn FnMut(usize, Error)>,
+        mut each: impl FnMut(usize, Pose),
+    ) -> Result<()> {
+        let mut frames = Vec::with_capacity(self.max_batch);
+        let mut indices = Vec::with_capacity(self.max_batch);
+        for (start, chunk) in (0..paths.len())
+            .step_by(self.max_batch)
+            .zip(paths.chunks(self.max_batch))
+        {
+            frames.clear();
+            indices.clear();
+            for (i, path) in (start..).zip(chunk) {
+                match (Frame::load(path.as_ref()), skip.as_mut()) {
+                    (Ok(f), _) => {
+                        frames.push(f);
+                        indices.push(i);
+                    }
+                    (Err(e), Some(skip)) => skip(i, e),
+                    (Err(e), None) => return Err(e),
+                }
+            }
+            for (&i, pose) in indices.iter().zip(self.infer(&frames)?) {
+                each(i, pose);
+            }
+        }
+        Ok(())
     }
 }

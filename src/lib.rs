@@ -1,31 +1,25 @@
 //! thermalloc: ThermalLoc thermal-camera relocalization — one frame in, a 6-DoF pose out —
 //! on any GPU through wgpu, with a CPU reference of every op.
 //!
-//! The contract of a weights file is `shared/spec/model.md`; [`model::Model::load`] follows it.
+//! The front door is [`Engine`]; the contract of a weights file is `shared/spec/model.md`,
+//! which [`Model::load`] follows. The parts: [`model`] (what a weights file means, as data),
+//! [`data`] (frames and datasets), [`pose`] (poses and metrics), [`cpu`] (the reference) and
+//! [`gpu`] (the engine); the command line is `src/bin/thermalloc/`.
 
-pub mod arch;
-pub mod bench;
-pub mod config;
 pub mod cpu;
-pub mod dataset;
+pub mod data;
 pub mod engine;
 pub mod error;
-pub mod eval;
-pub mod fixtures;
-pub mod frame;
 pub mod gpu;
-pub mod kernels;
-pub mod metrics;
 pub mod model;
-pub mod output;
 pub mod pose;
-pub mod stats;
-pub mod synth;
-pub mod weights;
 
-pub use config::Config;
-pub use engine::{Backend, Engine, EngineOptions};
+pub use data::frame::Frame;
+pub use engine::{
+    memory_figures, probe_adapter, sharpened_8bit, AdapterReport, Backend, Engine, EngineOptions,
+    MemoryFigures, OpTiming,
+};
 pub use error::{Error, Result};
-pub use frame::Frame;
+pub use model::config::Config;
 pub use model::Model;
 pub use pose::Pose;

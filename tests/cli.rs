@@ -3,11 +3,6 @@
 mod common;
 
 use common::*;
-use std::process::Command;
-
-fn thermalloc() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_thermalloc"))
-}
 
 fn parse_csv(text: &str) -> Vec<(String, [f32; 7])> {
     let mut lines = text.lines();
@@ -145,4 +140,21 @@ fn bench_json_has_the_figures_and_a_profile_that_adds_up() {
     assert!(total > 0.0 && (op_ms - total).abs() < 1e-6 * total);
     assert!((family_ms - total).abs() < 1e-6 * total);
     assert!(ops.iter().any(|o| o["op"] == "stem") && ops.iter().any(|o| o["op"] == "pose"));
+}
+
+/// Without XDG_RUNTIME_DIR (a fresh container, CI) Mesa would print an `error:` line on every
+/// Vulkan start; the command line gives it a private folder, so a good run prints none.
+#[test]
+fn a_run_without_a_runtime_dir_prints_no_error_line() {
+    let out = thermalloc()
+        .env_remove("XDG_RUNTIME_DIR")
+        .args(["infer", "--weights"])
+        .arg(fixtures_dir().join("tiny.safetensors"))
+        .arg(fixtures_dir().join("frames/frame_000_8bit.png"))
+        .output()
+        .unwrap();
+    assert_succeeded(&out);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("error"), "{stderr}");
+    assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 2);
 }

@@ -1,12 +1,15 @@
 //! Property-based fuzzing of what reads untrusted bytes: the safetensors loader with its
 //! metadata, the config parser and the frame decoder. Whatever the bytes, the answer is a
-//! value or an error, never a panic. Bounded case counts keep it to seconds in CI; raise
-//! PROPTEST_CASES for a longer hunt.
+//! value or an error, never a panic. The loader's mutations start from the committed tiny
+//! fixture, so they reach the model's deeper checks, not only the header parser. Bounded case
+//! counts (the `cases` below, which PROPTEST_CASES does not override) keep it to seconds in CI;
+//! raise them for a longer hunt.
 
 use proptest::prelude::*;
 use std::path::Path;
-use thermalloc::fixtures::{save_with_metadata, synthetic_frame, Entry};
-use thermalloc::weights::TensorStore;
+use thermalloc::data::test_frames::synthetic_frame;
+use thermalloc::model::fixtures::{save_with_metadata, Entry};
+use thermalloc::model::weights::TensorStore;
 use thermalloc::{Config, Frame, Model};
 
 fn small_safetensors() -> Vec<u8> {
@@ -41,6 +44,28 @@ fn png_bytes(sixteen: bool) -> Vec<u8> {
     std::fs::read(&path).unwrap()
 }
 
+/// `weights-fixtures/tiny.safetensors`, read once.
+fn tiny_fixture() -> &'static [u8] {
+    static BYTES: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+    BYTES.get_or_init(|| {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights-fixtures/tiny.safetensors");
+        std::fs::read(path).unwrap()
+    })
+}
+
+/// The length of a safetensors file's JSON header, with its 8-byte length prefix.
+fn header_end(bytes: &[u8]) -> usize {
+    8 + u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize
+}
+
+#[test]
+fn the_unmutated_seed_loads() {
+    let mut store = TensorStore::from_bytes(Path::new("tiny"), tiny_fixture().to_vec()).unwrap();
+    let config = store.config().unwrap();
+    let model = Model::from_store(&mut store, config).unwrap();
+    assert_eq!(model.blocks.len(), 16);
+}
+
 /// Everything the loader does with a file, errors allowed, panics not.
 fn load_all(bytes: Vec<u8>) {
     if let Ok(mut store) = TensorStore::from_bytes(Path::new("fuzz.safetensors"), bytes) {
@@ -59,6 +84,29 @@ fn mutate(mut bytes: Vec<u8>, edits: &[(usize, u8)], cut: Option<usize>) -> Vec<
         bytes.truncate(c % (bytes.len() + 1));
     }
     bytes
+}
+
+proptest! {
+    // Each case parses the whole 16 MB fixture: fewer cases, each one deeper.
+    #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
+
+    /// Edits land in the header (shapes, dtypes, offsets, the config) or anywhere in the file.
+    #[test]
+    fn mutated_fixture_never_panics_the_loader(
+        // Digits keep the JSON valid, so shapes, offsets and config values change instead.
+        header_edits in proptest::collection::vec(
+            (any::<usize>(), prop_oneof![any::<u8>(), b'0'..=b'9']),
+            1..6,
+        ),
+        anywhere in proptest::option::of((any::<usize>(), any::<u8>())),
+        cut in proptest::option::of(any::<usize>()),
+    ) {
+        let seed = tiny_fixture();
+        let end = header_end(seed);
+        let mut edits: Vec<(usize, u8)> = header_edits.iter().map(|&(at, v)| (at % end, v)).collect();
+        edits.extend(anywhere);
+        load_all(mutate(seed.to_vec(), &edits, cut));
+    }
 }
 
 proptest! {
@@ -84,7 +132,7 @@ proptest! {
 
     #[test]
     fn config_fields_with_any_values_never_panic(
-        field in proptest::sample::select(thermalloc::config::FIELDS.to_vec()),
+        field in proptest::sample::select(thermalloc::model::config::FIELDS.to_vec()),
         value in prop_oneof![
             any::<i64>().prop_map(|v| v.to_string()),
             any::<f64>().prop_map(|v| format!("{v:e}")),

@@ -3,9 +3,9 @@
 mod common;
 
 use common::*;
-use thermalloc::fixtures::{random_model, tiny_config};
-use thermalloc::gpu::engine::build_graph;
-use thermalloc::stats::{flops_per_frame, parameter_counts, ParameterCounts};
+use thermalloc::gpu::lowering::build_graph;
+use thermalloc::model::cost::{flops_per_frame, parameter_counts, ParameterCounts};
+use thermalloc::model::fixtures::{random_model, tiny_config};
 use thermalloc::{Config, Model};
 
 #[test]

@@ -4,20 +4,22 @@
 mod common;
 
 use common::*;
-use thermalloc::arch::axis_pad;
-use thermalloc::config::Padding;
 use thermalloc::cpu::ops::{self, Pad2, Tensor4};
-use thermalloc::gpu::engine::{fold_bn, transpose};
-use thermalloc::gpu::kernel::Grid;
-use thermalloc::kernels::attention::{Attention, AttentionParams, AttentionVariant};
-use thermalloc::kernels::depthwise::{Depthwise, DepthwiseParams};
-use thermalloc::kernels::gemm::{Act, Gemm, GemmParams, GemmVariant};
-use thermalloc::kernels::layernorm::{LayerNorm as LnKernel, LayerNormParams};
-use thermalloc::kernels::pooling::{PoolParams, Pooling};
-use thermalloc::kernels::pose::{PoseKernel, PoseParams};
-use thermalloc::kernels::squeeze_excite::{SeParams, SqueezeExcite};
-use thermalloc::kernels::stem::{Stem, StemParams};
-use thermalloc::kernels::Kernels;
+use thermalloc::gpu::kernels::attention::{
+    AttentionOp, AttentionParams, AttentionVariant, FAST_DIM_HEADS,
+};
+use thermalloc::gpu::kernels::depthwise::{DepthwiseOp, DepthwiseParams, DepthwiseVariant};
+use thermalloc::gpu::kernels::gemm::{GemmOp, GemmParams, GemmVariant, Residual};
+use thermalloc::gpu::kernels::layernorm::{LayerNormOp, LayerNormParams};
+use thermalloc::gpu::kernels::pooling::{PoolOp, PoolParams};
+use thermalloc::gpu::kernels::pose::{PoseOp, PoseParams};
+use thermalloc::gpu::kernels::squeeze_excite::{SeOp, SeParams, SeStage};
+use thermalloc::gpu::kernels::stem::{StemOp, StemParams};
+use thermalloc::gpu::kernels::{Act, Batch, KernelOp};
+use thermalloc::gpu::lowering::{fold_bn, transpose};
+use thermalloc::gpu::pipeline::PipelineCache;
+use thermalloc::model::arch::axis_pad;
+use thermalloc::model::config::Padding;
 use thermalloc::model::{BatchNorm, ConvBn, LayerNorm, Linear};
 
 const TOL: f64 = 1e-5;
@@ -61,38 +63,38 @@ fn pads(padding: Padding, h: usize, w: usize, k: usize, s: usize) -> (Pad2, usiz
     )
 }
 
-/// Runs every GEMM variant the shape allows on poisoned outputs and checks each.
+/// Runs every GEMM variant the shape allows (the subgroup one where the adapter has it, as
+/// llvmpipe does) on poisoned outputs and checks each. `p.m` holds all rows (one "image").
+#[allow(clippy::too_many_arguments)]
 fn check_gemm_variants(
     ctx: &thermalloc::gpu::GpuContext,
-    k: &Kernels,
+    cache: &PipelineCache,
     p: &GemmParams,
+    act: Act,
+    residual: Residual,
     inputs: [&wgpu::Buffer; 5],
     want: &[f64],
     tolerance: f64,
     what: &str,
 ) {
-    let mut variants = vec![GemmVariant::Scalar];
-    if p.n.is_multiple_of(4) && p.k.is_multiple_of(4) {
-        variants.extend([GemmVariant::Vec4Narrow, GemmVariant::Vec4Wide]);
-        // The subgroup variant wherever the adapter has it (llvmpipe does: subgroups of 8).
-        if k.gemm.subgroup.is_some() {
-            variants.push(GemmVariant::Subgroup);
+    for variant in GemmVariant::ALL {
+        if !variant.fits(p.n, p.k) || (variant == GemmVariant::Subgroup && !ctx.has_subgroups_of(8))
+        {
+            continue;
         }
-    }
-    for v in variants {
+        let op = GemmOp {
+            p: *p,
+            act,
+            residual,
+            variant,
+        };
         let out = poisoned(ctx, want.len());
         let [a, w, b, g, r] = inputs;
-        k.gemm
-            .kernel(ctx, v, p)
-            .run(
-                ctx,
-                bytemuck::bytes_of(p),
-                Gemm::grid(p, v),
-                &[a, w, b, g, r, &out],
-            )
+        cache
+            .run(ctx, &op, Batch::of(1), &[a, w, b, g, r, &out])
             .unwrap();
         assert_close(
-            &format!("{what} {v:?}"),
+            &format!("{what} {variant:?}"),
             &ctx.read(&out, want.len()).unwrap(),
             want,
             tolerance,
@@ -104,7 +106,7 @@ fn check_gemm_variants(
 #[test]
 fn gemm_as_conv1x1_matches_conv2d_bn() {
     let ctx = gpu();
-    let k = Kernels::new(&ctx);
+    let cache = PipelineCache::default();
     let mut r = rng(1);
     for &(n, h, w, cin, cout, act) in &[
         (1, 1, 1, 1, 1, Act::None),
@@ -153,7 +155,6 @@ fn gemm_as_conv1x1_matches_conv2d_bn() {
             m: m as u32,
             n: cout as u32,
             k: cin as u32,
-            act: act as u32,
             has_bias: 1,
             ..Default::default()
         };
@@ -161,8 +162,10 @@ fn gemm_as_conv1x1_matches_conv2d_bn() {
         // Folding BN into f32 weights costs an f32 rounding per weight on top of the sum.
         check_gemm_variants(
             &ctx,
-            &k,
+            &cache,
             &p,
+            act,
+            Residual::None,
             [&a, &wb, &bias, &unused, &unused],
             &want_nhwc,
             2.0 * TOL,
@@ -176,7 +179,7 @@ fn gemm_as_conv1x1_matches_conv2d_bn() {
 #[test]
 fn gemm_epilogues_match_linear() {
     let ctx = gpu();
-    let k = Kernels::new(&ctx);
+    let cache = PipelineCache::default();
     let mut r = rng(2);
     for &(images, rows, inp, outp) in &[
         (1, 1, 3, 2),
@@ -244,21 +247,22 @@ fn gemm_epilogues_match_linear() {
                 m: m as u32,
                 n: outp as u32,
                 k: inp as u32,
-                act: act as u32,
                 has_bias: bias as u32,
-                residual_rows: match residual {
-                    1 => u32::MAX,
-                    2 => rows as u32,
-                    _ => 0,
-                },
                 gate_rows: if gated { rows as u32 } else { 0 },
-                _pad: 0,
+                ..Default::default()
+            };
+            let residual_kind = match residual {
+                1 => Residual::Same,
+                2 => Residual::PerImage { rows: rows as u32 },
+                _ => Residual::None,
             };
             let gate_buf = if gated { &gb } else { &unused };
             check_gemm_variants(
                 &ctx,
-                &k,
+                &cache,
                 &p,
+                act,
+                residual_kind,
                 [&xb, &wb, &bb, gate_buf, &rb],
                 &want,
                 TOL,
@@ -273,7 +277,7 @@ fn gemm_epilogues_match_linear() {
 #[test]
 fn depthwise_matches_grouped_conv2d_bn_and_activation() {
     let ctx = gpu();
-    let k = Kernels::new(&ctx);
+    let cache = PipelineCache::default();
     let mut r = rng(3);
     for &(n, c, h, w, kernel, stride, padding) in &[
         (1, 3, 7, 5, 3, 1, Padding::Symmetric),
@@ -305,7 +309,7 @@ fn depthwise_matches_grouped_conv2d_bn_and_activation() {
         }
         let (wf, bf) = fold_bn(&cb, 1e-3);
         let xb = ctx.storage("x", &x.to_nhwc_f32());
-        let wb = ctx.storage("w", &Depthwise::layout_weight(&wf, c, kernel));
+        let wb = ctx.storage("w", &DepthwiseOp::layout_weight(&wf, c, kernel));
         let bb = ctx.storage("b", &bf);
         let p = DepthwiseParams {
             batch: n as u32,
@@ -318,26 +322,24 @@ fn depthwise_matches_grouped_conv2d_bn_and_activation() {
             stride: stride as u32,
             pad_top: pad.top as u32,
             pad_left: pad.left as u32,
-            act: act as u32,
-            _pad: 0,
+            ..Default::default()
         };
         let want: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
-        let scalar = (
-            k.depthwise.scalar.get(&ctx, p.act),
-            Grid::Flat(n as u32 * p.out_height * p.out_width * p.channels),
+        assert_eq!(
+            DepthwiseVariant::choose(&p) == DepthwiseVariant::Vec4,
+            c % 4 == 0
         );
-        let chosen = (k.depthwise.kernel(&ctx, &p), Depthwise::grid(&p));
-        assert_eq!(Depthwise::uses_vec4(&p), c % 4 == 0);
-        for (kernel, grid) in [scalar, chosen] {
+        for variant in DepthwiseVariant::ALL.into_iter().filter(|v| v.fits(&p)) {
+            let op = DepthwiseOp { p, act, variant };
             let out = poisoned(&ctx, n * oh * ow * c);
-            kernel
-                .run(&ctx, bytemuck::bytes_of(&p), grid, &[&xb, &wb, &bb, &out])
+            cache
+                .run(&ctx, &op, Batch::of(n as u32), &[&xb, &wb, &bb, &out])
                 .unwrap();
             let got = ctx.read(&out, n * oh * ow * c).unwrap();
             assert_close(
                 &format!(
-                    "{} {n}x{c}x{h}x{w} k{ks} s{stride} {padding:?} {act:?}",
-                    kernel.label,
+                    "depthwise {} {n}x{c}x{h}x{w} k{ks} s{stride} {padding:?} {act:?}",
+                    op.variant(),
                     ks = p.kernel
                 ),
                 &got,
@@ -351,7 +353,7 @@ fn depthwise_matches_grouped_conv2d_bn_and_activation() {
 #[test]
 fn stem_matches_conv2d_bn_silu() {
     let ctx = gpu();
-    let k = Kernels::new(&ctx);
+    let cache = PipelineCache::default();
     let mut r = rng(4);
     for &(n, h, w, padding) in &[
         (1, 17, 23, Padding::Symmetric),
@@ -374,31 +376,22 @@ fn stem_matches_conv2d_bn_silu() {
         ops::apply(&mut want.data, ops::silu);
         let (wf, bf) = fold_bn(&cb, 1e-5);
         let xb = ctx.storage("x", &x.to_nhwc_f32());
-        let wb = ctx.storage("w", &Stem::layout_weight(&wf, cout, cin, 3));
+        let wb = ctx.storage("w", &StemOp::layout_weight(&wf));
         let bb = ctx.storage("b", &bf);
         let out = poisoned(&ctx, n * oh * ow * cout);
         let p = StemParams {
             batch: n as u32,
             height: h as u32,
             width: w as u32,
-            in_channels: cin as u32,
             out_height: oh as u32,
             out_width: ow as u32,
-            out_channels: cout as u32,
-            kernel: 3,
             stride: 2,
             pad_top: pad.top as u32,
             pad_left: pad.left as u32,
-            act: Act::Silu as u32,
         };
-        k.stem
-            .kernel(&ctx, &p)
-            .run(
-                &ctx,
-                bytemuck::bytes_of(&p),
-                Stem::grid(&p),
-                &[&xb, &wb, &bb, &out],
-            )
+        let op = StemOp { p, act: Act::Silu };
+        cache
+            .run(&ctx, &op, Batch::of(n as u32), &[&xb, &wb, &bb, &out])
             .unwrap();
         let got = ctx.read(&out, n * oh * ow * cout).unwrap();
         let want: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
@@ -414,7 +407,7 @@ fn stem_matches_conv2d_bn_silu() {
 #[test]
 fn squeeze_excite_gate_matches_reference() {
     let ctx = gpu();
-    let k = Kernels::new(&ctx);
+    let cache = PipelineCache::default();
     let mut r = rng(5);
     for &(n, c, h, w, s) in &[
         (1, 8, 1, 1, 1),
@@ -451,31 +444,13 @@ fn squeeze_excite_gate_matches_reference() {
         let b1 = ctx.storage("b1", reduce.bias.as_ref().unwrap());
         let w2 = ctx.storage("w2", &expand.weight);
         let b2 = ctx.storage("b2", expand.bias.as_ref().unwrap());
-        let bytes = bytemuck::bytes_of(&p);
-        k.se.mean
-            .run(
-                &ctx,
-                bytes,
-                SqueezeExcite::channel_grid(&p),
-                &[&xb, &pooled],
-            )
-            .unwrap();
-        k.se.reduce
-            .run(
-                &ctx,
-                bytes,
-                SqueezeExcite::squeeze_grid(&p),
-                &[&pooled, &w1, &b1, &hidden],
-            )
-            .unwrap();
-        k.se.expand
-            .run(
-                &ctx,
-                bytes,
-                SqueezeExcite::channel_grid(&p),
-                &[&hidden, &w2, &b2, &gate],
-            )
-            .unwrap();
+        let batch = Batch::of(n as u32);
+        let run = |stage, buffers: &[&wgpu::Buffer]| {
+            cache.run(&ctx, &SeOp { p, stage }, batch, buffers).unwrap()
+        };
+        run(SeStage::Mean, &[&xb, &pooled]);
+        run(SeStage::Reduce, &[&pooled, &w1, &b1, &hidden]);
+        run(SeStage::Expand, &[&hidden, &w2, &b2, &gate]);
         let shape = format!("{n}x{c}x{h}x{w} squeeze {s}");
         assert_close(
             &format!("se mean {shape}"),
@@ -495,7 +470,7 @@ fn squeeze_excite_gate_matches_reference() {
 #[test]
 fn layernorm_matches_reference() {
     let ctx = gpu();
-    let k = Kernels::new(&ctx);
+    let cache = PipelineCache::default();
     let mut r = rng(6);
     for &(rows, dim) in &[(1, 3), (7, 32), (130, 67), (65, 512)] {
         let x: Vec<f32> = random(&mut r, rows * dim, 3.0)
@@ -516,14 +491,8 @@ fn layernorm_matches_reference() {
         let g = ctx.storage("g", &ln.weight);
         let b = ctx.storage("b", &ln.bias);
         let out = poisoned(&ctx, rows * dim);
-        k.layernorm
-            .kernel
-            .run(
-                &ctx,
-                bytemuck::bytes_of(&p),
-                LnKernel::grid(&p),
-                &[&xb, &g, &b, &out],
-            )
+        cache
+            .run(&ctx, &LayerNormOp { p }, Batch::of(1), &[&xb, &g, &b, &out])
             .unwrap();
         assert_close(
             &format!("layernorm {rows}x{dim}"),
@@ -537,7 +506,7 @@ fn layernorm_matches_reference() {
 #[test]
 fn attention_matches_reference() {
     let ctx = gpu();
-    let k = Kernels::new(&ctx);
+    let cache = PipelineCache::default();
     let mut r = rng(7);
     for &(batch, tokens, heads, dim_head, scale) in &[
         (1, 1, 1, 1, 1.0),
@@ -564,29 +533,28 @@ fn attention_matches_reference() {
             heads: heads as u32,
             dim_head: dim_head as u32,
             scale: (dim_head as f32).powf(-0.5),
-            _pad: [0; 3],
+            ..Default::default()
         };
         let qb = ctx.storage("qkv", &qkv);
         let mut variants = vec![AttentionVariant::Scalar];
-        if [16, 32, 64].contains(&dim_head) {
+        if FAST_DIM_HEADS.contains(&p.dim_head) {
             variants.push(AttentionVariant::Vec4);
-            if !k.attention.subgroup.is_empty() {
+            if ctx.has_subgroups_of(8) {
                 variants.push(AttentionVariant::Subgroup);
             }
         }
-        for v in variants {
-            let kernel = k.attention.kernel(&ctx, &p, v);
+        for variant in variants {
             let out = poisoned(&ctx, batch * tokens * inner);
-            kernel
+            cache
                 .run(
                     &ctx,
-                    bytemuck::bytes_of(&p),
-                    Attention::grid(&p, v),
+                    &AttentionOp { p, variant },
+                    Batch::of(batch as u32),
                     &[&qb, &out],
                 )
                 .unwrap();
             assert_close(
-                &format!("{} b{batch} n{tokens} h{heads} d{dim_head}", kernel.label),
+                &format!("attention {variant:?} b{batch} n{tokens} h{heads} d{dim_head}"),
                 &ctx.read(&out, batch * tokens * inner).unwrap(),
                 &want,
                 TOL,
@@ -598,7 +566,7 @@ fn attention_matches_reference() {
 #[test]
 fn token_mean_matches_reference() {
     let ctx = gpu();
-    let k = Kernels::new(&ctx);
+    let cache = PipelineCache::default();
     let mut r = rng(8);
     for &(batch, tokens, dim) in &[(1, 1, 1), (2, 6, 32), (3, 135, 17), (9, 7, 65)] {
         let x = random(&mut r, batch * tokens * dim, 2.0);
@@ -612,18 +580,12 @@ fn token_mean_matches_reference() {
             batch: batch as u32,
             tokens: tokens as u32,
             dim: dim as u32,
-            _pad: 0,
+            ..Default::default()
         };
         let xb = ctx.storage("x", &x);
         let out = poisoned(&ctx, batch * dim);
-        k.pooling
-            .kernel
-            .run(
-                &ctx,
-                bytemuck::bytes_of(&p),
-                Pooling::grid(&p),
-                &[&xb, &out],
-            )
+        cache
+            .run(&ctx, &PoolOp { p }, Batch::of(batch as u32), &[&xb, &out])
             .unwrap();
         assert_close(
             &format!("token mean {batch}x{tokens}x{dim}"),
@@ -636,9 +598,9 @@ fn token_mean_matches_reference() {
 
 #[test]
 fn pose_matches_reference_for_both_rotation_kinds() {
-    use thermalloc::config::{Config, Rotation};
+    use thermalloc::model::config::{Config, Rotation};
     let ctx = gpu();
-    let k = Kernels::new(&ctx);
+    let cache = PipelineCache::default();
     let mut r = rng(9);
     for rotation in [Rotation::Quaternion, Rotation::LogQuaternion] {
         let ro = rotation.outputs();
@@ -658,19 +620,18 @@ fn pose_matches_reference_for_both_rotation_kinds() {
         let p = PoseParams {
             batch: batch as u32,
             log_quaternion: (rotation == Rotation::LogQuaternion) as u32,
-            _pad: [0; 2],
             position_mean: [1.0, -2.0, 3.0, 0.0],
             position_std: [10.0, 20.0, 0.5, 0.0],
+            ..Default::default()
         };
         let pb = ctx.storage("pos", &position);
         let rb = ctx.storage("rot", &rot);
         let out = poisoned(&ctx, batch * 7);
-        k.pose
-            .kernel
+        cache
             .run(
                 &ctx,
-                bytemuck::bytes_of(&p),
-                PoseKernel::grid(&p),
+                &PoseOp { p },
+                Batch::of(batch as u32),
                 &[&pb, &rb, &out],
             )
             .unwrap();

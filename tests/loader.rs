@@ -5,7 +5,7 @@ mod common;
 
 use safetensors::Dtype;
 use std::path::PathBuf;
-use thermalloc::fixtures::{
+use thermalloc::model::fixtures::{
     random_model, save_raw, save_with_metadata, state_dict, tiny_config, Entry,
 };
 use thermalloc::model::Naming;

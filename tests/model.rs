@@ -4,11 +4,12 @@
 mod common;
 
 use common::*;
-use thermalloc::config::{Config, RawRange};
 use thermalloc::cpu;
-use thermalloc::fixtures::{random_model, synthetic_frame, tiny_config, FIXTURE_FRAMES, TINY_SEED};
-use thermalloc::frame::Frame;
+use thermalloc::data::frame::Frame;
+use thermalloc::data::test_frames::{synthetic_frame, FIXTURE_FRAMES};
 use thermalloc::gpu::GpuEngine;
+use thermalloc::model::config::{Config, RawRange};
+use thermalloc::model::fixtures::{random_model, tiny_config, TINY_SEED};
 use thermalloc::{Backend, Engine, EngineOptions, Model};
 
 fn tiny_file() -> std::path::PathBuf {
@@ -18,7 +19,7 @@ fn tiny_file() -> std::path::PathBuf {
 #[test]
 fn committed_fixture_is_what_the_generator_makes() {
     let dir = tempdir();
-    thermalloc::fixtures::write_fixtures(&dir, false).unwrap();
+    thermalloc::model::fixtures::write_fixtures(&dir, false).unwrap();
     let fresh = std::fs::read(dir.join("tiny.safetensors")).unwrap();
     assert!(
         fresh == std::fs::read(tiny_file()).unwrap(),
@@ -166,8 +167,29 @@ fn activation_slots_are_reused() {
     let tensors = engine.graph.tensors.len();
     let slots = engine.plan.slot_floats.len();
     assert!(slots * 4 < tensors, "{slots} slots for {tensors} tensors");
-    // No two tensors alive at once share a slot: checked by running the graph above; here,
-    // the planned memory is far below the sum of all tensors.
+    // No two tensors alive at once share a slot (the pose output stays live to the end)...
+    let mut live = vec![(usize::MAX, 0); tensors];
+    for (i, op) in engine.graph.ops.iter().enumerate() {
+        for arg in &op.args {
+            if let thermalloc::gpu::graph::Arg::Tensor(t) = *arg {
+                live[t] = (live[t].0.min(i), live[t].1.max(i));
+            }
+        }
+    }
+    let pose = engine.graph.tensor_id("pose").unwrap();
+    live[pose].1 = usize::MAX;
+    for a in 0..tensors {
+        for b in a + 1..tensors {
+            let overlap = live[a].0 <= live[b].1 && live[b].0 <= live[a].1;
+            assert!(
+                !(overlap && engine.plan.slot_of[a] == engine.plan.slot_of[b]),
+                "{} and {} are alive together in one slot",
+                engine.graph.tensors[a].label,
+                engine.graph.tensors[b].label
+            );
+        }
+    }
+    // ...and the planned memory is far below the sum of all tensors.
     let planned: usize = engine.plan.slot_floats.iter().sum();
     let all: usize = engine
         .graph

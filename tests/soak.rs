@@ -6,7 +6,7 @@
 mod common;
 
 use common::fixtures_dir;
-use thermalloc::fixtures::synthetic_frame;
+use thermalloc::data::test_frames::synthetic_frame;
 use thermalloc::{Engine, EngineOptions, Frame};
 
 fn resident_kib() -> u64 {

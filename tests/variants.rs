@@ -6,12 +6,11 @@ mod common;
 
 use common::*;
 use safetensors::Dtype;
-use thermalloc::arch::feature_size;
-use thermalloc::config::{Padding, Rotation};
-use thermalloc::fixtures::{
-    random_model, save_with_metadata, state_dict, synthetic_frame, tiny_config,
-};
+use thermalloc::data::test_frames::synthetic_frame;
 use thermalloc::gpu::GpuEngine;
+use thermalloc::model::arch::feature_size;
+use thermalloc::model::config::{Padding, Rotation};
+use thermalloc::model::fixtures::{random_model, save_with_metadata, state_dict, tiny_config};
 use thermalloc::model::Naming;
 use thermalloc::{cpu, Config, Model};
 

@@ -4,9 +4,9 @@
 pub mod ops;
 pub mod preprocess;
 
-use crate::arch::axis_pad;
-use crate::config::Config;
-use crate::frame::Frame;
+use crate::data::frame::Frame;
+use crate::model::arch::axis_pad;
+use crate::model::config::Config;
 use crate::model::{ConvBn, Linear, MbConv, Model};
 use crate::pose::{finish_pose, Pose};
 use ops::{Pad2, Tensor4};

@@ -1,18 +1,8 @@
 //! Reference preprocessing (§4) in f64, one frame at a time.
 
-use crate::config::{Config, RawRange};
-use crate::frame::Frame;
-
-/// The normalised Gaussian taps of §4 step 3, index 0 = offset −radius.
-pub fn gaussian_taps(sigma: f32) -> Vec<f64> {
-    let sigma = sigma as f64;
-    let r = (3.0 * sigma).ceil() as isize;
-    let raw: Vec<f64> = (-r..=r)
-        .map(|i| (-((i * i) as f64) / (2.0 * sigma * sigma)).exp())
-        .collect();
-    let total: f64 = raw.iter().sum();
-    raw.into_iter().map(|w| w / total).collect()
-}
+use crate::data::frame::Frame;
+use crate::model::config::{Config, RawRange};
+use crate::model::preprocess::gaussian_taps;
 
 /// OpenCV's BORDER_REFLECT_101: −1 reads 1, n reads n−2.
 pub fn reflect101(mut i: isize, n: usize) -> usize {

@@ -1,18 +1,8 @@
 //! The graph as data: ops with their buffers and per-image shapes, planned once (tensor sizes,
-//! liveness, slot reuse) and turned into params for a batch size on demand.
+//! liveness, slot reuse). Each op is its kernel family's [`KernelOp`]; nothing here knows a
+//! family.
 
-use crate::gpu::context::GpuContext;
-use crate::gpu::kernel::{Grid, Kernel};
-use crate::kernels::attention::{Attention, AttentionParams, AttentionVariant};
-use crate::kernels::depthwise::{Depthwise, DepthwiseParams};
-use crate::kernels::gemm::{Gemm, GemmParams, GemmVariant};
-use crate::kernels::layernorm::{LayerNorm, LayerNormParams};
-use crate::kernels::pooling::{PoolParams, Pooling};
-use crate::kernels::pose::{PoseKernel, PoseParams};
-use crate::kernels::preprocess::{PreParams, Preprocess};
-use crate::kernels::squeeze_excite::{SeParams, SqueezeExcite};
-use crate::kernels::stem::{Stem, StemParams};
-use crate::kernels::Kernels;
+use crate::gpu::kernels::KernelOp;
 
 pub type TensorId = usize;
 
@@ -51,162 +41,9 @@ pub enum Residual {
     },
 }
 
-/// Per-image params of each kernel; `batch` fields are filled in per batch size.
-#[derive(Clone, Debug, PartialEq)]
-pub enum OpParams {
-    FrameRange(PreParams),
-    ScaleContrast(PreParams),
-    BlurRows(PreParams),
-    BlurColsSharpen(PreParams),
-    ResizeNormalize(PreParams),
-    Stem(StemParams),
-    Depthwise(DepthwiseParams),
-    SeMean(SeParams),
-    SeReduce(SeParams),
-    SeExpand(SeParams),
-    /// `m` is rows per image; a gate, when `p.gate_rows` is set, is per image.
-    Gemm {
-        p: GemmParams,
-        residual: Residual,
-        variant: GemmVariant,
-    },
-    /// `rows` is rows per image.
-    LayerNorm(LayerNormParams),
-    Attention {
-        p: AttentionParams,
-        variant: AttentionVariant,
-    },
-    Pool(PoolParams),
-    Pose(PoseParams),
-}
-
-impl OpParams {
-    pub fn kernel<'a>(&self, k: &'a Kernels, ctx: &GpuContext) -> &'a Kernel {
-        match self {
-            OpParams::FrameRange(_) => &k.preprocess.frame_range,
-            OpParams::ScaleContrast(_) => &k.preprocess.scale_contrast,
-            OpParams::BlurRows(_) => &k.preprocess.blur_rows,
-            OpParams::BlurColsSharpen(_) => &k.preprocess.blur_cols_sharpen,
-            OpParams::ResizeNormalize(_) => &k.preprocess.resize_normalize,
-            OpParams::Stem(p) => k.stem.kernel(ctx, p),
-            OpParams::Depthwise(p) => k.depthwise.kernel(ctx, p),
-            OpParams::SeMean(_) => &k.se.mean,
-            OpParams::SeReduce(_) => &k.se.reduce,
-            OpParams::SeExpand(_) => &k.se.expand,
-            OpParams::Gemm { p, variant, .. } => k.gemm.kernel(ctx, *variant, p),
-            OpParams::LayerNorm(_) => &k.layernorm.kernel,
-            OpParams::Attention { p, variant } => k.attention.kernel(ctx, p, *variant),
-            OpParams::Pool(_) => &k.pooling.kernel,
-            OpParams::Pose(_) => &k.pose.kernel,
-        }
-    }
-
-    /// The uniform bytes for `batch` images.
-    pub fn bytes(&self, batch: u32) -> Vec<u8> {
-        let b = batch;
-        let bytes = |x: &[u8]| x.to_vec();
-        match self.clone() {
-            OpParams::FrameRange(p)
-            | OpParams::ScaleContrast(p)
-            | OpParams::BlurRows(p)
-            | OpParams::BlurColsSharpen(p)
-            | OpParams::ResizeNormalize(p) => bytes(bytemuck::bytes_of(&p)),
-            OpParams::Stem(mut p) => {
-                p.batch = b;
-                bytes(bytemuck::bytes_of(&p))
-            }
-            OpParams::Depthwise(mut p) => {
-                p.batch = b;
-                bytes(bytemuck::bytes_of(&p))
-            }
-            OpParams::SeMean(mut p) | OpParams::SeReduce(mut p) | OpParams::SeExpand(mut p) => {
-                p.batch = b;
-                bytes(bytemuck::bytes_of(&p))
-            }
-            OpParams::Gemm {
-                mut p, residual, ..
-            } => {
-                p.m *= b;
-                p.residual_rows = match residual {
-                    Residual::None => 0,
-                    Residual::Same => u32::MAX,
-                    Residual::PerImage { rows } => rows,
-                };
-                bytes(bytemuck::bytes_of(&p))
-            }
-            OpParams::LayerNorm(mut p) => {
-                p.rows *= b;
-                bytes(bytemuck::bytes_of(&p))
-            }
-            OpParams::Attention { mut p, .. } => {
-                p.batch = b;
-                bytes(bytemuck::bytes_of(&p))
-            }
-            OpParams::Pool(mut p) => {
-                p.batch = b;
-                bytes(bytemuck::bytes_of(&p))
-            }
-            OpParams::Pose(mut p) => {
-                p.batch = b;
-                bytes(bytemuck::bytes_of(&p))
-            }
-        }
-    }
-
-    /// The dispatch for `batch` images whose largest frame has `max_pixels` pixels.
-    pub fn grid(&self, batch: u32, max_pixels: u32) -> Grid {
-        let b = batch;
-        match self {
-            OpParams::FrameRange(_) => Grid::WorkgroupPerFrame(b),
-            OpParams::ScaleContrast(_) | OpParams::BlurRows(_) | OpParams::BlurColsSharpen(_) => {
-                Preprocess::pixel_grid(max_pixels, b)
-            }
-            OpParams::ResizeNormalize(p) => Preprocess::pixel_grid(p.out_height * p.out_width, b),
-            OpParams::Stem(p) => Stem::grid(&StemParams { batch: b, ..*p }),
-            OpParams::Depthwise(p) => Depthwise::grid(&DepthwiseParams { batch: b, ..*p }),
-            OpParams::SeMean(p) | OpParams::SeExpand(p) => {
-                SqueezeExcite::channel_grid(&SeParams { batch: b, ..*p })
-            }
-            OpParams::SeReduce(p) => SqueezeExcite::squeeze_grid(&SeParams { batch: b, ..*p }),
-            OpParams::Gemm { p, variant, .. } => {
-                Gemm::grid(&GemmParams { m: p.m * b, ..*p }, *variant)
-            }
-            OpParams::LayerNorm(p) => LayerNorm::grid(&LayerNormParams {
-                rows: p.rows * b,
-                ..*p
-            }),
-            OpParams::Attention { p, variant } => {
-                Attention::grid(&AttentionParams { batch: b, ..*p }, *variant)
-            }
-            OpParams::Pool(p) => Pooling::grid(&PoolParams { batch: b, ..*p }),
-            OpParams::Pose(p) => PoseKernel::grid(&PoseParams { batch: b, ..*p }),
-        }
-    }
-
-    /// Multiply-adds ×2 per image, for the throughput report.
-    pub fn flops_per_image(&self) -> u64 {
-        let f = |x: u32| x as u64;
-        match self {
-            OpParams::Stem(p) => {
-                2 * f(p.out_height * p.out_width * p.out_channels)
-                    * f(p.kernel * p.kernel * p.in_channels)
-            }
-            OpParams::Depthwise(p) => {
-                2 * f(p.out_height * p.out_width * p.channels) * f(p.kernel * p.kernel)
-            }
-            OpParams::SeReduce(p) | OpParams::SeExpand(p) => 2 * f(p.channels) * f(p.squeeze),
-            OpParams::Gemm { p, .. } => 2 * f(p.m) * f(p.n) * f(p.k),
-            OpParams::Attention { p, .. } => {
-                4 * f(p.heads) * f(p.tokens) * f(p.tokens) * f(p.dim_head)
-            }
-            _ => 0,
-        }
-    }
-}
-
 pub struct Op {
     pub label: String,
-    pub params: OpParams,
+    pub kernel: Box<dyn KernelOp>,
     /// One per storage binding of the op's kernel, in its order.
     pub args: Vec<Arg>,
 }
@@ -246,16 +83,23 @@ impl Graph {
             .ok_or_else(|| crate::Error::Invalid(format!("the graph has no tensor named {label}")))
     }
 
-    pub fn push(&mut self, label: impl Into<String>, params: OpParams, args: Vec<Arg>) {
+    pub fn push(
+        &mut self,
+        label: impl Into<String>,
+        kernel: impl KernelOp + 'static,
+        args: Vec<Arg>,
+    ) {
         self.ops.push(Op {
             label: label.into(),
-            params,
+            kernel: Box::new(kernel),
             args,
         });
     }
 
+    /// FLOPs of one image as the ops count them (the cost model's figure, plus any op that
+    /// does work the model does not, such as an identity `to_out`).
     pub fn flops_per_image(&self) -> u64 {
-        self.ops.iter().map(|o| o.params.flops_per_image()).sum()
+        self.ops.iter().map(|o| o.kernel.flops_per_image()).sum()
     }
 
     /// Assigns tensors to reusable slots: a tensor takes a slot from its first use to its last,
@@ -312,16 +156,35 @@ impl Graph {
     }
 }
 
+impl Plan {
+    /// Bytes of GPU memory one frame needs: the planned activation slots plus the three
+    /// preprocessing planes at the input size.
+    pub fn activation_bytes_per_frame(&self, input_pixels: usize) -> u64 {
+        let slots: usize = self.slot_floats.iter().sum();
+        (slots + 3 * input_pixels) as u64 * 4
+    }
+
+    /// The largest single buffer one frame needs (a slot or a preprocessing plane): what a
+    /// storage-binding limit divides into the batch that fits.
+    pub fn largest_buffer_per_frame(&self, input_pixels: usize) -> u64 {
+        let slot = self.slot_floats.iter().max().copied().unwrap_or(1);
+        slot.max(input_pixels) as u64 * 4
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::gpu::kernels::pooling::PoolOp;
+
+    fn op() -> PoolOp {
+        PoolOp {
+            p: Default::default(),
+        }
+    }
 
     fn pool(graph: &mut Graph, src: TensorId, dst: TensorId) {
-        graph.push(
-            "p",
-            OpParams::Pool(PoolParams::default()),
-            vec![Arg::Tensor(src), Arg::Tensor(dst)],
-        );
+        graph.push("p", op(), vec![Arg::Tensor(src), Arg::Tensor(dst)]);
     }
 
     #[test]
@@ -331,11 +194,7 @@ mod tests {
         let b = g.tensor("b", 50);
         let c = g.tensor("c", 80);
         let d = g.tensor("d", 10);
-        g.push(
-            "a",
-            OpParams::Pool(PoolParams::default()),
-            vec![Arg::Io(IoBuffer::Raw), Arg::Tensor(a)],
-        );
+        g.push("a", op(), vec![Arg::Io(IoBuffer::Raw), Arg::Tensor(a)]);
         pool(&mut g, a, b);
         pool(&mut g, b, c);
         pool(&mut g, c, d);
@@ -354,11 +213,7 @@ mod tests {
         let a = g.tensor("a", 4);
         let b = g.tensor("b", 4);
         let c = g.tensor("c", 4);
-        g.push(
-            "a",
-            OpParams::Pool(PoolParams::default()),
-            vec![Arg::Io(IoBuffer::Raw), Arg::Tensor(a)],
-        );
+        g.push("a", op(), vec![Arg::Io(IoBuffer::Raw), Arg::Tensor(a)]);
         pool(&mut g, a, b);
         pool(&mut g, b, c);
         let plan = g.plan(&[a, c]);

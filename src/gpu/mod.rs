@@ -1,9 +1,15 @@
-//! The GPU backend: device, kernels, the planned graph and the engine that runs it.
+//! The GPU backend: the device ([`context`]), the pipeline cache ([`pipeline`]), the kernel
+//! families ([`kernels`]), the graph as data ([`graph`]), the model lowered to it
+//! ([`lowering`]), and the runtime that runs batches ([`runtime`], [`profile`]).
 
 pub mod context;
-pub mod engine;
 pub mod graph;
-pub mod kernel;
+pub mod kernels;
+pub mod lowering;
+pub mod pipeline;
+pub mod profile;
+pub mod runtime;
 
 pub use context::GpuContext;
-pub use engine::GpuEngine;
+pub use profile::OpTiming;
+pub use runtime::GpuEngine;

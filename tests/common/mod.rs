@@ -91,7 +91,7 @@ pub fn fixtures_dir() -> std::path::PathBuf {
 
 /// The committed fixture frames, in order.
 pub fn fixture_frames() -> Vec<thermalloc::Frame> {
-    thermalloc::fixtures::FIXTURE_FRAMES
+    thermalloc::data::test_frames::FIXTURE_FRAMES
         .iter()
         .map(|(name, ..)| {
             thermalloc::Frame::load(&fixtures_dir().join("frames").join(name)).unwrap()
@@ -106,4 +106,17 @@ pub fn assert_succeeded(out: &std::process::Output) {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+}
+
+/// A fresh, empty folder for one test.
+pub fn temp_dir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("thermalloc-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The `thermalloc` binary of this build.
+pub fn thermalloc() -> std::process::Command {
+    std::process::Command::new(env!("CARGO_BIN_EXE_thermalloc"))
 }

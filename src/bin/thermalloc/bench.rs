@@ -1,0 +1,371 @@
+//! `thermalloc bench`: frames per second and achieved GFLOP/s, measured the same way every time.
+
+use crate::infer::engine_options;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Instant;
+use thermalloc::data::test_frames::synthetic_frame;
+use thermalloc::model::cost::flops_per_frame;
+use thermalloc::pose::metrics::median;
+use thermalloc::{Backend, Engine, Frame, Model, OpTiming, Result};
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long)]
+    weights: PathBuf,
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    batch: u32,
+    /// Frames timed in each mode.
+    #[arg(long, default_value_t = 32, value_parser = clap::value_parser!(u32).range(1..))]
+    frames: u32,
+    #[arg(long, value_enum, default_value = "gpu")]
+    backend: Backend,
+    /// Another input size than the config's (the position embedding is zeroed: speed only).
+    #[arg(long, requires = "width", value_parser = clap::value_parser!(u32).range(1..=8192))]
+    height: Option<u32>,
+    #[arg(long, requires = "height", value_parser = clap::value_parser!(u32).range(1..=8192))]
+    width: Option<u32>,
+    /// GPU time per op and per kernel, from timestamp queries.
+    #[arg(long)]
+    profile: bool,
+    /// The figures as one JSON object on standard output.
+    #[arg(long)]
+    json: bool,
+}
+
+/// GPU batches run before timing.
+const WARMUP_BATCHES: usize = 2;
+
+pub fn run(a: Args) -> Result<()> {
+    let mut model = Model::load(&a.weights)?;
+    if let Some((h, w)) = a.height.zip(a.width) {
+        model = model.resized_for_figures(h as usize, w as usize)?;
+    }
+    let report = measure(model, &a)?;
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&report).expect("serialisable")
+        );
+    } else {
+        print!("{}", render(&report));
+    }
+    Ok(())
+}
+
+/// Timing over batches: per-frame figures from each batch's wall time divided by its size.
+#[derive(Clone, Debug, Serialize)]
+pub struct Timing {
+    pub frames_per_second: f64,
+    pub ms_per_frame_median: f64,
+    pub ms_per_frame_p90: f64,
+    pub gflops_per_second: f64,
+    pub batches: usize,
+}
+
+/// All timed frames passed to one `infer` call: each batch is uploaded while the one before
+/// runs, so this is the throughput of a stream of frames.
+#[derive(Clone, Debug, Serialize)]
+pub struct Streamed {
+    pub frames: usize,
+    pub frames_per_second: f64,
+    pub ms_per_frame: f64,
+    pub gflops_per_second: f64,
+}
+
+/// GPU time of one kernel (entry point) over its ops.
+#[derive(Clone, Debug, Serialize)]
+pub struct FamilyTime {
+    pub family: String,
+    pub kernel: String,
+    pub ms: f64,
+    pub share: f64,
+    pub gflops_per_second: f64,
+    pub gb_per_second: f64,
+    pub ops: usize,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct OpTime {
+    pub op: String,
+    pub family: String,
+    pub variant: String,
+    pub ms: f64,
+    pub share: f64,
+    pub gflops_per_second: f64,
+    pub gb_per_second: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Profile {
+    pub batch: usize,
+    pub gpu_ms_total: f64,
+    pub families: Vec<FamilyTime>,
+    pub ops: Vec<OpTime>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchReport {
+    pub adapter: String,
+    pub backend: String,
+    pub batch: usize,
+    pub height: usize,
+    pub width: usize,
+    pub gflop_per_frame: f64,
+    /// The headline figures: inputs that change every batch (uploaded each time).
+    pub frames_per_second: f64,
+    pub ms_per_frame_median: f64,
+    pub ms_per_frame_p90: f64,
+    pub gflops_per_second: f64,
+    /// The variants the engine picked, per kernel family.
+    pub variants: BTreeMap<String, Vec<String>>,
+    pub rotating_inputs: Timing,
+    /// The same inputs, already uploaded, run again.
+    pub same_inputs: Option<Timing>,
+    pub streamed: Option<Streamed>,
+    pub profile: Option<Profile>,
+    /// Why there is no profile, where one was asked for and none could be taken.
+    pub profile_note: Option<String>,
+}
+
+/// The nearest-rank percentile of sorted values.
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i]
+}
+
+fn timing(batch_seconds: &[f64], batch: usize, gflop: f64) -> Timing {
+    let mut per_frame: Vec<f64> = batch_seconds
+        .iter()
+        .map(|s| s * 1e3 / batch as f64)
+        .collect();
+    per_frame.sort_by(f64::total_cmp);
+    let median = median(&per_frame);
+    Timing {
+        frames_per_second: 1e3 / median,
+        ms_per_frame_median: median,
+        ms_per_frame_p90: percentile(&per_frame, 0.9),
+        gflops_per_second: gflop * 1e3 / median,
+        batches: batch_seconds.len(),
+    }
+}
+
+fn summarise(timings: &[OpTiming], batch: usize) -> Profile {
+    let total: f64 = timings.iter().map(|t| t.seconds).sum();
+    let rate = |x: u64, s: f64| if s > 0.0 { x as f64 / s * 1e-9 } else { 0.0 };
+    let mut families: Vec<FamilyTime> = Vec::new();
+    for t in timings {
+        match families.iter_mut().find(|f| f.kernel == t.kernel) {
+            Some(f) => {
+                f.ms += t.seconds * 1e3;
+                f.gflops_per_second += t.flops as f64;
+                f.gb_per_second += t.bytes as f64;
+                f.ops += 1;
+            }
+            None => families.push(FamilyTime {
+                family: t.family.to_string(),
+                kernel: t.kernel.to_string(),
+                ms: t.seconds * 1e3,
+                share: 0.0,
+                gflops_per_second: t.flops as f64,
+                gb_per_second: t.bytes as f64,
+                ops: 1,
+            }),
+        }
+    }
+    for f in &mut families {
+        // Accumulated as FLOPs and bytes above; rates now.
+        let s = f.ms * 1e-3;
+        f.gflops_per_second = if s > 0.0 {
+            f.gflops_per_second / s * 1e-9
+        } else {
+            0.0
+        };
+        f.gb_per_second = if s > 0.0 {
+            f.gb_per_second / s * 1e-9
+        } else {
+            0.0
+        };
+        f.share = f.ms * 1e-3 / total;
+    }
+    families.sort_by(|a, b| b.ms.total_cmp(&a.ms));
+    let mut ops: Vec<OpTime> = timings
+        .iter()
+        .map(|t| OpTime {
+            op: t.label.clone(),
+            family: t.family.to_string(),
+            variant: t.variant.to_string(),
+            ms: t.seconds * 1e3,
+            share: t.seconds / total,
+            gflops_per_second: rate(t.flops, t.seconds),
+            gb_per_second: rate(t.bytes, t.seconds),
+        })
+        .collect();
+    ops.sort_by(|a, b| b.ms.total_cmp(&a.ms));
+    Profile {
+        batch,
+        gpu_ms_total: total * 1e3,
+        families,
+        ops,
+    }
+}
+
+/// Warm-up, then timed batches; the model's config fixes the input size.
+fn measure(model: Model, a: &Args) -> Result<BenchReport> {
+    let c = model.config.clone();
+    let gflop = flops_per_frame(&c) as f64 * 1e-9;
+    let batch = a.batch as usize;
+    let batches = (a.frames as usize).div_ceil(batch).max(1);
+    // Twice a batch of distinct frames, so consecutive batches never repeat their inputs.
+    let pool: Vec<Frame> = (0..2 * batch)
+        .map(|i| synthetic_frame(c.input_width, c.input_height, true, 1000 + i as u64))
+        .collect();
+    let batch_of = |i: usize| -> Vec<Frame> {
+        (0..batch)
+            .map(|j| pool[(i * batch + j) % pool.len()].clone())
+            .collect()
+    };
+    let mut engine = Engine::from_model(model, &engine_options(a.backend, a.batch))?;
+    let gpu = engine.backend() == Backend::Gpu;
+    let mut variants: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    for (_, family, variant) in engine.variants() {
+        let list = variants.entry(family.to_string()).or_default();
+        if !list.iter().any(|v| v == variant) {
+            list.push(variant.to_string());
+        }
+    }
+    let warmup = if gpu { WARMUP_BATCHES } else { 1 };
+    for i in 0..warmup {
+        engine.infer(&batch_of(i))?;
+    }
+    let mut rotating = Vec::new();
+    for i in 0..batches {
+        let frames = batch_of(i + 1);
+        let t = Instant::now();
+        engine.infer(&frames)?;
+        rotating.push(t.elapsed().as_secs_f64());
+    }
+    let capacity = engine.capacity();
+    let (mut same_inputs, mut streamed, mut profile, mut profile_note) = (None, None, None, None);
+    if gpu {
+        let mut same = Vec::new();
+        for _ in 0..batches {
+            let t = Instant::now();
+            engine.rerun()?;
+            same.push(t.elapsed().as_secs_f64());
+        }
+        same_inputs = Some(timing(&same, capacity, gflop));
+        let stream: Vec<Frame> = (0..batches).flat_map(|i| batch_of(i + 1)).collect();
+        let t = Instant::now();
+        engine.infer(&stream)?;
+        let seconds = t.elapsed().as_secs_f64();
+        streamed = Some(Streamed {
+            frames: stream.len(),
+            frames_per_second: stream.len() as f64 / seconds,
+            ms_per_frame: seconds * 1e3 / stream.len() as f64,
+            gflops_per_second: gflop * stream.len() as f64 / seconds,
+        });
+        if a.profile {
+            match engine.profile(&batch_of(0)) {
+                Ok(t) => profile = Some(summarise(&t, capacity)),
+                Err(e) => profile_note = Some(e.to_string()),
+            }
+        }
+    }
+    let t = timing(&rotating, capacity, gflop);
+    Ok(BenchReport {
+        adapter: engine.device_name(),
+        backend: if gpu { "gpu" } else { "cpu" }.into(),
+        batch: capacity,
+        height: c.input_height,
+        width: c.input_width,
+        gflop_per_frame: gflop,
+        frames_per_second: t.frames_per_second,
+        ms_per_frame_median: t.ms_per_frame_median,
+        ms_per_frame_p90: t.ms_per_frame_p90,
+        gflops_per_second: t.gflops_per_second,
+        variants,
+        rotating_inputs: t,
+        same_inputs,
+        streamed,
+        profile,
+        profile_note,
+    })
+}
+
+/// The report as text for a terminal.
+pub fn render(r: &BenchReport) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    writeln!(s, "adapter: {}", r.adapter).unwrap();
+    for (family, variants) in &r.variants {
+        writeln!(s, "  {family}: {}", variants.join(", ")).unwrap();
+    }
+    writeln!(
+        s,
+        "input {}×{}, batch {}, {:.3} GFLOP per frame (a multiply-add counted as 2)",
+        r.height, r.width, r.batch, r.gflop_per_frame
+    )
+    .unwrap();
+    let row = |s: &mut String, name: &str, t: &Timing| {
+        writeln!(
+            s,
+            "{name:<16} {:>9.2} frames/s  {:>9.2} ms/frame median  {:>9.2} p90  {:>7.2} GFLOP/s  ({} batches)",
+            t.frames_per_second, t.ms_per_frame_median, t.ms_per_frame_p90, t.gflops_per_second, t.batches
+        )
+        .unwrap();
+    };
+    row(&mut s, "rotating inputs", &r.rotating_inputs);
+    if let Some(t) = &r.same_inputs {
+        row(&mut s, "same inputs", t);
+    }
+    if let Some(t) = &r.streamed {
+        writeln!(
+            s,
+            "{:<16} {:>9.2} frames/s  {:>9.2} ms/frame (all {} frames in one call, each batch uploaded while the last runs)  {:>7.2} GFLOP/s",
+            "streamed", t.frames_per_second, t.ms_per_frame, t.frames, t.gflops_per_second
+        )
+        .unwrap();
+    }
+    if let Some(note) = &r.profile_note {
+        writeln!(s, "profile: {note}").unwrap();
+    }
+    if let Some(p) = &r.profile {
+        writeln!(
+            s,
+            "\nGPU time per kernel, batch {} ({:.2} ms in all):",
+            p.batch, p.gpu_ms_total
+        )
+        .unwrap();
+        for f in &p.families {
+            writeln!(
+                s,
+                "  {:<18} {:>9.3} ms {:>6.1}%  {:>8.2} GFLOP/s {:>8.2} GB/s  ({} ops)",
+                f.kernel,
+                f.ms,
+                100.0 * f.share,
+                f.gflops_per_second,
+                f.gb_per_second,
+                f.ops
+            )
+            .unwrap();
+        }
+        writeln!(s, "\nGPU time per op:").unwrap();
+        for o in &p.ops {
+            writeln!(
+                s,
+                "  {:<26} {:<14} {:<20} {:>9.3} ms {:>6.1}%  {:>8.2} GFLOP/s {:>8.2} GB/s",
+                o.op,
+                o.family,
+                o.variant,
+                o.ms,
+                100.0 * o.share,
+                o.gflops_per_second,
+                o.gb_per_second
+            )
+            .unwrap();
+        }
+    }
+    s
+}

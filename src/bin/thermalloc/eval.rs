@@ -1,0 +1,199 @@
+//! `thermalloc eval`: the paper's error table per sequence, the per-frame errors, a summary and
+//! the top-down trajectory plot.
+
+use crate::infer::engine_options;
+use crate::plot::{plot_trajectories, PLOT_PANEL};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use thermalloc::data::dataset::{self, poses_csv, Sequence, DEFAULT_TOLERANCE_S};
+use thermalloc::data::files::write_atomically;
+use thermalloc::pose::metrics::{position_error, rotation_error_deg, Summary};
+use thermalloc::{Backend, Engine, Error, Pose, Result};
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long)]
+    weights: PathBuf,
+    /// A sequence folder; give several for several rows.
+    #[arg(long = "dataset", required = true)]
+    datasets: Vec<PathBuf>,
+    #[arg(long, default_value = "eval-output")]
+    out: PathBuf,
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    batch: u32,
+    #[arg(long, value_enum, default_value = "gpu")]
+    backend: Backend,
+    /// STheReO: frames further than this from every pose are skipped (seconds).
+    #[arg(long, default_value_t = DEFAULT_TOLERANCE_S)]
+    tolerance: f64,
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let report = evaluate_into(
+        &a.weights,
+        &a.datasets,
+        &a.out,
+        a.batch,
+        a.backend,
+        a.tolerance,
+    )?;
+    print!("{}", render_table(&report));
+    println!(
+        "{:.2} frames/s on {}; outputs in {}",
+        report.frames_per_second,
+        report.device,
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// Opens the datasets, evaluates them with a progress bar and writes the outputs into `out`.
+pub fn evaluate_into(
+    weights: &Path,
+    datasets: &[PathBuf],
+    out: &Path,
+    batch: u32,
+    backend: Backend,
+    tolerance: f64,
+) -> Result<Report> {
+    let sequences = datasets
+        .iter()
+        .map(|d| dataset::open(d, tolerance))
+        .collect::<Result<Vec<_>>>()?;
+    let mut engine = Engine::new(weights, &engine_options(backend, batch))?;
+    let report = evaluate(&mut engine, sequences)?;
+    write_outputs(&report, out)?;
+    Ok(report)
+}
+
+#[derive(Clone, Debug)]
+pub struct FrameResult {
+    pub frame: String,
+    pub predicted: Pose,
+    pub truth: Pose,
+    pub position_error: f64,
+    pub rotation_error: f64,
+}
+
+pub struct SequenceResult {
+    pub frames: Vec<FrameResult>,
+    pub summary: Summary,
+}
+
+#[derive(Serialize)]
+pub struct Report {
+    pub device: String,
+    pub frames_per_second: f64,
+    pub sequences: Vec<Summary>,
+    pub average: Summary,
+    #[serde(skip)]
+    pub results: Vec<SequenceResult>,
+}
+
+/// Runs every sequence through the engine, with a progress bar.
+fn evaluate(engine: &mut Engine, sequences: Vec<Sequence>) -> Result<Report> {
+    let total: usize = sequences.iter().map(|s| s.samples.len()).sum();
+    let bar = indicatif::ProgressBar::new(total as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{msg:>12} [{bar:40}] {pos}/{len} frames, {per_sec}, eta {eta}",
+        )
+        .expect("a valid template")
+        .progress_chars("=> "),
+    );
+    let start = std::time::Instant::now();
+    let mut results = Vec::new();
+    for sequence in sequences {
+        bar.set_message(sequence.name.clone());
+        let mut frames_out = Vec::with_capacity(sequence.samples.len());
+        let paths: Vec<&Path> = sequence.samples.iter().map(|s| s.frame.as_path()).collect();
+        engine.infer_files(&paths, None, |i, predicted| {
+            let s = &sequence.samples[i];
+            frames_out.push(FrameResult {
+                frame: s.frame.display().to_string(),
+                predicted,
+                truth: s.truth,
+                position_error: position_error(predicted.position, s.truth.position),
+                rotation_error: rotation_error_deg(predicted.rotation, s.truth.rotation),
+            });
+            bar.inc(1);
+        })?;
+        let errors = |f: fn(&FrameResult) -> f64| frames_out.iter().map(f).collect::<Vec<_>>();
+        let summary = Summary::of(
+            &sequence.name,
+            &errors(|r| r.position_error),
+            &errors(|r| r.rotation_error),
+            sequence.unmatched,
+        );
+        results.push(SequenceResult {
+            frames: frames_out,
+            summary,
+        });
+    }
+    bar.finish_and_clear();
+    let seconds = start.elapsed().as_secs_f64();
+    let sequences: Vec<Summary> = results.iter().map(|r| r.summary.clone()).collect();
+    Ok(Report {
+        device: engine.device_name(),
+        frames_per_second: total as f64 / seconds,
+        average: Summary::average(&sequences),
+        sequences,
+        results,
+    })
+}
+
+/// The table as the paper prints it.
+pub fn render_table(report: &Report) -> String {
+    let mut s = format!(
+        "{:<20} {:>7} {:>14} {:>14} {:>14} {:>14}\n",
+        "sequence", "frames", "median pos (m)", "median rot (°)", "mean pos (m)", "mean rot (°)"
+    );
+    for r in report
+        .sequences
+        .iter()
+        .chain(std::iter::once(&report.average))
+    {
+        s.push_str(&format!(
+            "{:<20} {:>7} {:>14.3} {:>14.3} {:>14.3} {:>14.3}\n",
+            r.sequence,
+            r.frames,
+            r.median_position_m,
+            r.median_rotation_deg,
+            r.mean_position_m,
+            r.mean_rotation_deg
+        ));
+    }
+    let unmatched: usize = report.sequences.iter().map(|r| r.unmatched_frames).sum();
+    if unmatched > 0 {
+        s.push_str(&format!(
+            "({unmatched} frames had no pose within the tolerance and were skipped)\n"
+        ));
+    }
+    s
+}
+
+/// predictions.csv, errors.csv, summary.json and trajectory.png in `out`, each written whole.
+pub fn write_outputs(report: &Report, out: &Path) -> Result<()> {
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let write = |name: &str, bytes: &[u8]| write_atomically(&out.join(name), bytes);
+    let all = report.results.iter().flat_map(|r| &r.frames);
+    write(
+        "predictions.csv",
+        poses_csv(all.clone().map(|f| (f.frame.as_str(), f.predicted))).as_bytes(),
+    )?;
+    let mut errors = String::from("sequence,frame,position_error_m,rotation_error_deg\n");
+    for r in &report.results {
+        for f in &r.frames {
+            errors.push_str(&format!(
+                "{},{},{},{}\n",
+                r.summary.sequence, f.frame, f.position_error, f.rotation_error
+            ));
+        }
+    }
+    write("errors.csv", errors.as_bytes())?;
+    let json = serde_json::to_string_pretty(report).expect("serialisable");
+    write("summary.json", json.as_bytes())?;
+    let tmp = out.join(format!("trajectory.png.partial-{}.png", std::process::id()));
+    plot_trajectories(report, &tmp, PLOT_PANEL)?;
+    std::fs::rename(&tmp, out.join("trajectory.png")).map_err(|e| Error::io(out, e))
+}

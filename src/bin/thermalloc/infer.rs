@@ -1,0 +1,81 @@
+//! `thermalloc infer`: the pose of each frame as CSV.
+
+use std::io::Write;
+use std::path::PathBuf;
+use thermalloc::data::dataset::poses_csv;
+use thermalloc::data::files::write_atomically;
+use thermalloc::data::frame::collect_frame_paths;
+use thermalloc::{Backend, Engine, EngineOptions};
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long)]
+    weights: PathBuf,
+    #[arg(long, value_enum, default_value = "gpu")]
+    backend: Backend,
+    /// Frames per GPU submission.
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    batch: u32,
+    /// Write the CSV here instead of standard output (atomically: a temporary file renamed).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Report a frame that cannot be read and go on without it, instead of stopping.
+    #[arg(long)]
+    keep_going: bool,
+    /// PNG frames, or directories of them (taken in name order).
+    #[arg(required = true)]
+    frames: Vec<PathBuf>,
+}
+
+/// The options of an engine for a command's `--backend` and `--batch`.
+pub fn engine_options(backend: Backend, batch: u32) -> EngineOptions {
+    EngineOptions {
+        backend,
+        max_batch: batch as usize,
+        adapter: None,
+    }
+}
+
+pub fn run(a: Args) -> thermalloc::Result<()> {
+    let paths = collect_frame_paths(&a.frames)?;
+    let mut engine = Engine::new(&a.weights, &engine_options(a.backend, a.batch))?;
+    eprintln!(
+        "thermalloc: {} frames on {}",
+        paths.len(),
+        engine.device_name()
+    );
+    let start = std::time::Instant::now();
+    let mut poses = vec![None; paths.len()];
+    let mut skipped = 0;
+    let mut skip = |_: usize, e: thermalloc::Error| {
+        eprintln!("thermalloc: skipped: {e}");
+        skipped += 1;
+    };
+    let skip: Option<&mut dyn FnMut(usize, thermalloc::Error)> = a.keep_going.then_some(&mut skip);
+    engine.infer_files(&paths, skip, |i, pose| poses[i] = Some(pose))?;
+    let secs = start.elapsed().as_secs_f64();
+    let done = paths.len() - skipped;
+    eprintln!(
+        "thermalloc: {:.1} ms per frame ({done} frames, {:.2} s, decoding included){}",
+        1e3 * secs / done.max(1) as f64,
+        secs,
+        if skipped > 0 {
+            format!("; {skipped} bad frames skipped")
+        } else {
+            String::new()
+        }
+    );
+    let names: Vec<String> = paths.iter().map(|p| p.display().to_string()).collect();
+    let csv = poses_csv(
+        names
+            .iter()
+            .zip(&poses)
+            .filter_map(|(name, pose)| Some((name.as_str(), (*pose)?))),
+    );
+    match &a.out {
+        Some(path) => write_atomically(path, csv.as_bytes()),
+        None => std::io::stdout()
+            .write_all(csv.as_bytes())
+            .map_err(|e| thermalloc::Error::Invalid(format!("standard output: {e}"))),
+    }
+}

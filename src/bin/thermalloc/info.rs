@@ -1,0 +1,154 @@
+//! `thermalloc info`: what a weights file holds and costs before you run it.
+
+use std::path::PathBuf;
+use thermalloc::model::config::FIELDS;
+use thermalloc::model::cost::{flops_per_frame, parameter_counts};
+use thermalloc::model::weights::TensorStore;
+use thermalloc::{memory_figures, probe_adapter, AdapterReport, Model};
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long)]
+    weights: PathBuf,
+    /// Figures for this input height instead of the config's (with --width).
+    #[arg(long, requires = "width", value_parser = clap::value_parser!(u32).range(1..=8192))]
+    height: Option<u32>,
+    #[arg(long, requires = "height", value_parser = clap::value_parser!(u32).range(1..=8192))]
+    width: Option<u32>,
+    /// List the file's keys that the model does not use.
+    #[arg(long)]
+    verbose: bool,
+}
+
+pub fn run(a: Args) -> thermalloc::Result<()> {
+    let size = a.height.zip(a.width).map(|(h, w)| (h as usize, w as usize));
+    let adapter = probe_adapter(None).map_err(|e| e.to_string());
+    print!("{}", report(&a.weights, size, adapter, a.verbose)?);
+    Ok(())
+}
+
+/// The text of `thermalloc info`. `size` overrides the input size for the figures; `limits`
+/// are the adapter's (name, limits) when one was found, else why not.
+fn report(
+    path: &std::path::Path,
+    size: Option<(usize, usize)>,
+    adapter: std::result::Result<AdapterReport, String>,
+    verbose: bool,
+) -> thermalloc::Result<String> {
+    use std::fmt::Write;
+    let mut store = TensorStore::open(path)?;
+    let from_file: Vec<String> = store
+        .config_json
+        .as_deref()
+        .and_then(|j| serde_json::from_str::<serde_json::Value>(j).ok())
+        .and_then(|v| v.as_object().map(|o| o.keys().cloned().collect()))
+        .unwrap_or_default();
+    let config = store.config()?;
+    let file_model = Model::from_store(&mut store, config)?;
+    let mut m = file_model.clone();
+    let mut s = String::new();
+    let mib = |b: u64| b as f64 / (1024.0 * 1024.0);
+    writeln!(s, "file: {}", path.display()).unwrap();
+    writeln!(s, "backbone naming: {}", m.naming.name()).unwrap();
+    writeln!(s, "config:").unwrap();
+    let values: serde_json::Value = serde_json::from_str(&m.config.to_json()).expect("valid JSON");
+    for field in FIELDS {
+        let source = if from_file.iter().any(|f| f == field) {
+            "file"
+        } else {
+            "default"
+        };
+        writeln!(
+            s,
+            "  {field:<14} {:<28} ({source})",
+            values[field].to_string()
+        )
+        .unwrap();
+    }
+    if let Some((h, w)) = size {
+        m = m.resized_for_figures(h, w)?;
+    }
+    let c = &m.config;
+    writeln!(
+        s,
+        "tokens: N = {} ({}×{} grid at {}×{} input)",
+        m.tokens(),
+        m.grid.0,
+        m.grid.1,
+        c.input_height,
+        c.input_width
+    )
+    .unwrap();
+    if m.tokens() != file_model.tokens() {
+        writeln!(
+            s,
+            "  note: this file's pos_embedding holds N = {} (input {}×{}); it refuses {}×{}",
+            file_model.tokens(),
+            file_model.config.input_height,
+            file_model.config.input_width,
+            c.input_height,
+            c.input_width
+        )
+        .unwrap();
+    }
+    let p = parameter_counts(&file_model);
+    writeln!(
+        s,
+        "parameters: backbone {}, bridge {}, transformer {}, heads {}, total {}",
+        p.backbone,
+        p.bridge,
+        p.transformer,
+        p.heads,
+        p.total()
+    )
+    .unwrap();
+    let flops = flops_per_frame(c);
+    writeln!(
+        s,
+        "FLOPs per frame: {flops} ({:.3} GFLOP, a multiply-add counted as 2)",
+        flops as f64 * 1e-9
+    )
+    .unwrap();
+    let mem = memory_figures(&m);
+    writeln!(
+        s,
+        "GPU memory: activations {:.2} MiB per frame (largest buffer {:.2} MiB), weights {:.2} MiB",
+        mib(mem.activations_per_frame),
+        mib(mem.largest_buffer_per_frame),
+        mib(mem.weights)
+    )
+    .unwrap();
+    match adapter {
+        Ok(AdapterReport { name, limits }) => {
+            let binding = limits
+                .max_storage_buffer_binding_size
+                .min(limits.max_buffer_size);
+            writeln!(
+                s,
+                "adapter: {name}\n  max_storage_buffer_binding_size {}, max_buffer_size {}, \
+                 max_compute_workgroups_per_dimension {}",
+                limits.max_storage_buffer_binding_size,
+                limits.max_buffer_size,
+                limits.max_compute_workgroups_per_dimension
+            )
+            .unwrap();
+            writeln!(
+                s,
+                "largest batch the limits allow: {}",
+                binding / mem.largest_buffer_per_frame.max(1)
+            )
+            .unwrap();
+        }
+        Err(why) => writeln!(s, "adapter: none ({why})").unwrap(),
+    }
+    let unused = &file_model.unused_keys;
+    if verbose {
+        writeln!(s, "unused keys ({}):", unused.len()).unwrap();
+        for k in unused {
+            writeln!(s, "  {k}").unwrap();
+        }
+    } else {
+        writeln!(s, "unused keys: {} (--verbose lists them)", unused.len()).unwrap();
+    }
+    Ok(s)
+}

@@ -1,0 +1,97 @@
+//! The `thermalloc` command line: one file per command, each on the library's front door.
+
+mod bench;
+mod demo;
+mod eval;
+mod fixtures;
+mod infer;
+mod info;
+mod plot;
+mod preprocess;
+mod synth;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "thermalloc",
+    version,
+    about = "ThermalLoc thermal-camera relocalization on any GPU"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the pose of each frame as CSV: frame,x,y,z,qw,qx,qy,qz.
+    Infer(infer::Args),
+    /// What a weights file holds: naming, config, tokens, parameters, FLOPs, memory, batch limits.
+    Info(info::Args),
+    /// Frames per second and GFLOP/s: warm-up, then timed batches (rotating and same inputs).
+    Bench(bench::Args),
+    /// The paper's error table on datasets (a poses.csv folder or the STheReO layout), with
+    /// predictions.csv, errors.csv, summary.json and trajectory.png.
+    Eval(eval::Args),
+    /// A synthetic thermal sequence: a procedural town seen from a moving camera, 16-bit PNGs
+    /// (14-bit values) and poses.csv.
+    Synth(synth::Args),
+    /// The raw frame (on the 8-bit scale) and the preprocessed one side by side, to tune the
+    /// preprocessing; the flags override the file's config.
+    Preprocess(preprocess::Args),
+    /// Make a short synthetic sequence, run the bundled model on it, print the table and the
+    /// throughput, and write the plot.
+    Demo(demo::Args),
+    /// Write the deterministic fixtures (tiny weights and frames) into a directory.
+    Fixtures(fixtures::Args),
+}
+
+/// Mesa prints `error: XDG_RUNTIME_DIR is invalid or not set` on every Vulkan start without
+/// one (a fresh container, CI): the command line, not the library, gives it a private 0700
+/// folder when the environment has none.
+fn give_mesa_a_runtime_dir() {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
+        let set =
+            std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|d| std::path::Path::new(&d).is_dir());
+        if set {
+            return;
+        }
+        let Ok(uid) = std::fs::metadata("/proc/self").map(|m| m.uid()) else {
+            return;
+        };
+        let dir = std::env::temp_dir().join(format!("thermalloc-runtime-{uid}"));
+        let _ = std::fs::DirBuilder::new().mode(0o700).create(&dir);
+        let private = std::fs::symlink_metadata(&dir)
+            .is_ok_and(|m| m.is_dir() && m.uid() == uid && m.permissions().mode() & 0o777 == 0o700);
+        if private {
+            // Before any thread or Vulkan call: nothing else reads the environment yet.
+            std::env::set_var("XDG_RUNTIME_DIR", &dir);
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    give_mesa_a_runtime_dir();
+    let result = match cli.command {
+        Command::Infer(a) => infer::run(a),
+        Command::Info(a) => info::run(a),
+        Command::Bench(a) => bench::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Synth(a) => synth::run(a),
+        Command::Preprocess(a) => preprocess::run(a),
+        Command::Demo(a) => demo::run(a),
+        Command::Fixtures(a) => fixtures::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("thermalloc: error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}

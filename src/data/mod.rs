@@ -1,0 +1,8 @@
+//! Data as users keep it: frames, evaluation datasets, the synthetic scene, test frames, and
+//! output files written whole.
+
+pub mod dataset;
+pub mod files;
+pub mod frame;
+pub mod synth;
+pub mod test_frames;

@@ -1,0 +1,207 @@
+//! The kernel families, one per file, each the Rust side of `shaders/X.wgsl`: its params
+//! struct, its ops ([`KernelOp`]: pipeline, uniform bytes, grid, FLOPs, bytes moved), the weight
+//! layout it wants and its variants. A new variant is a new entry point in the family's WGSL
+//! file and a new case in its Rust file, listed in that file's `catalogue`.
+
+pub mod attention;
+pub mod depthwise;
+pub mod gemm;
+pub mod layernorm;
+pub mod pooling;
+pub mod pose;
+pub mod preprocess;
+pub mod squeeze_excite;
+pub mod stem;
+
+use crate::gpu::context::GpuContext;
+use crate::gpu::pipeline::{Grid, PipelineSpec, Shader};
+
+/// The batch an op is dispatched for.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Batch {
+    pub images: u32,
+    /// Pixels of the largest raw frame (preprocessing runs at the frames' own sizes).
+    pub max_pixels: u32,
+}
+
+impl Batch {
+    pub fn of(images: u32) -> Batch {
+        Batch {
+            images,
+            max_pixels: 0,
+        }
+    }
+}
+
+/// One op of the graph as its kernel family describes it. Params hold per-image shapes; the
+/// batch size comes in when the uniform and grid are made.
+pub trait KernelOp: std::fmt::Debug + Send + Sync {
+    /// The family: the stem of its shader file.
+    fn family(&self) -> &'static str;
+    /// The variant of the family this op runs, by the name `info` and profiles show.
+    fn variant(&self) -> &'static str;
+    /// The pipeline that runs it.
+    fn pipeline(&self) -> PipelineSpec;
+    /// The params uniform's bytes.
+    fn uniform(&self, batch: Batch) -> Vec<u8>;
+    fn grid(&self, batch: Batch) -> Grid;
+    /// Multiply-adds ×2 per image.
+    fn flops_per_image(&self) -> u64 {
+        0
+    }
+    /// Bytes read and written for the batch, each buffer element once (its traffic at best).
+    fn bytes(&self, batch: Batch) -> u64;
+}
+
+/// A uniform params struct shared with WGSL, for the layout check of `tests/shaders.rs`.
+pub trait Params: bytemuck::Pod {
+    /// The name of the WGSL struct it mirrors.
+    const WGSL_NAME: &'static str;
+    /// (field, byte offset), in declaration order.
+    fn fields() -> Vec<(&'static str, usize)>;
+}
+
+/// Declares a params struct (`#[repr(C)]`, Pod) and its [`Params`] field list; the WGSL struct
+/// of the same name must have the same fields at the same offsets.
+macro_rules! params {
+    ($(#[doc = $doc:literal])* $name:ident { $($(#[doc = $fdoc:literal])* $field:ident : $ty:ty),* $(,)? }) => {
+        $(#[doc = $doc])*
+        #[repr(C)]
+        #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable, PartialEq)]
+        pub struct $name {
+            $($(#[doc = $fdoc])* pub $field: $ty),*
+        }
+
+        impl $crate::gpu::kernels::Params for $name {
+            const WGSL_NAME: &'static str = stringify!($name);
+            fn fields() -> Vec<(&'static str, usize)> {
+                vec![$((stringify!($field), std::mem::offset_of!($name, $field))),*]
+            }
+        }
+    };
+}
+pub(crate) use params;
+
+/// A params struct's layout as the Rust side has it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ParamsLayout {
+    pub wgsl_name: &'static str,
+    pub size: usize,
+    pub fields: Vec<(&'static str, usize)>,
+}
+
+impl ParamsLayout {
+    pub fn of<P: Params>() -> ParamsLayout {
+        ParamsLayout {
+            wgsl_name: P::WGSL_NAME,
+            size: std::mem::size_of::<P>(),
+            fields: P::fields(),
+        }
+    }
+}
+
+/// One entry point a family can run, with the params it binds at 0.
+pub struct Interface {
+    pub spec: PipelineSpec,
+    pub params: ParamsLayout,
+}
+
+/// Every entry point of every family (each variant once, whatever its constants).
+pub fn catalogue() -> Vec<Interface> {
+    [
+        attention::catalogue(),
+        depthwise::catalogue(),
+        gemm::catalogue(),
+        layernorm::catalogue(),
+        pooling::catalogue(),
+        pose::catalogue(),
+        preprocess::catalogue(),
+        squeeze_excite::catalogue(),
+        stem::catalogue(),
+    ]
+    .into_iter()
+    .flatten()
+    .collect()
+}
+
+/// Every shader module, once.
+pub fn shaders() -> Vec<&'static Shader> {
+    let mut all: Vec<&'static Shader> = Vec::new();
+    for i in catalogue() {
+        if !all.contains(&i.spec.shader) {
+            all.push(i.spec.shader);
+        }
+    }
+    all
+}
+
+/// Activation codes of the kernels that end in one (`ACT_*` in `shaders/common.wgsl`), given
+/// to the pipeline as its `ACT` constant.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Act {
+    None = 0,
+    Silu = 1,
+    Gelu = 2,
+}
+
+impl Act {
+    fn constant(self) -> (&'static str, u32) {
+        ("ACT", self as u32)
+    }
+}
+
+/// The environment variable that forces one GEMM variant (`scalar`, `vec4`, `subgroup`)
+/// wherever the shape allows it.
+pub const GEMM_VARIANT_ENV: &str = "THERMALLOC_GEMM";
+
+/// How kernel variants are picked for an adapter: from its properties, unless forced.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct VariantPolicy {
+    /// Take the subgroup kernels (GEMM and attention): a CPU adapter with subgroups of ≥ 8
+    /// lanes, or forced.
+    pub subgroups: bool,
+    pub forced_gemm: Option<gemm::GemmVariant>,
+}
+
+impl VariantPolicy {
+    /// The policy for this adapter, `THERMALLOC_GEMM` applied.
+    pub fn for_adapter(ctx: &GpuContext) -> crate::Result<VariantPolicy> {
+        use gemm::GemmVariant;
+        let has8 = ctx.has_subgroups_of(8);
+        let forced = match std::env::var(GEMM_VARIANT_ENV).ok().as_deref() {
+            None | Some("") => None,
+            Some("scalar") => Some(GemmVariant::Scalar),
+            Some("vec4") => Some(GemmVariant::Vec4Wide),
+            Some("subgroup") if has8 => Some(GemmVariant::Subgroup),
+            Some(other) => {
+                return Err(crate::Error::Invalid(format!(
+                    "{GEMM_VARIANT_ENV}={other:?}: expected scalar, vec4 or subgroup (subgroup \
+                     needs subgroups of at least 8 lanes, which {} lacks)",
+                    ctx.adapter_name()
+                )))
+            }
+        };
+        Ok(VariantPolicy::new(ctx.info.device_type, has8, forced))
+    }
+
+    /// The subgroup kernels trade per-lane storage loads for broadcasts, which pays where
+    /// every non-uniform load is a loop over the lanes (llvmpipe); on a GPU their
+    /// 8-invocation workgroups would leave most of each warp idle.
+    pub fn new(
+        device: wgpu::DeviceType,
+        subgroups_of_8: bool,
+        forced_gemm: Option<gemm::GemmVariant>,
+    ) -> VariantPolicy {
+        let cpu = device == wgpu::DeviceType::Cpu;
+        VariantPolicy {
+            subgroups: forced_gemm == Some(gemm::GemmVariant::Subgroup) || (cpu && subgroups_of_8),
+            forced_gemm,
+        }
+    }
+}
+
+/// Bytes of `floats` f32 values.
+fn f32_bytes(floats: u64) -> u64 {
+    4 * floats
+}

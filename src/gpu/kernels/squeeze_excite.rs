@@ -1,0 +1,124 @@
+//! `shaders/squeeze_excite.wgsl`: SE mean, reduce (+SiLU) and expand (+sigmoid) to the gate
+//! the project GEMM applies.
+
+use super::{f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
+use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
+
+pub static SHADER: Shader = Shader {
+    name: "squeeze_excite",
+    parts: &[include_str!("../../../shaders/squeeze_excite.wgsl")],
+};
+
+params! {
+    SeParams {
+        batch: u32,
+        pixels: u32,
+        channels: u32,
+        squeeze: u32,
+    }
+}
+
+/// The three steps, each an entry point.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SeStage {
+    /// x NHWC → pooled [B, C].
+    Mean,
+    /// pooled, w1 [S, C], b1 → hidden [B, S].
+    Reduce,
+    /// hidden, w2 [C, S], b2 → gate [B, C].
+    Expand,
+}
+
+impl SeStage {
+    pub const ALL: [SeStage; 3] = [SeStage::Mean, SeStage::Reduce, SeStage::Expand];
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct SeOp {
+    /// `batch` is set per dispatch.
+    pub p: SeParams,
+    pub stage: SeStage,
+}
+
+impl SeOp {
+    fn params(&self, batch: Batch) -> SeParams {
+        SeParams {
+            batch: batch.images,
+            ..self.p
+        }
+    }
+}
+
+impl KernelOp for SeOp {
+    fn family(&self) -> &'static str {
+        "squeeze_excite"
+    }
+
+    fn variant(&self) -> &'static str {
+        self.pipeline().entry
+    }
+
+    fn pipeline(&self) -> PipelineSpec {
+        use Access::*;
+        let (entry, bindings): (_, &'static [(u32, Access)]) = match self.stage {
+            SeStage::Mean => ("se_mean", &[(1, Read), (2, ReadWrite)]),
+            SeStage::Reduce => (
+                "se_reduce",
+                &[(3, Read), (4, Read), (5, Read), (6, ReadWrite)],
+            ),
+            SeStage::Expand => (
+                "se_expand",
+                &[(7, Read), (8, Read), (9, Read), (10, ReadWrite)],
+            ),
+        };
+        PipelineSpec {
+            shader: &SHADER,
+            entry,
+            constants: Vec::new(),
+            bindings,
+        }
+    }
+
+    fn uniform(&self, batch: Batch) -> Vec<u8> {
+        bytemuck::bytes_of(&self.params(batch)).to_vec()
+    }
+
+    fn grid(&self, batch: Batch) -> Grid {
+        let p = self.params(batch);
+        match self.stage {
+            SeStage::Mean | SeStage::Expand => Grid::Flat(p.batch * p.channels),
+            SeStage::Reduce => Grid::Flat(p.batch * p.squeeze),
+        }
+    }
+
+    fn flops_per_image(&self) -> u64 {
+        match self.stage {
+            SeStage::Mean => 0,
+            SeStage::Reduce | SeStage::Expand => 2 * self.p.channels as u64 * self.p.squeeze as u64,
+        }
+    }
+
+    fn bytes(&self, batch: Batch) -> u64 {
+        let p = self.params(batch);
+        let (b, c, s) = (p.batch as u64, p.channels as u64, p.squeeze as u64);
+        f32_bytes(match self.stage {
+            SeStage::Mean => b * c * (p.pixels as u64 + 1),
+            SeStage::Reduce => b * (c + s) + c * s + s,
+            SeStage::Expand => b * (c + s) + c * s + c,
+        })
+    }
+}
+
+pub fn catalogue() -> Vec<Interface> {
+    SeStage::ALL
+        .iter()
+        .map(|&stage| Interface {
+            spec: SeOp {
+                p: SeParams::default(),
+                stage,
+            }
+            .pipeline(),
+            params: ParamsLayout::of::<SeParams>(),
+        })
+        .collect()
+}

@@ -1,0 +1,585 @@
+//! Lowering: the ThermalLoc graph from a [`Model`], made once and without a device — BN folded,
+//! weights in the layouts their kernels want, NHWC activations (so 1×1 convs are GEMMs and the
+//! Shape-First bridge is a view), each op's variant picked by the adapter's policy.
+
+use crate::gpu::graph::{Arg, Graph, IoBuffer, TensorId};
+use crate::gpu::kernels::attention::{AttentionOp, AttentionParams, AttentionVariant};
+use crate::gpu::kernels::depthwise::{DepthwiseOp, DepthwiseParams, DepthwiseVariant};
+use crate::gpu::kernels::gemm::{GemmOp, GemmParams, GemmVariant, Residual};
+use crate::gpu::kernels::layernorm::{LayerNormOp, LayerNormParams};
+use crate::gpu::kernels::pooling::{PoolOp, PoolParams};
+use crate::gpu::kernels::pose::{PoseOp, PoseParams};
+use crate::gpu::kernels::preprocess::{PreOp, PreParams, PreStage};
+use crate::gpu::kernels::squeeze_excite::{SeOp, SeParams, SeStage};
+use crate::gpu::kernels::stem::{StemOp, StemParams};
+use crate::gpu::kernels::{Act, VariantPolicy};
+use crate::model::arch::{axis_pad, HEAD_OUT, STEM_OUT};
+use crate::model::config::Rotation;
+use crate::model::{ConvBn, Linear, Model};
+
+/// BN folded into the conv before it: (scaled weight, bias), weight still [out, …].
+pub fn fold_bn(cb: &ConvBn, eps: f32) -> (Vec<f32>, Vec<f32>) {
+    let per_out = cb.weight.len() / cb.out_ch;
+    let mut w = cb.weight.clone();
+    let mut bias = Vec::with_capacity(cb.out_ch);
+    for o in 0..cb.out_ch {
+        let scale = cb.bn.weight[o] as f64 / (cb.bn.running_var[o] as f64 + eps as f64).sqrt();
+        for v in &mut w[o * per_out..][..per_out] {
+            *v = (*v as f64 * scale) as f32;
+        }
+        bias.push((cb.bn.bias[o] as f64 - cb.bn.running_mean[o] as f64 * scale) as f32);
+    }
+    (w, bias)
+}
+
+/// PyTorch's [out, in] as the GEMM's [in, out].
+pub fn transpose(w: &[f32], out: usize, inp: usize) -> Vec<f32> {
+    let mut t = vec![0.0; w.len()];
+    for o in 0..out {
+        for i in 0..inp {
+            t[i * out + o] = w[o * inp + i];
+        }
+    }
+    t
+}
+
+/// Builds the graph and its weight buffers' contents.
+struct Builder<'m> {
+    model: &'m Model,
+    policy: VariantPolicy,
+    graph: Graph,
+    weights: Vec<(String, Vec<f32>)>,
+}
+
+/// A planned activation with its NHWC extent per image.
+#[derive(Clone, Copy)]
+struct Act4 {
+    id: TensorId,
+    h: usize,
+    w: usize,
+    c: usize,
+}
+
+impl<'m> Builder<'m> {
+    fn weight(&mut self, label: &str, data: Vec<f32>) -> Arg {
+        self.weights.push((label.to_string(), data));
+        Arg::Weight(self.weights.len() - 1)
+    }
+
+    fn act(&mut self, label: &str, h: usize, w: usize, c: usize) -> Act4 {
+        Act4 {
+            id: self.graph.tensor(label, h * w * c),
+            h,
+            w,
+            c,
+        }
+    }
+
+    /// out = act(x·Wᵀ + b) (+ residual), x rows per image `rows`, weight [n, k] as PyTorch has it.
+    #[allow(clippy::too_many_arguments)]
+    fn gemm(
+        &mut self,
+        label: &str,
+        x: TensorId,
+        rows: usize,
+        weight_nk: &[f32],
+        n: usize,
+        k: usize,
+        bias: Option<Vec<f32>>,
+        act: Act,
+        gate: Option<TensorId>,
+        residual: (Residual, Arg),
+        out: TensorId,
+    ) {
+        let w = self.weight(&format!("{label}.weight"), transpose(weight_nk, n, k));
+        let has_bias = bias.is_some();
+        let b = match bias {
+            Some(b) => self.weight(&format!("{label}.bias"), b),
+            None => Arg::Unused,
+        };
+        let p = GemmParams {
+            m: rows as u32,
+            n: n as u32,
+            k: k as u32,
+            has_bias: has_bias as u32,
+            gate_rows: if gate.is_some() { rows as u32 } else { 0 },
+            ..Default::default()
+        };
+        let gate_arg = gate.map_or(Arg::Unused, Arg::Tensor);
+        self.graph.push(
+            label,
+            GemmOp {
+                p,
+                act,
+                residual: residual.0,
+                variant: GemmVariant::choose(n, k, self.policy),
+            },
+            vec![Arg::Tensor(x), w, b, gate_arg, residual.1, Arg::Tensor(out)],
+        );
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn linear(
+        &mut self,
+        label: &str,
+        x: TensorId,
+        rows: usize,
+        l: &Linear,
+        act: Act,
+        residual: (Residual, Arg),
+        out: TensorId,
+    ) {
+        self.gemm(
+            label,
+            x,
+            rows,
+            &l.weight,
+            l.out_features,
+            l.in_features,
+            l.bias.clone(),
+            act,
+            None,
+            residual,
+            out,
+        );
+    }
+
+    fn conv1x1(
+        &mut self,
+        label: &str,
+        x: Act4,
+        cb: &ConvBn,
+        act: Act,
+        gate: Option<TensorId>,
+        residual: Option<Act4>,
+    ) -> Act4 {
+        let (w, b) = fold_bn(cb, self.model.config.bn_eps);
+        let out = self.act(label, x.h, x.w, cb.out_ch);
+        let res = match residual {
+            Some(r) => (Residual::Same, Arg::Tensor(r.id)),
+            None => (Residual::None, Arg::Unused),
+        };
+        self.gemm(
+            label,
+            x.id,
+            x.h * x.w,
+            &w,
+            cb.out_ch,
+            x.c,
+            Some(b),
+            act,
+            gate,
+            res,
+            out.id,
+        );
+        out
+    }
+
+    fn preprocess(&mut self) -> Act4 {
+        let c = &self.model.config;
+        let p = PreParams::of(c);
+        let op = |stage| PreOp { p, stage };
+        let input = self.act("input", c.input_height, c.input_width, 3);
+        use IoBuffer::*;
+        let io = Arg::Io;
+        let g = &mut self.graph;
+        g.push(
+            "frame_range",
+            op(PreStage::FrameRange),
+            vec![io(Frames), io(Raw), io(Ranges)],
+        );
+        g.push(
+            "scale_contrast",
+            op(PreStage::ScaleContrast),
+            vec![io(Frames), io(Raw), io(Ranges), io(Pre)],
+        );
+        if c.sharpen != 0.0 {
+            g.push(
+                "blur_rows",
+                op(PreStage::BlurRows),
+                vec![io(Frames), io(Pre), io(Taps), io(Tmp)],
+            );
+            g.push(
+                "blur_cols_sharpen",
+                op(PreStage::BlurColsSharpen),
+                vec![io(Frames), io(Tmp), io(Taps), io(Pre)],
+            );
+        }
+        g.push(
+            "resize_normalize",
+            op(PreStage::ResizeNormalize),
+            vec![io(Frames), io(Pre), Arg::Tensor(input.id)],
+        );
+        input
+    }
+
+    fn stem(&mut self, x: Act4) -> Act4 {
+        let c = &self.model.config;
+        let (v, h) = (
+            axis_pad(c.padding, x.h, 3, 2),
+            axis_pad(c.padding, x.w, 3, 2),
+        );
+        let (w, b) = fold_bn(&self.model.stem, c.bn_eps);
+        let out = self.act("stem", v.out, h.out, STEM_OUT);
+        let p = StemParams {
+            batch: 0,
+            height: x.h as u32,
+            width: x.w as u32,
+            out_height: v.out as u32,
+            out_width: h.out as u32,
+            stride: 2,
+            pad_top: v.before as u32,
+            pad_left: h.before as u32,
+        };
+        let w = self.weight("stem.weight", StemOp::layout_weight(&w));
+        let b = self.weight("stem.bias", b);
+        self.graph.push(
+            "stem",
+            StemOp { p, act: Act::Silu },
+            vec![Arg::Tensor(x.id), w, b, Arg::Tensor(out.id)],
+        );
+        out
+    }
+
+    fn mbconv(&mut self, i: usize, x: Act4) -> Act4 {
+        let model = self.model;
+        let blk = &model.blocks[i];
+        let s = &blk.spec;
+        let c = &model.config;
+        let name = format!("block{i}");
+        let e = match &blk.expand {
+            Some(cb) => self.conv1x1(&format!("{name}.expand"), x, cb, Act::Silu, None, None),
+            None => x,
+        };
+        let (v, h) = (
+            axis_pad(c.padding, e.h, s.kernel, s.stride),
+            axis_pad(c.padding, e.w, s.kernel, s.stride),
+        );
+        let d = self.act(&format!("{name}.depthwise"), v.out, h.out, s.expanded);
+        let (w, b) = fold_bn(&blk.depthwise, c.bn_eps);
+        let p = DepthwiseParams {
+            batch: 0,
+            height: e.h as u32,
+            width: e.w as u32,
+            channels: s.expanded as u32,
+            out_height: v.out as u32,
+            out_width: h.out as u32,
+            kernel: s.kernel as u32,
+            stride: s.stride as u32,
+            pad_top: v.before as u32,
+            pad_left: h.before as u32,
+            ..Default::default()
+        };
+        let w = self.weight(
+            &format!("{name}.depthwise.weight"),
+            DepthwiseOp::layout_weight(&w, s.expanded, s.kernel),
+        );
+        let b = self.weight(&format!("{name}.depthwise.bias"), b);
+        self.graph.push(
+            format!("{name}.depthwise"),
+            DepthwiseOp {
+                p,
+                act: Act::Silu,
+                variant: DepthwiseVariant::choose(&p),
+            },
+            vec![Arg::Tensor(e.id), w, b, Arg::Tensor(d.id)],
+        );
+
+        let se = SeParams {
+            batch: 0,
+            pixels: (d.h * d.w) as u32,
+            channels: s.expanded as u32,
+            squeeze: s.squeeze as u32,
+        };
+        let pooled = self.graph.tensor(format!("{name}.se.pooled"), s.expanded);
+        let hidden = self.graph.tensor(format!("{name}.se.hidden"), s.squeeze);
+        let gate = self.graph.tensor(format!("{name}.se.gate"), s.expanded);
+        let w1 = self.weight(
+            &format!("{name}.se.reduce.weight"),
+            blk.se_reduce.weight.clone(),
+        );
+        let b1 = self.weight(
+            &format!("{name}.se.reduce.bias"),
+            blk.se_reduce.bias.clone().unwrap_or_default(),
+        );
+        let w2 = self.weight(
+            &format!("{name}.se.expand.weight"),
+            blk.se_expand.weight.clone(),
+        );
+        let b2 = self.weight(
+            &format!("{name}.se.expand.bias"),
+            blk.se_expand.bias.clone().unwrap_or_default(),
+        );
+        let g = &mut self.graph;
+        g.push(
+            format!("{name}.se.mean"),
+            SeOp {
+                p: se,
+                stage: SeStage::Mean,
+            },
+            vec![Arg::Tensor(d.id), Arg::Tensor(pooled)],
+        );
+        g.push(
+            format!("{name}.se.reduce"),
+            SeOp {
+                p: se,
+                stage: SeStage::Reduce,
+            },
+            vec![Arg::Tensor(pooled), w1, b1, Arg::Tensor(hidden)],
+        );
+        g.push(
+            format!("{name}.se.expand"),
+            SeOp {
+                p: se,
+                stage: SeStage::Expand,
+            },
+            vec![Arg::Tensor(hidden), w2, b2, Arg::Tensor(gate)],
+        );
+        let residual = s.has_residual().then_some(x);
+        self.conv1x1(
+            &format!("{name}.project"),
+            d,
+            &blk.project,
+            Act::None,
+            Some(gate),
+            residual,
+        )
+    }
+
+    fn layer_norm(
+        &mut self,
+        label: &str,
+        x: TensorId,
+        rows: usize,
+        ln: &crate::model::LayerNorm,
+    ) -> TensorId {
+        let dim = ln.weight.len();
+        let out = self.graph.tensor(label, rows * dim);
+        let g = self.weight(&format!("{label}.weight"), ln.weight.clone());
+        let b = self.weight(&format!("{label}.bias"), ln.bias.clone());
+        let p = LayerNormParams {
+            rows: rows as u32,
+            dim: dim as u32,
+            ..Default::default()
+        };
+        self.graph.push(
+            label,
+            LayerNormOp { p },
+            vec![Arg::Tensor(x), g, b, Arg::Tensor(out)],
+        );
+        out
+    }
+
+    /// Bridge, transformer, pooling: tokens [N, 1280] → pooled [dim].
+    fn transformer(&mut self, features: Act4) -> TensorId {
+        let model = self.model;
+        let c = &model.config;
+        let n = features.h * features.w;
+        let (dim, inner) = (c.dim, c.inner());
+        // Shape-First: the NHWC feature map already is [N, 1280] token-major.
+        let mut x = self.graph.tensor("embed", n * dim);
+        let pos = self.weight("pos_embedding", model.pos_embedding.clone());
+        self.linear(
+            "embed",
+            features.id,
+            n,
+            &model.embed,
+            Act::None,
+            (Residual::PerImage { rows: n as u32 }, pos),
+            x,
+        );
+        for (i, layer) in model.layers.iter().enumerate() {
+            let name = format!("layer{i}");
+            let ln = self.layer_norm(&format!("{name}.attn.norm"), x, n, &layer.attn_norm);
+            let qkv = self.graph.tensor(format!("{name}.qkv"), n * 3 * inner);
+            self.linear(
+                &format!("{name}.to_qkv"),
+                ln,
+                n,
+                &layer.to_qkv,
+                Act::None,
+                (Residual::None, Arg::Unused),
+                qkv,
+            );
+            let att = self.graph.tensor(format!("{name}.attention"), n * inner);
+            let p = AttentionParams {
+                batch: 0,
+                tokens: n as u32,
+                heads: c.heads as u32,
+                dim_head: c.dim_head as u32,
+                scale: (c.dim_head as f32).powf(-0.5),
+                ..Default::default()
+            };
+            self.graph.push(
+                format!("{name}.attention"),
+                AttentionOp {
+                    variant: AttentionVariant::choose(p.dim_head, self.policy.subgroups),
+                    p,
+                },
+                vec![Arg::Tensor(qkv), Arg::Tensor(att)],
+            );
+            let x1 = self.graph.tensor(format!("{name}.attn.out"), n * dim);
+            let residual = (Residual::Same, Arg::Tensor(x));
+            match &layer.to_out {
+                Some(l) => self.linear(
+                    &format!("{name}.to_out"),
+                    att,
+                    n,
+                    l,
+                    Act::None,
+                    residual,
+                    x1,
+                ),
+                None => {
+                    // to_out is the identity here; an identity GEMM keeps the residual add fused.
+                    let mut eye = vec![0.0; dim * dim];
+                    (0..dim).for_each(|j| eye[j * dim + j] = 1.0);
+                    self.gemm(
+                        &format!("{name}.identity"),
+                        att,
+                        n,
+                        &eye,
+                        dim,
+                        dim,
+                        None,
+                        Act::None,
+                        None,
+                        residual,
+                        x1,
+                    );
+                }
+            }
+            let ln2 = self.layer_norm(&format!("{name}.ff.norm"), x1, n, &layer.ff_norm);
+            let hid = self
+                .graph
+                .tensor(format!("{name}.ff.hidden"), n * c.mlp_dim);
+            self.linear(
+                &format!("{name}.ff1"),
+                ln2,
+                n,
+                &layer.ff1,
+                Act::Gelu,
+                (Residual::None, Arg::Unused),
+                hid,
+            );
+            let x2 = self.graph.tensor(format!("{name}.out"), n * dim);
+            self.linear(
+                &format!("{name}.ff2"),
+                hid,
+                n,
+                &layer.ff2,
+                Act::None,
+                (Residual::Same, Arg::Tensor(x1)),
+                x2,
+            );
+            x = x2;
+        }
+        let xn = self.layer_norm("transformer.norm", x, n, &model.final_norm);
+        let pooled = self.graph.tensor("pooled", dim);
+        let p = PoolParams {
+            batch: 0,
+            tokens: n as u32,
+            dim: dim as u32,
+            ..Default::default()
+        };
+        self.graph.push(
+            "token_mean",
+            PoolOp { p },
+            vec![Arg::Tensor(xn), Arg::Tensor(pooled)],
+        );
+        pooled
+    }
+
+    fn pose_head(&mut self, label: &str, x: TensorId, layers: &[Linear]) -> TensorId {
+        let none = (Residual::None, Arg::Unused);
+        let first = &layers[0];
+        let y = self.graph.tensor(format!("{label}.0"), first.out_features);
+        match layers.get(1) {
+            None => self.linear(label, x, 1, first, Act::None, none, y),
+            Some(last) => {
+                self.linear(&format!("{label}.0"), x, 1, first, Act::Gelu, none, y);
+                let z = self.graph.tensor(format!("{label}.2"), last.out_features);
+                self.linear(&format!("{label}.2"), y, 1, last, Act::None, none, z);
+                return z;
+            }
+        }
+        y
+    }
+
+    fn build(mut self) -> (Graph, Vec<(String, Vec<f32>)>, TensorId) {
+        let model = self.model;
+        let mut x = self.preprocess();
+        x = self.stem(x);
+        for i in 0..model.blocks.len() {
+            x = self.mbconv(i, x);
+        }
+        let features = self.conv1x1("head", x, &model.head, Act::Silu, None, None);
+        debug_assert_eq!(
+            (features.h, features.w, features.c),
+            (model.grid.0, model.grid.1, HEAD_OUT)
+        );
+        let pooled = self.transformer(features);
+        let pos = self.pose_head("fc_position", pooled, &model.fc_position);
+        let rot = self.pose_head("fc_rotation", pooled, &model.fc_rotation);
+        let c = &model.config;
+        let out = self.graph.tensor("pose", 7);
+        let (m, s) = (c.position_mean, c.position_std);
+        let p = PoseParams {
+            batch: 0,
+            log_quaternion: (c.rotation == Rotation::LogQuaternion) as u32,
+            position_mean: [m[0], m[1], m[2], 0.0],
+            position_std: [s[0], s[1], s[2], 0.0],
+            ..Default::default()
+        };
+        self.graph.push(
+            "pose",
+            PoseOp { p },
+            vec![Arg::Tensor(pos), Arg::Tensor(rot), Arg::Tensor(out)],
+        );
+        (self.graph, self.weights, out)
+    }
+}
+
+/// The graph of a model with the contents of its weight buffers, made without a device.
+pub struct BuiltGraph {
+    pub graph: Graph,
+    pub weights: Vec<(String, Vec<f32>)>,
+    /// The [B, 7] output.
+    pub pose: TensorId,
+}
+
+pub fn build_graph(model: &Model, policy: VariantPolicy) -> BuiltGraph {
+    let (graph, weights, pose) = Builder {
+        model,
+        policy,
+        graph: Graph::default(),
+        weights: Vec::new(),
+    }
+    .build();
+    BuiltGraph {
+        graph,
+        weights,
+        pose,
+    }
+}
+
+/// GPU memory a model needs, from its planned graph (variants do not change it).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MemoryFigures {
+    /// Planned activation slots and preprocessing planes of one frame.
+    pub activations_per_frame: u64,
+    /// The largest single buffer one frame needs: what the binding limit divides.
+    pub largest_buffer_per_frame: u64,
+    pub weights: u64,
+}
+
+pub fn memory_figures(model: &Model) -> MemoryFigures {
+    let built = build_graph(model, VariantPolicy::default());
+    let plan = built.graph.plan(&[built.pose]);
+    let pixels = model.config.input_height * model.config.input_width;
+    MemoryFigures {
+        activations_per_frame: plan.activation_bytes_per_frame(pixels),
+        largest_buffer_per_frame: plan.largest_buffer_per_frame(pixels),
+        weights: built.weights.iter().map(|(_, d)| d.len() as u64 * 4).sum(),
+    }
+}

@@ -1,0 +1,394 @@
+//! The runtime: the planned graph's buffers, bind groups made once per batch size, and
+//! batches of frames run as one compute pass and one submission each, reading back only the
+//! B×7 pose numbers; a call of several batches submits each before reading the last one's.
+
+use crate::data::frame::Frame;
+use crate::error::{Error, Result};
+use crate::gpu::context::GpuContext;
+use crate::gpu::graph::{Arg, Graph, IoBuffer, Plan, TensorId};
+use crate::gpu::kernels::preprocess::FrameInfo;
+use crate::gpu::kernels::{Batch, VariantPolicy};
+use crate::gpu::lowering::{build_graph, BuiltGraph};
+use crate::gpu::pipeline::{Pipeline, PipelineCache};
+use crate::model::config::Config;
+use crate::model::preprocess::gaussian_taps;
+use crate::model::Model;
+use crate::pose::Pose;
+use std::collections::HashMap;
+use std::ops::Range;
+use std::sync::Arc;
+
+/// A submitted batch whose poses are still to be read.
+pub(crate) struct InFlight {
+    submission: wgpu::SubmissionIndex,
+    staging: usize,
+    frames: usize,
+}
+
+/// The bind groups and uniforms of every op for one batch size.
+struct Prepared {
+    bind_groups: Vec<wgpu::BindGroup>,
+    // Kept alive for the bind groups.
+    _uniforms: Vec<wgpu::Buffer>,
+}
+
+struct IoBuffers {
+    frames: wgpu::Buffer,
+    ranges: wgpu::Buffer,
+    taps: wgpu::Buffer,
+    raw: wgpu::Buffer,
+    pre: wgpu::Buffer,
+    tmp: wgpu::Buffer,
+    pixel_capacity: usize,
+}
+
+pub struct GpuEngine {
+    pub ctx: GpuContext,
+    pub(crate) cache: PipelineCache,
+    /// Each op's pipeline, in graph order.
+    pub(crate) pipelines: Vec<Arc<Pipeline>>,
+    config: Config,
+    pub graph: Graph,
+    pub plan: Plan,
+    /// Frames per submission: the requested batch, or fewer where the adapter's limits say so.
+    pub capacity: usize,
+    weights: Vec<wgpu::Buffer>,
+    slots: Vec<wgpu::Buffer>,
+    unused: wgpu::Buffer,
+    io: IoBuffers,
+    pose_tensor: TensorId,
+    kept: Vec<TensorId>,
+    /// Two readback buffers, so a batch can be submitted while the last one's poses are
+    /// still to be read.
+    staging: [wgpu::Buffer; 2],
+    next_staging: usize,
+    prepared: HashMap<usize, Prepared>,
+    /// Reused host-side staging of raw pixels.
+    pub(crate) upload: Vec<f32>,
+    pub(crate) infos: Vec<FrameInfo>,
+}
+
+impl GpuEngine {
+    pub fn new(ctx: GpuContext, model: &Model, max_batch: usize) -> Result<GpuEngine> {
+        GpuEngine::new_keeping(ctx, model, max_batch, &[])
+    }
+
+    /// As `new`, with the named tensors kept out of slot reuse so `read_tensor` can see them.
+    pub fn new_keeping(
+        ctx: GpuContext,
+        model: &Model,
+        max_batch: usize,
+        keep: &[&str],
+    ) -> Result<GpuEngine> {
+        let BuiltGraph {
+            graph,
+            weights: weight_data,
+            pose: pose_tensor,
+        } = build_graph(model, VariantPolicy::for_adapter(&ctx)?);
+        let mut kept = vec![pose_tensor];
+        for label in keep {
+            kept.push(graph.tensor_id(label)?);
+        }
+        let plan = graph.plan(&kept);
+        let limit = ctx.max_binding_bytes();
+        let c = &model.config;
+        let per_frame = plan.largest_buffer_per_frame(c.input_height * c.input_width);
+        let fits = (limit / per_frame) as usize;
+        if fits == 0 {
+            return Err(Error::Gpu(format!(
+                "input {}×{} needs a {per_frame}-byte buffer per frame, above this adapter's \
+                 max_storage_buffer_binding_size / max_buffer_size of {limit} bytes",
+                c.input_height, c.input_width
+            )));
+        }
+        let capacity = max_batch.max(1).min(fits);
+        let weights = weight_data
+            .iter()
+            .map(|(label, d)| ctx.storage(label, d))
+            .collect();
+        let slots = plan
+            .slot_floats
+            .iter()
+            .enumerate()
+            .map(|(i, &f)| ctx.empty_storage(&format!("slot{i}"), f * capacity))
+            .collect();
+        let taps: Vec<f32> = gaussian_taps(c.sigma).iter().map(|&t| t as f32).collect();
+        let pixels = c.input_height * c.input_width * capacity;
+        let io = IoBuffers {
+            frames: ctx.empty_storage("frames", 4 * capacity),
+            ranges: ctx.empty_storage("ranges", 2 * capacity),
+            taps: ctx.storage("taps", &taps),
+            raw: ctx.empty_storage("raw", pixels),
+            pre: ctx.empty_storage("pre", pixels),
+            tmp: ctx.empty_storage("tmp", pixels),
+            pixel_capacity: pixels,
+        };
+        // This graph's pipelines, compiled now rather than on a first frame; no others.
+        let cache = PipelineCache::default();
+        let pipelines = graph
+            .ops
+            .iter()
+            .map(|op| cache.get(&ctx, &op.kernel.pipeline()))
+            .collect();
+        let engine = GpuEngine {
+            // Four floats: a vec4 binding needs 16 bytes.
+            unused: ctx.empty_storage("unused", 4),
+            staging: [0, 1].map(|_| ctx.readback_buffer("poses", 7 * capacity)),
+            next_staging: 0,
+            cache,
+            pipelines,
+            config: model.config.clone(),
+            graph,
+            plan,
+            capacity,
+            weights,
+            slots,
+            io,
+            pose_tensor,
+            kept,
+            prepared: HashMap::new(),
+            upload: Vec::new(),
+            infos: Vec::new(),
+            ctx,
+        };
+        engine.ctx.check()?;
+        Ok(engine)
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    pub(crate) fn buffer(&self, arg: Arg) -> &wgpu::Buffer {
+        match arg {
+            Arg::Tensor(t) => &self.slots[self.plan.slot_of[t]],
+            Arg::Weight(w) => &self.weights[w],
+            Arg::Unused => &self.unused,
+            Arg::Io(io) => match io {
+                IoBuffer::Frames => &self.io.frames,
+                IoBuffer::Raw => &self.io.raw,
+                IoBuffer::Ranges => &self.io.ranges,
+                IoBuffer::Pre => &self.io.pre,
+                IoBuffer::Tmp => &self.io.tmp,
+                IoBuffer::Taps => &self.io.taps,
+            },
+        }
+    }
+
+    fn prepare(&self, batch: usize) -> Prepared {
+        let mut uniforms = Vec::new();
+        let mut bind_groups = Vec::new();
+        let batch = Batch::of(batch as u32);
+        for (op, pipeline) in self.graph.ops.iter().zip(&self.pipelines) {
+            let uniform = self.ctx.uniform(&op.label, &op.kernel.uniform(batch));
+            let buffers: Vec<&wgpu::Buffer> = op.args.iter().map(|&a| self.buffer(a)).collect();
+            bind_groups.push(pipeline.bind(&self.ctx, &uniform, &buffers));
+            uniforms.push(uniform);
+        }
+        Prepared {
+            bind_groups,
+            _uniforms: uniforms,
+        }
+    }
+
+    /// Makes room for this many raw pixels; a rare reallocation that drops the bind groups.
+    fn reserve_pixels(&mut self, pixels: usize) {
+        if pixels <= self.io.pixel_capacity {
+            return;
+        }
+        let cap = pixels.next_power_of_two();
+        self.io.raw = self.ctx.empty_storage("raw", cap);
+        self.io.pre = self.ctx.empty_storage("pre", cap);
+        self.io.tmp = self.ctx.empty_storage("tmp", cap);
+        self.io.pixel_capacity = cap;
+        self.prepared.clear();
+    }
+
+    /// Poses of any number of frames: at most `capacity` per submission, and fewer where
+    /// their raw pixels would pass the adapter's binding limit. Each batch is uploaded and
+    /// submitted before the previous one's poses are read, so the host's share of a batch
+    /// (pixel conversion, upload) overlaps the GPU's work on the one before.
+    pub fn infer(&mut self, frames: &[Frame]) -> Result<Vec<Pose>> {
+        let mut out = Vec::with_capacity(frames.len());
+        let mut in_flight: Option<InFlight> = None;
+        for range in self.batches(frames)? {
+            self.upload(&frames[range])?;
+            let submitted = self.submit(None);
+            if let Some(previous) = in_flight.replace(submitted) {
+                out.extend(self.read_poses(previous)?);
+            }
+        }
+        if let Some(last) = in_flight {
+            out.extend(self.read_poses(last)?);
+        }
+        Ok(out)
+    }
+
+    /// The frames of each submission, in order.
+    fn batches(&self, frames: &[Frame]) -> Result<Vec<Range<usize>>> {
+        let limit = self.ctx.max_binding_bytes() as usize / 4;
+        let mut batches = Vec::new();
+        let mut start = 0;
+        while start < frames.len() {
+            let mut end = start;
+            let mut pixels = 0;
+            while end < frames.len()
+                && end - start < self.capacity
+                && pixels + frames[end].pixel_count() <= limit
+            {
+                pixels += frames[end].pixel_count();
+                end += 1;
+            }
+            if end == start {
+                let f = &frames[start];
+                return Err(Error::Invalid(format!(
+                    "a {}×{} frame needs {} bytes, above this adapter's max_storage_buffer_binding_size of {} bytes",
+                    f.width,
+                    f.height,
+                    f.pixel_count() * 4,
+                    limit * 4
+                )));
+            }
+            batches.push(start..end);
+            start = end;
+        }
+        Ok(batches)
+    }
+
+    /// Stages a batch's pixels and frame table on the queue.
+    pub(crate) fn upload(&mut self, frames: &[Frame]) -> Result<()> {
+        self.ctx.check_alive()?;
+        let limit = self.ctx.max_binding_bytes() as usize / 4;
+        self.upload.clear();
+        self.infos.clear();
+        for f in frames {
+            self.infos.push(FrameInfo {
+                width: f.width as u32,
+                height: f.height as u32,
+                offset: self.upload.len() as u32,
+                sixteen_bit: f.is_sixteen_bit() as u32,
+            });
+            self.upload.extend(f.values_f32());
+        }
+        // `infer` splits batches by this limit; `profile` checks it here.
+        if self.upload.len() > limit {
+            return Err(Error::Invalid(format!(
+                "{} raw pixels in one batch exceed the adapter's binding limit of {limit} floats",
+                self.upload.len()
+            )));
+        }
+        self.reserve_pixels(self.upload.len());
+        self.ctx
+            .queue
+            .write_buffer(&self.io.frames, 0, bytemuck::cast_slice(&self.infos));
+        self.ctx
+            .queue
+            .write_buffer(&self.io.raw, 0, bytemuck::cast_slice(&self.upload));
+        let b = frames.len();
+        if !self.prepared.contains_key(&b) {
+            let p = self.prepare(b);
+            self.prepared.insert(b, p);
+        }
+        Ok(())
+    }
+
+    /// Encodes the whole graph for the uploaded batch as one compute pass and submits it, with
+    /// a timestamp around every dispatch when `timestamps` is given; the poses go to the next
+    /// of the two readback buffers.
+    pub(crate) fn submit(&mut self, timestamps: Option<&wgpu::QuerySet>) -> InFlight {
+        let b = self.infos.len();
+        let batch = self.uploaded_batch();
+        let prepared = &self.prepared[&b];
+        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("thermalloc batch"),
+                timestamp_writes: None,
+            });
+            let ops = self.graph.ops.iter().zip(&self.pipelines);
+            for (i, ((op, pipeline), bg)) in ops.zip(&prepared.bind_groups).enumerate() {
+                if let Some(q) = timestamps {
+                    pass.write_timestamp(q, i as u32);
+                }
+                pipeline.encode(&mut pass, bg, op.kernel.grid(batch));
+            }
+            if let Some(q) = timestamps {
+                pass.write_timestamp(q, self.graph.ops.len() as u32);
+            }
+        }
+        let staging = self.next_staging;
+        self.next_staging = 1 - staging;
+        let pose = self.buffer(Arg::Tensor(self.pose_tensor));
+        enc.copy_buffer_to_buffer(pose, 0, &self.staging[staging], 0, (b * 7 * 4) as u64);
+        InFlight {
+            submission: self.ctx.queue.submit([enc.finish()]),
+            staging,
+            frames: b,
+        }
+    }
+
+    /// Waits for a submitted batch and reads its poses.
+    /// The batch now uploaded, as its ops are dispatched for it.
+    pub(crate) fn uploaded_batch(&self) -> Batch {
+        Batch {
+            images: self.infos.len() as u32,
+            max_pixels: self
+                .infos
+                .iter()
+                .map(|f| f.width * f.height)
+                .max()
+                .unwrap_or(0),
+        }
+    }
+
+    pub(crate) fn read_poses(&self, batch: InFlight) -> Result<Vec<Pose>> {
+        let values = self.ctx.read_mapped_after(
+            &self.staging[batch.staging],
+            batch.frames * 7,
+            Some(batch.submission),
+        )?;
+        Ok(values
+            .chunks_exact(7)
+            .map(|c| Pose::from_array([c[0], c[1], c[2], c[3], c[4], c[5], c[6]]))
+            .collect())
+    }
+
+    /// Runs the last batch again on the inputs already on the GPU (benchmarks).
+    pub fn rerun(&mut self) -> Result<Vec<Pose>> {
+        if self.infos.is_empty() {
+            return Err(Error::Invalid("rerun before any batch was run".into()));
+        }
+        let submitted = self.submit(None);
+        self.read_poses(submitted)
+    }
+
+    /// Reads back a tensor named in `new_keeping` after a run, for `batch` images.
+    pub fn read_tensor(&self, label: &str, batch: usize) -> Result<Vec<f32>> {
+        let t = self.graph.tensor_id(label)?;
+        if !self.kept.contains(&t) {
+            return Err(Error::Invalid(format!(
+                "tensor {label} was not kept; its slot is reused"
+            )));
+        }
+        self.ctx.read(
+            self.buffer(Arg::Tensor(t)),
+            self.graph.tensors[t].floats_per_image * batch,
+        )
+    }
+}
+
+impl GpuEngine {
+    /// The variant each op runs: (op label, family, variant).
+    pub fn variants(&self) -> Vec<(&str, &'static str, &'static str)> {
+        self.graph
+            .ops
+            .iter()
+            .map(|op| (op.label.as_str(), op.kernel.family(), op.kernel.variant()))
+            .collect()
+    }
+
+    /// How many pipelines the engine compiled.
+    pub fn pipelines_compiled(&self) -> usize {
+        self.cache.len()
+    }
+}

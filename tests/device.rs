@@ -1,0 +1,113 @@
+//! The device side: limits too small for an input or a batch, a lost device, an adapter that
+//! is not there, and one engine shared by threads behind a lock.
+
+mod common;
+
+use common::*;
+use thermalloc::data::test_frames::synthetic_frame;
+use thermalloc::gpu::GpuEngine;
+use thermalloc::model::fixtures::{random_model, tiny_config, TINY_SEED};
+use thermalloc::{Config, Engine, EngineOptions, Frame};
+
+#[test]
+fn an_input_too_large_for_the_adapter_names_the_limit() {
+    let config = Config {
+        input_height: 8192,
+        input_width: 8192,
+        ..tiny_config()
+    };
+    let model = random_model(&config, 1);
+    let err = GpuEngine::new(gpu(), &model, 1)
+        .err()
+        .expect("8192×8192 exceeds lavapipe's 128 MiB bindings");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("max_storage_buffer_binding_size") && msg.contains("8192×8192"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn a_lost_device_is_an_error_and_a_new_engine_works() {
+    let model = random_model(&tiny_config(), TINY_SEED);
+    let frames = vec![synthetic_frame(96, 64, true, 3)];
+    let mut engine = GpuEngine::new(gpu(), &model, 1).unwrap();
+    let before = engine.infer(&frames).unwrap();
+    engine.ctx.device.destroy();
+    let msg = engine.infer(&frames).unwrap_err().to_string();
+    assert!(msg.contains("lost"), "{msg}");
+    let again = GpuEngine::new(gpu(), &model, 1)
+        .unwrap()
+        .infer(&frames)
+        .unwrap();
+    assert_eq!(before, again);
+}
+
+#[test]
+fn the_engine_can_be_shared_behind_a_lock() {
+    fn is_send<T: Send>() {}
+    is_send::<Engine>();
+    let weights = fixtures_dir().join("tiny.safetensors");
+    let engine = std::sync::Mutex::new(Engine::new(&weights, &EngineOptions::default()).unwrap());
+    let frames: Vec<Frame> = (0..4)
+        .map(|i| synthetic_frame(96, 64, i % 2 == 0, 40 + i))
+        .collect();
+    let sequential = engine.lock().unwrap().infer(&frames).unwrap();
+    let concurrent: Vec<_> = std::thread::scope(|s| {
+        let handles: Vec<_> = frames
+            .iter()
+            .map(|f| {
+                s.spawn(|| {
+                    engine
+                        .lock()
+                        .unwrap()
+                        .infer(std::slice::from_ref(f))
+                        .unwrap()[0]
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    assert_eq!(concurrent, sequential);
+}
+
+#[test]
+fn batches_past_the_binding_limit_are_split_and_a_frame_past_it_is_refused() {
+    let model = random_model(&tiny_config(), TINY_SEED);
+    let mut engine = GpuEngine::new(gpu(), &model, 8).unwrap();
+    let limit = engine.ctx.max_binding_bytes() as usize / 4;
+    // Two frames that each fit the limit but not together (lavapipe: 128 MiB, 33.5M floats).
+    let (w, h) = (6000, limit / 6000 * 3 / 5);
+    let big: Vec<Frame> = (0..2)
+        .map(|i| synthetic_frame(w, h, true, 70 + i))
+        .collect();
+    let together = engine.infer(&big).unwrap();
+    let apart: Vec<_> = big
+        .iter()
+        .map(|f| engine.infer(std::slice::from_ref(f)).unwrap()[0])
+        .collect();
+    assert_eq!(together, apart);
+    let too_big = Frame::from_u16(
+        8192,
+        limit / 8192 + 1,
+        vec![1000; 8192 * (limit / 8192 + 1)],
+    )
+    .unwrap();
+    let msg = engine.infer(&[too_big]).unwrap_err().to_string();
+    assert!(
+        msg.contains("max_storage_buffer_binding_size") && msg.contains("8192×"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn an_adapter_that_is_not_there_is_named_with_what_is() {
+    let msg = thermalloc::gpu::GpuContext::new(Some("no-such-adapter-xyz"))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        msg.contains("no-such-adapter-xyz") && msg.contains("llvmpipe"),
+        "{msg}"
+    );
+}

@@ -1,0 +1,111 @@
+//! Bad frames get a clear error naming what was expected, never a panic; `infer` stops at one
+//! or, with --keep-going, skips it; a constant frame still has a defined pose.
+
+mod common;
+
+use common::*;
+use thermalloc::data::frame::MAX_FRAME_SIDE;
+use thermalloc::data::test_frames::synthetic_frame;
+use thermalloc::gpu::GpuEngine;
+use thermalloc::model::fixtures::{random_model, tiny_config, TINY_SEED};
+use thermalloc::Frame;
+
+fn frame_error(path: &std::path::Path) -> String {
+    Frame::load(path).unwrap_err().to_string()
+}
+
+#[test]
+fn bad_frames_say_what_was_expected() {
+    let d = temp_dir("frames");
+    let good = d.join("good.png");
+    synthetic_frame(20, 10, true, 1).save_png(&good).unwrap();
+    let bytes = std::fs::read(&good).unwrap();
+    let cut = d.join("cut.png");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let msg = frame_error(&cut);
+    assert!(
+        msg.contains("cut.png") && msg.contains("cannot decode"),
+        "{msg}"
+    );
+    let text = d.join("text.png");
+    std::fs::write(&text, "not an image").unwrap();
+    assert!(frame_error(&text).contains("text.png"));
+    let rgb = d.join("rgb.png");
+    image::RgbImage::new(4, 4).save(&rgb).unwrap();
+    let msg = frame_error(&rgb);
+    assert!(
+        msg.contains("single-channel") && msg.contains("Rgb8"),
+        "{msg}"
+    );
+    let rgba = d.join("rgba.png");
+    image::RgbaImage::new(4, 4).save(&rgba).unwrap();
+    assert!(frame_error(&rgba).contains("Rgba8"));
+    let huge = d.join("huge.png");
+    image::GrayImage::new(MAX_FRAME_SIDE as u32 + 1, 1)
+        .save(&huge)
+        .unwrap();
+    let msg = frame_error(&huge);
+    assert!(msg.contains("huge.png") && msg.contains("limit"), "{msg}");
+    let msg = Frame::from_u8(0, 5, vec![]).unwrap_err().to_string();
+    assert!(msg.contains("0×5 has no pixels"), "{msg}");
+    let msg = Frame::from_u16(3, 3, vec![0; 8]).unwrap_err().to_string();
+    assert!(msg.contains("8 pixels given for a 3×3 frame"), "{msg}");
+}
+
+#[test]
+fn a_constant_sixteen_bit_frame_has_a_defined_pose() {
+    let model = random_model(&tiny_config(), TINY_SEED);
+    let frames = vec![Frame::from_u16(96, 64, vec![9000; 96 * 64]).unwrap()];
+    let got = GpuEngine::new(gpu(), &model, 1)
+        .unwrap()
+        .infer(&frames)
+        .unwrap();
+    let want = thermalloc::cpu::infer(&model, &frames);
+    assert!(got[0].to_array().iter().all(|v| v.is_finite()));
+    assert_poses_close("constant frame", &got, &want, 1e-4);
+}
+
+#[test]
+fn a_bad_frame_stops_infer_or_is_skipped_with_keep_going() {
+    let d = temp_dir("keep-going");
+    synthetic_frame(96, 64, false, 1)
+        .save_png(&d.join("a.png"))
+        .unwrap();
+    std::fs::write(d.join("b.png"), "broken").unwrap();
+    synthetic_frame(96, 64, true, 2)
+        .save_png(&d.join("c.png"))
+        .unwrap();
+    let weights = fixtures_dir().join("tiny.safetensors");
+    let out_path = d.join("poses.csv");
+    std::fs::write(&out_path, "previous output\n").unwrap();
+    let run = |extra: &[&str]| {
+        thermalloc()
+            .args(["infer", "--weights"])
+            .arg(&weights)
+            .arg("--out")
+            .arg(&out_path)
+            .args(extra)
+            .arg(&d)
+            .output()
+            .unwrap()
+    };
+    let out = run(&[]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("b.png"));
+    // The failed run left the previous output as it was, and no temporary file.
+    assert_eq!(
+        std::fs::read_to_string(&out_path).unwrap(),
+        "previous output\n"
+    );
+    assert!(std::fs::read_dir(&d).unwrap().all(|e| !e
+        .unwrap()
+        .file_name()
+        .to_string_lossy()
+        .contains("partial")));
+    let out = run(&["--keep-going"]);
+    assert_succeeded(&out);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("1 bad frames skipped"));
+    let csv = std::fs::read_to_string(&out_path).unwrap();
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    assert!(csv.contains("a.png") && csv.contains("c.png") && !csv.contains("b.png"));
+}
