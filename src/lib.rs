@@ -6,6 +6,7 @@
 //! [`data`] (frames and datasets), [`pose`] (poses and metrics), [`cpu`] (the reference) and
 //! [`gpu`] (the engine); the command line is `src/bin/thermalloc/`.
 
+pub mod capi;
 pub mod cpu;
 pub mod data;
 pub mod engine;
@@ -20,6 +21,9 @@ pub use engine::{
     MemoryFigures, OpTiming,
 };
 pub use error::{Error, Result};
+
+/// The crate's version.
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");
 pub use model::config::Config;
 pub use model::Model;
 pub use pose::Pose;

@@ -93,7 +93,7 @@ fn eval_writes_a_table_that_its_errors_reproduce() {
 fn preprocess_and_demo_run() {
     let d = temp_dir("cli");
     let frame = d.join("f.png");
-    synthetic_frame(50, 30, true, 9).save_png(&frame).unwrap();
+    synthetic_frame(50, 30, true, 9).save(&frame).unwrap();
     let out = d.join("side.png");
     let run = thermalloc()
         .args(["preprocess", "--sharpen", "2", "--weights"])

@@ -18,7 +18,7 @@ fn frame_error(path: &std::path::Path) -> String {
 fn bad_frames_say_what_was_expected() {
     let d = temp_dir("frames");
     let good = d.join("good.png");
-    synthetic_frame(20, 10, true, 1).save_png(&good).unwrap();
+    synthetic_frame(20, 10, true, 1).save(&good).unwrap();
     let bytes = std::fs::read(&good).unwrap();
     let cut = d.join("cut.png");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
@@ -69,11 +69,11 @@ fn a_constant_sixteen_bit_frame_has_a_defined_pose() {
 fn a_bad_frame_stops_infer_or_is_skipped_with_keep_going() {
     let d = temp_dir("keep-going");
     synthetic_frame(96, 64, false, 1)
-        .save_png(&d.join("a.png"))
+        .save(&d.join("a.png"))
         .unwrap();
     std::fs::write(d.join("b.png"), "broken").unwrap();
     synthetic_frame(96, 64, true, 2)
-        .save_png(&d.join("c.png"))
+        .save(&d.join("c.png"))
         .unwrap();
     let weights = fixtures_dir().join("tiny.safetensors");
     let out_path = d.join("poses.csv");
@@ -108,4 +108,69 @@ fn a_bad_frame_stops_infer_or_is_skipped_with_keep_going() {
     let csv = std::fs::read_to_string(&out_path).unwrap();
     assert_eq!(csv.lines().count(), 3, "{csv}");
     assert!(csv.contains("a.png") && csv.contains("c.png") && !csv.contains("b.png"));
+}
+
+#[test]
+fn a_tiff_frame_gives_the_pose_of_the_same_pixels_in_a_png() {
+    let d = temp_dir("tiff");
+    let model = random_model(&tiny_config(), TINY_SEED);
+    let mut engine = GpuEngine::new(gpu(), &model, 4).unwrap();
+    for sixteen in [true, false] {
+        let frame = synthetic_frame(90, 61, sixteen, 5);
+        let (png, tiff) = (
+            d.join(format!("f{sixteen}.png")),
+            d.join(format!("f{sixteen}.tiff")),
+        );
+        frame.save(&png).unwrap();
+        frame.save(&tiff).unwrap();
+        assert_eq!(
+            &std::fs::read(&tiff).unwrap()[..2],
+            b"II",
+            "a little-endian TIFF"
+        );
+        let (a, b) = (Frame::load(&png).unwrap(), Frame::load(&tiff).unwrap());
+        assert_eq!(a, frame);
+        assert_eq!(b, frame);
+        let poses = engine.infer(&[a, b]).unwrap();
+        assert_eq!(poses[0], poses[1]);
+    }
+    // `infer` takes .tif and .tiff files in a directory alongside PNGs.
+    let out = thermalloc()
+        .args(["infer", "--weights"])
+        .arg(fixtures_dir().join("tiny.safetensors"))
+        .arg(&d)
+        .output()
+        .unwrap();
+    assert_succeeded(&out);
+    let csv = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(csv.lines().count(), 5, "{csv}");
+    assert!(csv.contains("ftrue.tiff,"), "{csv}");
+}
+
+#[test]
+fn frames_from_strided_buffers_copy_their_rows() {
+    let frame = synthetic_frame(96, 64, true, 8);
+    let thermalloc::data::frame::Pixels::Sixteen(pixels) = &frame.pixels else {
+        panic!("a 16-bit frame")
+    };
+    // A camera buffer with 4 pixels of padding after each row.
+    let stride = 100;
+    let mut padded = vec![0xffffu16; stride * 64];
+    for y in 0..64 {
+        padded[y * stride..][..96].copy_from_slice(&pixels[y * 96..][..96]);
+    }
+    assert_eq!(
+        Frame::from_u16_rows(&padded, 96, 64, stride).unwrap(),
+        frame
+    );
+    assert_eq!(Frame::from_u16_rows(pixels, 96, 64, 96).unwrap(), frame);
+    let short = Frame::from_u16_rows(&padded[..stride * 63], 96, 64, stride).unwrap_err();
+    assert!(short.to_string().contains("need 6396"), "{short}");
+    let narrow = Frame::from_u8_rows(&[0u8; 100], 10, 5, 9).unwrap_err();
+    assert!(
+        narrow
+            .to_string()
+            .contains("stride 9 is below the width 10"),
+        "{narrow}"
+    );
 }

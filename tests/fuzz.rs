@@ -40,7 +40,7 @@ fn png_bytes(sixteen: bool) -> Vec<u8> {
         "thermalloc-fuzz-{}-{sixteen}.png",
         std::process::id()
     ));
-    synthetic_frame(13, 7, sixteen, 5).save_png(&path).unwrap();
+    synthetic_frame(13, 7, sixteen, 5).save(&path).unwrap();
     std::fs::read(&path).unwrap()
 }
 

@@ -1,5 +1,6 @@
-//! Evaluation data as users keep it: a folder with `poses.csv` and its frames, or the STheReO
-//! layout (`image/stereo_thermal_14_left/<stamp_ns>.png`, `pose/global_pose.csv`).
+//! Evaluation data as users keep it: a folder with `poses.csv` and its frames, the STheReO
+//! layout (`image/stereo_thermal_14_left/<stamp_ns>.png`, `pose/global_pose.csv`), or a TUM
+//! trajectory with frames named by their timestamps ([`super::tum`]).
 
 use crate::error::{Error, Result};
 use crate::pose::{unit_w_positive_f32, Pose};
@@ -31,11 +32,11 @@ pub struct Sequence {
     pub unmatched: usize,
 }
 
-fn line_error(file: &Path, line: usize, msg: impl std::fmt::Display) -> Error {
+pub(crate) fn line_error(file: &Path, line: usize, msg: impl std::fmt::Display) -> Error {
     Error::Invalid(format!("{} line {line}: {msg}", file.display()))
 }
 
-fn numbers(file: &Path, line: usize, fields: &[&str]) -> Result<Vec<f64>> {
+pub(crate) fn numbers(file: &Path, line: usize, fields: &[&str]) -> Result<Vec<f64>> {
     fields
         .iter()
         .map(|f| {
@@ -50,7 +51,7 @@ fn numbers(file: &Path, line: usize, fields: &[&str]) -> Result<Vec<f64>> {
         .collect()
 }
 
-fn read(path: &Path) -> Result<String> {
+pub(crate) fn read(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).map_err(|e| Error::io(path, e))
 }
 
@@ -121,7 +122,7 @@ pub fn read_poses_csv(dir: &Path) -> Result<Sequence> {
     })
 }
 
-fn folder_name(dir: &Path) -> String {
+pub(crate) fn folder_name(dir: &Path) -> String {
     let canonical = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
     canonical
         .file_name()
@@ -193,10 +194,33 @@ pub fn read_stereo(dir: &Path, tolerance_s: f64) -> Result<Sequence> {
         }
     }
     frames.sort();
+    let frames = frames.into_iter().map(|(ns, f)| (ns as f64 * 1e-9, f));
+    let (samples, unmatched) = match_nearest(&poses, frames, tolerance_s);
+    if samples.is_empty() {
+        return Err(Error::Invalid(format!(
+            "{}: no frame of {} has a pose within {tolerance_s} s",
+            dir.display(),
+            frames_dir.display()
+        )));
+    }
+    Ok(Sequence {
+        name: folder_name(dir),
+        root: dir.to_path_buf(),
+        samples,
+        unmatched,
+    })
+}
+
+/// Each frame (time in seconds, path) takes the pose nearest in time, when that is within
+/// `tolerance_s`; the others are counted. `poses` are sorted by time and not empty.
+pub(crate) fn match_nearest(
+    poses: &[(f64, Pose)],
+    frames: impl IntoIterator<Item = (f64, PathBuf)>,
+    tolerance_s: f64,
+) -> (Vec<Sample>, usize) {
     let mut samples = Vec::new();
     let mut unmatched = 0;
-    for (ns, frame) in frames {
-        let t = ns as f64 * 1e-9;
+    for (t, frame) in frames {
         let i = poses.partition_point(|p| p.0 < t);
         let nearest = [i.checked_sub(1), Some(i)]
             .into_iter()
@@ -213,31 +237,22 @@ pub fn read_stereo(dir: &Path, tolerance_s: f64) -> Result<Sequence> {
             unmatched += 1;
         }
     }
-    if samples.is_empty() {
-        return Err(Error::Invalid(format!(
-            "{}: no frame of {} has a pose within {tolerance_s} s",
-            dir.display(),
-            frames_dir.display()
-        )));
-    }
-    Ok(Sequence {
-        name: folder_name(dir),
-        root: dir.to_path_buf(),
-        samples,
-        unmatched,
-    })
+    (samples, unmatched)
 }
 
-/// Either layout, told apart by what the folder holds.
+/// Any of the three layouts, told apart by what the folder holds.
 pub fn open(dir: &Path, tolerance_s: f64) -> Result<Sequence> {
     if dir.join("poses.csv").is_file() {
         read_poses_csv(dir)
     } else if dir.join(STEREO_POSES).is_file() {
         read_stereo(dir, tolerance_s)
+    } else if super::tum::trajectory_file(dir).is_some() {
+        super::tum::read_tum(dir, tolerance_s)
     } else {
         Err(Error::Invalid(format!(
-            "{}: neither poses.csv nor {STEREO_POSES} is there",
-            dir.display()
+            "{}: none of poses.csv, {STEREO_POSES}, {} is there",
+            dir.display(),
+            super::tum::TRAJECTORY_FILES.join(", ")
         )))
     }
 }

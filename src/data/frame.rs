@@ -1,4 +1,6 @@
-//! Thermal frames: single-channel 8- or 16-bit images, decoded from PNG or given as pixels.
+//! Thermal frames: single-channel 8- or 16-bit images, decoded from PNG or TIFF or given as
+//! pixels. What the bit depth means is §4 of the contract: 8-bit values are on the 8-bit scale
+//! as they are; 16-bit values (raw counts, e.g. 14-bit in 16) go through `raw_range`.
 
 use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
@@ -41,6 +43,37 @@ fn check_size(origin: &Path, width: usize, height: usize, len: usize) -> Result<
     Ok(())
 }
 
+/// The `width × height` pixels of a strided buffer, contiguous.
+fn rows<T: Copy>(pixels: &[T], width: usize, height: usize, stride: usize) -> Result<Vec<T>> {
+    let bad = |msg: String| Error::Frame {
+        path: PathBuf::from("<memory>"),
+        msg,
+    };
+    if stride < width {
+        return Err(bad(format!(
+            "row stride {stride} is below the width {width}"
+        )));
+    }
+    let need = match height {
+        0 => 0,
+        h => (h - 1) * stride + width,
+    };
+    if pixels.len() < need {
+        return Err(bad(format!(
+            "{} pixels given; {height} rows of {width} with stride {stride} need {need}",
+            pixels.len()
+        )));
+    }
+    if stride == width {
+        return Ok(pixels[..need].to_vec());
+    }
+    let mut out = Vec::with_capacity(width * height);
+    for y in 0..height {
+        out.extend_from_slice(&pixels[y * stride..][..width]);
+    }
+    Ok(out)
+}
+
 impl Frame {
     pub fn from_u8(width: usize, height: usize, pixels: Vec<u8>) -> Result<Frame> {
         check_size(Path::new("<memory>"), width, height, pixels.len())?;
@@ -60,13 +93,34 @@ impl Frame {
         })
     }
 
-    /// Decodes a single-channel 8- or 16-bit PNG.
+    /// A frame copied once from a borrowed buffer (a camera callback's): `height` rows of
+    /// `width` pixels, each row `stride` pixels after the one before.
+    pub fn from_u16_rows(
+        pixels: &[u16],
+        width: usize,
+        height: usize,
+        stride: usize,
+    ) -> Result<Frame> {
+        Frame::from_u16(width, height, rows(pixels, width, height, stride)?)
+    }
+
+    /// As [`Frame::from_u16_rows`], for 8-bit pixels.
+    pub fn from_u8_rows(
+        pixels: &[u8],
+        width: usize,
+        height: usize,
+        stride: usize,
+    ) -> Result<Frame> {
+        Frame::from_u8(width, height, rows(pixels, width, height, stride)?)
+    }
+
+    /// Decodes a single-channel 8- or 16-bit PNG or TIFF.
     pub fn load(path: &Path) -> Result<Frame> {
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
         Frame::decode(&bytes, path)
     }
 
-    /// Decodes PNG bytes; `origin` names them in errors.
+    /// Decodes PNG or TIFF bytes (told apart by their signature); `origin` names them in errors.
     pub fn decode(bytes: &[u8], origin: &Path) -> Result<Frame> {
         let path = origin;
         let bad = |msg: String| Error::Frame {
@@ -82,7 +136,7 @@ impl Frame {
         reader.limits(limits);
         let img = reader
             .decode()
-            .map_err(|e| bad(format!("cannot decode as PNG: {e}")))?;
+            .map_err(|e| bad(format!("cannot decode as PNG or TIFF: {e}")))?;
         let (width, height) = (img.width() as usize, img.height() as usize);
         let frame = match img {
             image::DynamicImage::ImageLuma8(b) => Frame {
@@ -97,7 +151,7 @@ impl Frame {
             },
             other => {
                 return Err(bad(format!(
-                    "expected a single-channel (grayscale) 8- or 16-bit PNG, found {:?}",
+                    "expected a single-channel (grayscale) 8- or 16-bit PNG or TIFF, found {:?}",
                     other.color()
                 )))
             }
@@ -126,28 +180,49 @@ impl Frame {
             .chain(sixteen.iter().map(|&v| v as f32))
     }
 
-    /// Writes the frame as a PNG of its own bit depth.
-    pub fn save_png(&self, path: &Path) -> Result<()> {
+    /// Writes the frame at its own bit depth, as TIFF where the path ends in `.tif` or
+    /// `.tiff`, else as PNG.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let format = if is_tiff(path) {
+            image::ImageFormat::Tiff
+        } else {
+            image::ImageFormat::Png
+        };
         let (w, h) = (self.width as u32, self.height as u32);
         let result = match &self.pixels {
-            Pixels::Eight(p) => image::GrayImage::from_raw(w, h, p.clone()).map(|i| i.save(path)),
+            Pixels::Eight(p) => image::GrayImage::from_raw(w, h, p.clone())
+                .map(|i| i.save_with_format(path, format)),
             Pixels::Sixteen(p) => {
                 image::ImageBuffer::<image::Luma<u16>, _>::from_raw(w, h, p.clone())
-                    .map(|i| i.save(path))
+                    .map(|i| i.save_with_format(path, format))
             }
         };
         match result {
             Some(Ok(())) => Ok(()),
             Some(Err(e)) => Err(Error::Frame {
                 path: path.to_path_buf(),
-                msg: format!("cannot write PNG: {e}"),
+                msg: format!("cannot write {format:?}: {e}"),
             }),
             None => unreachable!("Frame constructors check the pixel count"),
         }
     }
 }
 
-/// The PNG files a list of frame paths and directories names, directories expanded in name order.
+fn is_tiff(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|x| x.eq_ignore_ascii_case("tif") || x.eq_ignore_ascii_case("tiff"))
+}
+
+/// Whether a path names a frame file: `.png`, `.tif` or `.tiff`.
+pub fn is_frame_file(path: &Path) -> bool {
+    is_tiff(path)
+        || path
+            .extension()
+            .is_some_and(|x| x.eq_ignore_ascii_case("png"))
+}
+
+/// The frame files a list of frame paths and directories names, directories expanded in name
+/// order.
 pub fn collect_frame_paths(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for input in inputs {
@@ -155,13 +230,13 @@ pub fn collect_frame_paths(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
             let mut found: Vec<PathBuf> = std::fs::read_dir(input)
                 .map_err(|e| Error::io(input, e))?
                 .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png")))
+                .filter(|p| is_frame_file(p))
                 .collect();
             found.sort();
             if found.is_empty() {
                 return Err(Error::Frame {
                     path: input.clone(),
-                    msg: "directory holds no .png frames".into(),
+                    msg: "directory holds no .png or .tiff frames".into(),
                 });
             }
             out.extend(found);

@@ -1,8 +1,9 @@
-//! Data as users keep it: frames, evaluation datasets, the synthetic scene, test frames, and
-//! output files written whole.
+//! Data as users keep it: frames (PNG, TIFF), evaluation datasets (poses.csv, STheReO, TUM),
+//! the synthetic scene, test frames, and output files written whole.
 
 pub mod dataset;
 pub mod files;
 pub mod frame;
 pub mod synth;
 pub mod test_frames;
+pub mod tum;

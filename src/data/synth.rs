@@ -269,7 +269,7 @@ pub fn write_sequence(out: &Path, o: &SynthOptions) -> Result<()> {
     for i in 0..o.frames {
         let (frame, pose) = render(&scene, o, i, &columns, &mut rng);
         let name = format!("frames/{i:06}.png");
-        frame.save_png(&out.join(&name))?;
+        frame.save(&out.join(&name))?;
         rows.push((name, pose));
     }
     let csv = poses_csv(rows.iter().map(|(n, p)| (n.as_str(), *p)));

@@ -335,7 +335,7 @@ pub fn write_fixtures(dir: &Path, with_default: bool) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(&frames).map_err(|e| Error::io(&frames, e))?;
     for &(name, w, h, sixteen, seed) in FIXTURE_FRAMES {
         let path = frames.join(name);
-        synthetic_frame(w, h, sixteen, seed).save_png(&path)?;
+        synthetic_frame(w, h, sixteen, seed).save(&path)?;
         written.push(path);
     }
     if with_default {

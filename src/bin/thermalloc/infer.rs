@@ -5,7 +5,17 @@ use std::path::PathBuf;
 use thermalloc::data::dataset::poses_csv;
 use thermalloc::data::files::write_atomically;
 use thermalloc::data::frame::collect_frame_paths;
+use thermalloc::data::tum::{frame_timestamp, tum_trajectory};
 use thermalloc::{Backend, Engine, EngineOptions};
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Format {
+    /// `frame,x,y,z,qw,qx,qy,qz` with a header.
+    Csv,
+    /// A TUM trajectory, `timestamp tx ty tz qx qy qz qw`: timestamps from the frame names
+    /// where they are numbers, else the frame's index.
+    Tum,
+}
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -22,7 +32,9 @@ pub struct Args {
     /// Report a frame that cannot be read and go on without it, instead of stopping.
     #[arg(long)]
     keep_going: bool,
-    /// PNG frames, or directories of them (taken in name order).
+    #[arg(long, value_enum, default_value = "csv")]
+    format: Format,
+    /// PNG or TIFF frames, or directories of them (taken in name order).
     #[arg(required = true)]
     frames: Vec<PathBuf>,
 }
@@ -65,17 +77,27 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
             String::new()
         }
     );
-    let names: Vec<String> = paths.iter().map(|p| p.display().to_string()).collect();
-    let csv = poses_csv(
-        names
-            .iter()
-            .zip(&poses)
-            .filter_map(|(name, pose)| Some((name.as_str(), (*pose)?))),
-    );
+    let names: Vec<String> = match a.format {
+        Format::Csv => paths.iter().map(|p| p.display().to_string()).collect(),
+        Format::Tum => (0..paths.len())
+            .map(|i| match frame_timestamp(&paths[i]) {
+                Some(_) => paths[i].file_stem().unwrap().to_string_lossy().into_owned(),
+                None => i.to_string(),
+            })
+            .collect(),
+    };
+    let rows = names
+        .iter()
+        .zip(&poses)
+        .filter_map(|(name, pose)| Some((name.as_str(), (*pose)?)));
+    let text = match a.format {
+        Format::Csv => poses_csv(rows),
+        Format::Tum => tum_trajectory(rows),
+    };
     match &a.out {
-        Some(path) => write_atomically(path, csv.as_bytes()),
+        Some(path) => write_atomically(path, text.as_bytes()),
         None => std::io::stdout()
-            .write_all(csv.as_bytes())
+            .write_all(text.as_bytes())
             .map_err(|e| thermalloc::Error::Invalid(format!("standard output: {e}"))),
     }
 }

@@ -43,7 +43,7 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
         .zip(right.chunks_exact(w))
         .flat_map(|(lr, rr)| lr.iter().chain(rr).copied())
         .collect();
-    Frame::from_u8(2 * w, f.height, side)?.save_png(&a.out)?;
+    Frame::from_u8(2 * w, f.height, side)?.save(&a.out)?;
     println!(
         "{}: raw (left) and preprocessed (right): contrast {}, brightness {}, sharpen {}, sigma {}",
         a.out.display(),

@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Builds examples/c/infer.c against include/thermalloc.h and target/release/libthermalloc.so
+# and checks that it prints the poses `thermalloc infer` prints for the bundled frames (the
+# same f32 values; C prints them with %.9g, Rust with the shortest exact form).
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+out=$(mktemp -d)
+cc -O2 -Wall -Wextra -Werror -Iinclude examples/c/infer.c -Ltarget/release -lthermalloc -lpng \
+    -o "$out/infer"
+frames=(weights-fixtures/frames/*.png)
+weights=weights-fixtures/tiny.safetensors
+LD_LIBRARY_PATH=target/release "$out/infer" "$weights" "${frames[@]}" >"$out/c.csv"
+target/release/thermalloc infer --weights "$weights" "${frames[@]}" >"$out/rust.csv" 2>/dev/null
+python3 - "$out/c.csv" "$out/rust.csv" <<'PY'
+import struct, sys
+def rows(path):
+    lines = open(path).read().splitlines()
+    assert lines[0] == "frame,x,y,z,qw,qx,qy,qz", lines[0]
+    f32 = lambda v: struct.unpack("f", struct.pack("f", float(v)))[0]
+    return [(l.split(",")[0], [f32(v) for v in l.split(",")[1:]]) for l in lines[1:]]
+c, rust = rows(sys.argv[1]), rows(sys.argv[2])
+assert len(c) == len(rust) > 0, (len(c), len(rust))
+for a, b in zip(c, rust):
+    assert a == b, f"C {a} != thermalloc infer {b}"
+print(f"examples/c/infer.c: {len(c)} frames, the same poses as thermalloc infer")
+PY

@@ -1,0 +1,300 @@
+//! `thermalloc._native`: the library's front door for Python. Frames come as numpy arrays
+//! (uint8 or uint16, (H, W) or (N, H, W), any strides) or as file paths; poses go back as a
+//! (N, 7) float32 array in the CSV's order. The GIL is released while the engine works.
+
+use numpy::ndarray::{Array2, ArrayViewD};
+use numpy::{IntoPyArray, PyArray2, PyReadonlyArrayDyn};
+use pyo3::create_exception;
+use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyList, PyString};
+use std::path::PathBuf;
+use std::sync::Mutex;
+use thermalloc::model::cost::{flops_per_frame, parameter_counts};
+use thermalloc::{memory_figures, Backend, EngineOptions, Frame, Pose};
+
+create_exception!(
+    thermalloc,
+    ThermallocError,
+    PyRuntimeError,
+    "An error of the engine: a bad weights file, frame or adapter, or a GPU failure."
+);
+
+fn engine_error(e: thermalloc::Error) -> PyErr {
+    ThermallocError::new_err(e.to_string())
+}
+
+const ACCEPTED: &str = "a numpy array (H, W) or (N, H, W) of uint8 or uint16, a list of such \
+                        arrays, or a list of PNG/TIFF paths";
+
+/// A shape as numpy prints it: `(10,)`, `(2, 3)`.
+fn numpy_shape(shape: &[usize]) -> String {
+    match shape {
+        [one] => format!("({one},)"),
+        _ => format!(
+            "({})",
+            shape
+                .iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
+/// The frames of one array: (H, W) is one frame, (N, H, W) is N.
+fn frames_of_array<T: Copy>(
+    a: ArrayViewD<'_, T>,
+    make: fn(&[T], usize, usize, usize) -> thermalloc::Result<Frame>,
+    out: &mut Vec<Frame>,
+) -> PyResult<()> {
+    let shape = a.shape().to_vec();
+    let shown = numpy_shape(&shape);
+    let (n, h, w) = match shape[..] {
+        [h, w] => (1, h, w),
+        [n, h, w] => (n, h, w),
+        _ => {
+            return Err(PyValueError::new_err(format!(
+                "frames of shape {shown}: expected (H, W) or (N, H, W)"
+            )))
+        }
+    };
+    if n == 0 || h == 0 || w == 0 {
+        return Err(PyValueError::new_err(format!(
+            "frames of shape {shown}: every size must be at least 1"
+        )));
+    }
+    // A C-contiguous array is read in place; any other layout is copied once, here.
+    let copied: Vec<T>;
+    let pixels = match a.as_slice() {
+        Some(s) => s,
+        None => {
+            copied = a.iter().copied().collect();
+            &copied
+        }
+    };
+    for i in 0..n {
+        out.push(make(&pixels[i * h * w..][..h * w], w, h, w).map_err(engine_error)?);
+    }
+    Ok(())
+}
+
+/// Appends the frames of one numpy array, or says why it is not one we take.
+fn push_array(obj: &Bound<'_, PyAny>, out: &mut Vec<Frame>) -> PyResult<bool> {
+    if let Ok(a) = obj.extract::<PyReadonlyArrayDyn<'_, u16>>() {
+        frames_of_array(a.as_array(), Frame::from_u16_rows, out)?;
+        return Ok(true);
+    }
+    if let Ok(a) = obj.extract::<PyReadonlyArrayDyn<'_, u8>>() {
+        frames_of_array(a.as_array(), Frame::from_u8_rows, out)?;
+        return Ok(true);
+    }
+    if let Ok(dtype) = obj.getattr("dtype") {
+        return Err(PyTypeError::new_err(format!(
+            "frames of dtype {}: expected uint8 or uint16",
+            dtype.str()?
+        )));
+    }
+    Ok(false)
+}
+
+fn is_path(obj: &Bound<'_, PyAny>) -> bool {
+    obj.is_instance_of::<PyString>() || obj.hasattr("__fspath__").unwrap_or(false)
+}
+
+/// What a call to `infer` was given.
+enum Input {
+    Frames(Vec<Frame>),
+    Paths(Vec<PathBuf>),
+}
+
+fn input(frames: &Bound<'_, PyAny>) -> PyResult<Input> {
+    let mut out = Vec::new();
+    if push_array(frames, &mut out)? {
+        return Ok(Input::Frames(out));
+    }
+    let type_name = || -> PyResult<String> { Ok(frames.get_type().name()?.to_string()) };
+    let Ok(list) = frames.cast::<PyList>() else {
+        return Err(PyTypeError::new_err(format!(
+            "frames of type {}: expected {ACCEPTED}",
+            type_name()?
+        )));
+    };
+    if list.is_empty() {
+        return Err(PyValueError::new_err(format!(
+            "an empty list of frames: expected {ACCEPTED}"
+        )));
+    }
+    if is_path(&list.get_item(0)?) {
+        let paths = list
+            .iter()
+            .map(|p| p.extract::<PathBuf>())
+            .collect::<PyResult<Vec<_>>>()
+            .map_err(|_| PyTypeError::new_err("a list of paths holds something else"))?;
+        return Ok(Input::Paths(paths));
+    }
+    for (i, item) in list.iter().enumerate() {
+        if !push_array(&item, &mut out)? {
+            return Err(PyTypeError::new_err(format!(
+                "frames[{i}] of type {}: expected {ACCEPTED}",
+                item.get_type().name()?
+            )));
+        }
+    }
+    Ok(Input::Frames(out))
+}
+
+fn poses_array<'py>(py: Python<'py>, poses: &[Pose]) -> Bound<'py, PyArray2<f32>> {
+    let flat: Vec<f32> = poses.iter().flat_map(|p| p.to_array()).collect();
+    Array2::from_shape_vec((poses.len(), 7), flat)
+        .expect("7 numbers a pose")
+        .into_pyarray(py)
+}
+
+/// `thermalloc.Engine(weights, backend="gpu", adapter=None, max_batch=8)`.
+#[pyclass(frozen)]
+struct Engine {
+    engine: Mutex<thermalloc::Engine>,
+    device: String,
+    config: String,
+    info: String,
+}
+
+impl Engine {
+    fn run(&self, py: Python<'_>, input: Input) -> PyResult<Vec<Pose>> {
+        py.detach(|| {
+            let mut engine = self.engine.lock().unwrap_or_else(|p| p.into_inner());
+            match input {
+                Input::Frames(frames) => engine.infer(&frames),
+                Input::Paths(paths) => {
+                    let mut poses = Vec::with_capacity(paths.len());
+                    engine
+                        .infer_files(&paths, None, |_, pose| poses.push(pose))
+                        .map(|()| poses)
+                }
+            }
+        })
+        .map_err(engine_error)
+    }
+}
+
+/// What `thermalloc info` reports, as JSON.
+fn info_json(engine: &thermalloc::Engine) -> String {
+    let m = engine.model();
+    let p = parameter_counts(m);
+    let mem = memory_figures(m);
+    let config: serde_json::Value = serde_json::from_str(&m.config.to_json()).expect("JSON");
+    serde_json::json!({
+        "backbone_naming": m.naming.name(),
+        "config": config,
+        "tokens": m.tokens(),
+        "grid": [m.grid.0, m.grid.1],
+        "parameters": {
+            "backbone": p.backbone,
+            "bridge": p.bridge,
+            "transformer": p.transformer,
+            "heads": p.heads,
+            "total": p.total(),
+        },
+        "flops_per_frame": flops_per_frame(&m.config),
+        "memory_bytes": {
+            "activations_per_frame": mem.activations_per_frame,
+            "largest_buffer_per_frame": mem.largest_buffer_per_frame,
+            "weights": mem.weights,
+        },
+        "device": engine.device_name(),
+        "batch": engine.capacity(),
+        "unused_keys": m.unused_keys,
+    })
+    .to_string()
+}
+
+#[pymethods]
+impl Engine {
+    #[new]
+    #[pyo3(signature = (weights, backend = "gpu", adapter = None, max_batch = 8))]
+    fn new(
+        py: Python<'_>,
+        weights: PathBuf,
+        backend: &str,
+        adapter: Option<String>,
+        max_batch: usize,
+    ) -> PyResult<Engine> {
+        let backend = match backend {
+            "gpu" => Backend::Gpu,
+            "cpu" => Backend::Cpu,
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "backend {other:?}: expected \"gpu\" or \"cpu\""
+                )))
+            }
+        };
+        if max_batch == 0 {
+            return Err(PyValueError::new_err("max_batch 0: expected at least 1"));
+        }
+        let options = EngineOptions {
+            backend,
+            max_batch,
+            adapter,
+        };
+        let engine = py
+            .detach(|| thermalloc::Engine::new(&weights, &options))
+            .map_err(engine_error)?;
+        Ok(Engine {
+            device: engine.device_name(),
+            config: engine.model().config.to_json(),
+            info: info_json(&engine),
+            engine: Mutex::new(engine),
+        })
+    }
+
+    /// Poses of frames: (N, 7) float32, x, y, z, qw, qx, qy, qz.
+    fn infer<'py>(
+        &self,
+        py: Python<'py>,
+        frames: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let poses = self.run(py, input(frames)?)?;
+        Ok(poses_array(py, &poses))
+    }
+
+    /// Poses of PNG or TIFF files, decoded `max_batch` at a time.
+    fn infer_files<'py>(
+        &self,
+        py: Python<'py>,
+        paths: Vec<PathBuf>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        if paths.is_empty() {
+            return Err(PyValueError::new_err(
+                "an empty list of paths: expected at least one PNG or TIFF path",
+            ));
+        }
+        let poses = self.run(py, Input::Paths(paths))?;
+        Ok(poses_array(py, &poses))
+    }
+
+    /// The adapter's name, or the CPU reference.
+    #[getter]
+    fn device(&self) -> &str {
+        &self.device
+    }
+
+    /// §2 of the contract, resolved (the file's fields and the defaults).
+    #[getter]
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        py.import("json")?.call_method1("loads", (&self.config,))
+    }
+
+    /// What `thermalloc info` reports: naming, config, tokens, parameters, FLOPs, memory.
+    fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        py.import("json")?.call_method1("loads", (&self.info,))
+    }
+}
+
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Engine>()?;
+    m.add("ThermallocError", m.py().get_type::<ThermallocError>())?;
+    m.add("__version__", thermalloc::VERSION)?;
+    Ok(())
+}

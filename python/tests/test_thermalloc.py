@@ -1,0 +1,187 @@
+"""The Python package against the command line: the same poses for the bundled frames, every
+input form, every error path, and threads."""
+
+import os
+import pathlib
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import thermalloc
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+FIXTURES = ROOT / "weights-fixtures"
+WEIGHTS = FIXTURES / "tiny.safetensors"
+FRAMES = sorted((FIXTURES / "frames").glob("*.png"))
+BIN = os.environ.get("THERMALLOC_BIN", str(ROOT / "target" / "release" / "thermalloc"))
+
+
+def cli_poses(backend="gpu"):
+    out = subprocess.run(
+        [BIN, "infer", "--backend", backend, "--weights", str(WEIGHTS), *map(str, FRAMES)],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    lines = out.splitlines()
+    assert lines[0] == "frame,x,y,z,qw,qx,qy,qz"
+    return np.array([[float(v) for v in l.split(",")[1:]] for l in lines[1:]], dtype=np.float32)
+
+
+def pixels(path):
+    """A PNG's pixels as numpy, at its own bit depth."""
+    img = Image.open(path)
+    a = np.array(img)
+    return a.astype(np.uint16) if img.mode.startswith("I") else a.astype(np.uint8)
+
+
+@pytest.fixture(scope="module")
+def engine():
+    return thermalloc.Engine(str(WEIGHTS), backend="gpu", adapter=None, max_batch=8)
+
+
+@pytest.fixture(scope="module")
+def want():
+    return cli_poses()
+
+
+def test_paths_give_the_cli_poses(engine, want):
+    got = engine.infer([str(p) for p in FRAMES])
+    assert got.dtype == np.float32 and got.shape == (len(FRAMES), 7)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(engine.infer(FRAMES), want)  # pathlib paths
+    np.testing.assert_array_equal(engine.infer_files([str(p) for p in FRAMES]), want)
+
+
+def test_arrays_give_the_cli_poses(engine, want):
+    arrays = [pixels(p) for p in FRAMES]
+    assert {a.dtype for a in arrays} == {np.dtype(np.uint8), np.dtype(np.uint16)}
+    np.testing.assert_array_equal(engine.infer(arrays), want)
+    for i, a in enumerate(arrays):
+        np.testing.assert_array_equal(engine.infer(a), want[i : i + 1])
+
+
+def test_a_stack_and_a_strided_view_are_frames_too(engine):
+    rng = np.random.default_rng(1)
+    stack = rng.integers(4000, 12000, size=(3, 64, 96), dtype=np.uint16)
+    one_by_one = np.concatenate([engine.infer(f) for f in stack])
+    np.testing.assert_array_equal(engine.infer(stack), one_by_one)
+    big = rng.integers(0, 255, size=(128, 192), dtype=np.uint8)
+    view = big[::2, ::2]
+    assert not view.flags["C_CONTIGUOUS"]
+    np.testing.assert_array_equal(engine.infer(view), engine.infer(np.ascontiguousarray(view)))
+    transposed = np.ascontiguousarray(big[:96, :64]).T
+    np.testing.assert_array_equal(
+        engine.infer(transposed), engine.infer(np.ascontiguousarray(transposed))
+    )
+
+
+def test_the_cpu_backend_agrees(want):
+    cpu = thermalloc.Engine(str(WEIGHTS), backend="cpu")
+    assert "CPU" in cpu.device
+    got = cpu.infer([str(p) for p in FRAMES])
+    np.testing.assert_array_equal(got, cli_poses("cpu"))
+    np.testing.assert_allclose(got, want, atol=1e-4)
+
+
+def test_device_config_info_and_version(engine):
+    assert "llvmpipe" in engine.device or engine.device
+    c = engine.config
+    assert (c["input_height"], c["input_width"], c["dim"], c["depth"]) == (64, 96, 32, 2)
+    assert c["contrast"] == pytest.approx(1.2)
+    info = engine.info()
+    assert info["tokens"] == 6 and info["grid"] == [2, 3]
+    assert info["parameters"]["total"] == 4066867
+    assert info["flops_per_frame"] == 95972192
+    assert info["backbone_naming"] == "torchvision"
+    version = subprocess.run([BIN, "--version"], capture_output=True, text=True).stdout
+    assert version.split()[-1] == thermalloc.__version__
+
+
+@pytest.mark.parametrize(
+    "frames, error, words",
+    [
+        (np.zeros((64, 96), np.float32), TypeError, ["float32", "uint8 or uint16"]),
+        (np.zeros(10, np.uint8), ValueError, ["(10,)", "(H, W) or (N, H, W)"]),
+        (np.zeros((2, 2, 2, 2), np.uint16), ValueError, ["(2, 2, 2, 2)"]),
+        (np.zeros((0, 5), np.uint8), ValueError, ["at least 1"]),
+        ([], ValueError, ["empty list"]),
+        ([np.zeros((4, 4), np.uint8), "x"], TypeError, ["frames[1]", "str"]),
+        (42, TypeError, ["int", "list of PNG/TIFF paths"]),
+        ({"a": 1}, TypeError, ["dict"]),
+    ],
+)
+def test_bad_frames_name_what_was_given(engine, frames, error, words):
+    with pytest.raises(error) as e:
+        engine.infer(frames)
+    for w in words:
+        assert w in str(e.value), str(e.value)
+
+
+def test_engine_errors_are_thermalloc_errors(engine, tmp_path):
+    assert issubclass(thermalloc.ThermallocError, RuntimeError)
+    with pytest.raises(thermalloc.ThermallocError, match="no-such.png"):
+        engine.infer([str(tmp_path / "no-such.png")])
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(b"not a png")
+    with pytest.raises(thermalloc.ThermallocError, match="bad.png"):
+        engine.infer_files([str(bad)])
+    with pytest.raises(ValueError, match="empty list of paths"):
+        engine.infer_files([])
+    with pytest.raises(thermalloc.ThermallocError, match="missing.safetensors"):
+        thermalloc.Engine(str(tmp_path / "missing.safetensors"))
+    with pytest.raises(ValueError, match='"tpu"'):
+        thermalloc.Engine(str(WEIGHTS), backend="tpu")
+    with pytest.raises(ValueError, match="max_batch 0"):
+        thermalloc.Engine(str(WEIGHTS), max_batch=0)
+    with pytest.raises(thermalloc.ThermallocError, match="no-such-adapter"):
+        thermalloc.Engine(str(WEIGHTS), adapter="no-such-adapter")
+
+
+def test_the_gil_is_released_while_the_engine_works():
+    cpu = thermalloc.Engine(str(WEIGHTS), backend="cpu")
+    frames = [pixels(p) for p in FRAMES] * 2
+    ticks = []
+    done = threading.Event()
+
+    def count():
+        while not done.is_set():
+            ticks.append(time.perf_counter())
+            time.sleep(0.001)
+
+    counter = threading.Thread(target=count)
+    start = time.perf_counter()
+    counter.start()
+    cpu.infer(frames)
+    elapsed = time.perf_counter() - start
+    done.set()
+    counter.join()
+    # A held GIL would freeze the counter for the whole call.
+    assert elapsed > 0.05 and len(ticks) > 10, (elapsed, len(ticks))
+
+
+def test_threads_with_their_own_engines_and_one_shared_engine(want):
+    results = {}
+
+    def own(i):
+        e = thermalloc.Engine(str(WEIGHTS))
+        results[("own", i)] = e.infer([str(p) for p in FRAMES])
+
+    shared = thermalloc.Engine(str(WEIGHTS))
+
+    def share(i):
+        results[("shared", i)] = shared.infer([str(p) for p in FRAMES])
+
+    threads = [threading.Thread(target=own, args=(i,)) for i in range(2)]
+    threads += [threading.Thread(target=share, args=(i,)) for i in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(results) == 5
+    for got in results.values():
+        np.testing.assert_array_equal(got, want)
