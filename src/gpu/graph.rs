@@ -29,18 +29,6 @@ pub enum Arg {
     Unused,
 }
 
-/// How a GEMM's residual input is indexed.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Residual {
-    None,
-    /// Same shape as the output.
-    Same,
-    /// Broadcast over the batch: `rows` rows per image (the position embedding).
-    PerImage {
-        rows: u32,
-    },
-}
-
 pub struct Op {
     pub label: String,
     pub kernel: Box<dyn KernelOp>,

@@ -49,6 +49,22 @@ pub struct PipelineSpec {
     pub bindings: &'static [(u32, Access)],
 }
 
+impl PipelineSpec {
+    /// An entry point without override constants.
+    pub fn plain(
+        shader: &'static Shader,
+        entry: &'static str,
+        bindings: &'static [(u32, Access)],
+    ) -> PipelineSpec {
+        PipelineSpec {
+            shader,
+            entry,
+            constants: Vec::new(),
+            bindings,
+        }
+    }
+}
+
 /// How many workgroups a dispatch needs, before folding into x and y.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Grid {

@@ -1,7 +1,7 @@
 //! `shaders/attention.wgsl` (and `attention_subgroup.wgsl`): fused multi-head attention on the
 //! to_qkv output, online softmax, no N×N matrix.
 
-use super::{f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
+use super::{bytes, f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
 const ATTENTION_WGSL: &str = include_str!("../../../shaders/attention.wgsl");
@@ -123,7 +123,7 @@ impl KernelOp for AttentionOp {
     }
 
     fn uniform(&self, batch: Batch) -> Vec<u8> {
-        bytemuck::bytes_of(&self.params(batch)).to_vec()
+        bytes(&self.params(batch))
     }
 
     fn grid(&self, batch: Batch) -> Grid {

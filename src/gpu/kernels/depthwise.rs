@@ -1,7 +1,7 @@
 //! `shaders/depthwise.wgsl`: depthwise k×k conv, any stride, folded BN and the pipeline's
 //! activation fused.
 
-use super::{f32_bytes, params, Act, Batch, Interface, KernelOp, ParamsLayout};
+use super::{bytes, f32_bytes, params, Act, Batch, Interface, KernelOp, ParamsLayout};
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
@@ -134,7 +134,7 @@ impl KernelOp for DepthwiseOp {
     }
 
     fn uniform(&self, batch: Batch) -> Vec<u8> {
-        bytemuck::bytes_of(&self.params(batch)).to_vec()
+        bytes(&self.params(batch))
     }
 
     fn grid(&self, batch: Batch) -> Grid {

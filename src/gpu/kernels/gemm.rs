@@ -1,7 +1,9 @@
 //! `shaders/gemm.wgsl` (and `gemm_subgroup.wgsl`): every 1×1 conv and Linear, with bias,
 //! activation, SE gate and residual fused.
 
-use super::{f32_bytes, params, Act, Batch, Interface, KernelOp, ParamsLayout, VariantPolicy};
+use super::{
+    bytes, f32_bytes, params, Act, Batch, Interface, KernelOp, ParamsLayout, VariantPolicy,
+};
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
 const GEMM_WGSL: &str = include_str!("../../../shaders/gemm.wgsl");
@@ -193,7 +195,7 @@ impl KernelOp for GemmOp {
     }
 
     fn uniform(&self, batch: Batch) -> Vec<u8> {
-        bytemuck::bytes_of(&self.params(batch)).to_vec()
+        bytes(&self.params(batch))
     }
 
     fn grid(&self, batch: Batch) -> Grid {

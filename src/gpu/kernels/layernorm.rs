@@ -1,6 +1,6 @@
 //! `shaders/layernorm.wgsl`: LayerNorm over token rows (eps 1e-5, weight and bias).
 
-use super::{f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
+use super::{bytes, f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
@@ -50,16 +50,11 @@ impl KernelOp for LayerNormOp {
     }
 
     fn pipeline(&self) -> PipelineSpec {
-        PipelineSpec {
-            shader: &SHADER,
-            entry: "layernorm",
-            constants: Vec::new(),
-            bindings: BINDINGS,
-        }
+        PipelineSpec::plain(&SHADER, "layernorm", BINDINGS)
     }
 
     fn uniform(&self, batch: Batch) -> Vec<u8> {
-        bytemuck::bytes_of(&self.params(batch)).to_vec()
+        bytes(&self.params(batch))
     }
 
     fn grid(&self, batch: Batch) -> Grid {

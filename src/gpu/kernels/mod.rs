@@ -201,6 +201,11 @@ impl VariantPolicy {
     }
 }
 
+/// A params struct's uniform bytes.
+fn bytes<P: bytemuck::Pod>(p: &P) -> Vec<u8> {
+    bytemuck::bytes_of(p).to_vec()
+}
+
 /// Bytes of `floats` f32 values.
 fn f32_bytes(floats: u64) -> u64 {
     4 * floats

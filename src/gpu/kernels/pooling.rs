@@ -1,6 +1,6 @@
 //! `shaders/pooling.wgsl`: the mean over the N tokens.
 
-use super::{f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
+use super::{bytes, f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
@@ -45,16 +45,11 @@ impl KernelOp for PoolOp {
     }
 
     fn pipeline(&self) -> PipelineSpec {
-        PipelineSpec {
-            shader: &SHADER,
-            entry: "token_mean",
-            constants: Vec::new(),
-            bindings: BINDINGS,
-        }
+        PipelineSpec::plain(&SHADER, "token_mean", BINDINGS)
     }
 
     fn uniform(&self, batch: Batch) -> Vec<u8> {
-        bytemuck::bytes_of(&self.params(batch)).to_vec()
+        bytes(&self.params(batch))
     }
 
     fn grid(&self, batch: Batch) -> Grid {

@@ -1,6 +1,6 @@
 //! `shaders/pose.wgsl`: the head outputs to the final [B, 7] poses (§3's output pose).
 
-use super::{f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
+use super::{bytes, f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
@@ -48,16 +48,11 @@ impl KernelOp for PoseOp {
     }
 
     fn pipeline(&self) -> PipelineSpec {
-        PipelineSpec {
-            shader: &SHADER,
-            entry: "pose",
-            constants: Vec::new(),
-            bindings: BINDINGS,
-        }
+        PipelineSpec::plain(&SHADER, "pose", BINDINGS)
     }
 
     fn uniform(&self, batch: Batch) -> Vec<u8> {
-        bytemuck::bytes_of(&self.params(batch)).to_vec()
+        bytes(&self.params(batch))
     }
 
     fn grid(&self, batch: Batch) -> Grid {

@@ -1,7 +1,7 @@
 //! `shaders/preprocess.wgsl`: §4 on the GPU for a batch of frames of any sizes, one entry
 //! point per step.
 
-use super::{f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
+use super::{bytes, f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 use crate::model::config::{Config, RawRange};
 
@@ -124,16 +124,11 @@ impl KernelOp for PreOp {
                 ("resize_normalize", &[(1, Read), (6, Read), (10, ReadWrite)])
             }
         };
-        PipelineSpec {
-            shader: &SHADER,
-            entry,
-            constants: Vec::new(),
-            bindings,
-        }
+        PipelineSpec::plain(&SHADER, entry, bindings)
     }
 
     fn uniform(&self, _batch: Batch) -> Vec<u8> {
-        bytemuck::bytes_of(&self.p).to_vec()
+        bytes(&self.p)
     }
 
     fn grid(&self, batch: Batch) -> Grid {

@@ -1,7 +1,7 @@
 //! `shaders/squeeze_excite.wgsl`: SE mean, reduce (+SiLU) and expand (+sigmoid) to the gate
 //! the project GEMM applies.
 
-use super::{f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
+use super::{bytes, f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
@@ -71,16 +71,11 @@ impl KernelOp for SeOp {
                 &[(7, Read), (8, Read), (9, Read), (10, ReadWrite)],
             ),
         };
-        PipelineSpec {
-            shader: &SHADER,
-            entry,
-            constants: Vec::new(),
-            bindings,
-        }
+        PipelineSpec::plain(&SHADER, entry, bindings)
     }
 
     fn uniform(&self, batch: Batch) -> Vec<u8> {
-        bytemuck::bytes_of(&self.params(batch)).to_vec()
+        bytes(&self.params(batch))
     }
 
     fn grid(&self, batch: Batch) -> Grid {

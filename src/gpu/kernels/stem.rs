@@ -1,7 +1,7 @@
 //! `shaders/stem.wgsl`: the dense 3×3 stem conv (3 → 32 channels) with folded BN and the
 //! pipeline's activation.
 
-use super::{f32_bytes, params, Act, Batch, Interface, KernelOp, ParamsLayout};
+use super::{bytes, f32_bytes, params, Act, Batch, Interface, KernelOp, ParamsLayout};
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
@@ -87,7 +87,7 @@ impl KernelOp for StemOp {
     }
 
     fn uniform(&self, batch: Batch) -> Vec<u8> {
-        bytemuck::bytes_of(&self.params(batch)).to_vec()
+        bytes(&self.params(batch))
     }
 
     fn grid(&self, batch: Batch) -> Grid {
