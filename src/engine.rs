@@ -10,6 +10,7 @@ use crate::pose::Pose;
 use std::path::Path;
 
 pub use crate::gpu::lowering::MemoryFigures;
+pub use crate::gpu::tuning::{PickSource, TuneMode, TuneRecord, TuneReport, TuningOptions};
 pub use crate::gpu::OpTiming;
 
 /// What runs the model.
@@ -29,6 +30,9 @@ pub struct EngineOptions {
     pub max_batch: usize,
     /// A substring of the adapter name; else `THERMALLOC_ADAPTER`, else the fastest adapter.
     pub adapter: Option<String>,
+    /// How the GPU engine tunes its kernel variants; None: `THERMALLOC_TUNE` and
+    /// `THERMALLOC_TUNE_BUDGET`, else the cache with a 10 s budget.
+    pub tuning: Option<TuningOptions>,
 }
 
 impl Default for EngineOptions {
@@ -37,6 +41,7 @@ impl Default for EngineOptions {
             backend: Backend::Gpu,
             max_batch: 8,
             adapter: None,
+            tuning: None,
         }
     }
 }
@@ -93,8 +98,13 @@ impl Engine {
         let runner = match options.backend {
             Backend::Cpu => Runner::Cpu(Vec::new()),
             Backend::Gpu => {
+                let tuning = match &options.tuning {
+                    Some(t) => t.clone(),
+                    None => TuningOptions::from_env()?,
+                };
                 let ctx = GpuContext::new(options.adapter.as_deref())?;
-                Runner::Gpu(Box::new(GpuEngine::new(ctx, &model, options.max_batch)?))
+                let engine = GpuEngine::build(ctx, &model, options.max_batch, &[], &tuning)?;
+                Runner::Gpu(Box::new(engine))
             }
         };
         Ok(Engine {
@@ -140,6 +150,14 @@ impl Engine {
                 .map(|(op, family, variant)| (op.to_string(), family, variant))
                 .collect(),
             Runner::Cpu(_) => Vec::new(),
+        }
+    }
+
+    /// What tuning did when the engine was built; None on the CPU or with tuning off.
+    pub fn tuning_report(&self) -> Option<&TuneReport> {
+        match &self.runner {
+            Runner::Gpu(g) => g.tuning.as_ref(),
+            Runner::Cpu(_) => None,
         }
     }
 

@@ -18,7 +18,7 @@ pub mod pose;
 pub use data::frame::Frame;
 pub use engine::{
     memory_figures, probe_adapter, sharpened_8bit, AdapterReport, Backend, Engine, EngineOptions,
-    MemoryFigures, OpTiming,
+    MemoryFigures, OpTiming, PickSource, TuneMode, TuneRecord, TuneReport, TuningOptions,
 };
 pub use error::{Error, Result};
 

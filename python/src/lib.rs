@@ -236,6 +236,7 @@ impl Engine {
             backend,
             max_batch,
             adapter,
+            tuning: None,
         };
         let engine = py
             .detach(|| thermalloc::Engine::new(&weights, &options))

@@ -1,7 +1,8 @@
 //! The wgpu device: adapter choice, limits, and the plain buffer helpers everything else uses.
 
 use crate::error::{Error, Result};
-use std::sync::{Arc, Mutex};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, OnceLock};
 use wgpu::util::DeviceExt;
 
 /// The environment variable that picks an adapter by a substring of its name.
@@ -24,6 +25,8 @@ pub struct GpuContext {
     lost: Arc<Mutex<Option<String>>>,
     /// GPU objects made through this context, so tests can check that running frames makes none.
     pub created: Created,
+    /// The driver's pipeline cache and the file it is kept in, where the adapter has one.
+    pipeline_cache: OnceLock<(wgpu::PipelineCache, PathBuf)>,
 }
 
 /// Counts of the GPU objects made through a context.
@@ -107,7 +110,8 @@ impl GpuContext {
         let features = adapter.features()
             & (wgpu::Features::TIMESTAMP_QUERY
                 | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES
-                | wgpu::Features::SUBGROUP);
+                | wgpu::Features::SUBGROUP
+                | wgpu::Features::PIPELINE_CACHE);
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("thermalloc"),
             required_features: features,
@@ -138,7 +142,85 @@ impl GpuContext {
             errors,
             lost,
             created: Created::default(),
+            pipeline_cache: OnceLock::new(),
         })
+    }
+
+    /// Opens the driver's pipeline cache kept in `dir` (where the adapter has one), so that
+    /// pipelines compiled before, by this or an earlier process, are not compiled again.
+    pub fn open_pipeline_cache(&self, dir: &Path) {
+        if !self.features.contains(wgpu::Features::PIPELINE_CACHE) {
+            return;
+        }
+        let Some(name) = wgpu::util::pipeline_cache_key(&self.info) else {
+            return;
+        };
+        let file = dir.join(name);
+        let data = std::fs::read(&file).ok();
+        // SAFETY: the data is what `get_data` wrote for an adapter of this cache key, and
+        // `fallback` makes the driver start empty when it rejects it.
+        let cache = unsafe {
+            self.device
+                .create_pipeline_cache(&wgpu::PipelineCacheDescriptor {
+                    label: Some("thermalloc"),
+                    data: data.as_deref(),
+                    fallback: true,
+                })
+        };
+        let _ = self.pipeline_cache.set((cache, file));
+    }
+
+    /// The open pipeline cache, for pipeline creation.
+    pub fn pipeline_cache(&self) -> Option<&wgpu::PipelineCache> {
+        self.pipeline_cache.get().map(|(c, _)| c)
+    }
+
+    /// Writes the pipeline cache back to its file (whole or not at all).
+    pub fn save_pipeline_cache(&self) -> Result<()> {
+        match self.pipeline_cache.get() {
+            Some((cache, file)) => match cache.get_data() {
+                Some(data) => {
+                    if let Some(dir) = file.parent() {
+                        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+                    }
+                    crate::data::files::write_atomically(file, &data)
+                }
+                None => Ok(()),
+            },
+            None => Ok(()),
+        }
+    }
+
+    /// Waits for one submission.
+    pub fn wait_for(&self, submission: wgpu::SubmissionIndex) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::Wait {
+                submission_index: Some(submission),
+                timeout: None,
+            })
+            .map_err(|e| Error::Gpu(format!("waiting for the GPU: {e}")))?;
+        self.check()
+    }
+
+    /// The first `count` ticks of a timestamp query set, once written.
+    pub fn read_timestamps(&self, queries: &wgpu::QuerySet, count: usize) -> Result<Vec<u64>> {
+        // Profiling and tuning only: these two are made per call, on purpose.
+        let resolved = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("timestamps"),
+            size: 8 * count as u64,
+            usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        let readback = self.readback_buffer("timestamps", 2 * count);
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        enc.resolve_query_set(queries, 0..count as u32, &resolved, 0);
+        enc.copy_buffer_to_buffer(&resolved, 0, &readback, 0, 8 * count as u64);
+        self.queue.submit([enc.finish()]);
+        let words = self.read_mapped(&readback, 2 * count)?;
+        Ok(words
+            .chunks_exact(2)
+            .map(|w| w[0].to_bits() as u64 | ((w[1].to_bits() as u64) << 32))
+            .collect())
     }
 
     /// Whether per-dispatch GPU timestamps can be taken.

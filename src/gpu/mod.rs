@@ -1,6 +1,7 @@
 //! The GPU backend: the device ([`context`]), the pipeline cache ([`pipeline`]), the kernel
 //! families ([`kernels`]), the graph as data ([`graph`]), the model lowered to it
-//! ([`lowering`]), and the runtime that runs batches ([`runtime`], [`profile`]).
+//! ([`lowering`]), the runtime that runs batches ([`runtime`], [`profile`]), and the tuner
+//! that times each op's variants on the adapter ([`tuning`]).
 
 pub mod context;
 pub mod graph;
@@ -9,6 +10,7 @@ pub mod lowering;
 pub mod pipeline;
 pub mod profile;
 pub mod runtime;
+pub mod tuning;
 
 pub use context::GpuContext;
 pub use profile::OpTiming;

@@ -165,7 +165,7 @@ impl Pipeline {
                 // Nothing reads workgroup memory before writing it.
                 zero_initialize_workgroup_memory: false,
             },
-            cache: None,
+            cache: ctx.pipeline_cache(),
         });
         Pipeline {
             label,

@@ -36,23 +36,7 @@ impl GpuEngine {
         });
         let submitted = self.submit(Some(&queries));
         self.read_poses(submitted)?;
-        // Profiling only: these two are made per profiled batch, on purpose.
-        let resolved = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("timestamps"),
-            size: 8 * (ops as u64 + 1),
-            usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
-            mapped_at_creation: false,
-        });
-        let readback = self.ctx.readback_buffer("timestamps", 2 * (ops + 1));
-        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
-        enc.resolve_query_set(&queries, 0..ops as u32 + 1, &resolved, 0);
-        enc.copy_buffer_to_buffer(&resolved, 0, &readback, 0, 8 * (ops as u64 + 1));
-        self.ctx.queue.submit([enc.finish()]);
-        let words = self.ctx.read_mapped(&readback, 2 * (ops + 1))?;
-        let ticks: Vec<u64> = words
-            .chunks_exact(2)
-            .map(|w| w[0].to_bits() as u64 | ((w[1].to_bits() as u64) << 32))
-            .collect();
+        let ticks = self.ctx.read_timestamps(&queries, ops + 1)?;
         let period = self.ctx.queue.get_timestamp_period() as f64;
         let batch = self.uploaded_batch();
         let b = batch.images as u64;

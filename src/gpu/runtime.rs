@@ -10,6 +10,7 @@ use crate::gpu::kernels::preprocess::FrameInfo;
 use crate::gpu::kernels::{Batch, VariantPolicy};
 use crate::gpu::lowering::{build_graph, BuiltGraph};
 use crate::gpu::pipeline::{Pipeline, PipelineCache};
+use crate::gpu::tuning::{TuneMode, TuneReport, TuningOptions};
 use crate::model::config::Config;
 use crate::model::preprocess::gaussian_taps;
 use crate::model::Model;
@@ -26,7 +27,7 @@ pub(crate) struct InFlight {
 }
 
 /// The bind groups and uniforms of every op for one batch size.
-struct Prepared {
+pub(crate) struct Prepared {
     bind_groups: Vec<wgpu::BindGroup>,
     // Kept alive for the bind groups.
     _uniforms: Vec<wgpu::Buffer>,
@@ -62,13 +63,16 @@ pub struct GpuEngine {
     /// still to be read.
     staging: [wgpu::Buffer; 2],
     next_staging: usize,
-    prepared: HashMap<usize, Prepared>,
+    pub(crate) prepared: HashMap<usize, Prepared>,
+    /// What tuning did at build; None with tuning off.
+    pub tuning: Option<TuneReport>,
     /// Reused host-side staging of raw pixels.
     pub(crate) upload: Vec<f32>,
     pub(crate) infos: Vec<FrameInfo>,
 }
 
 impl GpuEngine {
+    /// An engine with the fixed variant policy (no tuning): what tests compare bit for bit.
     pub fn new(ctx: GpuContext, model: &Model, max_batch: usize) -> Result<GpuEngine> {
         GpuEngine::new_keeping(ctx, model, max_batch, &[])
     }
@@ -79,6 +83,21 @@ impl GpuEngine {
         model: &Model,
         max_batch: usize,
         keep: &[&str],
+    ) -> Result<GpuEngine> {
+        let off = TuningOptions {
+            mode: TuneMode::Off,
+            ..Default::default()
+        };
+        GpuEngine::build(ctx, model, max_batch, keep, &off)
+    }
+
+    /// Builds the graph, its buffers and pipelines, and tunes its kernel variants as asked.
+    pub fn build(
+        ctx: GpuContext,
+        model: &Model,
+        max_batch: usize,
+        keep: &[&str],
+        tuning: &TuningOptions,
     ) -> Result<GpuEngine> {
         let BuiltGraph {
             graph,
@@ -123,20 +142,14 @@ impl GpuEngine {
             tmp: ctx.empty_storage("tmp", pixels),
             pixel_capacity: pixels,
         };
-        // This graph's pipelines, compiled now rather than on a first frame; no others.
-        let cache = PipelineCache::default();
-        let pipelines = graph
-            .ops
-            .iter()
-            .map(|op| cache.get(&ctx, &op.kernel.pipeline()))
-            .collect();
-        let engine = GpuEngine {
+        let mut engine = GpuEngine {
             // Four floats: a vec4 binding needs 16 bytes.
             unused: ctx.empty_storage("unused", 4),
             staging: [0, 1].map(|_| ctx.readback_buffer("poses", 7 * capacity)),
             next_staging: 0,
-            cache,
-            pipelines,
+            cache: PipelineCache::default(),
+            pipelines: Vec::new(),
+            tuning: None,
             config: model.config.clone(),
             graph,
             plan,
@@ -151,6 +164,16 @@ impl GpuEngine {
             infos: Vec::new(),
             ctx,
         };
+        // The picks the timing cache holds, then this graph's pipelines, compiled now rather
+        // than on a first frame; then what the cache lacked is tuned within the budget.
+        let tuner = engine.apply_cached_picks(tuning);
+        engine.pipelines = (engine.graph.ops.iter())
+            .map(|op| engine.cache.get(&engine.ctx, &op.kernel.pipeline()))
+            .collect();
+        if let Some(tuner) = tuner {
+            engine.tuning = Some(engine.tune(tuner, tuning)?);
+        }
+        engine.ctx.save_pipeline_cache()?;
         engine.ctx.check()?;
         Ok(engine)
     }

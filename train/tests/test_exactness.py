@@ -72,5 +72,5 @@ def test_pytorch_and_engine_agree(tmp_path, thermalloc_bin, name, fields, sizes)
     for backend in ["cpu", "gpu"]:
         got = engine_poses(thermalloc_bin, weights, frames, backend)
         scale = np.maximum(1.0, np.abs(want[:, :3]))
-        assert np.max(np.abs(got[:, :3] - want[:, :3]) / scale) < 1e-4, (backend, got, want)
-        assert np.max(np.abs(got[:, 3:] - want[:, 3:])) < 1e-4, (backend, got, want)
+        assert np.max(np.abs(got[:, :3] - want[:, :3]) / scale) < 5e-5, (backend, got, want)
+        assert np.max(np.abs(got[:, 3:] - want[:, 3:])) < 5e-5, (backend, got, want)

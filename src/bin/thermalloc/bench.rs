@@ -118,6 +118,10 @@ pub struct BenchReport {
     pub ms_per_frame_median: f64,
     pub ms_per_frame_p90: f64,
     pub gflops_per_second: f64,
+    /// How the variants were picked: "off" (the fixed policy), "cached" or "full".
+    pub tuning: String,
+    /// Every pick came from the timing cache.
+    pub tuned_from_cache: bool,
     /// The variants the engine picked, per kernel family.
     pub variants: BTreeMap<String, Vec<String>>,
     pub rotating_inputs: Timing,
@@ -228,6 +232,10 @@ fn measure(model: Model, a: &Args) -> Result<BenchReport> {
     };
     let mut engine = Engine::from_model(model, &engine_options(a.backend, a.batch))?;
     let gpu = engine.backend() == Backend::Gpu;
+    let report_tuning = match engine.tuning_report() {
+        Some(t) => (t.mode.name().to_string(), t.from_cache),
+        None => ("off".to_string(), false),
+    };
     let mut variants: BTreeMap<String, Vec<String>> = BTreeMap::new();
     for (_, family, variant) in engine.variants() {
         let list = variants.entry(family.to_string()).or_default();
@@ -285,6 +293,8 @@ fn measure(model: Model, a: &Args) -> Result<BenchReport> {
         ms_per_frame_median: t.ms_per_frame_median,
         ms_per_frame_p90: t.ms_per_frame_p90,
         gflops_per_second: t.gflops_per_second,
+        tuning: report_tuning.0,
+        tuned_from_cache: report_tuning.1,
         variants,
         rotating_inputs: t,
         same_inputs,
@@ -299,6 +309,12 @@ pub fn render(r: &BenchReport) -> String {
     use std::fmt::Write;
     let mut s = String::new();
     writeln!(s, "adapter: {}", r.adapter).unwrap();
+    let source = if r.tuned_from_cache {
+        ", all from the timing cache"
+    } else {
+        ""
+    };
+    writeln!(s, "kernel variants (tuning {}{source}):", r.tuning).unwrap();
     for (family, variants) in &r.variants {
         writeln!(s, "  {family}: {}", variants.join(", ")).unwrap();
     }

@@ -44,7 +44,7 @@ pub fn engine_options(backend: Backend, batch: u32) -> EngineOptions {
     EngineOptions {
         backend,
         max_batch: batch as usize,
-        adapter: None,
+        ..Default::default()
     }
 }
 

@@ -4,7 +4,10 @@ use std::path::PathBuf;
 use thermalloc::model::config::FIELDS;
 use thermalloc::model::cost::{flops_per_frame, parameter_counts};
 use thermalloc::model::weights::TensorStore;
-use thermalloc::{memory_figures, probe_adapter, AdapterReport, Model};
+use thermalloc::{
+    memory_figures, probe_adapter, AdapterReport, Engine, EngineOptions, Model, PickSource,
+    TuningOptions,
+};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -23,8 +26,64 @@ pub struct Args {
 pub fn run(a: Args) -> thermalloc::Result<()> {
     let size = a.height.zip(a.width).map(|(h, w)| (h as usize, w as usize));
     let adapter = probe_adapter(None).map_err(|e| e.to_string());
+    let has_adapter = adapter.is_ok();
     print!("{}", report(&a.weights, size, adapter, a.verbose)?);
+    if has_adapter {
+        print!("{}", variants(&a.weights, size)?);
+    }
     Ok(())
+}
+
+/// The kernel variant of each family an engine would run at batch 8, and where the picks come
+/// from; nothing is timed (a budget of 0).
+fn variants(weights: &std::path::Path, size: Option<(usize, usize)>) -> thermalloc::Result<String> {
+    let mut model = Model::load(weights)?;
+    if let Some((h, w)) = size {
+        model = model.resized_for_figures(h, w)?;
+    }
+    let mut tuning = TuningOptions::from_env()?;
+    tuning.budget = Some(std::time::Duration::ZERO);
+    let options = EngineOptions {
+        tuning: Some(tuning),
+        ..Default::default()
+    };
+    let engine = Engine::from_model(model, &options)?;
+    let source = match engine.tuning_report() {
+        None => "the fixed policy (THERMALLOC_TUNE=off)".to_string(),
+        Some(t) if t.from_cache => format!(
+            "the timing cache {}",
+            t.cache_file
+                .as_ref()
+                .map_or(String::new(), |f| f.display().to_string())
+        ),
+        Some(t) => {
+            let cached = t
+                .records
+                .iter()
+                .filter(|r| r.source == PickSource::Cache)
+                .count();
+            format!(
+                "the timing cache for {cached} of {} choices, the fixed policy for the rest (`thermalloc tune` measures them)",
+                t.records.len()
+            )
+        }
+    };
+    let mut families: Vec<(&str, Vec<&str>)> = Vec::new();
+    for (_, family, variant) in engine.variants() {
+        match families.iter_mut().find(|(f, _)| *f == family) {
+            Some((_, v)) if !v.contains(&variant) => v.push(variant),
+            Some(_) => {}
+            None => families.push((family, vec![variant])),
+        }
+    }
+    let mut s = format!(
+        "kernel variants at batch {}, from {source}:\n",
+        engine.capacity()
+    );
+    for (family, v) in families {
+        s.push_str(&format!("  {family:<15} {}\n", v.join(", ")));
+    }
+    Ok(s)
 }
 
 /// The text of `thermalloc info`. `size` overrides the input size for the figures; `limits`

@@ -9,6 +9,7 @@ mod info;
 mod plot;
 mod preprocess;
 mod synth;
+mod tune;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -46,6 +47,8 @@ enum Command {
     Demo(demo::Args),
     /// Write the deterministic fixtures (tiny weights and frames) into a directory.
     Fixtures(fixtures::Args),
+    /// Time every kernel variant of the model's graph on this adapter and fill the timing cache.
+    Tune(tune::Args),
 }
 
 /// Mesa prints `error: XDG_RUNTIME_DIR is invalid or not set` on every Vulkan start without
@@ -86,6 +89,7 @@ fn main() -> ExitCode {
         Command::Preprocess(a) => preprocess::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Fixtures(a) => fixtures::run(a),
+        Command::Tune(a) => tune::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -147,6 +147,25 @@ impl KernelOp for AttentionOp {
         let rows = (p.batch * p.tokens) as u64;
         f32_bytes(rows * 4 * (p.heads * p.dim_head) as u64)
     }
+
+    fn candidates(&self, subgroups: bool) -> Vec<Box<dyn KernelOp>> {
+        if !FAST_DIM_HEADS.contains(&self.p.dim_head) {
+            return Vec::new();
+        }
+        let mut variants = vec![AttentionVariant::Scalar, AttentionVariant::Vec4];
+        if subgroups {
+            variants.push(AttentionVariant::Subgroup);
+        }
+        variants
+            .into_iter()
+            .map(|variant| -> Box<dyn KernelOp> {
+                Box::new(AttentionOp {
+                    variant,
+                    ..self.clone()
+                })
+            })
+            .collect()
+    }
 }
 
 pub fn catalogue() -> Vec<Interface> {

@@ -162,6 +162,21 @@ impl KernelOp for DepthwiseOp {
         let output = b * (p.out_height * p.out_width) as u64 * c;
         f32_bytes(input + output + (p.kernel * p.kernel) as u64 * c + c)
     }
+
+    fn candidates(&self, _subgroups: bool) -> Vec<Box<dyn KernelOp>> {
+        if !DepthwiseVariant::Vec4.fits(&self.p) {
+            return Vec::new();
+        }
+        DepthwiseVariant::ALL
+            .into_iter()
+            .map(|variant| -> Box<dyn KernelOp> {
+                Box::new(DepthwiseOp {
+                    variant,
+                    ..self.clone()
+                })
+            })
+            .collect()
+    }
 }
 
 pub fn catalogue() -> Vec<Interface> {

@@ -229,6 +229,25 @@ impl KernelOp for GemmOp {
         };
         f32_bytes(m * k + k * n + p.has_bias as u64 * n + gate + residual + m * n)
     }
+
+    fn candidates(&self, subgroups: bool) -> Vec<Box<dyn KernelOp>> {
+        let fitting: Vec<GemmVariant> = GemmVariant::ALL
+            .into_iter()
+            .filter(|v| v.fits(self.p.n, self.p.k) && (*v != GemmVariant::Subgroup || subgroups))
+            .collect();
+        if fitting.len() < 2 {
+            return Vec::new();
+        }
+        fitting
+            .into_iter()
+            .map(|variant| -> Box<dyn KernelOp> {
+                Box::new(GemmOp {
+                    variant,
+                    ..self.clone()
+                })
+            })
+            .collect()
+    }
 }
 
 pub fn catalogue() -> Vec<Interface> {

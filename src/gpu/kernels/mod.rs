@@ -51,6 +51,12 @@ pub trait KernelOp: std::fmt::Debug + Send + Sync {
     }
     /// Bytes read and written for the batch, each buffer element once (its traffic at best).
     fn bytes(&self, batch: Batch) -> u64;
+    /// The same op in each variant that can run it, the family's portable reference first, for
+    /// the tuner; empty where there is nothing to choose. `subgroups`: the adapter has
+    /// subgroups of at least 8 lanes.
+    fn candidates(&self, _subgroups: bool) -> Vec<Box<dyn KernelOp>> {
+        Vec::new()
+    }
 }
 
 /// A uniform params struct shared with WGSL, for the layout check of `tests/shaders.rs`.

@@ -1,0 +1,98 @@
+//! `thermalloc tune`: times every kernel variant of a model's graph on this adapter, with no
+//! budget, and fills the timing cache; prints what each op ran in and what was picked.
+
+use crate::infer::engine_options;
+use std::path::PathBuf;
+use thermalloc::{Backend, Engine, Model, PickSource, TuneMode, TuningOptions};
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long)]
+    weights: PathBuf,
+    /// The batch to tune for (picks are per batch size).
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    batch: u32,
+    /// Another input size than the config's (the position embedding is zeroed: speed only).
+    #[arg(long, requires = "width", value_parser = clap::value_parser!(u32).range(1..=8192))]
+    height: Option<u32>,
+    #[arg(long, requires = "height", value_parser = clap::value_parser!(u32).range(1..=8192))]
+    width: Option<u32>,
+    /// Retune what the cache already holds (as THERMALLOC_TUNE=full).
+    #[arg(long)]
+    full: bool,
+}
+
+pub fn run(a: Args) -> thermalloc::Result<()> {
+    let mut model = Model::load(&a.weights)?;
+    if let Some((h, w)) = a.height.zip(a.width) {
+        model = model.resized_for_figures(h as usize, w as usize)?;
+    }
+    let mut tuning = TuningOptions::from_env()?;
+    if a.full {
+        tuning.mode = TuneMode::Full;
+    }
+    if tuning.mode == TuneMode::Off {
+        tuning.mode = TuneMode::Cached;
+    }
+    tuning.budget = None;
+    let mut options = engine_options(Backend::Gpu, a.batch);
+    options.tuning = Some(tuning);
+    let engine = Engine::from_model(model, &options)?;
+    let report = engine.tuning_report().expect("a GPU engine that tuned");
+    println!(
+        "adapter: {}, batch {}, tuning {} ({:.1} s)",
+        engine.device_name(),
+        engine.capacity(),
+        report.mode.name(),
+        report.seconds
+    );
+    println!(
+        "{:<26} {:<10} {:<44} {:<12} {:>10}",
+        "op", "family", "variants (ms per dispatch)", "pick", "rate"
+    );
+    for r in &report.records {
+        let times: Vec<String> = r
+            .times
+            .iter()
+            .map(|v| match v.seconds {
+                Some(s) => format!("{} {:.3}", v.variant, s * 1e3),
+                None => format!("{} dropped", v.variant),
+            })
+            .collect();
+        let pick_seconds = r
+            .times
+            .iter()
+            .find(|v| v.variant == r.pick)
+            .and_then(|v| v.seconds);
+        let rate = match pick_seconds {
+            Some(s) if r.flops > 0 => format!("{:.2} GFLOP/s", r.flops as f64 / s * 1e-9),
+            Some(s) => format!("{:.2} GB/s", r.bytes as f64 / s * 1e-9),
+            None => String::new(),
+        };
+        let source = match r.source {
+            PickSource::Cache => "cache",
+            PickSource::Measured => "measured",
+            PickSource::Policy => "policy",
+        };
+        println!(
+            "{:<26} {:<10} {:<44} {:<12} {:>10}",
+            r.op,
+            r.family,
+            if times.is_empty() {
+                format!("({source})")
+            } else {
+                times.join(", ")
+            },
+            r.pick,
+            rate
+        );
+    }
+    if report.from_cache {
+        println!("every pick came from the cache: nothing was timed");
+    }
+    match &report.cache_file {
+        Some(f) => println!("timing cache: {}", f.display()),
+        None => println!("timing cache: none (set THERMALLOC_CACHE_DIR or HOME)"),
+    }
+    Ok(())
+}

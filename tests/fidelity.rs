@@ -1,0 +1,95 @@
+//! The f32 GPU path against the f64 reference at the contract's default config (270×480, the
+//! full transformer), where error has the most room to grow: every GEMM variant forced in turn,
+//! and the tuned engine, within 5e-5 (position relative to position_std, quaternion components
+//! absolute).
+
+mod common;
+
+use common::*;
+use thermalloc::data::test_frames::synthetic_frame;
+use thermalloc::model::fixtures::{random_model, save, state_dict};
+use thermalloc::model::Naming;
+use thermalloc::Config;
+
+const BOUND: f64 = 5e-5;
+
+fn parse(csv: &str) -> Vec<[f64; 7]> {
+    csv.lines()
+        .skip(1)
+        .map(|l| {
+            let v: Vec<f64> = l.split(',').skip(1).map(|x| x.parse().unwrap()).collect();
+            v.try_into().unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant() {
+    let dir = temp_dir("fidelity");
+    let c = Config {
+        position_std: [40.0, 25.0, 3.0],
+        position_mean: [100.0, -50.0, 2.0],
+        ..Config::default()
+    };
+    let weights = dir.join("default.safetensors");
+    save(
+        &weights,
+        &state_dict(&random_model(&c, 99), Naming::Torchvision),
+        Some(&c),
+    )
+    .unwrap();
+    let frames: Vec<_> = (0..2)
+        .map(|i| {
+            let p = dir.join(format!("f{i}.png"));
+            synthetic_frame(480, 270, i == 0, 40 + i).save(&p).unwrap();
+            p
+        })
+        .collect();
+    let infer = |env: &[(&str, &str)], backend: &str| {
+        let mut cmd = thermalloc();
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        let out = cmd
+            .env("THERMALLOC_CACHE_DIR", dir.join("cache"))
+            .args(["infer", "--backend", backend, "--weights"])
+            .arg(&weights)
+            .args(&frames)
+            .output()
+            .unwrap();
+        assert_succeeded(&out);
+        parse(&String::from_utf8(out.stdout).unwrap())
+    };
+    let want = infer(&[], "cpu");
+    let off = [("THERMALLOC_TUNE", "off")];
+    for (what, env) in [
+        ("scalar GEMM", vec![off[0], ("THERMALLOC_GEMM", "scalar")]),
+        ("vec4 GEMM", vec![off[0], ("THERMALLOC_GEMM", "vec4")]),
+        (
+            "subgroup GEMM",
+            vec![off[0], ("THERMALLOC_GEMM", "subgroup")],
+        ),
+        ("tuned", vec![("THERMALLOC_TUNE", "full")]),
+    ] {
+        let got = infer(&env, "gpu");
+        let mut worst = (0.0f64, 0.0f64);
+        for (g, w) in got.iter().zip(&want) {
+            for i in 0..3 {
+                worst.0 = worst.0.max((g[i] - w[i]).abs() / c.position_std[i] as f64);
+            }
+            for i in 3..7 {
+                worst.1 = worst.1.max((g[i] - w[i]).abs());
+            }
+        }
+        eprintln!(
+            "{what}: position {:.2e} (of the std), quaternion {:.2e}",
+            worst.0, worst.1
+        );
+        assert!(
+            worst.0 <= BOUND && worst.1 <= BOUND,
+            "{what}: position {:.2e}, quaternion {:.2e} against the f64 reference",
+            worst.0,
+            worst.1
+        );
+    }
+}

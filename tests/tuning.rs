@@ -1,0 +1,282 @@
+//! Self-tuning: picks come from measurements and are kept in the timing cache; a slower
+//! variant loses, a wrong one is dropped, the cache round-trips and refuses stale or corrupt
+//! files, and the poses are the reference's whatever the tuning.
+
+mod common;
+
+use common::*;
+use std::path::{Path, PathBuf};
+use thermalloc::data::test_frames::synthetic_frame;
+use thermalloc::gpu::tuning::cache::{Entry, Identity, TimingCache, WGPU_VERSION};
+use thermalloc::model::fixtures::{random_model, tiny_config, TINY_SEED};
+use thermalloc::{
+    Engine, EngineOptions, Frame, PickSource, Pose, TuneMode, TuneReport, TuningOptions,
+};
+
+fn frames() -> Vec<Frame> {
+    (0..3)
+        .map(|i| synthetic_frame(96, 64, i % 2 == 0, 300 + i))
+        .collect()
+}
+
+fn tuning(mode: TuneMode, dir: &Path) -> TuningOptions {
+    TuningOptions {
+        mode,
+        budget: None,
+        cache_dir: Some(dir.to_path_buf()),
+        ..Default::default()
+    }
+}
+
+/// An engine of the tiny model built with these tuning options; its poses and tuning report.
+fn run(options: TuningOptions) -> (Vec<Pose>, TuneReport) {
+    let model = random_model(&tiny_config(), TINY_SEED);
+    let mut engine = Engine::from_model(
+        model,
+        &EngineOptions {
+            tuning: Some(options),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let poses = engine.infer(&frames()).unwrap();
+    (poses, engine.tuning_report().expect("tuned").clone())
+}
+
+fn reference() -> Vec<Pose> {
+    thermalloc::cpu::infer(&random_model(&tiny_config(), TINY_SEED), &frames())
+}
+
+fn pick<'a>(report: &'a TuneReport, op: &str) -> &'a thermalloc::TuneRecord {
+    report.records.iter().find(|r| r.op == op).unwrap()
+}
+
+#[test]
+fn tuning_fills_the_cache_and_a_later_build_times_nothing() {
+    let dir = temp_dir("tune-cache");
+    let (first, report) = run(tuning(TuneMode::Cached, &dir));
+    assert!(!report.from_cache);
+    assert!(report
+        .records
+        .iter()
+        .all(|r| r.source == PickSource::Measured));
+    assert!(
+        report.records.len() > 30,
+        "{} ops tuned",
+        report.records.len()
+    );
+    let file = report.cache_file.clone().unwrap();
+    assert!(file.starts_with(&dir) && file.is_file());
+    let (second, again) = run(tuning(TuneMode::Cached, &dir));
+    assert!(again.from_cache, "the second build timed something");
+    assert!(again.records.iter().all(|r| r.source == PickSource::Cache));
+    let picks = |r: &TuneReport| r.records.iter().map(|x| x.pick).collect::<Vec<_>>();
+    assert_eq!(picks(&report), picks(&again));
+    assert_eq!(first, second, "the same picks give the same poses");
+    assert_poses_close("tuned against the reference", &first, &reference(), 1e-4);
+    // Full retunes everything, cache or not.
+    let (_, full) = run(tuning(TuneMode::Full, &dir));
+    assert!(full
+        .records
+        .iter()
+        .all(|r| r.source == PickSource::Measured));
+}
+
+#[test]
+fn the_tuner_picks_the_faster_variant() {
+    let dir = temp_dir("tune-slow");
+    let (_, plain) = run(tuning(TuneMode::Full, &dir));
+    // On llvmpipe the vec4 depthwise is several times the scalar one: the measurement says so.
+    assert_eq!(pick(&plain, "block1.depthwise").pick, "vec4");
+    let mut slow = tuning(TuneMode::Full, &dir);
+    slow.slow_variant = Some("depthwise/vec4".into());
+    let (poses, slowed) = run(slow);
+    for r in slowed.records.iter().filter(|r| r.family == "depthwise") {
+        assert_eq!(r.pick, "scalar", "{} kept the slowed variant", r.op);
+    }
+    assert_poses_close("slowed depthwise", &poses, &reference(), 1e-4);
+}
+
+#[test]
+fn a_variant_that_disagrees_is_dropped() {
+    let dir = temp_dir("tune-wrong");
+    let mut wrong = tuning(TuneMode::Full, &dir);
+    wrong.wrong_variant = Some("gemm/vec4_narrow".into());
+    let (poses, report) = run(wrong);
+    let gemms: Vec<_> = report
+        .records
+        .iter()
+        .filter(|r| r.family == "gemm")
+        .collect();
+    assert!(!gemms.is_empty());
+    let mut dropped = 0;
+    for r in gemms {
+        assert_ne!(r.pick, "vec4_narrow", "{}", r.op);
+        // Ops of a shape measured before in the build show that op's agreeing times only.
+        if let Some(narrow) = r.times.iter().find(|v| v.variant == "vec4_narrow") {
+            assert!(
+                !narrow.agrees && narrow.seconds.is_none(),
+                "{}: {narrow:?}",
+                r.op
+            );
+            dropped += 1;
+        }
+    }
+    assert!(dropped > 10, "{dropped} ops showed the dropped variant");
+    assert_poses_close("a wrong variant dropped", &poses, &reference(), 1e-4);
+}
+
+#[test]
+fn a_spent_budget_keeps_the_policy_and_a_later_build_goes_on() {
+    let dir = temp_dir("tune-budget");
+    let mut none = tuning(TuneMode::Cached, &dir);
+    none.budget = Some(std::time::Duration::ZERO);
+    let (poses, report) = run(none);
+    assert!(report
+        .records
+        .iter()
+        .all(|r| r.source == PickSource::Policy));
+    assert!(!report.from_cache);
+    assert_poses_close("the fixed policy", &poses, &reference(), 1e-4);
+    let (_, later) = run(tuning(TuneMode::Cached, &dir));
+    assert!(later
+        .records
+        .iter()
+        .all(|r| r.source == PickSource::Measured));
+}
+
+fn identity() -> Identity {
+    Identity::of(&gpu())
+}
+
+#[test]
+fn the_cache_round_trips_and_refuses_stale_and_corrupt_files() {
+    let dir = temp_dir("tune-file");
+    let id = identity();
+    assert_eq!(id.wgpu, WGPU_VERSION);
+    let lock = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.lock"));
+    assert!(
+        lock.unwrap()
+            .contains(&format!("name = \"wgpu\"\nversion = \"{WGPU_VERSION}\"")),
+        "WGPU_VERSION is not the wgpu of Cargo.lock"
+    );
+    let file = id.file(&dir);
+    let mut cache = TimingCache {
+        identity: Some(id.clone()),
+        ..Default::default()
+    };
+    cache.entries.insert(
+        "gemm|00|[]".into(),
+        Entry {
+            variant: "subgroup".into(),
+            seconds: [("subgroup".to_string(), 1e-3)].into(),
+        },
+    );
+    cache.save(&file).unwrap();
+    assert_eq!(TimingCache::load(&file, &id), cache);
+    // Another driver (or wgpu, crate, shaders): stale, so empty.
+    let newer = Identity {
+        driver_info: format!("{} (updated)", id.driver_info),
+        ..id.clone()
+    };
+    assert!(TimingCache::load(&file, &newer).entries.is_empty());
+    let shaders = Identity {
+        shaders: "0000000000000000".into(),
+        ..id.clone()
+    };
+    assert!(TimingCache::load(&file, &shaders).entries.is_empty());
+    // Truncated: empty, and an engine built over it is right and rewrites it whole.
+    let text = std::fs::read_to_string(&file).unwrap();
+    std::fs::write(&file, &text[..text.len() / 2]).unwrap();
+    assert!(TimingCache::load(&file, &id).entries.is_empty());
+    let (poses, report) = run(tuning(TuneMode::Cached, &dir));
+    assert_eq!(report.cache_file.as_deref(), Some(file.as_path()));
+    assert!(report
+        .records
+        .iter()
+        .all(|r| r.source == PickSource::Measured));
+    assert_poses_close("over a corrupt cache", &poses, &reference(), 1e-4);
+    assert!(!TimingCache::load(&file, &id).entries.is_empty());
+}
+
+#[test]
+fn poses_agree_with_tuning_off_cached_and_full() {
+    let dir = temp_dir("tune-modes");
+    let off = {
+        let model = random_model(&tiny_config(), TINY_SEED);
+        let options = EngineOptions {
+            tuning: Some(tuning(TuneMode::Off, &dir)),
+            ..Default::default()
+        };
+        let mut engine = Engine::from_model(model, &options).unwrap();
+        assert!(engine.tuning_report().is_none());
+        engine.infer(&frames()).unwrap()
+    };
+    let (full, _) = run(tuning(TuneMode::Full, &dir));
+    let (cached, report) = run(tuning(TuneMode::Cached, &dir));
+    assert!(report.from_cache);
+    assert_poses_close("full against off", &full, &off, 1e-5);
+    assert_poses_close("cached against off", &cached, &off, 1e-5);
+    assert_eq!(full, cached);
+}
+
+#[test]
+fn the_tune_command_fills_the_cache_and_a_second_run_times_nothing() {
+    let dir: PathBuf = temp_dir("tune-cli");
+    let tune = || {
+        let out = thermalloc()
+            .env("THERMALLOC_CACHE_DIR", &dir)
+            .args(["tune", "--batch", "2", "--weights"])
+            .arg(fixtures_dir().join("tiny.safetensors"))
+            .output()
+            .unwrap();
+        assert_succeeded(&out);
+        (
+            String::from_utf8(out.stdout).unwrap(),
+            String::from_utf8(out.stderr).unwrap(),
+        )
+    };
+    let (first, said) = tune();
+    assert!(said.contains("thermalloc: tuning"), "{said}");
+    assert!(
+        first.contains("block0.project") && first.contains("GFLOP/s"),
+        "{first}"
+    );
+    assert!(
+        first.contains(&format!("timing cache: {}", dir.display())),
+        "{first}"
+    );
+    let (second, said) = tune();
+    assert!(!said.contains("tuning"), "{said}");
+    assert!(second.contains("nothing was timed"), "{second}");
+    // bench --json says where its picks came from; an unknown mode is an error naming it.
+    let out = thermalloc()
+        .env("THERMALLOC_CACHE_DIR", &dir)
+        .args([
+            "bench",
+            "--json",
+            "--batch",
+            "2",
+            "--frames",
+            "2",
+            "--weights",
+        ])
+        .arg(fixtures_dir().join("tiny.safetensors"))
+        .output()
+        .unwrap();
+    assert_succeeded(&out);
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(json["tuning"], "cached");
+    assert_eq!(json["tuned_from_cache"], true);
+    assert!(json["variants"]["gemm"].is_array(), "{json}");
+    let out = thermalloc()
+        .env("THERMALLOC_TUNE", "sometimes")
+        .args(["infer", "--weights"])
+        .arg(fixtures_dir().join("tiny.safetensors"))
+        .arg(fixtures_dir().join("frames"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("THERMALLOC_TUNE=\"sometimes\""), "{err}");
+}
