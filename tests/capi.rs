@@ -107,7 +107,10 @@ fn poses_through_the_c_abi_equal_the_library_s() {
             }
         };
         assert_eq!(rc, 0, "{}", take(error));
-        assert_eq!(poses, want.to_array());
+        // Both engines tune from the same cache; a budget cut short can leave them different
+        // picks, so the poses agree to the kernels' tolerance rather than bit for bit.
+        let got = thermalloc::Pose::from_array(poses);
+        assert_poses_close("C ABI against the library", &[got], &[*want], 1e-5);
     }
     unsafe { thermalloc_engine_free(engine) };
     let version = unsafe { CStr::from_ptr(thermalloc_version()) };

@@ -252,6 +252,7 @@ fn the_tune_command_fills_the_cache_and_a_second_run_times_nothing() {
     // bench --json says where its picks came from; an unknown mode is an error naming it.
     let out = thermalloc()
         .env("THERMALLOC_CACHE_DIR", &dir)
+        .env("THERMALLOC_TUNE", "cached")
         .args([
             "bench",
             "--json",

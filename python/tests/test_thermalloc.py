@@ -11,7 +11,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-import thermalloc
+# Poses are compared number for number with the command line's: both take the fixed variant
+# policy, not whatever the timing cache holds when each starts.
+os.environ["THERMALLOC_TUNE"] = "off"
+
+import thermalloc  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 FIXTURES = ROOT / "weights-fixtures"

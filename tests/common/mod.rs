@@ -116,7 +116,11 @@ pub fn temp_dir(name: &str) -> std::path::PathBuf {
     d
 }
 
-/// The `thermalloc` binary of this build.
+/// The `thermalloc` binary of this build, with the fixed variant policy (`THERMALLOC_TUNE=off`)
+/// unless a test sets the variable again: runs compared number for number must not depend on
+/// what the timing cache holds when they start.
 pub fn thermalloc() -> std::process::Command {
-    std::process::Command::new(env!("CARGO_BIN_EXE_thermalloc"))
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_thermalloc"));
+    cmd.env("THERMALLOC_TUNE", "off");
+    cmd
 }
