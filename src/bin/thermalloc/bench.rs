@@ -1,6 +1,7 @@
 //! `thermalloc bench`: frames per second and achieved GFLOP/s, measured the same way every time.
 
 use crate::infer::engine_options;
+use crate::input_size::InputSize;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -21,11 +22,8 @@ pub struct Args {
     frames: u32,
     #[arg(long, value_enum, default_value = "gpu")]
     backend: Backend,
-    /// Another input size than the config's (the position embedding is zeroed: speed only).
-    #[arg(long, requires = "width", value_parser = clap::value_parser!(u32).range(1..=8192))]
-    height: Option<u32>,
-    #[arg(long, requires = "height", value_parser = clap::value_parser!(u32).range(1..=8192))]
-    width: Option<u32>,
+    #[command(flatten)]
+    size: InputSize,
     /// GPU time per op and per kernel, from timestamp queries.
     #[arg(long)]
     profile: bool,
@@ -38,10 +36,7 @@ pub struct Args {
 const WARMUP_BATCHES: usize = 2;
 
 pub fn run(a: Args) -> Result<()> {
-    let mut model = Model::load(&a.weights)?;
-    if let Some((h, w)) = a.height.zip(a.width) {
-        model = model.resized_for_figures(h as usize, w as usize)?;
-    }
+    let model = a.size.load(&a.weights)?;
     let report = measure(model, &a)?;
     if a.json {
         println!(

@@ -1,5 +1,6 @@
 //! `thermalloc info`: what a weights file holds and costs before you run it.
 
+use crate::input_size::InputSize;
 use std::path::PathBuf;
 use thermalloc::model::config::FIELDS;
 use thermalloc::model::cost::{flops_per_frame, parameter_counts};
@@ -13,34 +14,27 @@ use thermalloc::{
 pub struct Args {
     #[arg(long)]
     weights: PathBuf,
-    /// Figures for this input height instead of the config's (with --width).
-    #[arg(long, requires = "width", value_parser = clap::value_parser!(u32).range(1..=8192))]
-    height: Option<u32>,
-    #[arg(long, requires = "height", value_parser = clap::value_parser!(u32).range(1..=8192))]
-    width: Option<u32>,
+    #[command(flatten)]
+    size: InputSize,
     /// List the file's keys that the model does not use.
     #[arg(long)]
     verbose: bool,
 }
 
 pub fn run(a: Args) -> thermalloc::Result<()> {
-    let size = a.height.zip(a.width).map(|(h, w)| (h as usize, w as usize));
+    let size = a.size.get();
     let adapter = probe_adapter(None).map_err(|e| e.to_string());
     let has_adapter = adapter.is_ok();
     print!("{}", report(&a.weights, size, adapter, a.verbose)?);
     if has_adapter {
-        print!("{}", variants(&a.weights, size)?);
+        print!("{}", variants(a.size.load(&a.weights)?)?);
     }
     Ok(())
 }
 
 /// The kernel variant of each family an engine would run at batch 8, and where the picks come
 /// from; nothing is timed (a budget of 0).
-fn variants(weights: &std::path::Path, size: Option<(usize, usize)>) -> thermalloc::Result<String> {
-    let mut model = Model::load(weights)?;
-    if let Some((h, w)) = size {
-        model = model.resized_for_figures(h, w)?;
-    }
+fn variants(model: Model) -> thermalloc::Result<String> {
     let mut tuning = TuningOptions::from_env()?;
     tuning.budget = Some(std::time::Duration::ZERO);
     let options = EngineOptions {

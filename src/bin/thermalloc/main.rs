@@ -6,6 +6,7 @@ mod eval;
 mod fixtures;
 mod infer;
 mod info;
+mod input_size;
 mod plot;
 mod preprocess;
 mod synth;

@@ -2,8 +2,9 @@
 //! budget, and fills the timing cache; prints what each op ran in and what was picked.
 
 use crate::infer::engine_options;
+use crate::input_size::InputSize;
 use std::path::PathBuf;
-use thermalloc::{Backend, Engine, Model, PickSource, TuneMode, TuningOptions};
+use thermalloc::{Backend, Engine, PickSource, TuneMode, TuningOptions};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -12,21 +13,15 @@ pub struct Args {
     /// The batch to tune for (picks are per batch size).
     #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=4096))]
     batch: u32,
-    /// Another input size than the config's (the position embedding is zeroed: speed only).
-    #[arg(long, requires = "width", value_parser = clap::value_parser!(u32).range(1..=8192))]
-    height: Option<u32>,
-    #[arg(long, requires = "height", value_parser = clap::value_parser!(u32).range(1..=8192))]
-    width: Option<u32>,
+    #[command(flatten)]
+    size: InputSize,
     /// Retune what the cache already holds (as THERMALLOC_TUNE=full).
     #[arg(long)]
     full: bool,
 }
 
 pub fn run(a: Args) -> thermalloc::Result<()> {
-    let mut model = Model::load(&a.weights)?;
-    if let Some((h, w)) = a.height.zip(a.width) {
-        model = model.resized_for_figures(h as usize, w as usize)?;
-    }
+    let model = a.size.load(&a.weights)?;
     let mut tuning = TuningOptions::from_env()?;
     if a.full {
         tuning.mode = TuneMode::Full;
