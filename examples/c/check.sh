@@ -4,6 +4,8 @@
 # same f32 values; C prints them with %.9g, Rust with the shortest exact form).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
+# Both programs take the fixed variant policy, so that neither depends on the timing cache.
+export THERMALLOC_TUNE=off
 out=$(mktemp -d)
 cc -O2 -Wall -Wextra -Werror -Iinclude examples/c/infer.c -Ltarget/release -lthermalloc -lpng \
     -o "$out/infer"
