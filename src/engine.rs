@@ -48,8 +48,7 @@ impl Default for EngineOptions {
 
 enum Runner {
     Gpu(Box<GpuEngine>),
-    /// The last frames run, for [`Engine::rerun`].
-    Cpu(Vec<Frame>),
+    Cpu,
 }
 
 pub struct Engine {
@@ -96,7 +95,7 @@ impl Engine {
 
     pub fn from_model(model: Model, options: &EngineOptions) -> Result<Engine> {
         let runner = match options.backend {
-            Backend::Cpu => Runner::Cpu(Vec::new()),
+            Backend::Cpu => Runner::Cpu,
             Backend::Gpu => {
                 let tuning = match &options.tuning {
                     Some(t) => t.clone(),
@@ -121,7 +120,7 @@ impl Engine {
     pub fn backend(&self) -> Backend {
         match self.runner {
             Runner::Gpu(_) => Backend::Gpu,
-            Runner::Cpu(_) => Backend::Cpu,
+            Runner::Cpu => Backend::Cpu,
         }
     }
 
@@ -129,7 +128,7 @@ impl Engine {
     pub fn device_name(&self) -> String {
         match &self.runner {
             Runner::Gpu(g) => g.ctx.adapter_name(),
-            Runner::Cpu(_) => "CPU reference (f64)".to_string(),
+            Runner::Cpu => "CPU reference (f64)".to_string(),
         }
     }
 
@@ -137,7 +136,7 @@ impl Engine {
     pub fn capacity(&self) -> usize {
         match &self.runner {
             Runner::Gpu(g) => g.capacity,
-            Runner::Cpu(_) => self.max_batch,
+            Runner::Cpu => self.max_batch,
         }
     }
 
@@ -149,7 +148,7 @@ impl Engine {
                 .into_iter()
                 .map(|(op, family, variant)| (op.to_string(), family, variant))
                 .collect(),
-            Runner::Cpu(_) => Vec::new(),
+            Runner::Cpu => Vec::new(),
         }
     }
 
@@ -157,7 +156,7 @@ impl Engine {
     pub fn tuning_report(&self) -> Option<&TuneReport> {
         match &self.runner {
             Runner::Gpu(g) => g.tuning.as_ref(),
-            Runner::Cpu(_) => None,
+            Runner::Cpu => None,
         }
     }
 
@@ -165,22 +164,17 @@ impl Engine {
     pub fn infer(&mut self, frames: &[Frame]) -> Result<Vec<Pose>> {
         match &mut self.runner {
             Runner::Gpu(g) => g.infer(frames),
-            Runner::Cpu(last) => {
-                last.clear();
-                last.extend_from_slice(frames);
-                Ok(crate::cpu::infer(&self.model, frames))
-            }
+            Runner::Cpu => Ok(crate::cpu::infer(&self.model, frames)),
         }
     }
 
-    /// Runs the last batch again on the inputs already uploaded (for benchmarks).
+    /// Runs the last batch again on the inputs already uploaded to the GPU (for benchmarks).
     pub fn rerun(&mut self) -> Result<Vec<Pose>> {
         match &mut self.runner {
             Runner::Gpu(g) => g.rerun(),
-            Runner::Cpu(last) if last.is_empty() => {
-                Err(Error::Invalid("rerun before any batch was run".into()))
-            }
-            Runner::Cpu(last) => Ok(crate::cpu::infer(&self.model, last)),
+            Runner::Cpu => Err(Error::Invalid(
+                "the CPU reference keeps no uploaded batch to rerun".into(),
+            )),
         }
     }
 
@@ -189,7 +183,7 @@ impl Engine {
     pub fn profile(&mut self, frames: &[Frame]) -> Result<Vec<OpTiming>> {
         match &mut self.runner {
             Runner::Gpu(g) => g.profile(frames),
-            Runner::Cpu(_) => Err(Error::Invalid(
+            Runner::Cpu => Err(Error::Invalid(
                 "the CPU reference has no per-op GPU profile".into(),
             )),
         }

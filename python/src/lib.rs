@@ -157,7 +157,6 @@ struct Engine {
     engine: Mutex<thermalloc::Engine>,
     device: String,
     config: String,
-    info: String,
 }
 
 impl Engine {
@@ -244,7 +243,6 @@ impl Engine {
         Ok(Engine {
             device: engine.device_name(),
             config: engine.model().config.to_json(),
-            info: info_json(&engine),
             engine: Mutex::new(engine),
         })
     }
@@ -288,7 +286,8 @@ impl Engine {
 
     /// What `thermalloc info` reports: naming, config, tokens, parameters, FLOPs, memory.
     fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        py.import("json")?.call_method1("loads", (&self.info,))
+        let info = py.detach(|| info_json(&self.engine.lock().unwrap_or_else(|p| p.into_inner())));
+        py.import("json")?.call_method1("loads", (info,))
     }
 }
 
