@@ -251,3 +251,71 @@ fn gemm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         }
     }
 }
+
+// gemm_tiled, for GPUs: a 64 × 64 block of out per workgroup of 256 invocations (16 × 16),
+// each holding a 4 × 4 tile in four vec4 accumulators (16 registers, not 256). A and W pass
+// through workgroup memory in k-steps of 16, loaded by all 256 lanes as coalesced vec4s (A
+// along k, W along n; the SE gate applied on the way in); A is stored transposed, so that the
+// inner loop reads the 4 rows of a thread as one vec4. Rows of 17 vec4s keep neighbouring
+// lanes on different banks. k and n multiples of 4; any m; edges load zeros and mask stores.
+const TILE_ROWS: u32 = 64u;
+const TILE_K: u32 = 16u;
+const TILE_STRIDE: u32 = 17u;
+var<workgroup> tile_a: array<vec4<f32>, 272>;
+var<workgroup> tile_w: array<vec4<f32>, 272>;
+
+@compute @workgroup_size(256)
+fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+              @builtin(local_invocation_index) t: u32) {
+    let n4 = p.n / 4u;
+    let k4 = p.k / 4u;
+    let m0 = tile_row(wid, nwg) * TILE_ROWS;
+    let c0 = wid.x * 16u;
+    let tx = t % 16u;
+    let ty = t / 16u;
+    // What this lane loads: a row of A with 4 k, and a k-row of W with 4 columns.
+    let ar = t / 4u;
+    let aq = t % 4u;
+    let wr = t / 16u;
+    let wq = t % 16u;
+    var acc0 = vec4<f32>();
+    var acc1 = vec4<f32>();
+    var acc2 = vec4<f32>();
+    var acc3 = vec4<f32>();
+    for (var kb = 0u; kb < k4; kb += TILE_K / 4u) {
+        var av = vec4<f32>();
+        let row = m0 + ar;
+        if (row < p.m && kb + aq < k4) {
+            av = a4[row * k4 + kb + aq];
+            if (p.gate_rows != 0u) {
+                av *= gate4[(row / p.gate_rows) * k4 + kb + aq];
+            }
+        }
+        for (var j = 0u; j < 4u; j++) {
+            tile_a[(aq * 4u + j) * TILE_STRIDE + ar / 4u][ar % 4u] = av[j];
+        }
+        var wv = vec4<f32>();
+        if (kb * 4u + wr < p.k && c0 + wq < n4) {
+            wv = w4[(kb * 4u + wr) * n4 + c0 + wq];
+        }
+        tile_w[wr * TILE_STRIDE + wq] = wv;
+        workgroupBarrier();
+        for (var kk = 0u; kk < TILE_K; kk++) {
+            let a = tile_a[kk * TILE_STRIDE + ty];
+            let b = tile_w[kk * TILE_STRIDE + tx];
+            acc0 += a.x * b;
+            acc1 += a.y * b;
+            acc2 += a.z * b;
+            acc3 += a.w * b;
+        }
+        workgroupBarrier();
+    }
+    let r0 = m0 + ty * 4u;
+    let c = c0 + tx;
+    if (c < n4) {
+        if (r0 < p.m) { store4(r0, c, n4, acc0); }
+        if (r0 + 1u < p.m) { store4(r0 + 1u, c, n4, acc1); }
+        if (r0 + 2u < p.m) { store4(r0 + 2u, c, n4, acc2); }
+        if (r0 + 3u < p.m) { store4(r0 + 3u, c, n4, acc3); }
+    }
+}

@@ -69,6 +69,7 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
             "subgroup GEMM",
             vec![off[0], ("THERMALLOC_GEMM", "subgroup")],
         ),
+        ("tiled GEMM", vec![off[0], ("THERMALLOC_GEMM", "tiled")]),
         ("tuned", vec![("THERMALLOC_TUNE", "full")]),
     ] {
         let got = infer(&env, "gpu");

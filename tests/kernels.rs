@@ -117,6 +117,8 @@ fn gemm_as_conv1x1_matches_conv2d_bn() {
         (2, 9, 13, 24, 48, Act::None),
         (1, 11, 7, 144, 24, Act::Silu),
         (1, 3, 3, 320, 1280, Act::Silu),
+        // Many 64 × 64 blocks, k and n not multiples of the workgroup tile.
+        (1, 33, 35, 36, 132, Act::Silu),
     ] {
         let x = as_f32(&tensor(&mut r, n, cin, h, w));
         let cb = ConvBn {

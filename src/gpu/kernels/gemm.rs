@@ -63,6 +63,9 @@ pub enum GemmVariant {
     /// k and n multiples of 4, subgroups of ≥ 8 lanes: 8 rows × 32 columns, weights loaded
     /// once per subgroup and broadcast.
     Subgroup,
+    /// k and n multiples of 4, for GPUs: 64 × 64 blocks through workgroup memory, 256
+    /// invocations of 4 × 4 outputs each.
+    Tiled,
 }
 
 /// Buffers of every variant: a [m, k], w [k, n], bias [n], gate, residual, out [m, n].
@@ -84,22 +87,24 @@ const VEC4_BINDINGS: &[(u32, Access)] = &[
 ];
 
 impl GemmVariant {
-    pub const ALL: [GemmVariant; 4] = [
+    pub const ALL: [GemmVariant; 5] = [
         GemmVariant::Scalar,
         GemmVariant::Vec4Narrow,
         GemmVariant::Vec4Wide,
         GemmVariant::Subgroup,
+        GemmVariant::Tiled,
     ];
 
     /// The variant for an n×k weight: the fastest the shape and the policy allow.
     pub fn choose(n: usize, k: usize, policy: VariantPolicy) -> GemmVariant {
-        let tiled = n.is_multiple_of(4) && k.is_multiple_of(4);
+        let vec4 = n.is_multiple_of(4) && k.is_multiple_of(4);
         let narrow = !(n / 4).is_multiple_of(4);
         match policy.forced_gemm {
-            _ if !tiled => GemmVariant::Scalar,
+            _ if !vec4 => GemmVariant::Scalar,
             Some(GemmVariant::Vec4Wide) if narrow => GemmVariant::Vec4Narrow,
             Some(v) => v,
             None if policy.subgroups => GemmVariant::Subgroup,
+            None if policy.workgroup_tiles => GemmVariant::Tiled,
             None if narrow => GemmVariant::Vec4Narrow,
             None => GemmVariant::Vec4Wide,
         }
@@ -116,6 +121,7 @@ impl GemmVariant {
             GemmVariant::Vec4Narrow => "vec4_narrow",
             GemmVariant::Vec4Wide => "vec4_wide",
             GemmVariant::Subgroup => "subgroup",
+            GemmVariant::Tiled => "tiled",
         }
     }
 
@@ -125,6 +131,7 @@ impl GemmVariant {
             GemmVariant::Vec4Narrow => (&SHADER, "gemm_vec4_narrow", VEC4_BINDINGS),
             GemmVariant::Vec4Wide => (&SHADER, "gemm_vec4_wide", VEC4_BINDINGS),
             GemmVariant::Subgroup => (&SUBGROUP_SHADER, "gemm_subgroup", VEC4_BINDINGS),
+            GemmVariant::Tiled => (&SHADER, "gemm_tiled", VEC4_BINDINGS),
         }
     }
 
@@ -203,6 +210,10 @@ impl KernelOp for GemmOp {
         let v = self.variant;
         match v {
             GemmVariant::Scalar => Grid::Flat(p.m.div_ceil(4) * p.n.div_ceil(4)),
+            GemmVariant::Tiled => Grid::Tiles {
+                x: (p.n / 4).div_ceil(16),
+                y: p.m.div_ceil(64),
+            },
             _ => Grid::Tiles {
                 x: (p.n / 4).div_ceil(v.column_vec4s()),
                 y: p.m.div_ceil(v.rows_per_invocation() * v.workgroup_size()),
@@ -279,9 +290,12 @@ mod tests {
         assert!(!policy(DiscreteGpu, true, None));
         assert!(policy(DiscreteGpu, true, Some(GemmVariant::Subgroup)));
         let gpu = VariantPolicy::new(DiscreteGpu, true, None);
-        assert_eq!(GemmVariant::choose(80, 480, gpu), GemmVariant::Vec4Wide);
-        assert_eq!(GemmVariant::choose(24, 480, gpu), GemmVariant::Vec4Narrow);
+        assert_eq!(GemmVariant::choose(80, 480, gpu), GemmVariant::Tiled);
+        assert_eq!(GemmVariant::choose(24, 480, gpu), GemmVariant::Tiled);
         assert_eq!(GemmVariant::choose(7, 480, gpu), GemmVariant::Scalar);
+        let cpu = VariantPolicy::new(Cpu, false, None);
+        assert_eq!(GemmVariant::choose(80, 480, cpu), GemmVariant::Vec4Wide);
+        assert_eq!(GemmVariant::choose(24, 480, cpu), GemmVariant::Vec4Narrow);
     }
 
     #[test]

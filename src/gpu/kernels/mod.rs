@@ -157,8 +157,8 @@ impl Act {
     }
 }
 
-/// The environment variable that forces one GEMM variant (`scalar`, `vec4`, `subgroup`)
-/// wherever the shape allows it.
+/// The environment variable that forces one GEMM variant (`scalar`, `vec4`, `subgroup`,
+/// `tiled`) wherever the shape allows it.
 pub const GEMM_VARIANT_ENV: &str = "THERMALLOC_GEMM";
 
 /// How kernel variants are picked for an adapter: from its properties, unless forced.
@@ -167,6 +167,9 @@ pub struct VariantPolicy {
     /// Take the subgroup kernels (GEMM and attention): a CPU adapter with subgroups of ≥ 8
     /// lanes, or forced.
     pub subgroups: bool,
+    /// Take the workgroup-memory GEMM: a GPU, where registers and coalesced loads are what
+    /// count (unmeasured here: no GPU was at hand; the tuner measures it where one is).
+    pub workgroup_tiles: bool,
     pub forced_gemm: Option<gemm::GemmVariant>,
 }
 
@@ -180,10 +183,11 @@ impl VariantPolicy {
             Some("scalar") => Some(GemmVariant::Scalar),
             Some("vec4") => Some(GemmVariant::Vec4Wide),
             Some("subgroup") if has8 => Some(GemmVariant::Subgroup),
+            Some("tiled") => Some(GemmVariant::Tiled),
             Some(other) => {
                 return Err(crate::Error::Invalid(format!(
-                    "{GEMM_VARIANT_ENV}={other:?}: expected scalar, vec4 or subgroup (subgroup \
-                     needs subgroups of at least 8 lanes, which {} lacks)",
+                    "{GEMM_VARIANT_ENV}={other:?}: expected scalar, vec4, subgroup or tiled \
+                     (subgroup needs subgroups of at least 8 lanes, which {} lacks)",
                     ctx.adapter_name()
                 )))
             }
@@ -202,6 +206,7 @@ impl VariantPolicy {
         let cpu = device == wgpu::DeviceType::Cpu;
         VariantPolicy {
             subgroups: forced_gemm == Some(gemm::GemmVariant::Subgroup) || (cpu && subgroups_of_8),
+            workgroup_tiles: !cpu,
             forced_gemm,
         }
     }
