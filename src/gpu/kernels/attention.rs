@@ -1,7 +1,7 @@
 //! `shaders/attention.wgsl` (and `attention_subgroup.wgsl`): fused multi-head attention on the
 //! to_qkv output, online softmax, no N×N matrix.
 
-use super::{bytes, f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
+use super::{bytes, f32_bytes, params, Adapter, Batch, Interface, KernelOp, ParamsLayout};
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
 const ATTENTION_WGSL: &str = include_str!("../../../shaders/attention.wgsl");
@@ -148,12 +148,12 @@ impl KernelOp for AttentionOp {
         f32_bytes(rows * 4 * (p.heads * p.dim_head) as u64)
     }
 
-    fn candidates(&self, subgroups: bool) -> Vec<Box<dyn KernelOp>> {
+    fn candidates(&self, adapter: Adapter) -> Vec<Box<dyn KernelOp>> {
         if !FAST_DIM_HEADS.contains(&self.p.dim_head) {
             return Vec::new();
         }
         let mut variants = vec![AttentionVariant::Scalar, AttentionVariant::Vec4];
-        if subgroups {
+        if adapter.subgroups {
             variants.push(AttentionVariant::Subgroup);
         }
         variants

@@ -1,7 +1,7 @@
 //! `shaders/depthwise.wgsl`: depthwise k×k conv, any stride, folded BN and the pipeline's
 //! activation fused.
 
-use super::{bytes, f32_bytes, params, Act, Batch, Interface, KernelOp, ParamsLayout};
+use super::{bytes, f32_bytes, params, Act, Adapter, Batch, Interface, KernelOp, ParamsLayout};
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
@@ -163,7 +163,7 @@ impl KernelOp for DepthwiseOp {
         f32_bytes(input + output + (p.kernel * p.kernel) as u64 * c + c)
     }
 
-    fn candidates(&self, _subgroups: bool) -> Vec<Box<dyn KernelOp>> {
+    fn candidates(&self, _adapter: Adapter) -> Vec<Box<dyn KernelOp>> {
         if !DepthwiseVariant::Vec4.fits(&self.p) {
             return Vec::new();
         }

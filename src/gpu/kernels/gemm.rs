@@ -2,7 +2,7 @@
 //! activation, SE gate and residual fused.
 
 use super::{
-    bytes, f32_bytes, params, Act, Batch, Interface, KernelOp, ParamsLayout, VariantPolicy,
+    bytes, f32_bytes, params, Act, Adapter, Batch, Interface, KernelOp, ParamsLayout, VariantPolicy,
 };
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
@@ -241,10 +241,15 @@ impl KernelOp for GemmOp {
         f32_bytes(m * k + k * n + p.has_bias as u64 * n + gate + residual + m * n)
     }
 
-    fn candidates(&self, subgroups: bool) -> Vec<Box<dyn KernelOp>> {
+    fn candidates(&self, adapter: Adapter) -> Vec<Box<dyn KernelOp>> {
+        let runs = |v: &GemmVariant| match v {
+            GemmVariant::Subgroup => adapter.subgroups,
+            GemmVariant::Tiled => adapter.gpu,
+            _ => true,
+        };
         let fitting: Vec<GemmVariant> = GemmVariant::ALL
             .into_iter()
-            .filter(|v| v.fits(self.p.n, self.p.k) && (*v != GemmVariant::Subgroup || subgroups))
+            .filter(|v| v.fits(self.p.n, self.p.k) && runs(v))
             .collect();
         if fitting.len() < 2 {
             return Vec::new();

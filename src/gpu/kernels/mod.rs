@@ -52,10 +52,28 @@ pub trait KernelOp: std::fmt::Debug + Send + Sync {
     /// Bytes read and written for the batch, each buffer element once (its traffic at best).
     fn bytes(&self, batch: Batch) -> u64;
     /// The same op in each variant that can run it, the family's portable reference first, for
-    /// the tuner; empty where there is nothing to choose. `subgroups`: the adapter has
-    /// subgroups of at least 8 lanes.
-    fn candidates(&self, _subgroups: bool) -> Vec<Box<dyn KernelOp>> {
+    /// the tuner; empty where there is nothing to choose.
+    fn candidates(&self, _adapter: Adapter) -> Vec<Box<dyn KernelOp>> {
         Vec::new()
+    }
+}
+
+/// What the tuner needs to know of an adapter to list an op's candidates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Adapter {
+    /// Subgroups of at least 8 lanes.
+    pub subgroups: bool,
+    /// A GPU rather than a CPU rasteriser: the workgroup-memory variants are candidates only
+    /// there (on llvmpipe they are an order of magnitude slower, and only cost tuning time).
+    pub gpu: bool,
+}
+
+impl Adapter {
+    pub fn of(ctx: &GpuContext) -> Adapter {
+        Adapter {
+            subgroups: ctx.has_subgroups_of(8),
+            gpu: ctx.info.device_type != wgpu::DeviceType::Cpu,
+        }
     }
 }
 
