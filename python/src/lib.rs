@@ -42,10 +42,17 @@ fn numpy_shape(shape: &[usize]) -> String {
     }
 }
 
+/// How a frame is made from pixels of one type: from a borrowed contiguous block (copied into
+/// the frame), or from pixels already copied out of a strided array (moved in).
+struct Makers<T> {
+    rows: fn(&[T], usize, usize, usize) -> thermalloc::Result<Frame>,
+    owned: fn(usize, usize, Vec<T>) -> thermalloc::Result<Frame>,
+}
+
 /// The frames of one array: (H, W) is one frame, (N, H, W) is N.
 fn frames_of_array<T: Copy>(
     a: ArrayViewD<'_, T>,
-    make: fn(&[T], usize, usize, usize) -> thermalloc::Result<Frame>,
+    make: Makers<T>,
     out: &mut Vec<Frame>,
 ) -> PyResult<()> {
     let shape = a.shape().to_vec();
@@ -64,17 +71,22 @@ fn frames_of_array<T: Copy>(
             "frames of shape {shown}: every size must be at least 1"
         )));
     }
-    // A C-contiguous array is read in place; any other layout is copied once, here.
-    let copied: Vec<T>;
-    let pixels = match a.as_slice() {
-        Some(s) => s,
-        None => {
-            copied = a.iter().copied().collect();
-            &copied
+    // A C-contiguous array is read in place; any other layout is gathered frame by frame, so
+    // every pixel is copied once either way.
+    match a.as_slice() {
+        Some(pixels) => {
+            for i in 0..n {
+                let frame = (make.rows)(&pixels[i * h * w..][..h * w], w, h, w);
+                out.push(frame.map_err(engine_error)?);
+            }
         }
-    };
-    for i in 0..n {
-        out.push(make(&pixels[i * h * w..][..h * w], w, h, w).map_err(engine_error)?);
+        None => {
+            let mut pixels = a.iter().copied();
+            for _ in 0..n {
+                let frame = (make.owned)(w, h, pixels.by_ref().take(h * w).collect());
+                out.push(frame.map_err(engine_error)?);
+            }
+        }
     }
     Ok(())
 }
@@ -82,11 +94,19 @@ fn frames_of_array<T: Copy>(
 /// Appends the frames of one numpy array, or says why it is not one we take.
 fn push_array(obj: &Bound<'_, PyAny>, out: &mut Vec<Frame>) -> PyResult<bool> {
     if let Ok(a) = obj.extract::<PyReadonlyArrayDyn<'_, u16>>() {
-        frames_of_array(a.as_array(), Frame::from_u16_rows, out)?;
+        let make = Makers {
+            rows: Frame::from_u16_rows,
+            owned: Frame::from_u16,
+        };
+        frames_of_array(a.as_array(), make, out)?;
         return Ok(true);
     }
     if let Ok(a) = obj.extract::<PyReadonlyArrayDyn<'_, u8>>() {
-        frames_of_array(a.as_array(), Frame::from_u8_rows, out)?;
+        let make = Makers {
+            rows: Frame::from_u8_rows,
+            owned: Frame::from_u8,
+        };
+        frames_of_array(a.as_array(), make, out)?;
         return Ok(true);
     }
     if let Ok(dtype) = obj.getattr("dtype") {

@@ -237,18 +237,6 @@ impl PipelineCache {
             .clone()
     }
 
-    /// How many pipelines have been compiled.
-    pub fn len(&self) -> usize {
-        self.compiled
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
     /// Runs one op on its own for `batch`, buffers in its binding order: the plain path that
     /// kernel tests and benchmarks use (a uniform and a bind group made per call).
     pub fn run(

@@ -409,9 +409,4 @@ impl GpuEngine {
             .map(|op| (op.label.as_str(), op.kernel.family(), op.kernel.variant()))
             .collect()
     }
-
-    /// How many pipelines the engine compiled.
-    pub fn pipelines_compiled(&self) -> usize {
-        self.cache.len()
-    }
 }
