@@ -16,7 +16,7 @@ use thermalloc::gpu::kernels::squeeze_excite::{SeOp, SeParams, SeStage};
 use thermalloc::gpu::kernels::stem::{StemOp, StemParams};
 use thermalloc::gpu::kernels::{Act, Batch, KernelOp, VariantPolicy};
 use thermalloc::gpu::pipeline::PipelineCache;
-use thermalloc::gpu::GpuContext;
+use thermalloc::gpu::{GpuContext, Precision};
 use thermalloc::Config;
 
 const BATCH: u32 = 8;
@@ -33,7 +33,7 @@ struct Case {
 
 fn time(c: &mut Criterion, ctx: &GpuContext, cache: &PipelineCache, case: Case) {
     let op = case.op.as_ref();
-    let pipeline = cache.get(ctx, &op.pipeline());
+    let pipeline = cache.get(ctx, &op.pipeline(), Precision::F32);
     let uniform = ctx.uniform(&case.name, &op.uniform(case.batch));
     let refs: Vec<&wgpu::Buffer> = case.buffers.iter().collect();
     let bind_group = pipeline.bind(ctx, &uniform, &refs);
@@ -254,23 +254,25 @@ fn kernels(c: &mut Criterion) {
             pad_left: (kernel / 2) as u32,
             ..Default::default()
         };
-        let variant = DepthwiseVariant::choose(&p);
-        cases.push(Case {
-            name: format!("{name} {variant:?}"),
-            op: Box::new(DepthwiseOp {
-                p,
-                act: Act::Silu,
-                variant,
-            }),
-            batch,
-            buffers: vec![
-                buf(b * h * w * ch),
-                buf(kernel * kernel * ch),
-                buf(ch),
-                buf(b * oh * ow * ch),
-            ],
-            compute_bound: false,
-        });
+        // The portable strips and the workgroup tiles, side by side.
+        for variant in [DepthwiseVariant::Vec4, DepthwiseVariant::Tiled] {
+            cases.push(Case {
+                name: format!("{name} {variant:?}"),
+                op: Box::new(DepthwiseOp {
+                    p,
+                    act: Act::Silu,
+                    variant,
+                }),
+                batch,
+                buffers: vec![
+                    buf(b * h * w * ch),
+                    buf(kernel * kernel * ch),
+                    buf(ch),
+                    buf(b * oh * ow * ch),
+                ],
+                compute_bound: false,
+            });
+        }
     }
 
     // Squeeze-excitation of the widest block at 9×15.
@@ -289,6 +291,17 @@ fn kernels(c: &mut Criterion) {
         (
             SeStage::Expand,
             vec![buf(b * 48), buf(48 * 1152), buf(1152), buf(b * 1152)],
+        ),
+        (
+            SeStage::Excite,
+            vec![
+                buf(b * 1152),
+                buf(48 * 1152),
+                buf(48),
+                buf(48 * 1152),
+                buf(1152),
+                buf(b * 1152),
+            ],
         ),
     ] {
         cases.push(Case {
@@ -309,7 +322,7 @@ fn kernels(c: &mut Criterion) {
         scale: 0.125,
         ..Default::default()
     };
-    let variant = AttentionVariant::choose(64, policy.subgroups);
+    let variant = AttentionVariant::choose(64, policy);
     cases.push(Case {
         name: format!("attention n135 h8 d64 {variant:?}"),
         op: Box::new(AttentionOp {

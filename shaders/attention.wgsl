@@ -18,8 +18,8 @@ struct AttentionParams {
 }
 
 @group(0) @binding(0) var<uniform> p: AttentionParams;
-@group(0) @binding(1) var<storage, read> qkv: array<f32>;
-@group(0) @binding(2) var<storage, read_write> out: array<f32>;
+@group(0) @binding(1) var<storage, read> qkv: array<real>;
+@group(0) @binding(2) var<storage, read_write> out: array<real>;
 
 const CHUNK: u32 = 64u;
 
@@ -46,7 +46,7 @@ fn attention(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
             let k_base = (b * p.tokens + j) * stride + inner + h * p.dim_head;
             var s = 0.0;
             for (var d = 0u; d < p.dim_head; d++) {
-                s += qkv[q_base + d] * qkv[k_base + d];
+                s += f32(qkv[q_base + d]) * f32(qkv[k_base + d]);
             }
             s *= p.scale;
             let new_max = max(running_max, s);
@@ -55,12 +55,12 @@ fn attention(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
             running_sum = running_sum * correction + weight;
             let v_base = k_base + inner + d0;
             for (var d = 0u; d < width; d++) {
-                acc[d] = acc[d] * correction + weight * qkv[v_base + d];
+                acc[d] = acc[d] * correction + weight * f32(qkv[v_base + d]);
             }
             running_max = new_max;
         }
         for (var d = 0u; d < width; d++) {
-            out[out_base + d0 + d] = acc[d] / running_sum;
+            out[out_base + d0 + d] = real(acc[d] / running_sum);
         }
     }
 }
@@ -70,11 +70,11 @@ fn attention(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
 // in memory; q is loaded once, and each key and value is read as vec4s.
 override BLOCKS: u32 = 4u;
 
-@group(0) @binding(3) var<storage, read> qkv4: array<vec4<f32>>;
-@group(0) @binding(4) var<storage, read_write> out4: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> qkv4: array<real4>;
+@group(0) @binding(4) var<storage, read_write> out4: array<real4>;
 
 fn block16(base: u32) -> mat4x4<f32> {
-    return mat4x4<f32>(qkv4[base], qkv4[base + 1u], qkv4[base + 2u], qkv4[base + 3u]);
+    return mat4x4<f32>(vec4<f32>(qkv4[base]), vec4<f32>(qkv4[base + 1u]), vec4<f32>(qkv4[base + 2u]), vec4<f32>(qkv4[base + 3u]));
 }
 
 fn dot16(a: mat4x4<f32>, b: mat4x4<f32>) -> f32 {
@@ -83,10 +83,10 @@ fn dot16(a: mat4x4<f32>, b: mat4x4<f32>) -> f32 {
 }
 
 fn store16(base: u32, m: mat4x4<f32>, scale: f32) {
-    out4[base] = m[0] * scale;
-    out4[base + 1u] = m[1] * scale;
-    out4[base + 2u] = m[2] * scale;
-    out4[base + 3u] = m[3] * scale;
+    out4[base] = real4(m[0] * scale);
+    out4[base + 1u] = real4(m[1] * scale);
+    out4[base + 2u] = real4(m[2] * scale);
+    out4[base + 3u] = real4(m[3] * scale);
 }
 
 // One head's 16·BLOCKS features as up to four 4×4 matrices (unused ones zero).

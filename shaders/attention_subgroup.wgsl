@@ -62,10 +62,10 @@ fn attention_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgr
     for (var j = 0u; j < p.tokens; j++) {
         let k_base = (b * p.tokens + j) * row4 + inner4 + head4;
         let v_base = k_base + inner4;
-        let k_lo = qkv4[k_base + min(lane, last4)];
-        let k_hi = qkv4[k_base + min(lane + 8u, last4)];
-        let v_lo = qkv4[v_base + min(lane, last4)];
-        let v_hi = qkv4[v_base + min(lane + 8u, last4)];
+        let k_lo = vec4<f32>(qkv4[k_base + min(lane, last4)]);
+        let k_hi = vec4<f32>(qkv4[k_base + min(lane + 8u, last4)]);
+        let v_lo = vec4<f32>(qkv4[v_base + min(lane, last4)]);
+        let v_hi = vec4<f32>(qkv4[v_base + min(lane + 8u, last4)]);
         var s = dot16(q0, shared_block(k_lo, k_hi, 0u));
         if (BLOCKS > 1u) {
             s += dot16(q1, shared_block(k_lo, k_hi, 1u));

@@ -21,22 +21,22 @@ struct GemmParams {
 }
 
 @group(0) @binding(0) var<uniform> p: GemmParams;
-@group(0) @binding(1) var<storage, read> a: array<f32>;
-@group(0) @binding(2) var<storage, read> w: array<f32>;
-@group(0) @binding(3) var<storage, read> bias: array<f32>;
-@group(0) @binding(4) var<storage, read> gate: array<f32>;
-@group(0) @binding(5) var<storage, read> residual: array<f32>;
-@group(0) @binding(6) var<storage, read_write> out: array<f32>;
+@group(0) @binding(1) var<storage, read> a: array<real>;
+@group(0) @binding(2) var<storage, read> w: array<real>;
+@group(0) @binding(3) var<storage, read> bias: array<real>;
+@group(0) @binding(4) var<storage, read> gate: array<real>;
+@group(0) @binding(5) var<storage, read> residual: array<real>;
+@group(0) @binding(6) var<storage, read_write> out: array<real>;
 
 const TM: u32 = 4u;
 const TN: u32 = 4u;
 
-@group(0) @binding(7) var<storage, read> a4: array<vec4<f32>>;
-@group(0) @binding(8) var<storage, read> w4: array<vec4<f32>>;
-@group(0) @binding(9) var<storage, read> bias4: array<vec4<f32>>;
-@group(0) @binding(10) var<storage, read> gate4: array<vec4<f32>>;
-@group(0) @binding(11) var<storage, read> residual4: array<vec4<f32>>;
-@group(0) @binding(12) var<storage, read_write> out4: array<vec4<f32>>;
+@group(0) @binding(7) var<storage, read> a4: array<real4>;
+@group(0) @binding(8) var<storage, read> w4: array<real4>;
+@group(0) @binding(9) var<storage, read> bias4: array<real4>;
+@group(0) @binding(10) var<storage, read> gate4: array<real4>;
+@group(0) @binding(11) var<storage, read> residual4: array<real4>;
+@group(0) @binding(12) var<storage, read_write> out4: array<real4>;
 
 fn activate4(v: vec4<f32>) -> vec4<f32> {
     return vec4<f32>(activate(v.x), activate(v.y), activate(v.z), activate(v.w));
@@ -45,28 +45,28 @@ fn activate4(v: vec4<f32>) -> vec4<f32> {
 // The 4×4 block of w at rows k4·4.. and vec4 column c, as a matrix whose column t is row t.
 fn w_block(k4: u32, c: u32, n4: u32) -> mat4x4<f32> {
     let base = k4 * 4u * n4 + c;
-    return mat4x4<f32>(w4[base], w4[base + n4], w4[base + 2u * n4], w4[base + 3u * n4]);
+    return mat4x4<f32>(vec4<f32>(w4[base]), vec4<f32>(w4[base + n4]), vec4<f32>(w4[base + 2u * n4]), vec4<f32>(w4[base + 3u * n4]));
 }
 
 fn store4(r: u32, c: u32, n4: u32, acc: vec4<f32>) {
     var v = acc;
     if (p.has_bias != 0u) {
-        v += bias4[c];
+        v += vec4<f32>(bias4[c]);
     }
     v = activate4(v);
     if (p.residual_rows != 0u) {
-        v += residual4[(r % p.residual_rows) * n4 + c];
+        v += vec4<f32>(residual4[(r % p.residual_rows) * n4 + c]);
     }
-    out4[r * n4 + c] = v;
+    out4[r * n4 + c] = real4(v);
 }
 
 fn a_block(rows: vec4<u32>, gates: vec4<u32>, kk: u32) -> mat4x4<f32> {
-    var a = mat4x4<f32>(a4[rows.x + kk], a4[rows.y + kk], a4[rows.z + kk], a4[rows.w + kk]);
+    var m = mat4x4<f32>(vec4<f32>(a4[rows.x + kk]), vec4<f32>(a4[rows.y + kk]), vec4<f32>(a4[rows.z + kk]), vec4<f32>(a4[rows.w + kk]));
     if (p.gate_rows != 0u) {
-        a = mat4x4<f32>(a[0] * gate4[gates.x + kk], a[1] * gate4[gates.y + kk],
-                        a[2] * gate4[gates.z + kk], a[3] * gate4[gates.w + kk]);
+        m = mat4x4<f32>(m[0] * vec4<f32>(gate4[gates.x + kk]), m[1] * vec4<f32>(gate4[gates.y + kk]),
+                        m[2] * vec4<f32>(gate4[gates.z + kk]), m[3] * vec4<f32>(gate4[gates.w + kk]));
     }
-    return a;
+    return m;
 }
 
 fn store_rows(r0: u32, c: u32, n4: u32, acc: mat4x4<f32>) {
@@ -220,11 +220,11 @@ fn gemm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     var acc: array<vec4<f32>, 4>;
     for (var kk = 0u; kk < p.k; kk++) {
         let base = kk * p.n;
-        let wv = vec4<f32>(w[base + cols.x], w[base + cols.y], w[base + cols.z], w[base + cols.w]);
+        let wv = vec4<f32>(f32(w[base + cols.x]), f32(w[base + cols.y]), f32(w[base + cols.z]), f32(w[base + cols.w]));
         for (var i = 0u; i < TM; i++) {
-            var av = a[rows[i] + kk];
+            var av = f32(a[rows[i] + kk]);
             if (p.gate_rows != 0u) {
-                av *= gate[gate_base[i] + kk];
+                av *= f32(gate[gate_base[i] + kk]);
             }
             acc[i] += av * wv;
         }
@@ -241,13 +241,13 @@ fn gemm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             }
             var v = acc[i][j];
             if (p.has_bias != 0u) {
-                v += bias[c];
+                v += f32(bias[c]);
             }
             v = activate(v);
             if (p.residual_rows != 0u) {
-                v += residual[(r % p.residual_rows) * p.n + c];
+                v += f32(residual[(r % p.residual_rows) * p.n + c]);
             }
-            out[r * p.n + c] = v;
+            out[r * p.n + c] = real(v);
         }
     }
 }
@@ -286,9 +286,9 @@ fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
         var av = vec4<f32>();
         let row = m0 + ar;
         if (row < p.m && kb + aq < k4) {
-            av = a4[row * k4 + kb + aq];
+            av = vec4<f32>(a4[row * k4 + kb + aq]);
             if (p.gate_rows != 0u) {
-                av *= gate4[(row / p.gate_rows) * k4 + kb + aq];
+                av *= vec4<f32>(gate4[(row / p.gate_rows) * k4 + kb + aq]);
             }
         }
         for (var j = 0u; j < 4u; j++) {
@@ -296,7 +296,7 @@ fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
         }
         var wv = vec4<f32>();
         if (kb * 4u + wr < p.k && c0 + wq < n4) {
-            wv = w4[(kb * 4u + wr) * n4 + c0 + wq];
+            wv = vec4<f32>(w4[(kb * 4u + wr) * n4 + c0 + wq]);
         }
         tile_w[wr * TILE_STRIDE + wq] = wv;
         workgroupBarrier();

@@ -48,10 +48,10 @@ fn gemm_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
     var hi7 = mat4x4<f32>();
     for (var kk = 0u; kk < k4; kk++) {
         let base = kk * 4u * n4 + w_col;
-        let w0 = w4[base];
-        let w1 = w4[base + n4];
-        let w2 = w4[base + 2u * n4];
-        let w3 = w4[base + 3u * n4];
+        let w0 = vec4<f32>(w4[base]);
+        let w1 = vec4<f32>(w4[base + n4]);
+        let w2 = vec4<f32>(w4[base + 2u * n4]);
+        let w3 = vec4<f32>(w4[base + 3u * n4]);
         let am_lo = a_block(a_lo, g_lo, kk);
         let am_hi = a_block(a_hi, g_hi, kk);
         // Column block j is lane j's four vec4s (the broadcast lane must be a constant).

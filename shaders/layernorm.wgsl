@@ -8,10 +8,10 @@ struct LayerNormParams {
 }
 
 @group(0) @binding(0) var<uniform> p: LayerNormParams;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read> gamma: array<f32>;
-@group(0) @binding(3) var<storage, read> beta: array<f32>;
-@group(0) @binding(4) var<storage, read_write> out: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<real>;
+@group(0) @binding(2) var<storage, read> gamma: array<real>;
+@group(0) @binding(3) var<storage, read> beta: array<real>;
+@group(0) @binding(4) var<storage, read_write> out: array<real>;
 
 @compute @workgroup_size(64)
 fn layernorm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -23,16 +23,16 @@ fn layernorm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
     let base = row * p.dim;
     var sum = 0.0;
     for (var i = 0u; i < p.dim; i++) {
-        sum += x[base + i];
+        sum += f32(x[base + i]);
     }
     let mean = sum / f32(p.dim);
     var sq = 0.0;
     for (var i = 0u; i < p.dim; i++) {
-        let d = x[base + i] - mean;
+        let d = f32(x[base + i]) - mean;
         sq += d * d;
     }
     let inv = inverseSqrt(sq / f32(p.dim) + 1e-5);
     for (var i = 0u; i < p.dim; i++) {
-        out[base + i] = (x[base + i] - mean) * inv * gamma[i] + beta[i];
+        out[base + i] = real((f32(x[base + i]) - mean) * inv * f32(gamma[i]) + f32(beta[i]));
     }
 }

@@ -8,8 +8,8 @@ struct PoolParams {
 }
 
 @group(0) @binding(0) var<uniform> p: PoolParams;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read_write> out: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<real>;
+@group(0) @binding(2) var<storage, read_write> out: array<real>;
 
 @compute @workgroup_size(64)
 fn token_mean(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -22,7 +22,7 @@ fn token_mean(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
     let b = id / p.dim;
     var sum = 0.0;
     for (var t = 0u; t < p.tokens; t++) {
-        sum += x[(b * p.tokens + t) * p.dim + d];
+        sum += f32(x[(b * p.tokens + t) * p.dim + d]);
     }
-    out[id] = sum / f32(p.tokens);
+    out[id] = real(sum / f32(p.tokens));
 }

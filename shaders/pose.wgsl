@@ -13,8 +13,8 @@ struct PoseParams {
 }
 
 @group(0) @binding(0) var<uniform> p: PoseParams;
-@group(0) @binding(1) var<storage, read> position: array<f32>;
-@group(0) @binding(2) var<storage, read> rotation: array<f32>;
+@group(0) @binding(1) var<storage, read> position: array<real>;
+@group(0) @binding(2) var<storage, read> rotation: array<real>;
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;
 
 @compute @workgroup_size(64)
@@ -25,11 +25,11 @@ fn pose(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         return;
     }
     for (var i = 0u; i < 3u; i++) {
-        out[b * 7u + i] = position[b * 3u + i] * p.position_std[i] + p.position_mean[i];
+        out[b * 7u + i] = f32(position[b * 3u + i]) * p.position_std[i] + p.position_mean[i];
     }
     var q: vec4<f32>;
     if (p.log_quaternion != 0u) {
-        let v = vec3<f32>(rotation[b * 3u], rotation[b * 3u + 1u], rotation[b * 3u + 2u]);
+        let v = vec3<f32>(f32(rotation[b * 3u]), f32(rotation[b * 3u + 1u]), f32(rotation[b * 3u + 2u]));
         let angle = length(v);
         if (angle == 0.0) {
             q = vec4<f32>(1.0, 0.0, 0.0, 0.0);
@@ -37,8 +37,8 @@ fn pose(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             q = vec4<f32>(cos(angle), v * (sin(angle) / angle));
         }
     } else {
-        q = vec4<f32>(rotation[b * 4u], rotation[b * 4u + 1u], rotation[b * 4u + 2u],
-                      rotation[b * 4u + 3u]);
+        q = vec4<f32>(f32(rotation[b * 4u]), f32(rotation[b * 4u + 1u]), f32(rotation[b * 4u + 2u]),
+                      f32(rotation[b * 4u + 3u]));
     }
     let len = length(q);
     if (len == 0.0) {

@@ -41,7 +41,7 @@ struct PreParams {
 @group(0) @binding(7) var<storage, read_write> tmp_out: array<f32>;
 @group(0) @binding(8) var<storage, read> tmp: array<f32>;
 @group(0) @binding(9) var<storage, read> taps: array<f32>;
-@group(0) @binding(10) var<storage, read_write> input_out: array<f32>;
+@group(0) @binding(10) var<storage, read_write> input_out: array<real>;
 
 var<workgroup> partial_min: array<f32, 64>;
 var<workgroup> partial_max: array<f32, 64>;
@@ -177,6 +177,6 @@ fn resize_normalize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
     let v = (top * (1.0 - cy.z) + bottom * cy.z) / 255.0;
     let o = (wid.z * p.out_width * p.out_height + i) * 3u;
     for (var c = 0u; c < 3u; c++) {
-        input_out[o + c] = (v - p.pixel_mean[c]) / p.pixel_std[c];
+        input_out[o + c] = real((v - p.pixel_mean[c]) / p.pixel_std[c]);
     }
 }

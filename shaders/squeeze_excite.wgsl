@@ -12,16 +12,16 @@ struct SeParams {
 }
 
 @group(0) @binding(0) var<uniform> p: SeParams;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read_write> pooled_out: array<f32>;
-@group(0) @binding(3) var<storage, read> pooled: array<f32>;
-@group(0) @binding(4) var<storage, read> w1: array<f32>;
-@group(0) @binding(5) var<storage, read> b1: array<f32>;
-@group(0) @binding(6) var<storage, read_write> hidden_out: array<f32>;
-@group(0) @binding(7) var<storage, read> hidden: array<f32>;
-@group(0) @binding(8) var<storage, read> w2: array<f32>;
-@group(0) @binding(9) var<storage, read> b2: array<f32>;
-@group(0) @binding(10) var<storage, read_write> gate_out: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<real>;
+@group(0) @binding(2) var<storage, read_write> pooled_out: array<real>;
+@group(0) @binding(3) var<storage, read> pooled: array<real>;
+@group(0) @binding(4) var<storage, read> w1: array<real>;
+@group(0) @binding(5) var<storage, read> b1: array<real>;
+@group(0) @binding(6) var<storage, read_write> hidden_out: array<real>;
+@group(0) @binding(7) var<storage, read> hidden: array<real>;
+@group(0) @binding(8) var<storage, read> w2: array<real>;
+@group(0) @binding(9) var<storage, read> b2: array<real>;
+@group(0) @binding(10) var<storage, read_write> gate_out: array<real>;
 
 @compute @workgroup_size(64)
 fn se_mean(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -34,9 +34,9 @@ fn se_mean(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
     let b = id / p.channels;
     var sum = 0.0;
     for (var i = 0u; i < p.pixels; i++) {
-        sum += x[(b * p.pixels + i) * p.channels + c];
+        sum += f32(x[(b * p.pixels + i) * p.channels + c]);
     }
-    pooled_out[id] = sum / f32(p.pixels);
+    pooled_out[id] = real(sum / f32(p.pixels));
 }
 
 @compute @workgroup_size(64)
@@ -48,11 +48,11 @@ fn se_reduce(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
     }
     let j = id % p.squeeze;
     let b = id / p.squeeze;
-    var acc = b1[j];
+    var acc = f32(b1[j]);
     for (var c = 0u; c < p.channels; c++) {
-        acc += pooled[b * p.channels + c] * w1[j * p.channels + c];
+        acc += f32(pooled[b * p.channels + c]) * f32(w1[j * p.channels + c]);
     }
-    hidden_out[id] = silu(acc);
+    hidden_out[id] = real(silu(acc));
 }
 
 @compute @workgroup_size(64)
@@ -64,9 +64,35 @@ fn se_expand(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
     }
     let c = id % p.channels;
     let b = id / p.channels;
-    var acc = b2[c];
+    var acc = f32(b2[c]);
     for (var j = 0u; j < p.squeeze; j++) {
-        acc += hidden[b * p.squeeze + j] * w2[c * p.squeeze + j];
+        acc += f32(hidden[b * p.squeeze + j]) * f32(w2[c * p.squeeze + j]);
     }
-    gate_out[id] = sigmoid(acc);
+    gate_out[id] = real(sigmoid(acc));
+}
+
+// se_excite: reduce and expand in one dispatch, one workgroup per image (z): the hidden layer
+// (squeeze ≤ SE_MAX_SQUEEZE numbers) stays in workgroup memory, so the two steps cost one
+// dispatch and no hidden tensor.
+const SE_MAX_SQUEEZE: u32 = 256u;
+var<workgroup> se_hidden: array<f32, 256>;
+
+@compute @workgroup_size(64)
+fn se_excite(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) t: u32) {
+    let b = wid.z;
+    for (var j = t; j < p.squeeze; j += 64u) {
+        var acc = f32(b1[j]);
+        for (var c = 0u; c < p.channels; c++) {
+            acc += f32(pooled[b * p.channels + c]) * f32(w1[j * p.channels + c]);
+        }
+        se_hidden[j] = silu(acc);
+    }
+    workgroupBarrier();
+    for (var c = t; c < p.channels; c += 64u) {
+        var acc = f32(b2[c]);
+        for (var j = 0u; j < p.squeeze; j++) {
+            acc += se_hidden[j] * f32(w2[c * p.squeeze + j]);
+        }
+        gate_out[b * p.channels + c] = real(sigmoid(acc));
+    }
 }

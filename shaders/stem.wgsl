@@ -21,17 +21,17 @@ const IN: u32 = 3u;
 const OUT4: u32 = 8u;
 
 @group(0) @binding(0) var<uniform> p: StemParams;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<real>;
 // [ky][kx][in][out/4].
 @group(0) @binding(2) var<uniform> weight: array<vec4<f32>, 216>;
 @group(0) @binding(3) var<uniform> bias: array<vec4<f32>, 8>;
-@group(0) @binding(4) var<storage, read_write> out4: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> out4: array<real4>;
 
 fn input_at(b: u32, iy: i32, ix: i32, c: u32) -> f32 {
     let inside = iy >= 0 && iy < i32(p.height) && ix >= 0 && ix < i32(p.width);
     let y = u32(clamp(iy, 0, i32(p.height) - 1));
     let xx = u32(clamp(ix, 0, i32(p.width) - 1));
-    return select(0.0, x[((b * p.height + y) * p.width + xx) * IN + c], inside);
+    return select(0.0, f32(x[((b * p.height + y) * p.width + xx) * IN + c]), inside);
 }
 
 fn weights16(base: u32) -> mat4x4<f32> {
@@ -41,7 +41,7 @@ fn weights16(base: u32) -> mat4x4<f32> {
 fn store16(base: u32, m: mat4x4<f32>) {
     for (var i = 0u; i < 4u; i++) {
         let v = m[i];
-        out4[base + i] = vec4<f32>(activate(v.x), activate(v.y), activate(v.z), activate(v.w));
+        out4[base + i] = real4(vec4<f32>(activate(v.x), activate(v.y), activate(v.z), activate(v.w)));
     }
 }
 

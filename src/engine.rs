@@ -9,9 +9,10 @@ use crate::model::Model;
 use crate::pose::Pose;
 use std::path::Path;
 
-pub use crate::gpu::lowering::MemoryFigures;
+pub use crate::gpu::memory::MemoryFigures;
 pub use crate::gpu::tuning::{PickSource, TuneMode, TuneRecord, TuneReport, TuningOptions};
 pub use crate::gpu::OpTiming;
+pub use crate::gpu::Precision;
 
 /// What runs the model.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -33,6 +34,9 @@ pub struct EngineOptions {
     /// How the GPU engine tunes its kernel variants; None: `THERMALLOC_TUNE` and
     /// `THERMALLOC_TUNE_BUDGET`, else the cache with a 10 s budget.
     pub tuning: Option<TuningOptions>,
+    /// How the GPU stores activations and weights (accumulation is f32 in both); f16 needs the
+    /// adapter's `SHADER_F16`. The CPU reference is f64 and takes f32 only.
+    pub precision: Precision,
 }
 
 impl Default for EngineOptions {
@@ -42,6 +46,7 @@ impl Default for EngineOptions {
             max_batch: 8,
             adapter: None,
             tuning: None,
+            precision: Precision::F32,
         }
     }
 }
@@ -74,9 +79,10 @@ pub fn probe_adapter(adapter: Option<&str>) -> Result<AdapterReport> {
     })
 }
 
-/// GPU memory the model needs per frame, from its planned graph; no device is opened.
-pub fn memory_figures(model: &Model) -> MemoryFigures {
-    crate::gpu::lowering::memory_figures(model)
+/// GPU memory the model needs per frame in `precision`, from its planned graph; no device is
+/// opened.
+pub fn memory_figures(model: &Model, precision: Precision) -> MemoryFigures {
+    crate::gpu::memory::memory_figures(model, precision)
 }
 
 /// §4 steps 1–3 as the reference computes them: the sharpened frame on the 8-bit scale at the
@@ -95,6 +101,13 @@ impl Engine {
 
     pub fn from_model(model: Model, options: &EngineOptions) -> Result<Engine> {
         let runner = match options.backend {
+            Backend::Cpu if options.precision != Precision::F32 => {
+                return Err(Error::Invalid(format!(
+                    "precision {} is a GPU storage format; the CPU reference computes in f64 \
+                     (use --precision f32 with --backend cpu)",
+                    options.precision.name()
+                )))
+            }
             Backend::Cpu => Runner::Cpu,
             Backend::Gpu => {
                 let tuning = match &options.tuning {
@@ -102,7 +115,14 @@ impl Engine {
                     None => TuningOptions::from_env()?,
                 };
                 let ctx = GpuContext::new(options.adapter.as_deref())?;
-                let engine = GpuEngine::build(ctx, &model, options.max_batch, &[], &tuning)?;
+                let engine = GpuEngine::build(
+                    ctx,
+                    &model,
+                    options.max_batch,
+                    &[],
+                    options.precision,
+                    &tuning,
+                )?;
                 Runner::Gpu(Box::new(engine))
             }
         };
@@ -129,6 +149,15 @@ impl Engine {
         match &self.runner {
             Runner::Gpu(g) => g.ctx.adapter_name(),
             Runner::Cpu => "CPU reference (f64)".to_string(),
+        }
+    }
+
+    /// How activations and weights are stored: the GPU's precision, f32 on the CPU (which
+    /// computes in f64).
+    pub fn precision(&self) -> Precision {
+        match &self.runner {
+            Runner::Gpu(g) => g.precision,
+            Runner::Cpu => Precision::F32,
         }
     }
 

@@ -18,7 +18,8 @@ pub mod pose;
 pub use data::frame::Frame;
 pub use engine::{
     memory_figures, probe_adapter, sharpened_8bit, AdapterReport, Backend, Engine, EngineOptions,
-    MemoryFigures, OpTiming, PickSource, TuneMode, TuneRecord, TuneReport, TuningOptions,
+    MemoryFigures, OpTiming, PickSource, Precision, TuneMode, TuneRecord, TuneReport,
+    TuningOptions,
 };
 pub use error::{Error, Result};
 

@@ -91,6 +91,23 @@ fn errors_name_the_problem_with_exit_codes() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/frame.png"));
     let out = thermalloc().args(["infer", "--bogus"]).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
+    // An unknown forced variant lists the valid ones.
+    for (var, names) in [
+        ("THERMALLOC_GEMM", "scalar, vec4, subgroup, tiled"),
+        ("THERMALLOC_DEPTHWISE", "scalar, vec4, tiled"),
+        ("THERMALLOC_ATTENTION", "scalar, vec4, subgroup"),
+    ] {
+        let out = thermalloc()
+            .env(var, "bogus")
+            .args(["infer", "--weights"])
+            .arg(fixtures_dir().join("tiny.safetensors"))
+            .arg(fixtures_dir().join("frames"))
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(1));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(var) && err.contains(names), "{err}");
+    }
 }
 
 #[test]
@@ -110,6 +127,8 @@ fn bench_json_has_the_figures_and_a_profile_that_adds_up() {
             .unwrap_or_else(|| panic!("{key} missing: {v}"))
     };
     assert!(!v["adapter"].as_str().unwrap().is_empty());
+    assert_eq!(v["precision"], "f32");
+    assert_eq!(v["dispatches"], profile_ops(&v));
     assert_eq!(
         (num("batch"), num("height"), num("width")),
         (2.0, 64.0, 96.0)
@@ -140,6 +159,10 @@ fn bench_json_has_the_figures_and_a_profile_that_adds_up() {
     assert!(total > 0.0 && (op_ms - total).abs() < 1e-6 * total);
     assert!((family_ms - total).abs() < 1e-6 * total);
     assert!(ops.iter().any(|o| o["op"] == "stem") && ops.iter().any(|o| o["op"] == "pose"));
+}
+
+fn profile_ops(v: &serde_json::Value) -> usize {
+    v["profile"]["ops"].as_array().map_or(0, |o| o.len())
 }
 
 /// Without XDG_RUNTIME_DIR (a fresh container, CI) Mesa would print an `error:` line on every

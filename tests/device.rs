@@ -111,3 +111,32 @@ fn an_adapter_that_is_not_there_is_named_with_what_is() {
         "{msg}"
     );
 }
+
+#[test]
+fn f16_needs_shader_f16_and_the_gpu() {
+    use thermalloc::gpu::tuning::TuningOptions;
+    use thermalloc::{Backend, Precision, TuneMode};
+    let model = random_model(&tiny_config(), TINY_SEED);
+    let off = TuningOptions {
+        mode: TuneMode::Off,
+        ..Default::default()
+    };
+    // An adapter without the feature, as the engine sees one.
+    let mut ctx = gpu();
+    ctx.features.remove(wgpu::Features::SHADER_F16);
+    let msg = GpuEngine::build(ctx, &model, 1, &[], Precision::F16, &off)
+        .err()
+        .expect("f16 without SHADER_F16")
+        .to_string();
+    assert!(msg.contains("f16") && msg.contains("SHADER_F16"), "{msg}");
+    let options = EngineOptions {
+        backend: Backend::Cpu,
+        precision: Precision::F16,
+        ..Default::default()
+    };
+    let msg = Engine::from_model(model, &options)
+        .err()
+        .expect("f16 on the CPU reference")
+        .to_string();
+    assert!(msg.contains("f16") && msg.contains("CPU"), "{msg}");
+}

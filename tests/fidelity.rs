@@ -1,7 +1,7 @@
 //! The f32 GPU path against the f64 reference at the contract's default config (270×480, the
 //! full transformer), where error has the most room to grow: every GEMM variant forced in turn,
 //! and the tuned engine, within 5e-5 (position relative to position_std, quaternion components
-//! absolute).
+//! absolute); and f16 storage against f32 within 5e-3.
 
 mod common;
 
@@ -45,14 +45,15 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
             p
         })
         .collect();
-    let infer = |env: &[(&str, &str)], backend: &str| {
+    let infer = |env: &[(&str, &str)], backend: &str, precision: &str| {
         let mut cmd = thermalloc();
         for (k, v) in env {
             cmd.env(k, v);
         }
         let out = cmd
             .env("THERMALLOC_CACHE_DIR", dir.join("cache"))
-            .args(["infer", "--backend", backend, "--weights"])
+            .args(["infer", "--backend", backend, "--precision", precision])
+            .arg("--weights")
             .arg(&weights)
             .args(&frames)
             .output()
@@ -60,7 +61,7 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
         assert_succeeded(&out);
         parse(&String::from_utf8(out.stdout).unwrap())
     };
-    let want = infer(&[], "cpu");
+    let want = infer(&[], "cpu", "f32");
     let off = [("THERMALLOC_TUNE", "off")];
     for (what, env) in [
         ("scalar GEMM", vec![off[0], ("THERMALLOC_GEMM", "scalar")]),
@@ -70,18 +71,18 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
             vec![off[0], ("THERMALLOC_GEMM", "subgroup")],
         ),
         ("tiled GEMM", vec![off[0], ("THERMALLOC_GEMM", "tiled")]),
+        (
+            "tiled depthwise",
+            vec![off[0], ("THERMALLOC_DEPTHWISE", "tiled")],
+        ),
+        (
+            "vec4 attention",
+            vec![off[0], ("THERMALLOC_ATTENTION", "vec4")],
+        ),
         ("tuned", vec![("THERMALLOC_TUNE", "full")]),
     ] {
-        let got = infer(&env, "gpu");
-        let mut worst = (0.0f64, 0.0f64);
-        for (g, w) in got.iter().zip(&want) {
-            for i in 0..3 {
-                worst.0 = worst.0.max((g[i] - w[i]).abs() / c.position_std[i] as f64);
-            }
-            for i in 3..7 {
-                worst.1 = worst.1.max((g[i] - w[i]).abs());
-            }
-        }
+        let got = infer(&env, "gpu", "f32");
+        let worst = worst_error(&got, &want, &c);
         eprintln!(
             "{what}: position {:.2e} (of the std), quaternion {:.2e}",
             worst.0, worst.1
@@ -93,4 +94,36 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
             worst.1
         );
     }
+    // f16 storage (f32 accumulation) against f32, on the adapter's f16 kernels.
+    let off = [("THERMALLOC_TUNE", "off")];
+    let f32_poses = infer(&off, "gpu", "f32");
+    let f16_poses = infer(&off, "gpu", "f16");
+    let worst = worst_error(&f16_poses, &f32_poses, &c);
+    eprintln!(
+        "f16: position {:.2e} (of the std), quaternion {:.2e} against f32",
+        worst.0, worst.1
+    );
+    assert!(
+        worst.0 <= F16_BOUND && worst.1 <= F16_BOUND,
+        "f16: position {:.2e}, quaternion {:.2e} against f32",
+        worst.0,
+        worst.1
+    );
+}
+
+const F16_BOUND: f64 = 5e-3;
+
+/// Largest (position error / position_std, quaternion component error) of `got` against `want`.
+fn worst_error(got: &[[f64; 7]], want: &[[f64; 7]], c: &Config) -> (f64, f64) {
+    assert_eq!(got.len(), want.len());
+    let mut worst = (0.0f64, 0.0f64);
+    for (g, w) in got.iter().zip(want) {
+        for i in 0..3 {
+            worst.0 = worst.0.max((g[i] - w[i]).abs() / c.position_std[i] as f64);
+        }
+        for i in 3..7 {
+            worst.1 = worst.1.max((g[i] - w[i]).abs());
+        }
+    }
+    worst
 }

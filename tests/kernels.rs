@@ -42,10 +42,12 @@ fn tensor(r: &mut rand_pcg::Pcg64, n: usize, c: usize, h: usize, w: usize) -> Te
     t
 }
 
-fn as_f32(t: &Tensor4) -> Tensor4 {
-    // Inputs are f32 on both sides: round the reference's copy the same way.
+/// The input as the kernel sees it once stored (f32 or f16): the reference's copy too.
+fn stored(s: &Store, t: &Tensor4) -> Tensor4 {
     let mut out = t.clone();
-    out.data.iter_mut().for_each(|v| *v = *v as f32 as f64);
+    out.data
+        .iter_mut()
+        .for_each(|v| *v = s.precision.round(*v as f32) as f64);
     out
 }
 
@@ -67,7 +69,7 @@ fn pads(padding: Padding, h: usize, w: usize, k: usize, s: usize) -> (Pad2, usiz
 /// llvmpipe does) on poisoned outputs and checks each. `p.m` holds all rows (one "image").
 #[allow(clippy::too_many_arguments)]
 fn check_gemm_variants(
-    ctx: &thermalloc::gpu::GpuContext,
+    s: &Store,
     cache: &PipelineCache,
     p: &GemmParams,
     act: Act,
@@ -78,7 +80,8 @@ fn check_gemm_variants(
     what: &str,
 ) {
     for variant in GemmVariant::ALL {
-        if !variant.fits(p.n, p.k) || (variant == GemmVariant::Subgroup && !ctx.has_subgroups_of(8))
+        if !variant.fits(p.n, p.k)
+            || (variant == GemmVariant::Subgroup && !s.ctx.has_subgroups_of(8))
         {
             continue;
         }
@@ -88,14 +91,20 @@ fn check_gemm_variants(
             residual,
             variant,
         };
-        let out = poisoned(ctx, want.len());
+        let out = s.poisoned(want.len());
         let [a, w, b, g, r] = inputs;
         cache
-            .run(ctx, &op, Batch::of(1), &[a, w, b, g, r, &out])
+            .run(
+                s.ctx,
+                s.precision,
+                &op,
+                Batch::of(1),
+                &[a, w, b, g, r, &out],
+            )
             .unwrap();
         assert_close(
-            &format!("{what} {variant:?}"),
-            &ctx.read(&out, want.len()).unwrap(),
+            &format!("{what} {variant:?} {}", s.name()),
+            &s.read(&out, want.len()),
             want,
             tolerance,
         );
@@ -107,72 +116,74 @@ fn check_gemm_variants(
 fn gemm_as_conv1x1_matches_conv2d_bn() {
     let ctx = gpu();
     let cache = PipelineCache::default();
-    let mut r = rng(1);
-    for &(n, h, w, cin, cout, act) in &[
-        (1, 1, 1, 1, 1, Act::None),
-        (1, 3, 5, 7, 5, Act::Silu),
-        (2, 7, 9, 16, 24, Act::Silu),
-        (3, 5, 6, 65, 33, Act::None),
-        (1, 17, 15, 96, 40, Act::Silu),
-        (2, 9, 13, 24, 48, Act::None),
-        (1, 11, 7, 144, 24, Act::Silu),
-        (1, 3, 3, 320, 1280, Act::Silu),
-        // Many 64 × 64 blocks, k and n not multiples of the workgroup tile.
-        (1, 33, 35, 36, 132, Act::Silu),
-    ] {
-        let x = as_f32(&tensor(&mut r, n, cin, h, w));
-        let cb = ConvBn {
-            weight: random(&mut r, cout * cin, (3.0 / cin as f32).sqrt()),
-            out_ch: cout,
-            in_per_group: cin,
-            kernel: 1,
-            bn: random_bn(&mut r, cout),
-        };
-        let mut want = ops::conv2d(
-            &x,
-            &cb.weight,
-            cout,
-            1,
-            1,
-            Pad2 {
-                top: 0,
-                bottom: 0,
-                left: 0,
-                right: 0,
-            },
-            1,
-            None,
-        );
-        ops::batch_norm(&mut want, &cb.bn, 1e-5);
-        if act == Act::Silu {
-            ops::apply(&mut want.data, ops::silu);
+    for s in stores(&ctx) {
+        let mut r = rng(1);
+        for &(n, h, w, cin, cout, act) in &[
+            (1, 1, 1, 1, 1, Act::None),
+            (1, 3, 5, 7, 5, Act::Silu),
+            (2, 7, 9, 16, 24, Act::Silu),
+            (3, 5, 6, 65, 33, Act::None),
+            (1, 17, 15, 96, 40, Act::Silu),
+            (2, 9, 13, 24, 48, Act::None),
+            (1, 11, 7, 144, 24, Act::Silu),
+            (1, 3, 3, 320, 1280, Act::Silu),
+            // Many 64 × 64 blocks, k and n not multiples of the workgroup tile.
+            (1, 33, 35, 36, 132, Act::Silu),
+        ] {
+            let x = stored(&s, &tensor(&mut r, n, cin, h, w));
+            let cb = ConvBn {
+                weight: random(&mut r, cout * cin, (3.0 / cin as f32).sqrt()),
+                out_ch: cout,
+                in_per_group: cin,
+                kernel: 1,
+                bn: random_bn(&mut r, cout),
+            };
+            let mut want = ops::conv2d(
+                &x,
+                &cb.weight,
+                cout,
+                1,
+                1,
+                Pad2 {
+                    top: 0,
+                    bottom: 0,
+                    left: 0,
+                    right: 0,
+                },
+                1,
+                None,
+            );
+            ops::batch_norm(&mut want, &cb.bn, 1e-5);
+            if act == Act::Silu {
+                ops::apply(&mut want.data, ops::silu);
+            }
+            let (wf, bf) = fold_bn(&cb, 1e-5);
+            let m = n * h * w;
+            let a = s.input("a", &x.to_nhwc_f32());
+            let wb = s.input("w", &transpose(&wf, cout, cin));
+            let bias = s.input("b", &bf);
+            let unused = s.input("unused", &[0.0; 4]);
+            let p = GemmParams {
+                m: m as u32,
+                n: cout as u32,
+                k: cin as u32,
+                has_bias: 1,
+                ..Default::default()
+            };
+            let want_nhwc: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
+            // Folding BN into f32 weights costs an f32 rounding per weight on top of the sum.
+            check_gemm_variants(
+                &s,
+                &cache,
+                &p,
+                act,
+                Residual::None,
+                [&a, &wb, &bias, &unused, &unused],
+                &want_nhwc,
+                s.tol(2.0 * TOL),
+                &format!("conv1x1 {n}x{cin}x{h}x{w}->{cout}"),
+            );
         }
-        let (wf, bf) = fold_bn(&cb, 1e-5);
-        let m = n * h * w;
-        let a = ctx.storage("a", &x.to_nhwc_f32());
-        let wb = ctx.storage("w", &transpose(&wf, cout, cin));
-        let bias = ctx.storage("b", &bf);
-        let unused = ctx.storage("unused", &[0.0; 4]);
-        let p = GemmParams {
-            m: m as u32,
-            n: cout as u32,
-            k: cin as u32,
-            has_bias: 1,
-            ..Default::default()
-        };
-        let want_nhwc: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
-        // Folding BN into f32 weights costs an f32 rounding per weight on top of the sum.
-        check_gemm_variants(
-            &ctx,
-            &cache,
-            &p,
-            act,
-            Residual::None,
-            [&a, &wb, &bias, &unused, &unused],
-            &want_nhwc,
-            2.0 * TOL,
-            &format!("conv1x1 {n}x{cin}x{h}x{w}->{cout}"),
-        );
     }
 }
 
@@ -182,96 +193,98 @@ fn gemm_as_conv1x1_matches_conv2d_bn() {
 fn gemm_epilogues_match_linear() {
     let ctx = gpu();
     let cache = PipelineCache::default();
-    let mut r = rng(2);
-    for &(images, rows, inp, outp) in &[
-        (1, 1, 3, 2),
-        (2, 6, 32, 96),
-        (3, 7, 13, 9),
-        (2, 135, 40, 17),
-    ] {
-        let m = images * rows;
-        let x = random(&mut r, m * inp, 1.5);
-        let lin = Linear {
-            weight: random(&mut r, outp * inp, 1.0 / (inp as f32).sqrt()),
-            bias: Some(random(&mut r, outp, 0.3)),
-            out_features: outp,
-            in_features: inp,
-        };
-        let gate = positive(&mut r, images * inp, 0.0, 1.0);
-        let res_same = random(&mut r, m * outp, 1.0);
-        let res_image = random(&mut r, rows * outp, 1.0);
-        let xb = ctx.storage("x", &x);
-        let wb = ctx.storage("w", &transpose(&lin.weight, outp, inp));
-        let bb = ctx.storage("b", lin.bias.as_ref().unwrap());
-        let gb = ctx.storage("gate", &gate);
-        let unused = ctx.storage("unused", &[0.0; 4]);
-        // (act, bias, gate, residual: 0 none / 1 same / 2 per image)
-        for &(act, bias, gated, residual) in &[
-            (Act::Gelu, true, false, 0),
-            (Act::None, false, false, 0),
-            (Act::None, true, true, 1),
-            (Act::Silu, true, true, 0),
-            (Act::None, true, false, 2),
+    for s in stores(&ctx) {
+        let mut r = rng(2);
+        for &(images, rows, inp, outp) in &[
+            (1, 1, 3, 2),
+            (2, 6, 32, 96),
+            (3, 7, 13, 9),
+            (2, 135, 40, 17),
         ] {
-            let xin: Vec<f64> = (0..m * inp)
-                .map(|i| {
-                    let g = if gated {
-                        gate[(i / inp / rows) * inp + i % inp] as f64
-                    } else {
-                        1.0
-                    };
-                    x[i] as f64 * g
-                })
-                .collect();
-            let plain = Linear {
-                bias: if bias { lin.bias.clone() } else { None },
-                ..lin.clone()
+            let m = images * rows;
+            let x = s.round(random(&mut r, m * inp, 1.5));
+            let lin = Linear {
+                weight: random(&mut r, outp * inp, 1.0 / (inp as f32).sqrt()),
+                bias: Some(random(&mut r, outp, 0.3)),
+                out_features: outp,
+                in_features: inp,
             };
-            let mut want = ops::linear(&xin, &plain);
-            match act {
-                Act::Gelu => ops::apply(&mut want, ops::gelu),
-                Act::Silu => ops::apply(&mut want, ops::silu),
-                Act::None => {}
-            }
-            for (i, v) in want.iter_mut().enumerate() {
-                *v += match residual {
-                    1 => res_same[i] as f64,
-                    2 => res_image[i % (rows * outp)] as f64,
-                    _ => 0.0,
+            let gate = s.round(positive(&mut r, images * inp, 0.0, 1.0));
+            let res_same = s.round(random(&mut r, m * outp, 1.0));
+            let res_image = s.round(random(&mut r, rows * outp, 1.0));
+            let xb = s.input("x", &x);
+            let wb = s.input("w", &transpose(&lin.weight, outp, inp));
+            let bb = s.input("b", lin.bias.as_ref().unwrap());
+            let gb = s.input("gate", &gate);
+            let unused = s.input("unused", &[0.0; 4]);
+            // (act, bias, gate, residual: 0 none / 1 same / 2 per image)
+            for &(act, bias, gated, residual) in &[
+                (Act::Gelu, true, false, 0),
+                (Act::None, false, false, 0),
+                (Act::None, true, true, 1),
+                (Act::Silu, true, true, 0),
+                (Act::None, true, false, 2),
+            ] {
+                let xin: Vec<f64> = (0..m * inp)
+                    .map(|i| {
+                        let g = if gated {
+                            gate[(i / inp / rows) * inp + i % inp] as f64
+                        } else {
+                            1.0
+                        };
+                        x[i] as f64 * g
+                    })
+                    .collect();
+                let plain = Linear {
+                    bias: if bias { lin.bias.clone() } else { None },
+                    ..lin.clone()
                 };
-            }
-            let rb = match residual {
-                1 => ctx.storage("res", &res_same),
-                2 => ctx.storage("res", &res_image),
-                _ => ctx.storage("res", &[0.0; 4]),
-            };
-            let p = GemmParams {
-                m: m as u32,
-                n: outp as u32,
-                k: inp as u32,
-                has_bias: bias as u32,
-                gate_rows: if gated { rows as u32 } else { 0 },
-                ..Default::default()
-            };
-            let residual_kind = match residual {
-                1 => Residual::Same,
-                2 => Residual::PerImage { rows: rows as u32 },
-                _ => Residual::None,
-            };
-            let gate_buf = if gated { &gb } else { &unused };
-            check_gemm_variants(
-                &ctx,
-                &cache,
-                &p,
-                act,
-                residual_kind,
-                [&xb, &wb, &bb, gate_buf, &rb],
-                &want,
-                TOL,
-                &format!(
+                let mut want = ops::linear(&xin, &plain);
+                match act {
+                    Act::Gelu => ops::apply(&mut want, ops::gelu),
+                    Act::Silu => ops::apply(&mut want, ops::silu),
+                    Act::None => {}
+                }
+                for (i, v) in want.iter_mut().enumerate() {
+                    *v += match residual {
+                        1 => res_same[i] as f64,
+                        2 => res_image[i % (rows * outp)] as f64,
+                        _ => 0.0,
+                    };
+                }
+                let rb = match residual {
+                    1 => s.input("res", &res_same),
+                    2 => s.input("res", &res_image),
+                    _ => s.input("res", &[0.0; 4]),
+                };
+                let p = GemmParams {
+                    m: m as u32,
+                    n: outp as u32,
+                    k: inp as u32,
+                    has_bias: bias as u32,
+                    gate_rows: if gated { rows as u32 } else { 0 },
+                    ..Default::default()
+                };
+                let residual_kind = match residual {
+                    1 => Residual::Same,
+                    2 => Residual::PerImage { rows: rows as u32 },
+                    _ => Residual::None,
+                };
+                let gate_buf = if gated { &gb } else { &unused };
+                check_gemm_variants(
+                    &s,
+                    &cache,
+                    &p,
+                    act,
+                    residual_kind,
+                    [&xb, &wb, &bb, gate_buf, &rb],
+                    &want,
+                    s.tol(TOL),
+                    &format!(
                     "gemm {m}x{inp}->{outp} {act:?} bias={bias} gate={gated} residual={residual}"
                 ),
-            );
+                );
+            }
         }
     }
 }
@@ -280,74 +293,83 @@ fn gemm_epilogues_match_linear() {
 fn depthwise_matches_grouped_conv2d_bn_and_activation() {
     let ctx = gpu();
     let cache = PipelineCache::default();
-    let mut r = rng(3);
-    for &(n, c, h, w, kernel, stride, padding) in &[
-        (1, 3, 7, 5, 3, 1, Padding::Symmetric),
-        (2, 8, 9, 11, 5, 2, Padding::Symmetric),
-        (1, 24, 16, 24, 3, 2, Padding::TfSame),
-        (2, 13, 10, 7, 5, 1, Padding::TfSame),
-        (1, 40, 17, 15, 5, 2, Padding::TfSame),
-        (1, 5, 1, 1, 3, 2, Padding::Symmetric),
-        (2, 12, 9, 13, 3, 1, Padding::Symmetric),
-        (1, 96, 17, 23, 5, 2, Padding::TfSame),
-        (1, 16, 2, 2, 5, 1, Padding::Symmetric),
-        (3, 32, 11, 10, 3, 2, Padding::Symmetric),
-    ] {
-        let x = as_f32(&tensor(&mut r, n, c, h, w));
-        let cb = ConvBn {
-            weight: random(&mut r, c * kernel * kernel, 0.5),
-            out_ch: c,
-            in_per_group: 1,
-            kernel,
-            bn: random_bn(&mut r, c),
-        };
-        let (pad, oh, ow) = pads(padding, h, w, kernel, stride);
-        let mut want = ops::conv2d(&x, &cb.weight, c, kernel, stride, pad, c, None);
-        ops::batch_norm(&mut want, &cb.bn, 1e-3);
-        // SiLU as in B0; every third shape without, so each activation's pipeline is checked.
-        let act = if c % 3 == 0 { Act::None } else { Act::Silu };
-        if act == Act::Silu {
-            ops::apply(&mut want.data, ops::silu);
-        }
-        let (wf, bf) = fold_bn(&cb, 1e-3);
-        let xb = ctx.storage("x", &x.to_nhwc_f32());
-        let wb = ctx.storage("w", &DepthwiseOp::layout_weight(&wf, c, kernel));
-        let bb = ctx.storage("b", &bf);
-        let p = DepthwiseParams {
-            batch: n as u32,
-            height: h as u32,
-            width: w as u32,
-            channels: c as u32,
-            out_height: oh as u32,
-            out_width: ow as u32,
-            kernel: kernel as u32,
-            stride: stride as u32,
-            pad_top: pad.top as u32,
-            pad_left: pad.left as u32,
-            ..Default::default()
-        };
-        let want: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
-        assert_eq!(
-            DepthwiseVariant::choose(&p) == DepthwiseVariant::Vec4,
-            c % 4 == 0
-        );
-        for variant in DepthwiseVariant::ALL.into_iter().filter(|v| v.fits(&p)) {
-            let op = DepthwiseOp { p, act, variant };
-            let out = poisoned(&ctx, n * oh * ow * c);
-            cache
-                .run(&ctx, &op, Batch::of(n as u32), &[&xb, &wb, &bb, &out])
-                .unwrap();
-            let got = ctx.read(&out, n * oh * ow * c).unwrap();
-            assert_close(
-                &format!(
-                    "depthwise {} {n}x{c}x{h}x{w} k{ks} s{stride} {padding:?} {act:?}",
-                    op.variant(),
-                    ks = p.kernel
-                ),
-                &got,
-                &want,
-                2.0 * TOL,
+    for s in stores(&ctx) {
+        let mut r = rng(3);
+        for &(n, c, h, w, kernel, stride, padding) in &[
+            (1, 3, 7, 5, 3, 1, Padding::Symmetric),
+            (2, 8, 9, 11, 5, 2, Padding::Symmetric),
+            (1, 24, 16, 24, 3, 2, Padding::TfSame),
+            (2, 13, 10, 7, 5, 1, Padding::TfSame),
+            (1, 40, 17, 15, 5, 2, Padding::TfSame),
+            (1, 5, 1, 1, 3, 2, Padding::Symmetric),
+            (2, 12, 9, 13, 3, 1, Padding::Symmetric),
+            (1, 96, 17, 23, 5, 2, Padding::TfSame),
+            (1, 16, 2, 2, 5, 1, Padding::Symmetric),
+            (3, 32, 11, 10, 3, 2, Padding::Symmetric),
+        ] {
+            let x = stored(&s, &tensor(&mut r, n, c, h, w));
+            let cb = ConvBn {
+                weight: random(&mut r, c * kernel * kernel, 0.5),
+                out_ch: c,
+                in_per_group: 1,
+                kernel,
+                bn: random_bn(&mut r, c),
+            };
+            let (pad, oh, ow) = pads(padding, h, w, kernel, stride);
+            let mut want = ops::conv2d(&x, &cb.weight, c, kernel, stride, pad, c, None);
+            ops::batch_norm(&mut want, &cb.bn, 1e-3);
+            // SiLU as in B0; every third shape without, so each activation's pipeline is checked.
+            let act = if c % 3 == 0 { Act::None } else { Act::Silu };
+            if act == Act::Silu {
+                ops::apply(&mut want.data, ops::silu);
+            }
+            let (wf, bf) = fold_bn(&cb, 1e-3);
+            let xb = s.input("x", &x.to_nhwc_f32());
+            let wb = s.input("w", &DepthwiseOp::layout_weight(&wf, c, kernel));
+            let bb = s.input("b", &bf);
+            let p = DepthwiseParams {
+                batch: n as u32,
+                height: h as u32,
+                width: w as u32,
+                channels: c as u32,
+                out_height: oh as u32,
+                out_width: ow as u32,
+                kernel: kernel as u32,
+                stride: stride as u32,
+                pad_top: pad.top as u32,
+                pad_left: pad.left as u32,
+                ..Default::default()
+            };
+            let want: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
+            assert_eq!(
+                DepthwiseVariant::choose(&p, Default::default()) == DepthwiseVariant::Vec4,
+                c % 4 == 0
             );
+            for variant in DepthwiseVariant::ALL.into_iter().filter(|v| v.fits(&p)) {
+                let op = DepthwiseOp { p, act, variant };
+                let out = s.poisoned(n * oh * ow * c);
+                cache
+                    .run(
+                        &ctx,
+                        s.precision,
+                        &op,
+                        Batch::of(n as u32),
+                        &[&xb, &wb, &bb, &out],
+                    )
+                    .unwrap();
+                let got = s.read(&out, n * oh * ow * c);
+                assert_close(
+                    &format!(
+                        "depthwise {} {n}x{c}x{h}x{w} k{ks} s{stride} {padding:?} {act:?} {}",
+                        op.variant(),
+                        s.name(),
+                        ks = p.kernel
+                    ),
+                    &got,
+                    &want,
+                    s.tol(2.0 * TOL),
+                );
+            }
         }
     }
 }
@@ -356,53 +378,62 @@ fn depthwise_matches_grouped_conv2d_bn_and_activation() {
 fn stem_matches_conv2d_bn_silu() {
     let ctx = gpu();
     let cache = PipelineCache::default();
-    let mut r = rng(4);
-    for &(n, h, w, padding) in &[
-        (1, 17, 23, Padding::Symmetric),
-        (2, 32, 48, Padding::Symmetric),
-        (1, 33, 20, Padding::TfSame),
-        (3, 2, 3, Padding::TfSame),
-    ] {
-        let (cin, cout) = (3, 32);
-        let x = as_f32(&tensor(&mut r, n, cin, h, w));
-        let cb = ConvBn {
-            weight: random(&mut r, cout * cin * 9, 0.3),
-            out_ch: cout,
-            in_per_group: cin,
-            kernel: 3,
-            bn: random_bn(&mut r, cout),
-        };
-        let (pad, oh, ow) = pads(padding, h, w, 3, 2);
-        let mut want = ops::conv2d(&x, &cb.weight, cout, 3, 2, pad, 1, None);
-        ops::batch_norm(&mut want, &cb.bn, 1e-5);
-        ops::apply(&mut want.data, ops::silu);
-        let (wf, bf) = fold_bn(&cb, 1e-5);
-        let xb = ctx.storage("x", &x.to_nhwc_f32());
-        let wb = ctx.storage("w", &StemOp::layout_weight(&wf));
-        let bb = ctx.storage("b", &bf);
-        let out = poisoned(&ctx, n * oh * ow * cout);
-        let p = StemParams {
-            batch: n as u32,
-            height: h as u32,
-            width: w as u32,
-            out_height: oh as u32,
-            out_width: ow as u32,
-            stride: 2,
-            pad_top: pad.top as u32,
-            pad_left: pad.left as u32,
-        };
-        let op = StemOp { p, act: Act::Silu };
-        cache
-            .run(&ctx, &op, Batch::of(n as u32), &[&xb, &wb, &bb, &out])
-            .unwrap();
-        let got = ctx.read(&out, n * oh * ow * cout).unwrap();
-        let want: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
-        assert_close(
-            &format!("stem {n}x{h}x{w} {padding:?}"),
-            &got,
-            &want,
-            2.0 * TOL,
-        );
+    for s in stores(&ctx) {
+        let mut r = rng(4);
+        for &(n, h, w, padding) in &[
+            (1, 17, 23, Padding::Symmetric),
+            (2, 32, 48, Padding::Symmetric),
+            (1, 33, 20, Padding::TfSame),
+            (3, 2, 3, Padding::TfSame),
+        ] {
+            let (cin, cout) = (3, 32);
+            let x = stored(&s, &tensor(&mut r, n, cin, h, w));
+            let cb = ConvBn {
+                weight: random(&mut r, cout * cin * 9, 0.3),
+                out_ch: cout,
+                in_per_group: cin,
+                kernel: 3,
+                bn: random_bn(&mut r, cout),
+            };
+            let (pad, oh, ow) = pads(padding, h, w, 3, 2);
+            let mut want = ops::conv2d(&x, &cb.weight, cout, 3, 2, pad, 1, None);
+            ops::batch_norm(&mut want, &cb.bn, 1e-5);
+            ops::apply(&mut want.data, ops::silu);
+            let (wf, bf) = fold_bn(&cb, 1e-5);
+            let xb = s.input("x", &x.to_nhwc_f32());
+            // Uniform buffers: f32 in either precision.
+            let wb = ctx.storage("w", &StemOp::layout_weight(&wf));
+            let bb = ctx.storage("b", &bf);
+            let out = s.poisoned(n * oh * ow * cout);
+            let p = StemParams {
+                batch: n as u32,
+                height: h as u32,
+                width: w as u32,
+                out_height: oh as u32,
+                out_width: ow as u32,
+                stride: 2,
+                pad_top: pad.top as u32,
+                pad_left: pad.left as u32,
+            };
+            let op = StemOp { p, act: Act::Silu };
+            cache
+                .run(
+                    &ctx,
+                    s.precision,
+                    &op,
+                    Batch::of(n as u32),
+                    &[&xb, &wb, &bb, &out],
+                )
+                .unwrap();
+            let got = s.read(&out, n * oh * ow * cout);
+            let want: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
+            assert_close(
+                &format!("stem {n}x{h}x{w} {padding:?} {}", s.name()),
+                &got,
+                &want,
+                s.tol(2.0 * TOL),
+            );
+        }
     }
 }
 
@@ -410,62 +441,77 @@ fn stem_matches_conv2d_bn_silu() {
 fn squeeze_excite_gate_matches_reference() {
     let ctx = gpu();
     let cache = PipelineCache::default();
-    let mut r = rng(5);
-    for &(n, c, h, w, s) in &[
-        (1, 8, 1, 1, 1),
-        (2, 24, 5, 7, 4),
-        (3, 96, 11, 13, 6),
-        (1, 67, 3, 2, 17),
-    ] {
-        let x = as_f32(&tensor(&mut r, n, c, h, w));
-        let reduce = Linear {
-            weight: random(&mut r, s * c, 0.5),
-            bias: Some(random(&mut r, s, 0.5)),
-            out_features: s,
-            in_features: c,
-        };
-        let expand = Linear {
-            weight: random(&mut r, c * s, 0.5),
-            bias: Some(random(&mut r, c, 0.5)),
-            out_features: c,
-            in_features: s,
-        };
-        let want_pooled = ops::mean_hw(&x);
-        let want = thermalloc::cpu::se_gates(&x, &reduce, &expand);
-        let p = SeParams {
-            batch: n as u32,
-            pixels: (h * w) as u32,
-            channels: c as u32,
-            squeeze: s as u32,
-        };
-        let xb = ctx.storage("x", &x.to_nhwc_f32());
-        let pooled = poisoned(&ctx, n * c);
-        let hidden = poisoned(&ctx, n * s);
-        let gate = poisoned(&ctx, n * c);
-        let w1 = ctx.storage("w1", &reduce.weight);
-        let b1 = ctx.storage("b1", reduce.bias.as_ref().unwrap());
-        let w2 = ctx.storage("w2", &expand.weight);
-        let b2 = ctx.storage("b2", expand.bias.as_ref().unwrap());
-        let batch = Batch::of(n as u32);
-        let run = |stage, buffers: &[&wgpu::Buffer]| {
-            cache.run(&ctx, &SeOp { p, stage }, batch, buffers).unwrap()
-        };
-        run(SeStage::Mean, &[&xb, &pooled]);
-        run(SeStage::Reduce, &[&pooled, &w1, &b1, &hidden]);
-        run(SeStage::Expand, &[&hidden, &w2, &b2, &gate]);
-        let shape = format!("{n}x{c}x{h}x{w} squeeze {s}");
-        assert_close(
-            &format!("se mean {shape}"),
-            &ctx.read(&pooled, n * c).unwrap(),
-            &want_pooled,
-            TOL,
-        );
-        assert_close(
-            &format!("se gate {shape}"),
-            &ctx.read(&gate, n * c).unwrap(),
-            &want,
-            TOL,
-        );
+    for s in stores(&ctx) {
+        let mut r = rng(5);
+        for &(n, c, h, w, sq) in &[
+            (1, 8, 1, 1, 1),
+            (2, 24, 5, 7, 4),
+            (3, 96, 11, 13, 6),
+            (1, 67, 3, 2, 17),
+            // More squeeze and channels than the workgroup has lanes.
+            (2, 200, 2, 3, 130),
+        ] {
+            let x = stored(&s, &tensor(&mut r, n, c, h, w));
+            let reduce = Linear {
+                weight: random(&mut r, sq * c, 0.5),
+                bias: Some(random(&mut r, sq, 0.5)),
+                out_features: sq,
+                in_features: c,
+            };
+            let expand = Linear {
+                weight: random(&mut r, c * sq, 0.5),
+                bias: Some(random(&mut r, c, 0.5)),
+                out_features: c,
+                in_features: sq,
+            };
+            let want_pooled = ops::mean_hw(&x);
+            let want = thermalloc::cpu::se_gates(&x, &reduce, &expand);
+            let p = SeParams {
+                batch: n as u32,
+                pixels: (h * w) as u32,
+                channels: c as u32,
+                squeeze: sq as u32,
+            };
+            let xb = s.input("x", &x.to_nhwc_f32());
+            let pooled = s.poisoned(n * c);
+            let hidden = s.poisoned(n * sq);
+            let gate = s.poisoned(n * c);
+            let w1 = s.input("w1", &reduce.weight);
+            let b1 = s.input("b1", reduce.bias.as_ref().unwrap());
+            let w2 = s.input("w2", &expand.weight);
+            let b2 = s.input("b2", expand.bias.as_ref().unwrap());
+            let batch = Batch::of(n as u32);
+            let run = |stage, buffers: &[&wgpu::Buffer]| {
+                cache
+                    .run(&ctx, s.precision, &SeOp { p, stage }, batch, buffers)
+                    .unwrap()
+            };
+            run(SeStage::Mean, &[&xb, &pooled]);
+            run(SeStage::Reduce, &[&pooled, &w1, &b1, &hidden]);
+            run(SeStage::Expand, &[&hidden, &w2, &b2, &gate]);
+            let shape = format!("{n}x{c}x{h}x{w} squeeze {sq} {}", s.name());
+            assert_close(
+                &format!("se mean {shape}"),
+                &s.read(&pooled, n * c),
+                &want_pooled,
+                s.tol(TOL),
+            );
+            assert_close(
+                &format!("se gate {shape}"),
+                &s.read(&gate, n * c),
+                &want,
+                s.tol(TOL),
+            );
+            // Reduce and expand fused, on a fresh poisoned gate.
+            let fused = s.poisoned(n * c);
+            run(SeStage::Excite, &[&pooled, &w1, &b1, &w2, &b2, &fused]);
+            assert_close(
+                &format!("se excite {shape}"),
+                &s.read(&fused, n * c),
+                &want,
+                s.tol(TOL),
+            );
+        }
     }
 }
 
@@ -473,35 +519,45 @@ fn squeeze_excite_gate_matches_reference() {
 fn layernorm_matches_reference() {
     let ctx = gpu();
     let cache = PipelineCache::default();
-    let mut r = rng(6);
-    for &(rows, dim) in &[(1, 3), (7, 32), (130, 67), (65, 512)] {
-        let x: Vec<f32> = random(&mut r, rows * dim, 3.0)
-            .iter()
-            .map(|v| v + 1.0)
-            .collect();
-        let ln = LayerNorm {
-            weight: positive(&mut r, dim, 0.5, 1.5),
-            bias: random(&mut r, dim, 0.5),
-        };
-        let want = ops::layer_norm(&x.iter().map(|&v| v as f64).collect::<Vec<_>>(), &ln);
-        let p = LayerNormParams {
-            rows: rows as u32,
-            dim: dim as u32,
-            ..Default::default()
-        };
-        let xb = ctx.storage("x", &x);
-        let g = ctx.storage("g", &ln.weight);
-        let b = ctx.storage("b", &ln.bias);
-        let out = poisoned(&ctx, rows * dim);
-        cache
-            .run(&ctx, &LayerNormOp { p }, Batch::of(1), &[&xb, &g, &b, &out])
-            .unwrap();
-        assert_close(
-            &format!("layernorm {rows}x{dim}"),
-            &ctx.read(&out, rows * dim).unwrap(),
-            &want,
-            TOL,
-        );
+    for s in stores(&ctx) {
+        let mut r = rng(6);
+        for &(rows, dim) in &[(1, 3), (7, 32), (130, 67), (65, 512)] {
+            let x: Vec<f32> = s.round(
+                random(&mut r, rows * dim, 3.0)
+                    .iter()
+                    .map(|v| v + 1.0)
+                    .collect(),
+            );
+            let ln = LayerNorm {
+                weight: positive(&mut r, dim, 0.5, 1.5),
+                bias: random(&mut r, dim, 0.5),
+            };
+            let want = ops::layer_norm(&x.iter().map(|&v| v as f64).collect::<Vec<_>>(), &ln);
+            let p = LayerNormParams {
+                rows: rows as u32,
+                dim: dim as u32,
+                ..Default::default()
+            };
+            let xb = s.input("x", &x);
+            let g = s.input("g", &ln.weight);
+            let b = s.input("b", &ln.bias);
+            let out = s.poisoned(rows * dim);
+            cache
+                .run(
+                    &ctx,
+                    s.precision,
+                    &LayerNormOp { p },
+                    Batch::of(1),
+                    &[&xb, &g, &b, &out],
+                )
+                .unwrap();
+            assert_close(
+                &format!("layernorm {rows}x{dim} {}", s.name()),
+                &s.read(&out, rows * dim),
+                &want,
+                s.tol(TOL),
+            );
+        }
     }
 }
 
@@ -509,58 +565,64 @@ fn layernorm_matches_reference() {
 fn attention_matches_reference() {
     let ctx = gpu();
     let cache = PipelineCache::default();
-    let mut r = rng(7);
-    for &(batch, tokens, heads, dim_head, scale) in &[
-        (1, 1, 1, 1, 1.0),
-        (2, 6, 2, 16, 1.0),
-        (3, 37, 3, 70, 3.0),
-        (1, 135, 8, 64, 2.0),
-        (2, 5, 1, 130, 1.0),
-        (2, 9, 3, 32, 2.0),
-        (3, 7, 2, 16, 4.0),
-    ] {
-        let inner = heads * dim_head;
-        // Large scores (×scale) exercise the running-max softmax.
-        let qkv: Vec<f32> = random(&mut r, batch * tokens * 3 * inner, scale);
-        let want = ops::attention(
-            &qkv.iter().map(|&v| v as f64).collect::<Vec<_>>(),
-            batch,
-            tokens,
-            heads,
-            dim_head,
-        );
-        let p = AttentionParams {
-            batch: batch as u32,
-            tokens: tokens as u32,
-            heads: heads as u32,
-            dim_head: dim_head as u32,
-            scale: (dim_head as f32).powf(-0.5),
-            ..Default::default()
-        };
-        let qb = ctx.storage("qkv", &qkv);
-        let mut variants = vec![AttentionVariant::Scalar];
-        if FAST_DIM_HEADS.contains(&p.dim_head) {
-            variants.push(AttentionVariant::Vec4);
-            if ctx.has_subgroups_of(8) {
-                variants.push(AttentionVariant::Subgroup);
-            }
-        }
-        for variant in variants {
-            let out = poisoned(&ctx, batch * tokens * inner);
-            cache
-                .run(
-                    &ctx,
-                    &AttentionOp { p, variant },
-                    Batch::of(batch as u32),
-                    &[&qb, &out],
-                )
-                .unwrap();
-            assert_close(
-                &format!("attention {variant:?} b{batch} n{tokens} h{heads} d{dim_head}"),
-                &ctx.read(&out, batch * tokens * inner).unwrap(),
-                &want,
-                TOL,
+    for s in stores(&ctx) {
+        let mut r = rng(7);
+        for &(batch, tokens, heads, dim_head, scale) in &[
+            (1, 1, 1, 1, 1.0),
+            (2, 6, 2, 16, 1.0),
+            (3, 37, 3, 70, 3.0),
+            (1, 135, 8, 64, 2.0),
+            (2, 5, 1, 130, 1.0),
+            (2, 9, 3, 32, 2.0),
+            (3, 7, 2, 16, 4.0),
+        ] {
+            let inner = heads * dim_head;
+            // Large scores (×scale) exercise the running-max softmax.
+            let qkv: Vec<f32> = s.round(random(&mut r, batch * tokens * 3 * inner, scale));
+            let want = ops::attention(
+                &qkv.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+                batch,
+                tokens,
+                heads,
+                dim_head,
             );
+            let p = AttentionParams {
+                batch: batch as u32,
+                tokens: tokens as u32,
+                heads: heads as u32,
+                dim_head: dim_head as u32,
+                scale: (dim_head as f32).powf(-0.5),
+                ..Default::default()
+            };
+            let qb = s.input("qkv", &qkv);
+            let mut variants = vec![AttentionVariant::Scalar];
+            if FAST_DIM_HEADS.contains(&p.dim_head) {
+                variants.push(AttentionVariant::Vec4);
+                if ctx.has_subgroups_of(8) {
+                    variants.push(AttentionVariant::Subgroup);
+                }
+            }
+            for variant in variants {
+                let out = s.poisoned(batch * tokens * inner);
+                cache
+                    .run(
+                        &ctx,
+                        s.precision,
+                        &AttentionOp { p, variant },
+                        Batch::of(batch as u32),
+                        &[&qb, &out],
+                    )
+                    .unwrap();
+                assert_close(
+                    &format!(
+                        "attention {variant:?} b{batch} n{tokens} h{heads} d{dim_head} {}",
+                        s.name()
+                    ),
+                    &s.read(&out, batch * tokens * inner),
+                    &want,
+                    s.tol(TOL),
+                );
+            }
         }
     }
 }
@@ -569,32 +631,40 @@ fn attention_matches_reference() {
 fn token_mean_matches_reference() {
     let ctx = gpu();
     let cache = PipelineCache::default();
-    let mut r = rng(8);
-    for &(batch, tokens, dim) in &[(1, 1, 1), (2, 6, 32), (3, 135, 17), (9, 7, 65)] {
-        let x = random(&mut r, batch * tokens * dim, 2.0);
-        let want = ops::mean_tokens(
-            &x.iter().map(|&v| v as f64).collect::<Vec<_>>(),
-            batch,
-            tokens,
-            dim,
-        );
-        let p = PoolParams {
-            batch: batch as u32,
-            tokens: tokens as u32,
-            dim: dim as u32,
-            ..Default::default()
-        };
-        let xb = ctx.storage("x", &x);
-        let out = poisoned(&ctx, batch * dim);
-        cache
-            .run(&ctx, &PoolOp { p }, Batch::of(batch as u32), &[&xb, &out])
-            .unwrap();
-        assert_close(
-            &format!("token mean {batch}x{tokens}x{dim}"),
-            &ctx.read(&out, batch * dim).unwrap(),
-            &want,
-            TOL,
-        );
+    for s in stores(&ctx) {
+        let mut r = rng(8);
+        for &(batch, tokens, dim) in &[(1, 1, 1), (2, 6, 32), (3, 135, 17), (9, 7, 65)] {
+            let x = s.round(random(&mut r, batch * tokens * dim, 2.0));
+            let want = ops::mean_tokens(
+                &x.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+                batch,
+                tokens,
+                dim,
+            );
+            let p = PoolParams {
+                batch: batch as u32,
+                tokens: tokens as u32,
+                dim: dim as u32,
+                ..Default::default()
+            };
+            let xb = s.input("x", &x);
+            let out = s.poisoned(batch * dim);
+            cache
+                .run(
+                    &ctx,
+                    s.precision,
+                    &PoolOp { p },
+                    Batch::of(batch as u32),
+                    &[&xb, &out],
+                )
+                .unwrap();
+            assert_close(
+                &format!("token mean {batch}x{tokens}x{dim} {}", s.name()),
+                &s.read(&out, batch * dim),
+                &want,
+                s.tol(TOL),
+            );
+        }
     }
 }
 
@@ -603,68 +673,72 @@ fn pose_matches_reference_for_both_rotation_kinds() {
     use thermalloc::model::config::{Config, Rotation};
     let ctx = gpu();
     let cache = PipelineCache::default();
-    let mut r = rng(9);
-    for rotation in [Rotation::Quaternion, Rotation::LogQuaternion] {
-        let ro = rotation.outputs();
-        let batch = 67;
-        let position = random(&mut r, batch * 3, 2.0);
-        let mut rot = random(&mut r, batch * ro, 2.0);
-        // A zero output, and (for quaternions) one with w < 0 and one with w = 0 exactly.
-        rot[..ro].fill(0.0);
-        rot[ro] = -0.5;
-        rot[2 * ro] = 0.0;
-        let config = Config {
-            rotation,
-            position_mean: [1.0, -2.0, 3.0],
-            position_std: [10.0, 20.0, 0.5],
-            ..Config::default()
-        };
-        let p = PoseParams {
-            batch: batch as u32,
-            log_quaternion: (rotation == Rotation::LogQuaternion) as u32,
-            position_mean: [1.0, -2.0, 3.0, 0.0],
-            position_std: [10.0, 20.0, 0.5, 0.0],
-            ..Default::default()
-        };
-        let pb = ctx.storage("pos", &position);
-        let rb = ctx.storage("rot", &rot);
-        let out = poisoned(&ctx, batch * 7);
-        cache
-            .run(
-                &ctx,
-                &PoseOp { p },
-                Batch::of(batch as u32),
-                &[&pb, &rb, &out],
-            )
-            .unwrap();
-        let got = ctx.read(&out, batch * 7).unwrap();
-        let f64s = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
-        let mut want = Vec::new();
-        for b in 0..batch {
-            let pose = thermalloc::pose::finish_pose(
-                &f64s(&position[b * 3..][..3]),
-                &f64s(&rot[b * ro..][..ro]),
-                &config,
+    for s in stores(&ctx) {
+        let mut r = rng(9);
+        for rotation in [Rotation::Quaternion, Rotation::LogQuaternion] {
+            let ro = rotation.outputs();
+            let batch = 67;
+            let position = s.round(random(&mut r, batch * 3, 2.0));
+            let mut rot = s.round(random(&mut r, batch * ro, 2.0));
+            // A zero output, and (for quaternions) one with w < 0 and one with w = 0 exactly.
+            rot[..ro].fill(0.0);
+            rot[ro] = -0.5;
+            rot[2 * ro] = 0.0;
+            let config = Config {
+                rotation,
+                position_mean: [1.0, -2.0, 3.0],
+                position_std: [10.0, 20.0, 0.5],
+                ..Config::default()
+            };
+            let p = PoseParams {
+                batch: batch as u32,
+                log_quaternion: (rotation == Rotation::LogQuaternion) as u32,
+                position_mean: [1.0, -2.0, 3.0, 0.0],
+                position_std: [10.0, 20.0, 0.5, 0.0],
+                ..Default::default()
+            };
+            let pb = s.input("pos", &position);
+            let rb = s.input("rot", &rot);
+            // The poses are f32 in either precision.
+            let out = poisoned(&ctx, batch * 7);
+            cache
+                .run(
+                    &ctx,
+                    s.precision,
+                    &PoseOp { p },
+                    Batch::of(batch as u32),
+                    &[&pb, &rb, &out],
+                )
+                .unwrap();
+            let got = ctx.read(&out, batch * 7).unwrap();
+            let f64s = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
+            let mut want = Vec::new();
+            for b in 0..batch {
+                let pose = thermalloc::pose::finish_pose(
+                    &f64s(&position[b * 3..][..3]),
+                    &f64s(&rot[b * ro..][..ro]),
+                    &config,
+                );
+                want.extend(pose.to_array().iter().map(|&v| v as f64));
+            }
+            assert_close(&format!("pose {rotation:?} {}", s.name()), &got, &want, TOL);
+            assert_eq!(
+                &got[3..7],
+                &[1.0, 0.0, 0.0, 0.0],
+                "a zero rotation output gives the identity"
             );
-            want.extend(pose.to_array().iter().map(|&v| v as f64));
-        }
-        assert_close(&format!("pose {rotation:?}"), &got, &want, TOL);
-        assert_eq!(
-            &got[3..7],
-            &[1.0, 0.0, 0.0, 0.0],
-            "a zero rotation output gives the identity"
-        );
-        assert!(
-            got.chunks(7).all(|q| q[3] >= 0.0),
-            "every quaternion on the w >= 0 hemisphere"
-        );
-        if rotation == Rotation::Quaternion {
-            approx::assert_relative_eq!(
-                got[7 + 3],
-                0.5 / (0.25 + rot[ro + 1].powi(2) + rot[ro + 2].powi(2) + rot[ro + 3].powi(2))
-                    .sqrt(),
-                max_relative = 1e-5
+            assert!(
+                got.chunks(7).all(|q| q[3] >= 0.0),
+                "every quaternion on the w >= 0 hemisphere"
             );
+            if rotation == Rotation::Quaternion {
+                approx::assert_relative_eq!(
+                    got[7 + 3],
+                    0.5 / (0.25 + rot[ro + 1].powi(2) + rot[ro + 2].powi(2) + rot[ro + 3].powi(2))
+                        .sqrt(),
+                    max_relative = 1e-5
+                );
+            }
         }
     }
 }

@@ -165,7 +165,7 @@ fn activation_slots_are_reused() {
     let model = random_model(&tiny_config(), TINY_SEED);
     let engine = GpuEngine::new(gpu(), &model, 1).unwrap();
     let tensors = engine.graph.tensors.len();
-    let slots = engine.plan.slot_floats.len();
+    let slots = engine.plan.slot_bytes.len();
     assert!(slots * 4 < tensors, "{slots} slots for {tensors} tensors");
     // No two tensors alive at once share a slot (the pose output stays live to the end)...
     let mut live = vec![(usize::MAX, 0); tensors];
@@ -190,14 +190,14 @@ fn activation_slots_are_reused() {
         }
     }
     // ...and the planned memory is far below the sum of all tensors.
-    let planned: usize = engine.plan.slot_floats.iter().sum();
+    let planned: usize = engine.plan.slot_bytes.iter().sum();
     let all: usize = engine
         .graph
         .tensors
         .iter()
-        .map(|t| t.floats_per_image)
+        .map(|t| 4 * t.floats_per_image)
         .sum();
-    assert!(planned * 2 < all, "planned {planned} floats of {all}");
+    assert!(planned * 2 < all, "planned {planned} bytes of {all}");
 }
 
 #[test]

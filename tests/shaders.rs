@@ -1,12 +1,15 @@
 //! Every WGSL module parses and validates with naga, and each kernel's Rust side matches its
 //! shader (reflected with naga, no GPU needed): the params struct has the WGSL struct's size,
 //! field names and offsets, and the bindings Rust binds are the ones the entry point uses, with
-//! the same access.
+//! the same access. Each module is checked in both precisions (`real` as f32 and as f16).
 
 use std::collections::{BTreeMap, BTreeSet};
 use thermalloc::gpu::kernels::preprocess::FrameInfo;
 use thermalloc::gpu::kernels::{catalogue, shaders, Interface, ParamsLayout};
 use thermalloc::gpu::pipeline::{Access, Shader};
+use thermalloc::gpu::Precision;
+
+const PRECISIONS: [Precision; 2] = [Precision::F32, Precision::F16];
 
 fn parse(name: &str, text: &str) -> (naga::Module, naga::valid::ModuleInfo) {
     let module = naga::front::wgsl::parse_str(text)
@@ -77,20 +80,22 @@ fn every_shader_file_is_a_module_that_validates() {
         "shader files against the modules the kernels compile"
     );
     for shader in shaders() {
-        let (module, _) = parse(shader.name, &shader.text());
-        assert!(
-            !module.entry_points.is_empty(),
-            "{} has no entry point",
-            shader.name
-        );
+        for precision in PRECISIONS {
+            let (module, _) = parse(shader.name, &shader.text(precision));
+            assert!(
+                !module.entry_points.is_empty(),
+                "{} has no entry point",
+                shader.name
+            );
+        }
     }
 }
 
 /// The entry points a module adds to the parts before it (a subgroup module's own ones).
 fn own_entry_points(shader: &Shader) -> BTreeSet<String> {
-    let all = entry_points(&shader.text());
+    let all = entry_points(&shader.text(Precision::F32));
     let (_, before) = shader.parts.split_last().expect("a part");
-    let mut earlier = thermalloc::gpu::pipeline::COMMON.to_string();
+    let mut earlier = Precision::F32.header().to_string() + thermalloc::gpu::pipeline::COMMON;
     for part in before {
         earlier.push('\n');
         earlier.push_str(part);
@@ -119,9 +124,9 @@ fn every_entry_point_is_in_the_catalogue_once() {
     }
 }
 
-fn check_interface(i: &Interface) {
-    let what = format!("{}::{}", i.spec.shader.name, i.spec.entry);
-    let (module, info) = parse(i.spec.shader.name, &i.spec.shader.text());
+fn check_interface(i: &Interface, precision: Precision) {
+    let what = format!("{}::{} ({precision:?})", i.spec.shader.name, i.spec.entry);
+    let (module, info) = parse(i.spec.shader.name, &i.spec.shader.text(precision));
     let index = module
         .entry_points
         .iter()
@@ -176,14 +181,16 @@ fn params_structs_and_bindings_match_the_shaders() {
     let all = catalogue();
     assert!(all.len() >= 20, "the catalogue lists every kernel");
     for i in &all {
-        check_interface(i);
+        for precision in PRECISIONS {
+            check_interface(i, precision);
+        }
     }
 }
 
 #[test]
 fn the_frame_table_matches_its_wgsl_struct() {
     let shader = &thermalloc::gpu::kernels::preprocess::SHADER;
-    let (module, _) = parse(shader.name, &shader.text());
+    let (module, _) = parse(shader.name, &shader.text(Precision::F32));
     let (ty, _) = module
         .types
         .iter()
@@ -216,7 +223,7 @@ fn a_drifted_struct_or_binding_is_caught() {
         spec: good.spec.clone(),
         params: swapped,
     };
-    assert!(std::panic::catch_unwind(|| check_interface(&moved)).is_err());
+    assert!(std::panic::catch_unwind(|| check_interface(&moved, Precision::F32)).is_err());
     let mut spec = good.spec.clone();
     spec.bindings = &[
         (1, Access::Read),
@@ -228,5 +235,5 @@ fn a_drifted_struct_or_binding_is_caught() {
         spec,
         params: good.params.clone(),
     };
-    assert!(std::panic::catch_unwind(|| check_interface(&wrong)).is_err());
+    assert!(std::panic::catch_unwind(|| check_interface(&wrong, Precision::F32)).is_err());
 }

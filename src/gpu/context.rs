@@ -1,6 +1,7 @@
 //! The wgpu device: adapter choice, limits, and the plain buffer helpers everything else uses.
 
 use crate::error::{Error, Result};
+use crate::gpu::precision::Precision;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, OnceLock};
 use wgpu::util::DeviceExt;
@@ -106,11 +107,12 @@ impl GpuContext {
         };
         let info = adapter.get_info();
         let limits = adapter.limits();
-        // Timestamps where the adapter has them, for `bench --profile`.
+        // Timestamps where the adapter has them, for `bench --profile`; f16 for that precision.
         let features = adapter.features()
             & (wgpu::Features::TIMESTAMP_QUERY
                 | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES
                 | wgpu::Features::SUBGROUP
+                | wgpu::Features::SHADER_F16
                 | wgpu::Features::PIPELINE_CACHE);
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("thermalloc"),
@@ -235,6 +237,19 @@ impl GpuContext {
         self.features.contains(wgpu::Features::SUBGROUP) && self.info.subgroup_min_size >= lanes
     }
 
+    /// Err, naming the missing feature, unless kernels can store numbers in `precision`.
+    pub fn supports(&self, precision: Precision) -> Result<()> {
+        if self.features.contains(precision.feature()) {
+            Ok(())
+        } else {
+            Err(Error::Invalid(format!(
+                "{} precision needs the adapter feature SHADER_F16, which {} lacks; use f32",
+                precision.name(),
+                self.adapter_name()
+            )))
+        }
+    }
+
     /// "name (backend)": what the benchmarks and errors report.
     pub fn adapter_name(&self) -> String {
         format!("{} ({:?})", self.info.name, self.info.backend)
@@ -267,13 +282,18 @@ impl GpuContext {
 
     /// A buffer holding `data`, bindable as storage or (when small) as a uniform buffer.
     pub fn storage(&self, label: &str, data: &[f32]) -> wgpu::Buffer {
+        self.storage_as(label, data, Precision::F32)
+    }
+
+    /// As `storage`, the numbers stored in `precision`.
+    pub fn storage_as(&self, label: &str, data: &[f32], precision: Precision) -> wgpu::Buffer {
         // A zero-sized binding is invalid: empty data gets one element.
         let data: &[f32] = if data.is_empty() { &[0.0] } else { data };
         Created::count(&self.created.buffers);
         self.device
             .create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some(label),
-                contents: bytemuck::cast_slice(data),
+                contents: &precision.encode(data),
                 usage: wgpu::BufferUsages::STORAGE
                     | wgpu::BufferUsages::UNIFORM
                     | wgpu::BufferUsages::COPY_DST
@@ -282,10 +302,15 @@ impl GpuContext {
     }
 
     pub fn empty_storage(&self, label: &str, floats: usize) -> wgpu::Buffer {
+        self.empty_bytes(label, floats * 4)
+    }
+
+    /// An uninitialised storage buffer of at least `bytes` (whole 16-byte vec4s, at least one).
+    pub fn empty_bytes(&self, label: &str, bytes: usize) -> wgpu::Buffer {
         Created::count(&self.created.buffers);
         self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(label),
-            size: (floats.max(1) * 4) as u64,
+            size: bytes.max(1).next_multiple_of(16) as u64,
             usage: wgpu::BufferUsages::STORAGE
                 | wgpu::BufferUsages::COPY_DST
                 | wgpu::BufferUsages::COPY_SRC,
@@ -366,10 +391,22 @@ impl GpuContext {
 
     /// Copies a storage buffer back to the CPU (tests and tools; the engine reads only poses).
     pub fn read(&self, buffer: &wgpu::Buffer, floats: usize) -> Result<Vec<f32>> {
-        let staging = self.readback_buffer("readback", floats);
+        self.read_as(buffer, floats, Precision::F32)
+    }
+
+    /// As `read`, for a buffer of numbers stored in `precision`.
+    pub fn read_as(
+        &self,
+        buffer: &wgpu::Buffer,
+        count: usize,
+        precision: Precision,
+    ) -> Result<Vec<f32>> {
+        let words = (count * precision.bytes()).div_ceil(4);
+        let staging = self.readback_buffer("readback", words);
         let mut enc = self.device.create_command_encoder(&Default::default());
-        enc.copy_buffer_to_buffer(buffer, 0, &staging, 0, (floats.max(1) * 4) as u64);
+        enc.copy_buffer_to_buffer(buffer, 0, &staging, 0, (words.max(1) * 4) as u64);
         self.queue.submit([enc.finish()]);
-        self.read_mapped(&staging, floats)
+        let raw = self.read_mapped(&staging, words)?;
+        Ok(precision.decode(bytemuck::cast_slice(&raw), count))
     }
 }

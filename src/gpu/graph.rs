@@ -3,6 +3,7 @@
 //! family.
 
 use crate::gpu::kernels::KernelOp;
+use crate::gpu::precision::Precision;
 
 pub type TensorId = usize;
 
@@ -39,6 +40,19 @@ pub struct Op {
 pub struct TensorInfo {
     pub label: String,
     pub floats_per_image: usize,
+    /// Stored as f32 whatever the graph's precision (the poses).
+    pub always_f32: bool,
+}
+
+impl TensorInfo {
+    /// How its numbers are stored in a graph of `precision`.
+    pub fn stored_as(&self, precision: Precision) -> Precision {
+        if self.always_f32 {
+            Precision::F32
+        } else {
+            precision
+        }
+    }
 }
 
 /// Ops in execution order and the activations they pass.
@@ -51,8 +65,9 @@ pub struct Graph {
 /// Which slot holds each tensor, and each slot's size per image.
 #[derive(Debug, PartialEq)]
 pub struct Plan {
+    pub precision: Precision,
     pub slot_of: Vec<usize>,
-    pub slot_floats: Vec<usize>,
+    pub slot_bytes: Vec<usize>,
 }
 
 impl Graph {
@@ -60,8 +75,16 @@ impl Graph {
         self.tensors.push(TensorInfo {
             label: label.into(),
             floats_per_image,
+            always_f32: false,
         });
         self.tensors.len() - 1
+    }
+
+    /// A tensor stored as f32 in a graph of any precision.
+    pub fn f32_tensor(&mut self, label: impl Into<String>, floats_per_image: usize) -> TensorId {
+        let t = self.tensor(label, floats_per_image);
+        self.tensors[t].always_f32 = true;
+        t
     }
 
     pub fn tensor_id(&self, label: &str) -> crate::Result<TensorId> {
@@ -92,8 +115,8 @@ impl Graph {
 
     /// Assigns tensors to reusable slots: a tensor takes a slot from its first use to its last,
     /// then the slot is free for a later tensor (the best-fitting free slot, grown if need be).
-    /// `keep` tensors stay live to the end.
-    pub fn plan(&self, keep: &[TensorId]) -> Plan {
+    /// `keep` tensors stay live to the end. Sizes are in bytes of `precision`.
+    pub fn plan(&self, keep: &[TensorId], precision: Precision) -> Plan {
         let n = self.tensors.len();
         let mut first = vec![usize::MAX; n];
         let mut last = vec![0; n];
@@ -109,28 +132,29 @@ impl Graph {
             last[t] = usize::MAX;
         }
         let mut slot_of = vec![usize::MAX; n];
-        let mut slot_floats: Vec<usize> = Vec::new();
+        let mut slot_bytes: Vec<usize> = Vec::new();
         let mut free: Vec<usize> = Vec::new();
         for i in 0..self.ops.len() {
             for t in (0..n).filter(|&t| first[t] == i) {
-                let need = self.tensors[t].floats_per_image;
+                let info = &self.tensors[t];
+                let need = info.floats_per_image * info.stored_as(precision).bytes();
                 let fitting = free
                     .iter()
                     .enumerate()
-                    .filter(|(_, &s)| slot_floats[s] >= need)
-                    .min_by_key(|(_, &s)| slot_floats[s]);
-                let largest = free.iter().enumerate().max_by_key(|(_, &s)| slot_floats[s]);
+                    .filter(|(_, &s)| slot_bytes[s] >= need)
+                    .min_by_key(|(_, &s)| slot_bytes[s]);
+                let largest = free.iter().enumerate().max_by_key(|(_, &s)| slot_bytes[s]);
                 let slot = match fitting.or(largest) {
                     Some((pos, &s)) => {
                         free.swap_remove(pos);
                         s
                     }
                     None => {
-                        slot_floats.push(0);
-                        slot_floats.len() - 1
+                        slot_bytes.push(0);
+                        slot_bytes.len() - 1
                     }
                 };
-                slot_floats[slot] = slot_floats[slot].max(need);
+                slot_bytes[slot] = slot_bytes[slot].max(need);
                 slot_of[t] = slot;
             }
             for t in (0..n).filter(|&t| last[t] == i) {
@@ -138,25 +162,26 @@ impl Graph {
             }
         }
         Plan {
+            precision,
             slot_of,
-            slot_floats,
+            slot_bytes,
         }
     }
 }
 
 impl Plan {
     /// Bytes of GPU memory one frame needs: the planned activation slots plus the three
-    /// preprocessing planes at the input size.
+    /// preprocessing planes (f32) at the input size.
     pub fn activation_bytes_per_frame(&self, input_pixels: usize) -> u64 {
-        let slots: usize = self.slot_floats.iter().sum();
-        (slots + 3 * input_pixels) as u64 * 4
+        let slots: usize = self.slot_bytes.iter().sum();
+        (slots + 3 * 4 * input_pixels) as u64
     }
 
     /// The largest single buffer one frame needs (a slot or a preprocessing plane): what a
     /// storage-binding limit divides into the batch that fits.
     pub fn largest_buffer_per_frame(&self, input_pixels: usize) -> u64 {
-        let slot = self.slot_floats.iter().max().copied().unwrap_or(1);
-        slot.max(input_pixels) as u64 * 4
+        let slot = self.slot_bytes.iter().max().copied().unwrap_or(4);
+        slot.max(4 * input_pixels) as u64
     }
 }
 
@@ -186,13 +211,17 @@ mod tests {
         pool(&mut g, a, b);
         pool(&mut g, b, c);
         pool(&mut g, c, d);
-        let plan = g.plan(&[d]);
+        let plan = g.plan(&[d], Precision::F32);
         // a and c never live together; nor do b and d.
         assert_eq!(plan.slot_of[a], plan.slot_of[c]);
         assert_eq!(plan.slot_of[b], plan.slot_of[d]);
         assert_ne!(plan.slot_of[a], plan.slot_of[b]);
-        assert_eq!(plan.slot_floats.len(), 2);
-        assert_eq!(plan.slot_floats[plan.slot_of[a]], 100);
+        assert_eq!(plan.slot_bytes.len(), 2);
+        assert_eq!(plan.slot_bytes[plan.slot_of[a]], 400);
+        assert_eq!(
+            g.plan(&[d], Precision::F16).slot_bytes[plan.slot_of[a]],
+            200
+        );
     }
 
     #[test]
@@ -204,7 +233,7 @@ mod tests {
         g.push("a", op(), vec![Arg::Io(IoBuffer::Raw), Arg::Tensor(a)]);
         pool(&mut g, a, b);
         pool(&mut g, b, c);
-        let plan = g.plan(&[a, c]);
+        let plan = g.plan(&[a, c], Precision::F32);
         assert_ne!(plan.slot_of[a], plan.slot_of[c]);
     }
 }

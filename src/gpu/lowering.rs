@@ -10,7 +10,7 @@ use crate::gpu::kernels::layernorm::{LayerNormOp, LayerNormParams};
 use crate::gpu::kernels::pooling::{PoolOp, PoolParams};
 use crate::gpu::kernels::pose::{PoseOp, PoseParams};
 use crate::gpu::kernels::preprocess::{PreOp, PreParams, PreStage};
-use crate::gpu::kernels::squeeze_excite::{SeOp, SeParams, SeStage};
+use crate::gpu::kernels::squeeze_excite::{SeOp, SeParams, SeStage, MAX_EXCITE_SQUEEZE};
 use crate::gpu::kernels::stem::{StemOp, StemParams};
 use crate::gpu::kernels::{Act, VariantPolicy};
 use crate::model::arch::{axis_pad, HEAD_OUT, STEM_OUT};
@@ -280,7 +280,7 @@ impl<'m> Builder<'m> {
             DepthwiseOp {
                 p,
                 act: Act::Silu,
-                variant: DepthwiseVariant::choose(&p),
+                variant: DepthwiseVariant::choose(&p, self.policy),
             },
             vec![Arg::Tensor(e.id), w, b, Arg::Tensor(d.id)],
         );
@@ -292,7 +292,6 @@ impl<'m> Builder<'m> {
             squeeze: s.squeeze as u32,
         };
         let pooled = self.graph.tensor(format!("{name}.se.pooled"), s.expanded);
-        let hidden = self.graph.tensor(format!("{name}.se.hidden"), s.squeeze);
         let gate = self.graph.tensor(format!("{name}.se.gate"), s.expanded);
         let w1 = self.weight(
             &format!("{name}.se.reduce.weight"),
@@ -319,22 +318,34 @@ impl<'m> Builder<'m> {
             },
             vec![Arg::Tensor(d.id), Arg::Tensor(pooled)],
         );
-        g.push(
-            format!("{name}.se.reduce"),
-            SeOp {
-                p: se,
-                stage: SeStage::Reduce,
-            },
-            vec![Arg::Tensor(pooled), w1, b1, Arg::Tensor(hidden)],
-        );
-        g.push(
-            format!("{name}.se.expand"),
-            SeOp {
-                p: se,
-                stage: SeStage::Expand,
-            },
-            vec![Arg::Tensor(hidden), w2, b2, Arg::Tensor(gate)],
-        );
+        if se.squeeze <= MAX_EXCITE_SQUEEZE {
+            g.push(
+                format!("{name}.se.excite"),
+                SeOp {
+                    p: se,
+                    stage: SeStage::Excite,
+                },
+                vec![Arg::Tensor(pooled), w1, b1, w2, b2, Arg::Tensor(gate)],
+            );
+        } else {
+            let hidden = g.tensor(format!("{name}.se.hidden"), s.squeeze);
+            g.push(
+                format!("{name}.se.reduce"),
+                SeOp {
+                    p: se,
+                    stage: SeStage::Reduce,
+                },
+                vec![Arg::Tensor(pooled), w1, b1, Arg::Tensor(hidden)],
+            );
+            g.push(
+                format!("{name}.se.expand"),
+                SeOp {
+                    p: se,
+                    stage: SeStage::Expand,
+                },
+                vec![Arg::Tensor(hidden), w2, b2, Arg::Tensor(gate)],
+            );
+        }
         let residual = s.has_residual().then_some(x);
         self.conv1x1(
             &format!("{name}.project"),
@@ -413,7 +424,7 @@ impl<'m> Builder<'m> {
             self.graph.push(
                 format!("{name}.attention"),
                 AttentionOp {
-                    variant: AttentionVariant::choose(p.dim_head, self.policy.subgroups),
+                    variant: AttentionVariant::choose(p.dim_head, self.policy),
                     p,
                 },
                 vec![Arg::Tensor(qkv), Arg::Tensor(att)],
@@ -522,7 +533,7 @@ impl<'m> Builder<'m> {
         let pos = self.pose_head("fc_position", pooled, &model.fc_position);
         let rot = self.pose_head("fc_rotation", pooled, &model.fc_rotation);
         let c = &model.config;
-        let out = self.graph.tensor("pose", 7);
+        let out = self.graph.f32_tensor("pose", 7);
         let (m, s) = (c.position_mean, c.position_std);
         let p = PoseParams {
             batch: 0,
@@ -560,26 +571,5 @@ pub fn build_graph(model: &Model, policy: VariantPolicy) -> BuiltGraph {
         graph,
         weights,
         pose,
-    }
-}
-
-/// GPU memory a model needs, from its planned graph (variants do not change it).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct MemoryFigures {
-    /// Planned activation slots and preprocessing planes of one frame.
-    pub activations_per_frame: u64,
-    /// The largest single buffer one frame needs: what the binding limit divides.
-    pub largest_buffer_per_frame: u64,
-    pub weights: u64,
-}
-
-pub fn memory_figures(model: &Model) -> MemoryFigures {
-    let built = build_graph(model, VariantPolicy::default());
-    let plan = built.graph.plan(&[built.pose]);
-    let pixels = model.config.input_height * model.config.input_width;
-    MemoryFigures {
-        activations_per_frame: plan.activation_bytes_per_frame(pixels),
-        largest_buffer_per_frame: plan.largest_buffer_per_frame(pixels),
-        weights: built.weights.iter().map(|(_, d)| d.len() as u64 * 4).sum(),
     }
 }

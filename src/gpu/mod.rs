@@ -1,17 +1,20 @@
-//! The GPU backend: the device ([`context`]), the pipeline cache ([`pipeline`]), the kernel
+//! The GPU backend: the device ([`context`]), the pipeline cache ([`pipeline`]), the stored number format ([`precision`]), the kernel
 //! families ([`kernels`]), the graph as data ([`graph`]), the model lowered to it
-//! ([`lowering`]), the runtime that runs batches ([`runtime`], [`profile`]), and the tuner
+//! ([`lowering`]) and the memory it plans ([`memory`]), the runtime that runs batches ([`runtime`], [`profile`]), and the tuner
 //! that times each op's variants on the adapter ([`tuning`]).
 
 pub mod context;
 pub mod graph;
 pub mod kernels;
 pub mod lowering;
+pub mod memory;
 pub mod pipeline;
+pub mod precision;
 pub mod profile;
 pub mod runtime;
 pub mod tuning;
 
 pub use context::GpuContext;
+pub use precision::Precision;
 pub use profile::OpTiming;
 pub use runtime::GpuEngine;

@@ -4,6 +4,7 @@
 //! the buffers in the order its kernel family lists them.
 
 use crate::gpu::context::{Created, GpuContext};
+use crate::gpu::precision::Precision;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
@@ -20,9 +21,10 @@ pub struct Shader {
 }
 
 impl Shader {
-    /// The full text naga and wgpu compile.
-    pub fn text(&self) -> String {
-        let mut text = COMMON.to_string();
+    /// The full text naga and wgpu compile, with `real` the precision's number type.
+    pub fn text(&self, precision: Precision) -> String {
+        let mut text = precision.header().to_string();
+        text.push_str(COMMON);
         for part in self.parts {
             text.push('\n');
             text.push_str(part);
@@ -111,12 +113,12 @@ pub struct Pipeline {
 }
 
 impl Pipeline {
-    fn compile(ctx: &GpuContext, spec: &PipelineSpec) -> Pipeline {
+    fn compile(ctx: &GpuContext, spec: &PipelineSpec, precision: Precision) -> Pipeline {
         let device = &ctx.device;
         let label = spec.entry;
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some(spec.shader.name),
-            source: wgpu::ShaderSource::Wgsl(spec.shader.text().into()),
+            source: wgpu::ShaderSource::Wgsl(spec.shader.text(precision).into()),
         });
         let entry = |binding, ty| wgpu::BindGroupLayoutEntry {
             binding,
@@ -219,7 +221,12 @@ impl Pipeline {
     }
 }
 
-type Key = (&'static str, &'static str, Vec<(&'static str, u32)>);
+type Key = (
+    &'static str,
+    &'static str,
+    Vec<(&'static str, u32)>,
+    Precision,
+);
 
 /// Every pipeline of a context, compiled on first use.
 #[derive(Default)]
@@ -228,25 +235,37 @@ pub struct PipelineCache {
 }
 
 impl PipelineCache {
-    pub fn get(&self, ctx: &GpuContext, spec: &PipelineSpec) -> Arc<Pipeline> {
-        let key = (spec.shader.name, spec.entry, spec.constants.clone());
+    pub fn get(
+        &self,
+        ctx: &GpuContext,
+        spec: &PipelineSpec,
+        precision: Precision,
+    ) -> Arc<Pipeline> {
+        let key = (
+            spec.shader.name,
+            spec.entry,
+            spec.constants.clone(),
+            precision,
+        );
         let mut compiled = self.compiled.lock().unwrap_or_else(|p| p.into_inner());
         compiled
             .entry(key)
-            .or_insert_with(|| Arc::new(Pipeline::compile(ctx, spec)))
+            .or_insert_with(|| Arc::new(Pipeline::compile(ctx, spec, precision)))
             .clone()
     }
 
-    /// Runs one op on its own for `batch`, buffers in its binding order: the plain path that
-    /// kernel tests and benchmarks use (a uniform and a bind group made per call).
+    /// Runs one op on its own for `batch`, buffers in its binding order and stored in
+    /// `precision`: the plain path that kernel tests and benchmarks use (a uniform and a bind
+    /// group made per call).
     pub fn run(
         &self,
         ctx: &GpuContext,
+        precision: Precision,
         op: &dyn crate::gpu::kernels::KernelOp,
         batch: crate::gpu::kernels::Batch,
         buffers: &[&wgpu::Buffer],
     ) -> crate::Result<()> {
-        let pipeline = self.get(ctx, &op.pipeline());
+        let pipeline = self.get(ctx, &op.pipeline(), precision);
         let uniform = ctx.uniform(pipeline.label, &op.uniform(batch));
         let bind_group = pipeline.bind(ctx, &uniform, buffers);
         let mut enc = ctx.device.create_command_encoder(&Default::default());

@@ -9,7 +9,8 @@ use crate::gpu::graph::{Arg, Graph, IoBuffer, Plan, TensorId};
 use crate::gpu::kernels::preprocess::FrameInfo;
 use crate::gpu::kernels::{Batch, VariantPolicy};
 use crate::gpu::lowering::{build_graph, BuiltGraph};
-use crate::gpu::pipeline::{Pipeline, PipelineCache};
+use crate::gpu::pipeline::{Access, Pipeline, PipelineCache};
+use crate::gpu::precision::Precision;
 use crate::gpu::tuning::{TuneMode, TuneReport, TuningOptions};
 use crate::model::config::Config;
 use crate::model::preprocess::gaussian_taps;
@@ -49,6 +50,8 @@ pub struct GpuEngine {
     /// Each op's pipeline, in graph order.
     pub(crate) pipelines: Vec<Arc<Pipeline>>,
     config: Config,
+    /// How activations and storage weights are stored.
+    pub precision: Precision,
     pub graph: Graph,
     pub plan: Plan,
     /// Frames per submission: the requested batch, or fewer where the adapter's limits say so.
@@ -88,7 +91,7 @@ impl GpuEngine {
             mode: TuneMode::Off,
             ..Default::default()
         };
-        GpuEngine::build(ctx, model, max_batch, keep, &off)
+        GpuEngine::build(ctx, model, max_batch, keep, Precision::F32, &off)
     }
 
     /// Builds the graph, its buffers and pipelines, and tunes its kernel variants as asked.
@@ -97,8 +100,10 @@ impl GpuEngine {
         model: &Model,
         max_batch: usize,
         keep: &[&str],
+        precision: Precision,
         tuning: &TuningOptions,
     ) -> Result<GpuEngine> {
+        ctx.supports(precision)?;
         let BuiltGraph {
             graph,
             weights: weight_data,
@@ -108,7 +113,7 @@ impl GpuEngine {
         for label in keep {
             kept.push(graph.tensor_id(label)?);
         }
-        let plan = graph.plan(&kept);
+        let plan = graph.plan(&kept, precision);
         let limit = ctx.max_binding_bytes();
         let c = &model.config;
         let per_frame = plan.largest_buffer_per_frame(c.input_height * c.input_width);
@@ -121,15 +126,19 @@ impl GpuEngine {
             )));
         }
         let capacity = max_batch.max(1).min(fits);
-        let weights = weight_data
-            .iter()
-            .map(|(label, d)| ctx.storage(label, d))
+        let in_uniforms = uniform_weights(&graph);
+        let weights = (weight_data.iter().enumerate())
+            .map(|(i, (label, d))| {
+                let stored = if in_uniforms.contains(&i) {
+                    Precision::F32
+                } else {
+                    precision
+                };
+                ctx.storage_as(label, d, stored)
+            })
             .collect();
-        let slots = plan
-            .slot_floats
-            .iter()
-            .enumerate()
-            .map(|(i, &f)| ctx.empty_storage(&format!("slot{i}"), f * capacity))
+        let slots = (plan.slot_bytes.iter().enumerate())
+            .map(|(i, &b)| ctx.empty_bytes(&format!("slot{i}"), b * capacity))
             .collect();
         let taps: Vec<f32> = gaussian_taps(c.sigma).iter().map(|&t| t as f32).collect();
         let pixels = c.input_height * c.input_width * capacity;
@@ -151,6 +160,7 @@ impl GpuEngine {
             pipelines: Vec::new(),
             tuning: None,
             config: model.config.clone(),
+            precision,
             graph,
             plan,
             capacity,
@@ -168,7 +178,7 @@ impl GpuEngine {
         // than on a first frame; then what the cache lacked is tuned within the budget.
         let tuner = engine.apply_cached_picks(tuning);
         engine.pipelines = (engine.graph.ops.iter())
-            .map(|op| engine.cache.get(&engine.ctx, &op.kernel.pipeline()))
+            .map(|op| (engine.cache).get(&engine.ctx, &op.kernel.pipeline(), engine.precision))
             .collect();
         if let Some(tuner) = tuner {
             engine.tuning = Some(engine.tune(tuner, tuning)?);
@@ -393,11 +403,28 @@ impl GpuEngine {
                 "tensor {label} was not kept; its slot is reused"
             )));
         }
-        self.ctx.read(
+        let info = &self.graph.tensors[t];
+        self.ctx.read_as(
             self.buffer(Arg::Tensor(t)),
-            self.graph.tensors[t].floats_per_image * batch,
+            info.floats_per_image * batch,
+            info.stored_as(self.precision),
         )
     }
+}
+
+/// The weights some op binds as a uniform buffer: those stay f32 (a uniform array's elements
+/// are 16-byte aligned, so the kernels that want one take f32 vec4s).
+fn uniform_weights(graph: &Graph) -> Vec<usize> {
+    let mut found = Vec::new();
+    for op in &graph.ops {
+        let spec = op.kernel.pipeline();
+        for (arg, &(_, access)) in op.args.iter().zip(spec.bindings) {
+            if let (Arg::Weight(w), Access::Uniform) = (arg, access) {
+                found.push(*w);
+            }
+        }
+    }
+    found
 }
 
 impl GpuEngine {

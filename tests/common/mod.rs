@@ -124,3 +124,54 @@ pub fn thermalloc() -> std::process::Command {
     cmd.env("THERMALLOC_TUNE", "off");
     cmd
 }
+
+/// Kernel buffers in one precision: inputs stored as the engine stores them, outputs widened
+/// back, and the tolerance a kernel meets in it.
+pub struct Store<'a> {
+    pub ctx: &'a GpuContext,
+    pub precision: thermalloc::gpu::Precision,
+}
+
+/// Both precisions where the adapter has f16 (llvmpipe does), else f32 alone.
+pub fn stores(ctx: &GpuContext) -> Vec<Store<'_>> {
+    use thermalloc::gpu::Precision;
+    [Precision::F32, Precision::F16]
+        .into_iter()
+        .filter(|&p| ctx.supports(p).is_ok())
+        .map(|precision| Store { ctx, precision })
+        .collect()
+}
+
+impl Store<'_> {
+    pub fn input(&self, label: &str, data: &[f32]) -> wgpu::Buffer {
+        self.ctx.storage_as(label, data, self.precision)
+    }
+
+    /// An output of NaN (a NaN in f16 too).
+    pub fn poisoned(&self, count: usize) -> wgpu::Buffer {
+        self.input("poisoned", &vec![f32::NAN; count])
+    }
+
+    pub fn read(&self, buffer: &wgpu::Buffer, count: usize) -> Vec<f32> {
+        self.ctx.read_as(buffer, count, self.precision).unwrap()
+    }
+
+    /// Data as the kernel sees it once stored.
+    pub fn round(&self, data: Vec<f32>) -> Vec<f32> {
+        data.into_iter().map(|v| self.precision.round(v)).collect()
+    }
+
+    /// An f32 tolerance, or f16's: the output's own rounding (2⁻¹¹ of it) plus that of the
+    /// folded weights, which the f64 reference does not share (up to 1.9e-3 seen at the test
+    /// shapes); a kernel that misreads f16 is off by orders of magnitude.
+    pub fn tol(&self, f32_tolerance: f64) -> f64 {
+        match self.precision {
+            thermalloc::gpu::Precision::F32 => f32_tolerance,
+            thermalloc::gpu::Precision::F16 => 4e-3,
+        }
+    }
+
+    pub fn name(&self) -> &'static str {
+        self.precision.name()
+    }
+}

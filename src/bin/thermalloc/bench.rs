@@ -1,6 +1,6 @@
 //! `thermalloc bench`: frames per second and achieved GFLOP/s, measured the same way every time.
 
-use crate::infer::engine_options;
+use crate::engine_args::EngineArgs;
 use crate::input_size::InputSize;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -15,13 +15,11 @@ use thermalloc::{Backend, Engine, Frame, Model, OpTiming, Result};
 pub struct Args {
     #[arg(long)]
     weights: PathBuf,
-    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=4096))]
-    batch: u32,
     /// Frames timed in each mode.
     #[arg(long, default_value_t = 32, value_parser = clap::value_parser!(u32).range(1..))]
     frames: u32,
-    #[arg(long, value_enum, default_value = "gpu")]
-    backend: Backend,
+    #[command(flatten)]
+    engine: EngineArgs,
     #[command(flatten)]
     size: InputSize,
     /// GPU time per op and per kernel, from timestamp queries.
@@ -104,6 +102,10 @@ pub struct Profile {
 pub struct BenchReport {
     pub adapter: String,
     pub backend: String,
+    /// How activations and weights were stored: "f32" or "f16".
+    pub precision: String,
+    /// Dispatches per batch (ops in the graph); 0 on the CPU.
+    pub dispatches: usize,
     pub batch: usize,
     pub height: usize,
     pub width: usize,
@@ -214,7 +216,7 @@ fn summarise(timings: &[OpTiming], batch: usize) -> Profile {
 fn measure(model: Model, a: &Args) -> Result<BenchReport> {
     let c = model.config.clone();
     let gflop = flops_per_frame(&c) as f64 * 1e-9;
-    let batch = a.batch as usize;
+    let batch = a.engine.batch as usize;
     let batches = (a.frames as usize).div_ceil(batch).max(1);
     // Twice a batch of distinct frames, so consecutive batches never repeat their inputs.
     let pool: Vec<Frame> = (0..2 * batch)
@@ -225,7 +227,7 @@ fn measure(model: Model, a: &Args) -> Result<BenchReport> {
             .map(|j| pool[(i * batch + j) % pool.len()].clone())
             .collect()
     };
-    let mut engine = Engine::from_model(model, &engine_options(a.backend, a.batch))?;
+    let mut engine = Engine::from_model(model, &a.engine.options())?;
     let gpu = engine.backend() == Backend::Gpu;
     let report_tuning = match engine.tuning_report() {
         Some(t) => (t.mode.name().to_string(), t.from_cache),
@@ -280,6 +282,8 @@ fn measure(model: Model, a: &Args) -> Result<BenchReport> {
     Ok(BenchReport {
         adapter: engine.device_name(),
         backend: if gpu { "gpu" } else { "cpu" }.into(),
+        precision: engine.precision().name().into(),
+        dispatches: engine.variants().len(),
         batch: capacity,
         height: c.input_height,
         width: c.input_width,
@@ -315,8 +319,8 @@ pub fn render(r: &BenchReport) -> String {
     }
     writeln!(
         s,
-        "input {}×{}, batch {}, {:.3} GFLOP per frame (a multiply-add counted as 2)",
-        r.height, r.width, r.batch, r.gflop_per_frame
+        "input {}×{}, batch {}, {}, {} dispatches per batch, {:.3} GFLOP per frame (a multiply-add counted as 2)",
+        r.height, r.width, r.batch, r.precision, r.dispatches, r.gflop_per_frame
     )
     .unwrap();
     let row = |s: &mut String, name: &str, t: &Timing| {

@@ -4,7 +4,7 @@ use crate::eval::{evaluate_into, render_table};
 use std::path::{Path, PathBuf};
 use thermalloc::data::dataset::DEFAULT_TOLERANCE_S;
 use thermalloc::data::synth::{write_sequence, SynthOptions};
-use thermalloc::Backend;
+use thermalloc::EngineOptions;
 
 /// The bundled model `demo` runs: trained on passes 0 and 1 of the synthetic scene (seed 7).
 const DEMO_WEIGHTS: &str = "weights-fixtures/synth-trained.safetensors";
@@ -38,8 +38,7 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
         &a.weights,
         &[sequence],
         &a.out,
-        8,
-        Backend::Gpu,
+        &EngineOptions::default(),
         DEFAULT_TOLERANCE_S,
     )?;
     print!("{}", render_table(&report));

@@ -1,14 +1,14 @@
 //! `thermalloc eval`: the paper's error table per sequence, the per-frame errors, a summary and
 //! the top-down trajectory plot.
 
-use crate::infer::engine_options;
+use crate::engine_args::EngineArgs;
 use crate::plot::{plot_trajectories, PLOT_PANEL};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use thermalloc::data::dataset::{self, poses_csv, Sequence, DEFAULT_TOLERANCE_S};
 use thermalloc::data::files::write_atomically;
 use thermalloc::pose::metrics::{position_error, rotation_error_deg, Summary};
-use thermalloc::{Backend, Engine, Error, Pose, Result};
+use thermalloc::{Engine, EngineOptions, Error, Pose, Result};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -19,10 +19,8 @@ pub struct Args {
     datasets: Vec<PathBuf>,
     #[arg(long, default_value = "eval-output")]
     out: PathBuf,
-    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=4096))]
-    batch: u32,
-    #[arg(long, value_enum, default_value = "gpu")]
-    backend: Backend,
+    #[command(flatten)]
+    engine: EngineArgs,
     /// STheReO: frames further than this from every pose are skipped (seconds).
     #[arg(long, default_value_t = DEFAULT_TOLERANCE_S)]
     tolerance: f64,
@@ -33,8 +31,7 @@ pub fn run(a: Args) -> Result<()> {
         &a.weights,
         &a.datasets,
         &a.out,
-        a.batch,
-        a.backend,
+        &a.engine.options(),
         a.tolerance,
     )?;
     print!("{}", render_table(&report));
@@ -52,15 +49,14 @@ pub fn evaluate_into(
     weights: &Path,
     datasets: &[PathBuf],
     out: &Path,
-    batch: u32,
-    backend: Backend,
+    options: &EngineOptions,
     tolerance: f64,
 ) -> Result<Report> {
     let sequences = datasets
         .iter()
         .map(|d| dataset::open(d, tolerance))
         .collect::<Result<Vec<_>>>()?;
-    let mut engine = Engine::new(weights, &engine_options(backend, batch))?;
+    let mut engine = Engine::new(weights, options)?;
     let report = evaluate(&mut engine, sequences)?;
     write_outputs(&report, out)?;
     Ok(report)

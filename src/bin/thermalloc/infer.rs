@@ -1,12 +1,13 @@
 //! `thermalloc infer`: the pose of each frame as CSV.
 
+use crate::engine_args::EngineArgs;
 use std::io::Write;
 use std::path::PathBuf;
 use thermalloc::data::dataset::poses_csv;
 use thermalloc::data::files::write_atomically;
 use thermalloc::data::frame::collect_frame_paths;
 use thermalloc::data::tum::{frame_timestamp, tum_trajectory};
-use thermalloc::{Backend, Engine, EngineOptions};
+use thermalloc::Engine;
 
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum Format {
@@ -21,11 +22,8 @@ enum Format {
 pub struct Args {
     #[arg(long)]
     weights: PathBuf,
-    #[arg(long, value_enum, default_value = "gpu")]
-    backend: Backend,
-    /// Frames per GPU submission.
-    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=4096))]
-    batch: u32,
+    #[command(flatten)]
+    engine: EngineArgs,
     /// Write the CSV here instead of standard output (atomically: a temporary file renamed).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -39,18 +37,9 @@ pub struct Args {
     frames: Vec<PathBuf>,
 }
 
-/// The options of an engine for a command's `--backend` and `--batch`.
-pub fn engine_options(backend: Backend, batch: u32) -> EngineOptions {
-    EngineOptions {
-        backend,
-        max_batch: batch as usize,
-        ..Default::default()
-    }
-}
-
 pub fn run(a: Args) -> thermalloc::Result<()> {
     let paths = collect_frame_paths(&a.frames)?;
-    let mut engine = Engine::new(&a.weights, &engine_options(a.backend, a.batch))?;
+    let mut engine = Engine::new(&a.weights, &a.engine.options())?;
     eprintln!(
         "thermalloc: {} frames on {}",
         paths.len(),

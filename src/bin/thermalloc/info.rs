@@ -7,7 +7,7 @@ use thermalloc::model::cost::{flops_per_frame, parameter_counts};
 use thermalloc::model::weights::TensorStore;
 use thermalloc::{
     memory_figures, probe_adapter, AdapterReport, Engine, EngineOptions, Model, PickSource,
-    TuningOptions,
+    Precision, TuningOptions,
 };
 
 #[derive(clap::Args)]
@@ -162,13 +162,21 @@ fn report(
         flops as f64 * 1e-9
     )
     .unwrap();
-    let mem = memory_figures(&m);
+    let mem = memory_figures(&m, Precision::F32);
     writeln!(
         s,
         "GPU memory: activations {:.2} MiB per frame (largest buffer {:.2} MiB), weights {:.2} MiB",
         mib(mem.activations_per_frame),
         mib(mem.largest_buffer_per_frame),
         mib(mem.weights)
+    )
+    .unwrap();
+    let half = memory_figures(&m, Precision::F16);
+    writeln!(
+        s,
+        "  with --precision f16: activations {:.2} MiB per frame, weights {:.2} MiB",
+        mib(half.activations_per_frame),
+        mib(half.weights)
     )
     .unwrap();
     match adapter {

@@ -2,6 +2,7 @@
 
 mod bench;
 mod demo;
+mod engine_args;
 mod eval;
 mod fixtures;
 mod infer;

@@ -1,10 +1,9 @@
 //! `thermalloc tune`: times every kernel variant of a model's graph on this adapter, with no
 //! budget, and fills the timing cache; prints what each op ran in and what was picked.
 
-use crate::infer::engine_options;
 use crate::input_size::InputSize;
 use std::path::PathBuf;
-use thermalloc::{Backend, Engine, PickSource, TuneMode, TuningOptions};
+use thermalloc::{Engine, EngineOptions, PickSource, Precision, TuneMode, TuningOptions};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -15,6 +14,9 @@ pub struct Args {
     batch: u32,
     #[command(flatten)]
     size: InputSize,
+    /// The precision to tune for (picks are per precision).
+    #[arg(long, value_enum, default_value = "f32")]
+    precision: Precision,
     /// Retune what the cache already holds (as THERMALLOC_TUNE=full).
     #[arg(long)]
     full: bool,
@@ -30,8 +32,12 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
         tuning.mode = TuneMode::Cached;
     }
     tuning.budget = None;
-    let mut options = engine_options(Backend::Gpu, a.batch);
-    options.tuning = Some(tuning);
+    let options = EngineOptions {
+        max_batch: a.batch as usize,
+        precision: a.precision,
+        tuning: Some(tuning),
+        ..Default::default()
+    };
     let engine = Engine::from_model(model, &options)?;
     let report = engine.tuning_report().expect("a GPU engine that tuned");
     println!(

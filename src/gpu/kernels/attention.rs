@@ -1,7 +1,9 @@
 //! `shaders/attention.wgsl` (and `attention_subgroup.wgsl`): fused multi-head attention on the
 //! to_qkv output, online softmax, no N×N matrix.
 
-use super::{bytes, f32_bytes, params, Adapter, Batch, Interface, KernelOp, ParamsLayout};
+use super::{
+    bytes, f32_bytes, params, Adapter, Batch, Interface, KernelOp, ParamsLayout, VariantPolicy,
+};
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
 const ATTENTION_WGSL: &str = include_str!("../../../shaders/attention.wgsl");
@@ -58,13 +60,14 @@ impl AttentionVariant {
         AttentionVariant::Subgroup,
     ];
 
-    /// The fast path for dim_head 16/32/64 (the subgroup one where `subgroups`), else the
-    /// any-width one.
-    pub fn choose(dim_head: u32, subgroups: bool) -> AttentionVariant {
-        match FAST_DIM_HEADS.contains(&dim_head) {
-            false => AttentionVariant::Scalar,
-            true if subgroups => AttentionVariant::Subgroup,
-            true => AttentionVariant::Vec4,
+    /// The fast path for dim_head 16/32/64 (the subgroup one where the policy takes
+    /// subgroups), else the any-width one; a forced variant where the width allows it.
+    pub fn choose(dim_head: u32, policy: VariantPolicy) -> AttentionVariant {
+        match (FAST_DIM_HEADS.contains(&dim_head), policy.forced_attention) {
+            (false, _) => AttentionVariant::Scalar,
+            (true, Some(v)) => v,
+            (true, None) if policy.subgroups => AttentionVariant::Subgroup,
+            (true, None) => AttentionVariant::Vec4,
         }
     }
 

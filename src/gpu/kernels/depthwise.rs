@@ -1,7 +1,9 @@
 //! `shaders/depthwise.wgsl`: depthwise k×k conv, any stride, folded BN and the pipeline's
 //! activation fused.
 
-use super::{bytes, f32_bytes, params, Act, Adapter, Batch, Interface, KernelOp, ParamsLayout};
+use super::{
+    bytes, f32_bytes, params, Act, Adapter, Batch, Interface, KernelOp, ParamsLayout, VariantPolicy,
+};
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
@@ -51,29 +53,47 @@ pub enum DepthwiseVariant {
     /// Channels a multiple of 4 and a (kernel, stride) of [`VEC4_SHAPES`]: 4 pixels × 4
     /// channels per invocation, row strips reused.
     Vec4,
+    /// For GPUs: channels a multiple of 4, kernel ≤ 5, stride ≤ 2; a 4×4 pixel tile of 32
+    /// channels per workgroup of 128, its input and halo in workgroup memory.
+    Tiled,
 }
 
 impl DepthwiseVariant {
-    pub const ALL: [DepthwiseVariant; 2] = [DepthwiseVariant::Scalar, DepthwiseVariant::Vec4];
+    pub const ALL: [DepthwiseVariant; 3] = [
+        DepthwiseVariant::Scalar,
+        DepthwiseVariant::Vec4,
+        DepthwiseVariant::Tiled,
+    ];
 
     /// Whether this variant runs `p`'s shape.
     pub fn fits(self, p: &DepthwiseParams) -> bool {
-        self == DepthwiseVariant::Scalar
-            || (p.channels.is_multiple_of(4) && VEC4_SHAPES.contains(&(p.kernel, p.stride)))
+        let vec4 = p.channels.is_multiple_of(4);
+        match self {
+            DepthwiseVariant::Scalar => true,
+            DepthwiseVariant::Vec4 => vec4 && VEC4_SHAPES.contains(&(p.kernel, p.stride)),
+            DepthwiseVariant::Tiled => vec4 && p.kernel <= 5 && (1..=2).contains(&p.stride),
+        }
     }
 
-    /// The fastest variant for the shape.
-    pub fn choose(p: &DepthwiseParams) -> DepthwiseVariant {
-        match DepthwiseVariant::Vec4.fits(p) {
-            true => DepthwiseVariant::Vec4,
-            false => DepthwiseVariant::Scalar,
-        }
+    /// The variant for the shape: the one forced where it fits, else the workgroup tiles on
+    /// GPUs and the vec4 strips elsewhere, where they fit.
+    pub fn choose(p: &DepthwiseParams, policy: VariantPolicy) -> DepthwiseVariant {
+        let preferred = match policy.forced_depthwise {
+            Some(v) => v,
+            None if policy.workgroup_tiles => DepthwiseVariant::Tiled,
+            None => DepthwiseVariant::Vec4,
+        };
+        [preferred, DepthwiseVariant::Vec4]
+            .into_iter()
+            .find(|v| v.fits(p))
+            .unwrap_or(DepthwiseVariant::Scalar)
     }
 
     pub fn name(self) -> &'static str {
         match self {
             DepthwiseVariant::Scalar => "scalar",
             DepthwiseVariant::Vec4 => "vec4",
+            DepthwiseVariant::Tiled => "tiled",
         }
     }
 }
@@ -122,6 +142,11 @@ impl KernelOp for DepthwiseOp {
                 VEC4_BINDINGS,
                 vec![("KERNEL", self.p.kernel), ("STRIDE", self.p.stride)],
             ),
+            DepthwiseVariant::Tiled => (
+                "depthwise_tiled",
+                VEC4_BINDINGS,
+                vec![("KERNEL", self.p.kernel), ("STRIDE", self.p.stride)],
+            ),
             DepthwiseVariant::Scalar => ("depthwise", SCALAR_BINDINGS, Vec::new()),
         };
         constants.push(self.act.constant());
@@ -144,6 +169,10 @@ impl KernelOp for DepthwiseOp {
                 x: p.channels / 4,
                 y: (p.batch * p.out_height * p.out_width.div_ceil(4)).div_ceil(64),
             },
+            DepthwiseVariant::Tiled => Grid::Tiles {
+                x: (p.channels / 4).div_ceil(8),
+                y: p.batch * p.out_height.div_ceil(4) * p.out_width.div_ceil(4),
+            },
             DepthwiseVariant::Scalar => {
                 Grid::Flat(p.batch * p.out_height * p.out_width * p.channels)
             }
@@ -163,12 +192,15 @@ impl KernelOp for DepthwiseOp {
         f32_bytes(input + output + (p.kernel * p.kernel) as u64 * c + c)
     }
 
-    fn candidates(&self, _adapter: Adapter) -> Vec<Box<dyn KernelOp>> {
+    fn candidates(&self, adapter: Adapter) -> Vec<Box<dyn KernelOp>> {
         if !DepthwiseVariant::Vec4.fits(&self.p) {
             return Vec::new();
         }
+        // The workgroup tiles only where they can win (GPUs), as for the GEMM.
         DepthwiseVariant::ALL
             .into_iter()
+            .filter(|v| adapter.gpu || *v != DepthwiseVariant::Tiled)
+            .filter(|v| v.fits(&self.p))
             .map(|variant| -> Box<dyn KernelOp> {
                 Box::new(DepthwiseOp {
                     variant,

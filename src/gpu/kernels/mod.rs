@@ -178,6 +178,10 @@ impl Act {
 /// The environment variable that forces one GEMM variant (`scalar`, `vec4`, `subgroup`,
 /// `tiled`) wherever the shape allows it.
 pub const GEMM_VARIANT_ENV: &str = "THERMALLOC_GEMM";
+/// The same for depthwise (`scalar`, `vec4`, `tiled`).
+pub const DEPTHWISE_VARIANT_ENV: &str = "THERMALLOC_DEPTHWISE";
+/// The same for attention (`scalar`, `vec4`, `subgroup`).
+pub const ATTENTION_VARIANT_ENV: &str = "THERMALLOC_ATTENTION";
 
 /// How kernel variants are picked for an adapter: from its properties, unless forced.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -185,32 +189,81 @@ pub struct VariantPolicy {
     /// Take the subgroup kernels (GEMM and attention): a CPU adapter with subgroups of ≥ 8
     /// lanes, or forced.
     pub subgroups: bool,
-    /// Take the workgroup-memory GEMM: a GPU, where registers and coalesced loads are what
-    /// count (unmeasured here: no GPU was at hand; the tuner measures it where one is).
+    /// Take the workgroup-memory GEMM and depthwise: a GPU, where registers and coalesced loads
+    /// are what count (unmeasured here: no GPU was at hand; the tuner measures them where one
+    /// is).
     pub workgroup_tiles: bool,
     pub forced_gemm: Option<gemm::GemmVariant>,
+    pub forced_depthwise: Option<depthwise::DepthwiseVariant>,
+    pub forced_attention: Option<attention::AttentionVariant>,
+}
+
+/// The variant `var` names among `(name, variant)`, None when unset; an unknown name, or
+/// one the adapter cannot run, is an error listing the valid names.
+fn forced<V: Copy>(
+    var: &str,
+    choices: &[(&str, V)],
+    unsupported: &[&str],
+    adapter: &str,
+) -> crate::Result<Option<V>> {
+    let Some(name) = std::env::var(var).ok().filter(|v| !v.is_empty()) else {
+        return Ok(None);
+    };
+    match choices.iter().find(|(n, _)| *n == name) {
+        Some((n, v)) if !unsupported.contains(n) => Ok(Some(*v)),
+        found => {
+            let names: Vec<&str> = choices.iter().map(|(n, _)| *n).collect();
+            let why = match found {
+                Some(_) => {
+                    format!("; {name} needs subgroups of at least 8 lanes, which {adapter} lacks")
+                }
+                None => String::new(),
+            };
+            Err(crate::Error::Invalid(format!(
+                "{var}={name:?}: expected one of {}{why}",
+                names.join(", ")
+            )))
+        }
+    }
 }
 
 impl VariantPolicy {
-    /// The policy for this adapter, `THERMALLOC_GEMM` applied.
+    /// The policy for this adapter, `THERMALLOC_GEMM`, `THERMALLOC_DEPTHWISE` and
+    /// `THERMALLOC_ATTENTION` applied.
     pub fn for_adapter(ctx: &GpuContext) -> crate::Result<VariantPolicy> {
-        use gemm::GemmVariant;
+        use attention::AttentionVariant as A;
+        use depthwise::DepthwiseVariant as D;
+        use gemm::GemmVariant as G;
         let has8 = ctx.has_subgroups_of(8);
-        let forced = match std::env::var(GEMM_VARIANT_ENV).ok().as_deref() {
-            None | Some("") => None,
-            Some("scalar") => Some(GemmVariant::Scalar),
-            Some("vec4") => Some(GemmVariant::Vec4Wide),
-            Some("subgroup") if has8 => Some(GemmVariant::Subgroup),
-            Some("tiled") => Some(GemmVariant::Tiled),
-            Some(other) => {
-                return Err(crate::Error::Invalid(format!(
-                    "{GEMM_VARIANT_ENV}={other:?}: expected scalar, vec4, subgroup or tiled \
-                     (subgroup needs subgroups of at least 8 lanes, which {} lacks)",
-                    ctx.adapter_name()
-                )))
-            }
-        };
-        Ok(VariantPolicy::new(ctx.info.device_type, has8, forced))
+        let unsupported: &[&str] = if has8 { &[] } else { &["subgroup"] };
+        let adapter = ctx.adapter_name();
+        let gemm_names = [
+            ("scalar", G::Scalar),
+            ("vec4", G::Vec4Wide),
+            ("subgroup", G::Subgroup),
+            ("tiled", G::Tiled),
+        ];
+        let forced_gemm = forced(GEMM_VARIANT_ENV, &gemm_names, unsupported, &adapter)?;
+        let depthwise_names = [
+            ("scalar", D::Scalar),
+            ("vec4", D::Vec4),
+            ("tiled", D::Tiled),
+        ];
+        let attention_names = [
+            ("scalar", A::Scalar),
+            ("vec4", A::Vec4),
+            ("subgroup", A::Subgroup),
+        ];
+        Ok(VariantPolicy {
+            forced_depthwise: forced(DEPTHWISE_VARIANT_ENV, &depthwise_names, &[], &adapter)?,
+            forced_attention: forced(
+                ATTENTION_VARIANT_ENV,
+                &attention_names,
+                unsupported,
+                &adapter,
+            )?,
+            ..VariantPolicy::new(ctx.info.device_type, has8, forced_gemm)
+        })
     }
 
     /// The subgroup kernels trade per-lane storage loads for broadcasts, which pays where
@@ -226,6 +279,8 @@ impl VariantPolicy {
             subgroups: forced_gemm == Some(gemm::GemmVariant::Subgroup) || (cpu && subgroups_of_8),
             workgroup_tiles: !cpu,
             forced_gemm,
+            forced_depthwise: None,
+            forced_attention: None,
         }
     }
 }

@@ -1,5 +1,6 @@
 //! `shaders/squeeze_excite.wgsl`: SE mean, reduce (+SiLU) and expand (+sigmoid) to the gate
-//! the project GEMM applies.
+//! the project GEMM applies; reduce and expand fused into one dispatch (excite) where the
+//! squeeze width fits in workgroup memory.
 
 use super::{bytes, f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
@@ -27,10 +28,20 @@ pub enum SeStage {
     Reduce,
     /// hidden, w2 [C, S], b2 → gate [B, C].
     Expand,
+    /// Reduce then expand in one workgroup per image: pooled, w1, b1, w2, b2 → gate.
+    Excite,
 }
 
+/// The widest squeeze `Excite` holds in workgroup memory (`SE_MAX_SQUEEZE`; B0's is 48).
+pub const MAX_EXCITE_SQUEEZE: u32 = 256;
+
 impl SeStage {
-    pub const ALL: [SeStage; 3] = [SeStage::Mean, SeStage::Reduce, SeStage::Expand];
+    pub const ALL: [SeStage; 4] = [
+        SeStage::Mean,
+        SeStage::Reduce,
+        SeStage::Expand,
+        SeStage::Excite,
+    ];
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -70,6 +81,17 @@ impl KernelOp for SeOp {
                 "se_expand",
                 &[(7, Read), (8, Read), (9, Read), (10, ReadWrite)],
             ),
+            SeStage::Excite => (
+                "se_excite",
+                &[
+                    (3, Read),
+                    (4, Read),
+                    (5, Read),
+                    (8, Read),
+                    (9, Read),
+                    (10, ReadWrite),
+                ],
+            ),
         };
         PipelineSpec::plain(&SHADER, entry, bindings)
     }
@@ -83,6 +105,7 @@ impl KernelOp for SeOp {
         match self.stage {
             SeStage::Mean | SeStage::Expand => Grid::Flat(p.batch * p.channels),
             SeStage::Reduce => Grid::Flat(p.batch * p.squeeze),
+            SeStage::Excite => Grid::WorkgroupPerFrame(p.batch),
         }
     }
 
@@ -90,6 +113,7 @@ impl KernelOp for SeOp {
         match self.stage {
             SeStage::Mean => 0,
             SeStage::Reduce | SeStage::Expand => 2 * self.p.channels as u64 * self.p.squeeze as u64,
+            SeStage::Excite => 4 * self.p.channels as u64 * self.p.squeeze as u64,
         }
     }
 
@@ -100,6 +124,7 @@ impl KernelOp for SeOp {
             SeStage::Mean => b * c * (p.pixels as u64 + 1),
             SeStage::Reduce => b * (c + s) + c * s + s,
             SeStage::Expand => b * (c + s) + c * s + c,
+            SeStage::Excite => 2 * b * c + 2 * c * s + c + s,
         })
     }
 }

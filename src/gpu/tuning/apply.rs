@@ -90,7 +90,8 @@ impl GpuEngine {
                 tuner.records.push(None);
                 continue;
             }
-            let k = key(op.kernel.as_ref(), candidates[0].as_ref(), batch);
+            let reference = candidates[0].as_ref();
+            let k = key(op.kernel.as_ref(), reference, batch, self.precision);
             let cached = tuner
                 .cache
                 .entries
@@ -173,7 +174,8 @@ impl GpuEngine {
                     let mut r = record(&label, chosen.as_ref(), &k, PickSource::Measured, batch);
                     r.times = candidates_times(e);
                     t.records[i] = Some(r);
-                    self.pipelines[i] = self.cache.get(&self.ctx, &chosen.pipeline());
+                    self.pipelines[i] =
+                        (self.cache).get(&self.ctx, &chosen.pipeline(), self.precision);
                     self.graph.ops[i].kernel = chosen;
                     continue;
                 }
@@ -187,7 +189,7 @@ impl GpuEngine {
             let mut uniforms = Vec::new();
             let mut trial_candidates = Vec::new();
             for cand in candidates {
-                let pipeline = self.cache.get(&self.ctx, &cand.pipeline());
+                let pipeline = (self.cache).get(&self.ctx, &cand.pipeline(), self.precision);
                 let uniform = self.ctx.uniform(&label, &cand.uniform(batch));
                 let mut buffers: Vec<&wgpu::Buffer> =
                     args.iter().map(|&a| self.buffer(a)).collect();
@@ -202,6 +204,7 @@ impl GpuEngine {
                 candidates: trial_candidates,
                 scratch,
                 output_floats,
+                precision: self.precision,
             };
             let (pick, times) = run_trial(&self.ctx, &trial, options)?;
             let (chosen, pipeline, _) = trial.candidates.into_iter().nth(pick).expect("a pick");

@@ -6,6 +6,7 @@
 use crate::data::files::write_atomically;
 use crate::gpu::context::GpuContext;
 use crate::gpu::kernels::shaders;
+use crate::gpu::precision::Precision;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -54,7 +55,7 @@ impl Identity {
         let i = &ctx.info;
         let mut all = String::new();
         for s in shaders() {
-            all.push_str(&s.text());
+            all.push_str(&s.text(Precision::F32));
         }
         Identity {
             adapter: i.name.clone(),

@@ -11,6 +11,7 @@ use crate::error::{Error, Result};
 use crate::gpu::context::GpuContext;
 use crate::gpu::kernels::{Batch, KernelOp};
 use crate::gpu::pipeline::{Grid, Pipeline};
+use crate::gpu::precision::Precision;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -29,6 +30,8 @@ const HOPELESS: f64 = 2.0;
 /// A variant agrees with the reference when every output is within this of it, relative to
 /// max(|reference|, RMS of the reference): a few f32 roundings of a different summation order.
 const TOLERANCE: f64 = 2e-5;
+/// In f16 two correct variants can round one output a unit of the last place apart (2⁻¹⁰).
+const F16_TOLERANCE: f64 = 2e-3;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -164,16 +167,27 @@ pub struct Trial<'a> {
     pub candidates: Vec<(Box<dyn KernelOp>, std::sync::Arc<Pipeline>, wgpu::BindGroup)>,
     pub scratch: &'a wgpu::Buffer,
     pub output_floats: usize,
+    /// How the output is stored.
+    pub precision: Precision,
 }
 
 /// The key of an op in the timing cache.
-pub fn key(op: &dyn KernelOp, reference: &dyn KernelOp, batch: Batch) -> String {
+pub fn key(
+    op: &dyn KernelOp,
+    reference: &dyn KernelOp,
+    batch: Batch,
+    precision: Precision,
+) -> String {
     let hex: String = op
         .uniform(batch)
         .iter()
         .map(|b| format!("{b:02x}"))
         .collect();
-    format!("{}|{hex}|{:?}", op.family(), reference.pipeline().constants)
+    let constants = reference.pipeline().constants;
+    match precision {
+        Precision::F32 => format!("{}|{hex}|{constants:?}", op.family()),
+        Precision::F16 => format!("{}|{hex}|{constants:?}|f16", op.family()),
+    }
 }
 
 /// Median GPU seconds of one dispatch over `runs` runs: timestamps around each dispatch
@@ -266,6 +280,10 @@ pub fn run_trial(
             s
         }
     };
+    let tolerance = match trial.precision {
+        Precision::F32 => TOLERANCE,
+        Precision::F16 => F16_TOLERANCE,
+    };
     let mut reference: Option<Vec<f32>> = None;
     let mut times = Vec::new();
     let mut best: Option<(usize, f64)> = None;
@@ -291,7 +309,7 @@ pub fn run_trial(
             ctx.queue
                 .write_buffer(trial.scratch, 0, bytemuck::cast_slice(&[f32::NAN; 4]));
         }
-        let out = ctx.read(trial.scratch, trial.output_floats)?;
+        let out = ctx.read_as(trial.scratch, trial.output_floats, trial.precision)?;
         let agrees = match &reference {
             None => {
                 reference = Some(out);
@@ -299,7 +317,7 @@ pub fn run_trial(
             }
             Some(want) => {
                 let e = max_rel_error(&out, want);
-                if e > TOLERANCE {
+                if e > tolerance {
                     eprintln!(
                         "thermalloc: warning: kernel variant {} disagrees with {} on {} \
                          (max relative error {e:.2e} on {}): dropped",
@@ -309,7 +327,7 @@ pub fn run_trial(
                         ctx.adapter_name()
                     );
                 }
-                e <= TOLERANCE
+                e <= tolerance
             }
         };
         if i == 0 {

@@ -1,0 +1,162 @@
+"""The one-call GPU benchmark behind benches/gpu.sh: the engine's `bench --json` and the same
+weights in PyTorch (train/'s module) on the same machine, as one table and one JSON file.
+
+Engine rows time raw frames in, poses out (upload and preprocessing included); PyTorch rows time
+the network on frames already preprocessed on the device, so they are the more generous."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "train"))
+
+FULL = {"batches": [1, 8, 64], "precisions": ["f32", "f16"], "frames": {1: 64, 8: 128, 64: 512}}
+QUICK = {"batches": [1, 8], "precisions": ["f32", "f16"], "frames": {1: 8, 8: 16}}
+
+
+def engine_bench(binary: str, weights: Path, batch: int, frames: int, precision: str,
+                 profile: bool = False) -> dict:
+    cmd = [binary, "bench", "--weights", str(weights), "--batch", str(batch), "--frames",
+           str(frames), "--precision", precision, "--json"]
+    if profile:
+        cmd.append("--profile")
+    run = subprocess.run(cmd, capture_output=True, text=True)
+    if run.returncode != 0:
+        return {"error": run.stderr.strip().splitlines()[-1] if run.stderr.strip() else "failed"}
+    return json.loads(run.stdout)
+
+
+def torch_rows(weights: Path, batches: list[int], quick: bool) -> tuple[str, list[dict]]:
+    import torch
+    from thermalloc_train.model import load
+
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    name = torch.cuda.get_device_name(0) if device == "cuda" else f"CPU ({os.cpu_count()} threads)"
+    model = load(str(weights), dropout=0.0).eval().to(device)
+    cfg = model.cfg
+    rows = []
+
+    def timed(fn, x, label, batch):
+        with torch.inference_mode():
+            for _ in range(3):
+                fn(x)
+            if device == "cuda":
+                torch.cuda.synchronize()
+            runs = 5 if quick else 20
+            start = time.perf_counter()
+            for _ in range(runs):
+                fn(x)
+            if device == "cuda":
+                torch.cuda.synchronize()
+            seconds = (time.perf_counter() - start) / runs
+        rows.append({"system": f"PyTorch {label}", "batch": batch,
+                     "ms_per_frame": seconds * 1e3 / batch, "frames_per_second": batch / seconds})
+
+    for batch in batches:
+        x = torch.randn(batch, 3, cfg.input_height, cfg.input_width, device=device)
+        timed(model, x, "eager fp32", batch)
+        if device == "cuda":
+            half = model.to(memory_format=torch.channels_last)
+            xc = x.to(memory_format=torch.channels_last)
+
+            def autocast(v):
+                with torch.autocast("cuda", dtype=torch.float16):
+                    return half(v)
+
+            timed(autocast, xc, "eager fp16 autocast channels_last", batch)
+            model = model.to(memory_format=torch.contiguous_format)
+            try:
+                compiled = torch.compile(model)
+                timed(compiled, x, "torch.compile fp32", batch)
+            except Exception as e:  # noqa: BLE001 (compile fails in many ways; the row says so)
+                rows.append({"system": "PyTorch torch.compile fp32", "batch": batch,
+                             "error": str(e).splitlines()[0]})
+        else:
+            rows.append({"system": "PyTorch eager fp16 autocast channels_last", "batch": batch,
+                         "error": "CUDA only"})
+            if quick:
+                rows.append({"system": "PyTorch torch.compile fp32", "batch": batch,
+                             "error": "skipped in --quick on the CPU (minutes of compiling)"})
+    return name, rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="the tiny config at batch 1 and 8")
+    ap.add_argument("--bin", default=str(ROOT / "target" / "release" / "thermalloc"))
+    args = ap.parse_args()
+    plan = QUICK if args.quick else FULL
+    work = Path(tempfile.mkdtemp(prefix="thermalloc-gpu-bench-"))
+    if args.quick:
+        weights = ROOT / "weights-fixtures" / "tiny.safetensors"
+    else:
+        subprocess.run([args.bin, "fixtures", "--default", "--out", str(work)], check=True,
+                       stdout=subprocess.DEVNULL)
+        weights = work / "default.safetensors"
+
+    engine = []
+    adapter = None
+    for precision in plan["precisions"]:
+        for batch in plan["batches"]:
+            r = engine_bench(args.bin, weights, batch, plan["frames"][batch], precision)
+            row = {"system": f"thermalloc {precision}", "batch": batch}
+            if "error" in r:
+                row["error"] = r["error"]
+            else:
+                adapter = r["adapter"]
+                row.update(frames_per_second=r["frames_per_second"],
+                           ms_per_frame=r["ms_per_frame_median"],
+                           gflop_per_frame=r["gflop_per_frame"], dispatches=r["dispatches"],
+                           variants=r["variants"])
+            engine.append(row)
+    profile = engine_bench(args.bin, weights, 8, 16, "f32", profile=True)
+    gflop = next((r["gflop_per_frame"] for r in engine if "gflop_per_frame" in r), None)
+
+    device, torch_results = torch_rows(weights, plan["batches"], args.quick)
+    rows = engine + torch_results
+    eager = {r["batch"]: r["ms_per_frame"] for r in torch_results
+             if r["system"] == "PyTorch eager fp32" and "ms_per_frame" in r}
+    for r in rows:
+        if "ms_per_frame" in r:
+            r["device"] = adapter if r["system"].startswith("thermalloc") else device
+            if gflop is not None:
+                r["tflops_per_second"] = gflop * 1e-3 * r["frames_per_second"]
+            if r["batch"] in eager:
+                r["speedup_vs_torch_eager_fp32"] = eager[r["batch"]] / r["ms_per_frame"]
+
+    print(f"weights {weights.name}, {gflop:.3f} GFLOP per frame; engine on {adapter}, "
+          f"PyTorch on {device}")
+    print(f"{'system':<44} {'batch':>5} {'frames/s':>10} {'ms/frame':>9} {'TFLOP/s':>8} "
+          f"{'× eager':>8}  device")
+    for r in rows:
+        if "error" in r:
+            print(f"{r['system']:<44} {r['batch']:>5}  ({r['error']})")
+            continue
+        ratio = r.get("speedup_vs_torch_eager_fp32")
+        print(f"{r['system']:<44} {r['batch']:>5} {r['frames_per_second']:>10.1f} "
+              f"{r['ms_per_frame']:>9.3f} {r.get('tflops_per_second', 0):>8.3f} "
+              f"{ratio if ratio is not None else float('nan'):>8.2f}  {r['device']}")
+    if "profile" in profile and profile["profile"]:
+        p = profile["profile"]
+        print(f"profile (f32, batch {p['batch']}): {profile['dispatches']} dispatches, "
+              f"{p['gpu_ms_total']:.2f} GPU ms per batch")
+    report = {"quick": args.quick, "weights": weights.name, "gflop_per_frame": gflop,
+              "adapter": adapter, "torch_device": device, "rows": rows,
+              "profile": profile.get("profile"), "dispatches": profile.get("dispatches")}
+    out = os.environ.get("OUT")
+    if out:
+        path = Path(out) / "gpu_bench.json"
+        path.write_text(json.dumps(report, indent=2))
+        print(f"written: {path}")
+
+
+if __name__ == "__main__":
+    main()
