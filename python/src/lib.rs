@@ -11,7 +11,7 @@ use pyo3::types::{PyList, PyString};
 use std::path::PathBuf;
 use std::sync::Mutex;
 use thermalloc::model::cost::{flops_per_frame, parameter_counts};
-use thermalloc::{memory_figures, Backend, EngineOptions, Frame, Pose};
+use thermalloc::{memory_figures, Backend, EngineOptions, Frame, Pose, Precision};
 
 create_exception!(
     thermalloc,
@@ -201,7 +201,7 @@ impl Engine {
 fn info_json(engine: &thermalloc::Engine) -> String {
     let m = engine.model();
     let p = parameter_counts(m);
-    let mem = memory_figures(m);
+    let mem = memory_figures(m, engine.precision());
     let config: serde_json::Value = serde_json::from_str(&m.config.to_json()).expect("JSON");
     serde_json::json!({
         "backbone_naming": m.naming.name(),
@@ -231,14 +231,24 @@ fn info_json(engine: &thermalloc::Engine) -> String {
 #[pymethods]
 impl Engine {
     #[new]
-    #[pyo3(signature = (weights, backend = "gpu", adapter = None, max_batch = 8))]
+    #[pyo3(signature = (weights, backend = "gpu", adapter = None, max_batch = 8, precision = "f32"))]
     fn new(
         py: Python<'_>,
         weights: PathBuf,
         backend: &str,
         adapter: Option<String>,
         max_batch: usize,
+        precision: &str,
     ) -> PyResult<Engine> {
+        let precision = match precision {
+            "f32" => Precision::F32,
+            "f16" => Precision::F16,
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "precision {other:?}: expected \"f32\" or \"f16\""
+                )))
+            }
+        };
         let backend = match backend {
             "gpu" => Backend::Gpu,
             "cpu" => Backend::Cpu,
@@ -256,6 +266,7 @@ impl Engine {
             max_batch,
             adapter,
             tuning: None,
+            precision,
         };
         let engine = py
             .detach(|| thermalloc::Engine::new(&weights, &options))

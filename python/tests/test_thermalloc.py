@@ -84,6 +84,14 @@ def test_a_stack_and_a_strided_view_are_frames_too(engine):
     )
 
 
+def test_f16_storage_is_close_to_f32(want):
+    half = thermalloc.Engine(str(WEIGHTS), precision="f16")
+    got = half.infer([str(f) for f in FRAMES])
+    assert np.abs(got[:, 3:] - want[:, 3:]).max() < 5e-3
+    with pytest.raises(ValueError, match="precision"):
+        thermalloc.Engine(str(WEIGHTS), precision="f64")
+
+
 def test_the_cpu_backend_agrees(want):
     cpu = thermalloc.Engine(str(WEIGHTS), backend="cpu")
     assert "CPU" in cpu.device

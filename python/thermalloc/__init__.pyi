@@ -23,6 +23,7 @@ class Engine:
         backend: str = "gpu",
         adapter: Optional[str] = None,
         max_batch: int = 8,
+        precision: str = "f32",
     ) -> None: ...
     def infer(self, frames: Frames) -> npt.NDArray[np.float32]:
         """Poses of frames: (N, 7) float32, x, y, z, qw, qx, qy, qz."""
