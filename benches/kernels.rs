@@ -226,7 +226,15 @@ fn kernels(c: &mut Criterion) {
                 variant,
             }),
             batch: Batch::of(images),
-            buffers: vec![buf(m * k), buf(k * n), buf(n), gate, res, buf(m * n)],
+            buffers: vec![
+                buf(m * k),
+                buf(k * n),
+                buf(n),
+                gate,
+                res,
+                buf(4),
+                buf(m * n),
+            ],
             compute_bound: true,
         });
     }
@@ -284,6 +292,7 @@ fn kernels(c: &mut Criterion) {
     };
     for (stage, buffers) in [
         (SeStage::Mean, vec![buf(b * 135 * 1152), buf(b * 1152)]),
+        (SeStage::MeanTiled, vec![buf(b * 135 * 1152), buf(b * 1152)]),
         (
             SeStage::Reduce,
             vec![buf(b * 1152), buf(48 * 1152), buf(48), buf(b * 48)],
@@ -322,17 +331,23 @@ fn kernels(c: &mut Criterion) {
         scale: 0.125,
         ..Default::default()
     };
-    let variant = AttentionVariant::choose(64, policy);
-    cases.push(Case {
-        name: format!("attention n135 h8 d64 {variant:?}"),
-        op: Box::new(AttentionOp {
-            p: attention,
-            variant,
-        }),
-        batch,
-        buffers: vec![buf(b * 135 * 1536), buf(b * 135 * 512)],
-        compute_bound: true,
-    });
+    // The adapter's pick and the workgroup tiles, side by side.
+    let mut variants = vec![AttentionVariant::choose(64, policy)];
+    if variants[0] != AttentionVariant::Tiled {
+        variants.push(AttentionVariant::Tiled);
+    }
+    for variant in variants {
+        cases.push(Case {
+            name: format!("attention n135 h8 d64 {variant:?}"),
+            op: Box::new(AttentionOp {
+                p: attention,
+                variant,
+            }),
+            batch,
+            buffers: vec![buf(b * 135 * 1536), buf(b * 135 * 512)],
+            compute_bound: true,
+        });
+    }
     cases.push(Case {
         name: "layernorm 8x135x512".into(),
         op: Box::new(LayerNormOp {

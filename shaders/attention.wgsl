@@ -173,3 +173,69 @@ fn attention_vec4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
     let out_base = (b * p.tokens + i) * inner4 + head4;
     store_head(out_base, Head(o0, o1, o2, o3), 1.0 / running_sum);
 }
+
+// attention_tiled, for GPUs: one workgroup of 64 per (image, head, block of 64 queries), a query
+// per lane. Keys and values pass through workgroup memory 16 tokens at a time, loaded by all
+// lanes along the feature axis (coalesced) and read by every query from there; each lane keeps
+// its online softmax (running max and sum) and output in registers. dim_head ≤ 64.
+const ATT_QUERIES: u32 = 64u;
+const ATT_KEYS: u32 = 16u;
+var<workgroup> att_k: array<f32, 1024>;
+var<workgroup> att_v: array<f32, 1024>;
+
+@compute @workgroup_size(64)
+fn attention_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                   @builtin(local_invocation_index) t: u32) {
+    let d = p.dim_head;
+    let q_blocks = (p.tokens + ATT_QUERIES - 1u) / ATT_QUERIES;
+    let tile = tile_row(wid, nwg);
+    if (tile >= p.batch * p.heads * q_blocks) {
+        return;
+    }
+    let h = (tile / q_blocks) % p.heads;
+    let b = tile / (q_blocks * p.heads);
+    let i = (tile % q_blocks) * ATT_QUERIES + t;
+    let inner = p.heads * d;
+    let stride = 3u * inner;
+    let q_base = (b * p.tokens + min(i, p.tokens - 1u)) * stride + h * d;
+    var q: array<f32, 64>;
+    var acc: array<f32, 64>;
+    for (var e = 0u; e < d; e++) {
+        q[e] = f32(qkv[q_base + e]) * p.scale;
+        acc[e] = 0.0;
+    }
+    var running_max = -3.0e38;
+    var running_sum = 0.0;
+    for (var j0 = 0u; j0 < p.tokens; j0 += ATT_KEYS) {
+        for (var e = t; e < ATT_KEYS * d; e += ATT_QUERIES) {
+            let kj = e / d;
+            let f = e % d;
+            let at = (b * p.tokens + min(j0 + kj, p.tokens - 1u)) * stride + h * d + f;
+            att_k[kj * 64u + f] = f32(qkv[at + inner]);
+            att_v[kj * 64u + f] = f32(qkv[at + 2u * inner]);
+        }
+        workgroupBarrier();
+        let keys = min(ATT_KEYS, p.tokens - j0);
+        for (var kj = 0u; kj < keys; kj++) {
+            var s = 0.0;
+            for (var e = 0u; e < d; e++) {
+                s += q[e] * att_k[kj * 64u + e];
+            }
+            let new_max = max(running_max, s);
+            let correction = exp(running_max - new_max);
+            let weight = exp(s - new_max);
+            running_sum = running_sum * correction + weight;
+            for (var e = 0u; e < d; e++) {
+                acc[e] = acc[e] * correction + weight * att_v[kj * 64u + e];
+            }
+            running_max = new_max;
+        }
+        workgroupBarrier();
+    }
+    if (i < p.tokens) {
+        let out_base = (b * p.tokens + i) * inner + h * d;
+        for (var e = 0u; e < d; e++) {
+            out[out_base + e] = real(acc[e] / running_sum);
+        }
+    }
+}

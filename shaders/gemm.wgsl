@@ -1,4 +1,6 @@
-// out[m, n] = ACT(Σ_k (a[m, k]·gate[image(m), k]) · w[k, n] + bias[n]) + residual[m mod R, n]
+// out[m, n] = ACT(Σ_k A[m, k] · w[k, n] + bias[n]) + residual[m mod R, n], where A is a, or
+// a·gate[image(m), k] (the SE gate), or LayerNorm(a) with gamma and beta (the transformer's
+// pre-norms, so no normalised copy is written).
 // Every 1×1 conv (NHWC activations are [rows, channels]) and every Linear. Edge tiles clamp
 // their loads and mask their stores, so any m (and, in gemm, any n and k) works in one pass.
 //   gemm_vec4_wide / gemm_vec4_narrow: k and n multiples of 4 (every conv of B0). Each
@@ -16,7 +18,8 @@ struct GemmParams {
     residual_rows: u32,
     // 0: no gate; else row r is scaled per k by gate[r / gate_rows, k] (the SE channel gate).
     gate_rows: u32,
-    _pad0: u32,
+    // 1: A rows are LayerNorm-ed on the way in, ln = [gamma (k), beta (k)], eps 1e-5.
+    norm: u32,
     _pad1: u32,
 }
 
@@ -27,6 +30,7 @@ struct GemmParams {
 @group(0) @binding(4) var<storage, read> gate: array<real>;
 @group(0) @binding(5) var<storage, read> residual: array<real>;
 @group(0) @binding(6) var<storage, read_write> out: array<real>;
+@group(0) @binding(13) var<storage, read> ln: array<real>;
 
 const TM: u32 = 4u;
 const TN: u32 = 4u;
@@ -37,6 +41,46 @@ const TN: u32 = 4u;
 @group(0) @binding(10) var<storage, read> gate4: array<real4>;
 @group(0) @binding(11) var<storage, read> residual4: array<real4>;
 @group(0) @binding(12) var<storage, read_write> out4: array<real4>;
+@group(0) @binding(14) var<storage, read> ln4: array<real4>;
+
+// (mean, 1/sqrt(var + 1e-5)) of the row of A at a4 index `base`, two passes as layernorm.wgsl;
+// (0, 1) without the norm, so the callers' arithmetic is the identity.
+fn row_norm4(base: u32, k4: u32) -> vec2<f32> {
+    if (p.norm == 0u) {
+        return vec2<f32>(0.0, 1.0);
+    }
+    var sum = vec4<f32>();
+    for (var i = 0u; i < k4; i++) {
+        sum += vec4<f32>(a4[base + i]);
+    }
+    let mean = (sum.x + sum.y + sum.z + sum.w) / f32(p.k);
+    var sq = vec4<f32>();
+    for (var i = 0u; i < k4; i++) {
+        let d = vec4<f32>(a4[base + i]) - mean;
+        sq += d * d;
+    }
+    return vec2<f32>(mean, inverseSqrt((sq.x + sq.y + sq.z + sq.w) / f32(p.k) + 1e-5));
+}
+
+// The statistics of four rows: x = means, y = inverse deviations.
+struct RowNorms {
+    mean: vec4<f32>,
+    inv: vec4<f32>,
+}
+
+fn row_norms4(bases: vec4<u32>, k4: u32) -> RowNorms {
+    let s0 = row_norm4(bases.x, k4);
+    let s1 = row_norm4(bases.y, k4);
+    let s2 = row_norm4(bases.z, k4);
+    let s3 = row_norm4(bases.w, k4);
+    return RowNorms(vec4<f32>(s0.x, s1.x, s2.x, s3.x), vec4<f32>(s0.y, s1.y, s2.y, s3.y));
+}
+
+// A vec4 of row r's A at k-vec4 kk, normalised with that row's (mean, inv).
+fn normed4(v: vec4<f32>, stats: vec2<f32>, kk: u32) -> vec4<f32> {
+    let k4 = p.k / 4u;
+    return (v - stats.x) * stats.y * vec4<f32>(ln4[kk]) + vec4<f32>(ln4[k4 + kk]);
+}
 
 fn activate4(v: vec4<f32>) -> vec4<f32> {
     return vec4<f32>(activate(v.x), activate(v.y), activate(v.z), activate(v.w));
@@ -60,8 +104,15 @@ fn store4(r: u32, c: u32, n4: u32, acc: vec4<f32>) {
     out4[r * n4 + c] = real4(v);
 }
 
-fn a_block(rows: vec4<u32>, gates: vec4<u32>, kk: u32) -> mat4x4<f32> {
-    var m = mat4x4<f32>(vec4<f32>(a4[rows.x + kk]), vec4<f32>(a4[rows.y + kk]), vec4<f32>(a4[rows.z + kk]), vec4<f32>(a4[rows.w + kk]));
+fn a_block(rows: vec4<u32>, gates: vec4<u32>, norms: RowNorms, kk: u32) -> mat4x4<f32> {
+    var m = mat4x4<f32>(vec4<f32>(a4[rows.x + kk]), vec4<f32>(a4[rows.y + kk]),
+                        vec4<f32>(a4[rows.z + kk]), vec4<f32>(a4[rows.w + kk]));
+    if (p.norm != 0u) {
+        m = mat4x4<f32>(normed4(m[0], vec2<f32>(norms.mean.x, norms.inv.x), kk),
+                        normed4(m[1], vec2<f32>(norms.mean.y, norms.inv.y), kk),
+                        normed4(m[2], vec2<f32>(norms.mean.z, norms.inv.z), kk),
+                        normed4(m[3], vec2<f32>(norms.mean.w, norms.inv.w), kk));
+    }
     if (p.gate_rows != 0u) {
         m = mat4x4<f32>(m[0] * vec4<f32>(gate4[gates.x + kk]), m[1] * vec4<f32>(gate4[gates.y + kk]),
                         m[2] * vec4<f32>(gate4[gates.z + kk]), m[3] * vec4<f32>(gate4[gates.w + kk]));
@@ -119,10 +170,11 @@ fn gemm_vec4_narrow(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
     let rows = min(vec4<u32>(r0, r0 + 1u, r0 + 2u, r0 + 3u), vec4<u32>(p.m - 1u));
     let a_rows = rows * k4;
     let g_rows = (rows / max(p.gate_rows, 1u)) * k4;
+    let norms = row_norms4(a_rows, k4);
     var acc0 = mat4x4<f32>();
     var acc1 = mat4x4<f32>();
     for (var kk = 0u; kk < k4; kk++) {
-        let am = a_block(a_rows, g_rows, kk);
+        let am = a_block(a_rows, g_rows, norms, kk);
         acc0 += w_block(kk, c0, n4) * am;
         acc1 += w_block(kk, c1, n4) * am;
     }
@@ -150,6 +202,8 @@ fn gemm_vec4_wide(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
     let a_hi = rows_hi * k4;
     let g_lo = (rows_lo / gate_div) * k4;
     let g_hi = (rows_hi / gate_div) * k4;
+    let n_lo = row_norms4(a_lo, k4);
+    let n_hi = row_norms4(a_hi, k4);
     var lo0 = mat4x4<f32>();
     var hi0 = mat4x4<f32>();
     var lo1 = mat4x4<f32>();
@@ -167,8 +221,8 @@ fn gemm_vec4_wide(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
     var lo7 = mat4x4<f32>();
     var hi7 = mat4x4<f32>();
     for (var kk = 0u; kk < k4; kk++) {
-        let am_lo = a_block(a_lo, g_lo, kk);
-        let am_hi = a_block(a_hi, g_hi, kk);
+        let am_lo = a_block(a_lo, g_lo, n_lo, kk);
+        let am_hi = a_block(a_hi, g_hi, n_hi, kk);
         let w0 = w_block(kk, c0, n4);
         lo0 += w0 * am_lo;
         hi0 += w0 * am_hi;
@@ -198,6 +252,24 @@ fn gemm_vec4_wide(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
                hi7);
 }
 
+// row_norm4 for the scalar entry point (any k).
+fn row_norm(base: u32) -> vec2<f32> {
+    if (p.norm == 0u) {
+        return vec2<f32>(0.0, 1.0);
+    }
+    var sum = 0.0;
+    for (var i = 0u; i < p.k; i++) {
+        sum += f32(a[base + i]);
+    }
+    let mean = sum / f32(p.k);
+    var sq = 0.0;
+    for (var i = 0u; i < p.k; i++) {
+        let d = f32(a[base + i]) - mean;
+        sq += d * d;
+    }
+    return vec2<f32>(mean, inverseSqrt(sq / f32(p.k) + 1e-5));
+}
+
 @compute @workgroup_size(64)
 fn gemm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
         @builtin(local_invocation_id) lid: vec3<u32>) {
@@ -211,9 +283,11 @@ fn gemm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let c0 = (id % col_tiles) * TN;
     var rows: array<u32, 4>;
     var gate_base: array<u32, 4>;
+    var norms: array<vec2<f32>, 4>;
     for (var i = 0u; i < TM; i++) {
         rows[i] = min(r0 + i, p.m - 1u) * p.k;
         gate_base[i] = (min(r0 + i, p.m - 1u) / max(p.gate_rows, 1u)) * p.k;
+        norms[i] = row_norm(rows[i]);
     }
     let cols = vec4<u32>(min(c0, p.n - 1u), min(c0 + 1u, p.n - 1u), min(c0 + 2u, p.n - 1u),
                          min(c0 + 3u, p.n - 1u));
@@ -223,6 +297,9 @@ fn gemm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         let wv = vec4<f32>(f32(w[base + cols.x]), f32(w[base + cols.y]), f32(w[base + cols.z]), f32(w[base + cols.w]));
         for (var i = 0u; i < TM; i++) {
             var av = f32(a[rows[i] + kk]);
+            if (p.norm != 0u) {
+                av = (av - norms[i].x) * norms[i].y * f32(ln[kk]) + f32(ln[p.k + kk]);
+            }
             if (p.gate_rows != 0u) {
                 av *= f32(gate[gate_base[i] + kk]);
             }
@@ -263,6 +340,7 @@ const TILE_K: u32 = 16u;
 const TILE_STRIDE: u32 = 17u;
 var<workgroup> tile_a: array<vec4<f32>, 272>;
 var<workgroup> tile_w: array<vec4<f32>, 272>;
+var<workgroup> tile_norms: array<vec2<f32>, 64>;
 
 @compute @workgroup_size(256)
 fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -278,6 +356,11 @@ fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
     let aq = t % 4u;
     let wr = t / 16u;
     let wq = t % 16u;
+    // The block's 64 row statistics, once (the first 64 lanes, a row each).
+    if (t < TILE_ROWS) {
+        tile_norms[t] = row_norm4(min(m0 + t, p.m - 1u) * k4, k4);
+    }
+    workgroupBarrier();
     var acc0 = vec4<f32>();
     var acc1 = vec4<f32>();
     var acc2 = vec4<f32>();
@@ -287,6 +370,9 @@ fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
         let row = m0 + ar;
         if (row < p.m && kb + aq < k4) {
             av = vec4<f32>(a4[row * k4 + kb + aq]);
+            if (p.norm != 0u) {
+                av = normed4(av, tile_norms[ar], kb + aq);
+            }
             if (p.gate_rows != 0u) {
                 av *= vec4<f32>(gate4[(row / p.gate_rows) * k4 + kb + aq]);
             }

@@ -27,6 +27,8 @@ fn gemm_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
     let a_hi = rows_hi * k4;
     let g_lo = (rows_lo / gate_div) * k4;
     let g_hi = (rows_hi / gate_div) * k4;
+    let n_lo = row_norms4(a_lo, k4);
+    let n_hi = row_norms4(a_hi, k4);
     // This lane's vec4 column of each weight block (clamped past the end; its stores are not).
     let w_col = min(c0 + (lane_id & 7u), n4 - 1u);
     // lo_j (hi_j): rows r0.. (r0 + 4..) at vec4 column c0 + j, column r of the matrix = row r.
@@ -52,8 +54,8 @@ fn gemm_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
         let w1 = vec4<f32>(w4[base + n4]);
         let w2 = vec4<f32>(w4[base + 2u * n4]);
         let w3 = vec4<f32>(w4[base + 3u * n4]);
-        let am_lo = a_block(a_lo, g_lo, kk);
-        let am_hi = a_block(a_hi, g_hi, kk);
+        let am_lo = a_block(a_lo, g_lo, n_lo, kk);
+        let am_hi = a_block(a_hi, g_hi, n_hi, kk);
         // Column block j is lane j's four vec4s (the broadcast lane must be a constant).
         let b0 = mat4x4<f32>(subgroupBroadcast(w0, 0u), subgroupBroadcast(w1, 0u),
                              subgroupBroadcast(w2, 0u), subgroupBroadcast(w3, 0u));

@@ -96,3 +96,32 @@ fn se_excite(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
         gate_out[b * p.channels + c] = real(sigmoid(acc));
     }
 }
+
+// se_mean_tiled, for GPUs: a workgroup of 256 per (image, 64 channels). Four lanes per channel
+// walk the pixels four apart, neighbouring lanes on neighbouring channels (coalesced loads), and
+// their partial sums meet in workgroup memory; se_mean's one lane per channel would leave most
+// of a GPU idle on the early blocks' tens of thousands of pixels.
+var<workgroup> se_partial: array<f32, 256>;
+
+@compute @workgroup_size(256)
+fn se_mean_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                 @builtin(local_invocation_index) t: u32) {
+    let b = tile_row(wid, nwg);
+    if (b >= p.batch) {
+        return;
+    }
+    let c = wid.x * 64u + t % 64u;
+    let part = t / 64u;
+    var sum = 0.0;
+    if (c < p.channels) {
+        for (var i = part; i < p.pixels; i += 4u) {
+            sum += f32(x[(b * p.pixels + i) * p.channels + c]);
+        }
+    }
+    se_partial[t] = sum;
+    workgroupBarrier();
+    if (part == 0u && c < p.channels) {
+        let total = se_partial[t] + se_partial[t + 64u] + se_partial[t + 128u] + se_partial[t + 192u];
+        pooled_out[b * p.channels + c] = real(total / f32(p.pixels));
+    }
+}

@@ -95,7 +95,7 @@ fn errors_name_the_problem_with_exit_codes() {
     for (var, names) in [
         ("THERMALLOC_GEMM", "scalar, vec4, subgroup, tiled"),
         ("THERMALLOC_DEPTHWISE", "scalar, vec4, tiled"),
-        ("THERMALLOC_ATTENTION", "scalar, vec4, subgroup"),
+        ("THERMALLOC_ATTENTION", "scalar, vec4, subgroup, tiled"),
     ] {
         let out = thermalloc()
             .env(var, "bogus")

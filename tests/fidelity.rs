@@ -79,6 +79,12 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
             "vec4 attention",
             vec![off[0], ("THERMALLOC_ATTENTION", "vec4")],
         ),
+        (
+            "tiled attention",
+            vec![off[0], ("THERMALLOC_ATTENTION", "tiled")],
+        ),
+        // Every GPU choice at once: tiled GEMM, depthwise, attention and SE mean.
+        ("GPU policy", vec![off[0], ("THERMALLOC_POLICY", "gpu")]),
         ("tuned", vec![("THERMALLOC_TUNE", "full")]),
     ] {
         let got = infer(&env, "gpu", "f32");

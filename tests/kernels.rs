@@ -74,7 +74,7 @@ fn check_gemm_variants(
     p: &GemmParams,
     act: Act,
     residual: Residual,
-    inputs: [&wgpu::Buffer; 5],
+    inputs: [&wgpu::Buffer; 6],
     want: &[f64],
     tolerance: f64,
     what: &str,
@@ -92,14 +92,14 @@ fn check_gemm_variants(
             variant,
         };
         let out = s.poisoned(want.len());
-        let [a, w, b, g, r] = inputs;
+        let [a, w, b, g, r, ln] = inputs;
         cache
             .run(
                 s.ctx,
                 s.precision,
                 &op,
                 Batch::of(1),
-                &[a, w, b, g, r, &out],
+                &[a, w, b, g, r, ln, &out],
             )
             .unwrap();
         assert_close(
@@ -178,7 +178,7 @@ fn gemm_as_conv1x1_matches_conv2d_bn() {
                 &p,
                 act,
                 Residual::None,
-                [&a, &wb, &bias, &unused, &unused],
+                [&a, &wb, &bias, &unused, &unused, &unused],
                 &want_nhwc,
                 s.tol(2.0 * TOL),
                 &format!("conv1x1 {n}x{cin}x{h}x{w}->{cout}"),
@@ -218,15 +218,27 @@ fn gemm_epilogues_match_linear() {
             let gb = s.input("gate", &gate);
             let unused = s.input("unused", &[0.0; 4]);
             // (act, bias, gate, residual: 0 none / 1 same / 2 per image)
-            for &(act, bias, gated, residual) in &[
-                (Act::Gelu, true, false, 0),
-                (Act::None, false, false, 0),
-                (Act::None, true, true, 1),
-                (Act::Silu, true, true, 0),
-                (Act::None, true, false, 2),
+            let ln = LayerNorm {
+                weight: positive(&mut r, inp, 0.5, 1.5),
+                bias: random(&mut r, inp, 0.5),
+            };
+            let lnb = s.input("ln", &[ln.weight.as_slice(), ln.bias.as_slice()].concat());
+            let normed_x = ops::layer_norm(&x.iter().map(|&v| v as f64).collect::<Vec<_>>(), &ln);
+            for &(act, bias, gated, residual, normed) in &[
+                (Act::Gelu, true, false, 0, false),
+                (Act::None, false, false, 0, false),
+                (Act::None, true, true, 1, false),
+                (Act::Silu, true, true, 0, false),
+                (Act::None, true, false, 2, false),
+                // LayerNorm fused into the loads, as the transformer's pre-norms are.
+                (Act::Gelu, true, false, 0, true),
+                (Act::None, false, false, 1, true),
             ] {
                 let xin: Vec<f64> = (0..m * inp)
                     .map(|i| {
+                        if normed {
+                            return normed_x[i];
+                        }
                         let g = if gated {
                             gate[(i / inp / rows) * inp + i % inp] as f64
                         } else {
@@ -263,6 +275,7 @@ fn gemm_epilogues_match_linear() {
                     k: inp as u32,
                     has_bias: bias as u32,
                     gate_rows: if gated { rows as u32 } else { 0 },
+                    norm: normed as u32,
                     ..Default::default()
                 };
                 let residual_kind = match residual {
@@ -277,11 +290,19 @@ fn gemm_epilogues_match_linear() {
                     &p,
                     act,
                     residual_kind,
-                    [&xb, &wb, &bb, gate_buf, &rb],
+                    [
+                        &xb,
+                        &wb,
+                        &bb,
+                        gate_buf,
+                        &rb,
+                        if normed { &lnb } else { &unused },
+                    ],
                     &want,
                     s.tol(TOL),
                     &format!(
-                    "gemm {m}x{inp}->{outp} {act:?} bias={bias} gate={gated} residual={residual}"
+                    "gemm {m}x{inp}->{outp} {act:?} bias={bias} gate={gated} residual={residual} \
+                     norm={normed}"
                 ),
                 );
             }
@@ -502,6 +523,15 @@ fn squeeze_excite_gate_matches_reference() {
                 &want,
                 s.tol(TOL),
             );
+            // The workgroup-reduction mean, on a fresh poisoned output.
+            let tiled_mean = s.poisoned(n * c);
+            run(SeStage::MeanTiled, &[&xb, &tiled_mean]);
+            assert_close(
+                &format!("se mean tiled {shape}"),
+                &s.read(&tiled_mean, n * c),
+                &want_pooled,
+                s.tol(TOL),
+            );
             // Reduce and expand fused, on a fresh poisoned gate.
             let fused = s.poisoned(n * c);
             run(SeStage::Excite, &[&pooled, &w1, &b1, &w2, &b2, &fused]);
@@ -575,6 +605,8 @@ fn attention_matches_reference() {
             (2, 5, 1, 130, 1.0),
             (2, 9, 3, 32, 2.0),
             (3, 7, 2, 16, 4.0),
+            // Several query blocks and a partial key tile for the workgroup tiles.
+            (2, 131, 2, 40, 2.0),
         ] {
             let inner = heads * dim_head;
             // Large scores (×scale) exercise the running-max softmax.
@@ -595,13 +627,13 @@ fn attention_matches_reference() {
                 ..Default::default()
             };
             let qb = s.input("qkv", &qkv);
-            let mut variants = vec![AttentionVariant::Scalar];
-            if FAST_DIM_HEADS.contains(&p.dim_head) {
-                variants.push(AttentionVariant::Vec4);
-                if ctx.has_subgroups_of(8) {
-                    variants.push(AttentionVariant::Subgroup);
-                }
-            }
+            let variants = AttentionVariant::ALL.into_iter().filter(|v| {
+                v.fits(p.dim_head) && (*v != AttentionVariant::Subgroup || ctx.has_subgroups_of(8))
+            });
+            assert_eq!(
+                AttentionVariant::Vec4.fits(p.dim_head),
+                FAST_DIM_HEADS.contains(&p.dim_head)
+            );
             for variant in variants {
                 let out = s.poisoned(batch * tokens * inner);
                 cache

@@ -51,24 +51,43 @@ pub enum AttentionVariant {
     Vec4,
     /// The same for subgroups of ≥ 8 lanes: 8 queries per subgroup, keys and values broadcast.
     Subgroup,
+    /// For GPUs, dim_head ≤ 64: a workgroup per block of 64 queries, keys and values in
+    /// workgroup memory 16 tokens at a time.
+    Tiled,
 }
 
 impl AttentionVariant {
-    pub const ALL: [AttentionVariant; 3] = [
+    pub const ALL: [AttentionVariant; 4] = [
         AttentionVariant::Scalar,
         AttentionVariant::Vec4,
         AttentionVariant::Subgroup,
+        AttentionVariant::Tiled,
     ];
 
-    /// The fast path for dim_head 16/32/64 (the subgroup one where the policy takes
-    /// subgroups), else the any-width one; a forced variant where the width allows it.
-    pub fn choose(dim_head: u32, policy: VariantPolicy) -> AttentionVariant {
-        match (FAST_DIM_HEADS.contains(&dim_head), policy.forced_attention) {
-            (false, _) => AttentionVariant::Scalar,
-            (true, Some(v)) => v,
-            (true, None) if policy.subgroups => AttentionVariant::Subgroup,
-            (true, None) => AttentionVariant::Vec4,
+    /// Whether this variant runs a head of `dim_head` features.
+    pub fn fits(self, dim_head: u32) -> bool {
+        match self {
+            AttentionVariant::Scalar => true,
+            AttentionVariant::Vec4 | AttentionVariant::Subgroup => {
+                FAST_DIM_HEADS.contains(&dim_head)
+            }
+            AttentionVariant::Tiled => dim_head <= 64,
         }
+    }
+
+    /// The variant forced where it fits; else the workgroup tiles on GPUs, the subgroup path
+    /// where the policy takes subgroups, the vec4 one, where each fits; else the any-width one.
+    pub fn choose(dim_head: u32, policy: VariantPolicy) -> AttentionVariant {
+        let preferred = match policy.forced_attention {
+            Some(v) => v,
+            None if policy.workgroup_tiles => AttentionVariant::Tiled,
+            None if policy.subgroups => AttentionVariant::Subgroup,
+            None => AttentionVariant::Vec4,
+        };
+        [preferred, AttentionVariant::Vec4]
+            .into_iter()
+            .find(|v| v.fits(dim_head))
+            .unwrap_or(AttentionVariant::Scalar)
     }
 
     pub fn name(self) -> &'static str {
@@ -76,6 +95,7 @@ impl AttentionVariant {
             AttentionVariant::Scalar => "scalar",
             AttentionVariant::Vec4 => "vec4",
             AttentionVariant::Subgroup => "subgroup",
+            AttentionVariant::Tiled => "tiled",
         }
     }
 }
@@ -116,6 +136,7 @@ impl KernelOp for AttentionOp {
                 VEC4_BINDINGS,
                 blocks,
             ),
+            AttentionVariant::Tiled => (&SHADER, "attention_tiled", SCALAR_BINDINGS, Vec::new()),
         };
         PipelineSpec {
             shader,
@@ -135,6 +156,10 @@ impl KernelOp for AttentionOp {
             AttentionVariant::Subgroup => Grid::Tiles {
                 x: 1,
                 y: p.batch * p.heads * p.tokens.div_ceil(8),
+            },
+            AttentionVariant::Tiled => Grid::Tiles {
+                x: 1,
+                y: p.batch * p.heads * p.tokens.div_ceil(64),
             },
             _ => Grid::Flat(p.batch * p.heads * p.tokens),
         }
@@ -158,6 +183,10 @@ impl KernelOp for AttentionOp {
         let mut variants = vec![AttentionVariant::Scalar, AttentionVariant::Vec4];
         if adapter.subgroups {
             variants.push(AttentionVariant::Subgroup);
+        }
+        // The workgroup tiles only where they can win (GPUs), as for the GEMM.
+        if adapter.gpu {
+            variants.push(AttentionVariant::Tiled);
         }
         variants
             .into_iter()

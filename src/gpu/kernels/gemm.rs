@@ -34,7 +34,8 @@ params! {
         residual_rows: u32,
         /// 0: no gate; else row r is scaled per k by gate[r / gate_rows, k] (the SE gate).
         gate_rows: u32,
-        _pad0: u32,
+        /// 1: rows of a are LayerNorm-ed on the way in (ln = [gamma, beta], eps 1e-5).
+        norm: u32,
         _pad1: u32,
     }
 }
@@ -68,13 +69,15 @@ pub enum GemmVariant {
     Tiled,
 }
 
-/// Buffers of every variant: a [m, k], w [k, n], bias [n], gate, residual, out [m, n].
+/// Buffers of every variant: a [m, k], w [k, n], bias [n], gate, residual, ln [2, k],
+/// out [m, n].
 const SCALAR_BINDINGS: &[(u32, Access)] = &[
     (1, Access::Read),
     (2, Access::Read),
     (3, Access::Read),
     (4, Access::Read),
     (5, Access::Read),
+    (13, Access::Read),
     (6, Access::ReadWrite),
 ];
 const VEC4_BINDINGS: &[(u32, Access)] = &[
@@ -83,6 +86,7 @@ const VEC4_BINDINGS: &[(u32, Access)] = &[
     (9, Access::Read),
     (10, Access::Read),
     (11, Access::Read),
+    (14, Access::Read),
     (12, Access::ReadWrite),
 ];
 
@@ -157,7 +161,7 @@ impl GemmVariant {
     }
 }
 
-/// out = act(gate ⊙ a · w + bias) + residual.
+/// out = act(A · w + bias) + residual, A = a, gate ⊙ a or LayerNorm(a).
 #[derive(Clone, Debug, PartialEq)]
 pub struct GemmOp {
     /// `m` and `gate_rows` per image; `residual_rows` is set from `residual`.

@@ -180,8 +180,11 @@ impl Act {
 pub const GEMM_VARIANT_ENV: &str = "THERMALLOC_GEMM";
 /// The same for depthwise (`scalar`, `vec4`, `tiled`).
 pub const DEPTHWISE_VARIANT_ENV: &str = "THERMALLOC_DEPTHWISE";
-/// The same for attention (`scalar`, `vec4`, `subgroup`).
+/// The same for attention (`scalar`, `vec4`, `subgroup`, `tiled`).
 pub const ATTENTION_VARIANT_ENV: &str = "THERMALLOC_ATTENTION";
+/// `gpu` or `cpu`: the fixed policy of that kind of adapter whatever this one is (so a CPU
+/// rasteriser can run, and test, every GPU choice at once).
+pub const POLICY_ENV: &str = "THERMALLOC_POLICY";
 
 /// How kernel variants are picked for an adapter: from its properties, unless forced.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -189,7 +192,7 @@ pub struct VariantPolicy {
     /// Take the subgroup kernels (GEMM and attention): a CPU adapter with subgroups of ≥ 8
     /// lanes, or forced.
     pub subgroups: bool,
-    /// Take the workgroup-memory GEMM and depthwise: a GPU, where registers and coalesced loads
+    /// Take the workgroup-memory GEMM, depthwise and attention: a GPU, where registers and coalesced loads
     /// are what count (unmeasured here: no GPU was at hand; the tuner measures them where one
     /// is).
     pub workgroup_tiles: bool,
@@ -253,7 +256,13 @@ impl VariantPolicy {
             ("scalar", A::Scalar),
             ("vec4", A::Vec4),
             ("subgroup", A::Subgroup),
+            ("tiled", A::Tiled),
         ];
+        let kinds = [
+            ("gpu", wgpu::DeviceType::DiscreteGpu),
+            ("cpu", wgpu::DeviceType::Cpu),
+        ];
+        let device = forced(POLICY_ENV, &kinds, &[], &adapter)?.unwrap_or(ctx.info.device_type);
         Ok(VariantPolicy {
             forced_depthwise: forced(DEPTHWISE_VARIANT_ENV, &depthwise_names, &[], &adapter)?,
             forced_attention: forced(
@@ -262,7 +271,7 @@ impl VariantPolicy {
                 unsupported,
                 &adapter,
             )?,
-            ..VariantPolicy::new(ctx.info.device_type, has8, forced_gemm)
+            ..VariantPolicy::new(device, has8, forced_gemm)
         })
     }
 

@@ -24,6 +24,9 @@ params! {
 pub enum SeStage {
     /// x NHWC → pooled [B, C].
     Mean,
+    /// The same for GPUs: a workgroup of 256 per (image, 64 channels), partial sums reduced
+    /// in workgroup memory.
+    MeanTiled,
     /// pooled, w1 [S, C], b1 → hidden [B, S].
     Reduce,
     /// hidden, w2 [C, S], b2 → gate [B, C].
@@ -36,8 +39,9 @@ pub enum SeStage {
 pub const MAX_EXCITE_SQUEEZE: u32 = 256;
 
 impl SeStage {
-    pub const ALL: [SeStage; 4] = [
+    pub const ALL: [SeStage; 5] = [
         SeStage::Mean,
+        SeStage::MeanTiled,
         SeStage::Reduce,
         SeStage::Expand,
         SeStage::Excite,
@@ -73,6 +77,7 @@ impl KernelOp for SeOp {
         use Access::*;
         let (entry, bindings): (_, &'static [(u32, Access)]) = match self.stage {
             SeStage::Mean => ("se_mean", &[(1, Read), (2, ReadWrite)]),
+            SeStage::MeanTiled => ("se_mean_tiled", &[(1, Read), (2, ReadWrite)]),
             SeStage::Reduce => (
                 "se_reduce",
                 &[(3, Read), (4, Read), (5, Read), (6, ReadWrite)],
@@ -106,12 +111,16 @@ impl KernelOp for SeOp {
             SeStage::Mean | SeStage::Expand => Grid::Flat(p.batch * p.channels),
             SeStage::Reduce => Grid::Flat(p.batch * p.squeeze),
             SeStage::Excite => Grid::WorkgroupPerFrame(p.batch),
+            SeStage::MeanTiled => Grid::Tiles {
+                x: p.channels.div_ceil(64),
+                y: p.batch,
+            },
         }
     }
 
     fn flops_per_image(&self) -> u64 {
         match self.stage {
-            SeStage::Mean => 0,
+            SeStage::Mean | SeStage::MeanTiled => 0,
             SeStage::Reduce | SeStage::Expand => 2 * self.p.channels as u64 * self.p.squeeze as u64,
             SeStage::Excite => 4 * self.p.channels as u64 * self.p.squeeze as u64,
         }
@@ -121,7 +130,7 @@ impl KernelOp for SeOp {
         let p = self.params(batch);
         let (b, c, s) = (p.batch as u64, p.channels as u64, p.squeeze as u64);
         f32_bytes(match self.stage {
-            SeStage::Mean => b * c * (p.pixels as u64 + 1),
+            SeStage::Mean | SeStage::MeanTiled => b * c * (p.pixels as u64 + 1),
             SeStage::Reduce => b * (c + s) + c * s + s,
             SeStage::Expand => b * (c + s) + c * s + c,
             SeStage::Excite => 2 * b * c + 2 * c * s + c + s,

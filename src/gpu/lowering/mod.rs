@@ -2,12 +2,11 @@
 //! weights in the layouts their kernels want, NHWC activations (so 1×1 convs are GEMMs and the
 //! Shape-First bridge is a view), each op's variant picked by the adapter's policy.
 
+mod transformer;
+
 use crate::gpu::graph::{Arg, Graph, IoBuffer, TensorId};
-use crate::gpu::kernels::attention::{AttentionOp, AttentionParams, AttentionVariant};
 use crate::gpu::kernels::depthwise::{DepthwiseOp, DepthwiseParams, DepthwiseVariant};
 use crate::gpu::kernels::gemm::{GemmOp, GemmParams, GemmVariant, Residual};
-use crate::gpu::kernels::layernorm::{LayerNormOp, LayerNormParams};
-use crate::gpu::kernels::pooling::{PoolOp, PoolParams};
 use crate::gpu::kernels::pose::{PoseOp, PoseParams};
 use crate::gpu::kernels::preprocess::{PreOp, PreParams, PreStage};
 use crate::gpu::kernels::squeeze_excite::{SeOp, SeParams, SeStage, MAX_EXCITE_SQUEEZE};
@@ -52,6 +51,16 @@ struct Builder<'m> {
 }
 
 /// A planned activation with its NHWC extent per image.
+/// What a GEMM does to its rows of x as it loads them.
+#[derive(Clone, Copy)]
+enum Prologue {
+    Plain,
+    /// Scaled per channel by the image's SE gate.
+    Gate(TensorId),
+    /// LayerNorm-ed with this [gamma, beta] weight.
+    Norm(Arg),
+}
+
 #[derive(Clone, Copy)]
 struct Act4 {
     id: TensorId,
@@ -75,7 +84,8 @@ impl<'m> Builder<'m> {
         }
     }
 
-    /// out = act(x·Wᵀ + b) (+ residual), x rows per image `rows`, weight [n, k] as PyTorch has it.
+    /// out = act(A·Wᵀ + b) (+ residual), A = x as the prologue says, x rows per image `rows`,
+    /// weight [n, k] as PyTorch has it.
     #[allow(clippy::too_many_arguments)]
     fn gemm(
         &mut self,
@@ -87,7 +97,7 @@ impl<'m> Builder<'m> {
         k: usize,
         bias: Option<Vec<f32>>,
         act: Act,
-        gate: Option<TensorId>,
+        prologue: Prologue,
         residual: (Residual, Arg),
         out: TensorId,
     ) {
@@ -102,10 +112,18 @@ impl<'m> Builder<'m> {
             n: n as u32,
             k: k as u32,
             has_bias: has_bias as u32,
-            gate_rows: if gate.is_some() { rows as u32 } else { 0 },
+            gate_rows: match prologue {
+                Prologue::Gate(_) => rows as u32,
+                _ => 0,
+            },
+            norm: matches!(prologue, Prologue::Norm(_)) as u32,
             ..Default::default()
         };
-        let gate_arg = gate.map_or(Arg::Unused, Arg::Tensor);
+        let (gate_arg, ln_arg) = match prologue {
+            Prologue::Plain => (Arg::Unused, Arg::Unused),
+            Prologue::Gate(g) => (Arg::Tensor(g), Arg::Unused),
+            Prologue::Norm(ln) => (Arg::Unused, ln),
+        };
         self.graph.push(
             label,
             GemmOp {
@@ -114,7 +132,15 @@ impl<'m> Builder<'m> {
                 residual: residual.0,
                 variant: GemmVariant::choose(n, k, self.policy),
             },
-            vec![Arg::Tensor(x), w, b, gate_arg, residual.1, Arg::Tensor(out)],
+            vec![
+                Arg::Tensor(x),
+                w,
+                b,
+                gate_arg,
+                residual.1,
+                ln_arg,
+                Arg::Tensor(out),
+            ],
         );
     }
 
@@ -138,8 +164,38 @@ impl<'m> Builder<'m> {
             l.in_features,
             l.bias.clone(),
             act,
-            None,
+            Prologue::Plain,
             residual,
+            out,
+        );
+    }
+
+    /// A Linear of LayerNorm(x): the norm fused into the GEMM's loads of x.
+    #[allow(clippy::too_many_arguments)]
+    fn normed_linear(
+        &mut self,
+        label: &str,
+        norm_label: &str,
+        ln: &crate::model::LayerNorm,
+        x: TensorId,
+        rows: usize,
+        l: &Linear,
+        act: Act,
+        out: TensorId,
+    ) {
+        let gamma_beta = [ln.weight.as_slice(), ln.bias.as_slice()].concat();
+        let ln_arg = self.weight(norm_label, gamma_beta);
+        self.gemm(
+            label,
+            x,
+            rows,
+            &l.weight,
+            l.out_features,
+            l.in_features,
+            l.bias.clone(),
+            act,
+            Prologue::Norm(ln_arg),
+            (Residual::None, Arg::Unused),
             out,
         );
     }
@@ -168,7 +224,7 @@ impl<'m> Builder<'m> {
             x.c,
             Some(b),
             act,
-            gate,
+            gate.map_or(Prologue::Plain, Prologue::Gate),
             res,
             out.id,
         );
@@ -314,7 +370,10 @@ impl<'m> Builder<'m> {
             format!("{name}.se.mean"),
             SeOp {
                 p: se,
-                stage: SeStage::Mean,
+                stage: match self.policy.workgroup_tiles {
+                    true => SeStage::MeanTiled,
+                    false => SeStage::Mean,
+                },
             },
             vec![Arg::Tensor(d.id), Arg::Tensor(pooled)],
         );
@@ -355,166 +414,6 @@ impl<'m> Builder<'m> {
             Some(gate),
             residual,
         )
-    }
-
-    fn layer_norm(
-        &mut self,
-        label: &str,
-        x: TensorId,
-        rows: usize,
-        ln: &crate::model::LayerNorm,
-    ) -> TensorId {
-        let dim = ln.weight.len();
-        let out = self.graph.tensor(label, rows * dim);
-        let g = self.weight(&format!("{label}.weight"), ln.weight.clone());
-        let b = self.weight(&format!("{label}.bias"), ln.bias.clone());
-        let p = LayerNormParams {
-            rows: rows as u32,
-            dim: dim as u32,
-            ..Default::default()
-        };
-        self.graph.push(
-            label,
-            LayerNormOp { p },
-            vec![Arg::Tensor(x), g, b, Arg::Tensor(out)],
-        );
-        out
-    }
-
-    /// Bridge, transformer, pooling: tokens [N, 1280] → pooled [dim].
-    fn transformer(&mut self, features: Act4) -> TensorId {
-        let model = self.model;
-        let c = &model.config;
-        let n = features.h * features.w;
-        let (dim, inner) = (c.dim, c.inner());
-        // Shape-First: the NHWC feature map already is [N, 1280] token-major.
-        let mut x = self.graph.tensor("embed", n * dim);
-        let pos = self.weight("pos_embedding", model.pos_embedding.clone());
-        self.linear(
-            "embed",
-            features.id,
-            n,
-            &model.embed,
-            Act::None,
-            (Residual::PerImage { rows: n as u32 }, pos),
-            x,
-        );
-        for (i, layer) in model.layers.iter().enumerate() {
-            let name = format!("layer{i}");
-            let ln = self.layer_norm(&format!("{name}.attn.norm"), x, n, &layer.attn_norm);
-            let qkv = self.graph.tensor(format!("{name}.qkv"), n * 3 * inner);
-            self.linear(
-                &format!("{name}.to_qkv"),
-                ln,
-                n,
-                &layer.to_qkv,
-                Act::None,
-                (Residual::None, Arg::Unused),
-                qkv,
-            );
-            let att = self.graph.tensor(format!("{name}.attention"), n * inner);
-            let p = AttentionParams {
-                batch: 0,
-                tokens: n as u32,
-                heads: c.heads as u32,
-                dim_head: c.dim_head as u32,
-                scale: (c.dim_head as f32).powf(-0.5),
-                ..Default::default()
-            };
-            self.graph.push(
-                format!("{name}.attention"),
-                AttentionOp {
-                    variant: AttentionVariant::choose(p.dim_head, self.policy),
-                    p,
-                },
-                vec![Arg::Tensor(qkv), Arg::Tensor(att)],
-            );
-            let x1 = self.graph.tensor(format!("{name}.attn.out"), n * dim);
-            let residual = (Residual::Same, Arg::Tensor(x));
-            match &layer.to_out {
-                Some(l) => self.linear(
-                    &format!("{name}.to_out"),
-                    att,
-                    n,
-                    l,
-                    Act::None,
-                    residual,
-                    x1,
-                ),
-                None => {
-                    // to_out is the identity here; an identity GEMM keeps the residual add fused.
-                    let mut eye = vec![0.0; dim * dim];
-                    (0..dim).for_each(|j| eye[j * dim + j] = 1.0);
-                    self.gemm(
-                        &format!("{name}.identity"),
-                        att,
-                        n,
-                        &eye,
-                        dim,
-                        dim,
-                        None,
-                        Act::None,
-                        None,
-                        residual,
-                        x1,
-                    );
-                }
-            }
-            let ln2 = self.layer_norm(&format!("{name}.ff.norm"), x1, n, &layer.ff_norm);
-            let hid = self
-                .graph
-                .tensor(format!("{name}.ff.hidden"), n * c.mlp_dim);
-            self.linear(
-                &format!("{name}.ff1"),
-                ln2,
-                n,
-                &layer.ff1,
-                Act::Gelu,
-                (Residual::None, Arg::Unused),
-                hid,
-            );
-            let x2 = self.graph.tensor(format!("{name}.out"), n * dim);
-            self.linear(
-                &format!("{name}.ff2"),
-                hid,
-                n,
-                &layer.ff2,
-                Act::None,
-                (Residual::Same, Arg::Tensor(x1)),
-                x2,
-            );
-            x = x2;
-        }
-        let xn = self.layer_norm("transformer.norm", x, n, &model.final_norm);
-        let pooled = self.graph.tensor("pooled", dim);
-        let p = PoolParams {
-            batch: 0,
-            tokens: n as u32,
-            dim: dim as u32,
-            ..Default::default()
-        };
-        self.graph.push(
-            "token_mean",
-            PoolOp { p },
-            vec![Arg::Tensor(xn), Arg::Tensor(pooled)],
-        );
-        pooled
-    }
-
-    fn pose_head(&mut self, label: &str, x: TensorId, layers: &[Linear]) -> TensorId {
-        let none = (Residual::None, Arg::Unused);
-        let first = &layers[0];
-        let y = self.graph.tensor(format!("{label}.0"), first.out_features);
-        match layers.get(1) {
-            None => self.linear(label, x, 1, first, Act::None, none, y),
-            Some(last) => {
-                self.linear(&format!("{label}.0"), x, 1, first, Act::Gelu, none, y);
-                let z = self.graph.tensor(format!("{label}.2"), last.out_features);
-                self.linear(&format!("{label}.2"), y, 1, last, Act::None, none, z);
-                return z;
-            }
-        }
-        y
     }
 
     fn build(mut self) -> (Graph, Vec<(String, Vec<f32>)>, TensorId) {
