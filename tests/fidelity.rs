@@ -88,36 +88,31 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
         ("tuned", vec![("THERMALLOC_TUNE", "full")]),
     ] {
         let got = infer(&env, "gpu", "f32");
-        let worst = worst_error(&got, &want, &c);
-        eprintln!(
-            "{what}: position {:.2e} (of the std), quaternion {:.2e}",
-            worst.0, worst.1
-        );
-        assert!(
-            worst.0 <= BOUND && worst.1 <= BOUND,
-            "{what}: position {:.2e}, quaternion {:.2e} against the f64 reference",
-            worst.0,
-            worst.1
-        );
+        assert_within(what, &got, &want, &c, BOUND);
     }
     // f16 storage (f32 accumulation) against f32, on the adapter's f16 kernels.
     let off = [("THERMALLOC_TUNE", "off")];
     let f32_poses = infer(&off, "gpu", "f32");
     let f16_poses = infer(&off, "gpu", "f16");
-    let worst = worst_error(&f16_poses, &f32_poses, &c);
+    assert_within("f16 against f32", &f16_poses, &f32_poses, &c, F16_BOUND);
+}
+
+const F16_BOUND: f64 = 5e-3;
+
+#[track_caller]
+fn assert_within(what: &str, got: &[[f64; 7]], want: &[[f64; 7]], c: &Config, bound: f64) {
+    let worst = worst_error(got, want, c);
     eprintln!(
-        "f16: position {:.2e} (of the std), quaternion {:.2e} against f32",
+        "{what}: position {:.2e} (of the std), quaternion {:.2e}",
         worst.0, worst.1
     );
     assert!(
-        worst.0 <= F16_BOUND && worst.1 <= F16_BOUND,
-        "f16: position {:.2e}, quaternion {:.2e} against f32",
+        worst.0 <= bound && worst.1 <= bound,
+        "{what}: position {:.2e}, quaternion {:.2e} over {bound:.0e}",
         worst.0,
         worst.1
     );
 }
-
-const F16_BOUND: f64 = 5e-3;
 
 /// Largest (position error / position_std, quaternion component error) of `got` against `want`.
 fn worst_error(got: &[[f64; 7]], want: &[[f64; 7]], c: &Config) -> (f64, f64) {

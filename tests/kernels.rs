@@ -93,15 +93,7 @@ fn check_gemm_variants(
         };
         let out = s.poisoned(want.len());
         let [a, w, b, g, r, ln] = inputs;
-        cache
-            .run(
-                s.ctx,
-                s.precision,
-                &op,
-                Batch::of(1),
-                &[a, w, b, g, r, ln, &out],
-            )
-            .unwrap();
+        s.run(cache, &op, Batch::of(1), &[a, w, b, g, r, ln, &out]);
         assert_close(
             &format!("{what} {variant:?} {}", s.name()),
             &s.read(&out, want.len()),
@@ -369,15 +361,7 @@ fn depthwise_matches_grouped_conv2d_bn_and_activation() {
             for variant in DepthwiseVariant::ALL.into_iter().filter(|v| v.fits(&p)) {
                 let op = DepthwiseOp { p, act, variant };
                 let out = s.poisoned(n * oh * ow * c);
-                cache
-                    .run(
-                        &ctx,
-                        s.precision,
-                        &op,
-                        Batch::of(n as u32),
-                        &[&xb, &wb, &bb, &out],
-                    )
-                    .unwrap();
+                s.run(&cache, &op, Batch::of(n as u32), &[&xb, &wb, &bb, &out]);
                 let got = s.read(&out, n * oh * ow * c);
                 assert_close(
                     &format!(
@@ -437,15 +421,7 @@ fn stem_matches_conv2d_bn_silu() {
                 pad_left: pad.left as u32,
             };
             let op = StemOp { p, act: Act::Silu };
-            cache
-                .run(
-                    &ctx,
-                    s.precision,
-                    &op,
-                    Batch::of(n as u32),
-                    &[&xb, &wb, &bb, &out],
-                )
-                .unwrap();
+            s.run(&cache, &op, Batch::of(n as u32), &[&xb, &wb, &bb, &out]);
             let got = s.read(&out, n * oh * ow * cout);
             let want: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
             assert_close(
@@ -503,9 +479,7 @@ fn squeeze_excite_gate_matches_reference() {
             let b2 = s.input("b2", expand.bias.as_ref().unwrap());
             let batch = Batch::of(n as u32);
             let run = |stage, buffers: &[&wgpu::Buffer]| {
-                cache
-                    .run(&ctx, s.precision, &SeOp { p, stage }, batch, buffers)
-                    .unwrap()
+                s.run(&cache, &SeOp { p, stage }, batch, buffers)
             };
             run(SeStage::Mean, &[&xb, &pooled]);
             run(SeStage::Reduce, &[&pooled, &w1, &b1, &hidden]);
@@ -572,15 +546,12 @@ fn layernorm_matches_reference() {
             let g = s.input("g", &ln.weight);
             let b = s.input("b", &ln.bias);
             let out = s.poisoned(rows * dim);
-            cache
-                .run(
-                    &ctx,
-                    s.precision,
-                    &LayerNormOp { p },
-                    Batch::of(1),
-                    &[&xb, &g, &b, &out],
-                )
-                .unwrap();
+            s.run(
+                &cache,
+                &LayerNormOp { p },
+                Batch::of(1),
+                &[&xb, &g, &b, &out],
+            );
             assert_close(
                 &format!("layernorm {rows}x{dim} {}", s.name()),
                 &s.read(&out, rows * dim),
@@ -636,15 +607,12 @@ fn attention_matches_reference() {
             );
             for variant in variants {
                 let out = s.poisoned(batch * tokens * inner);
-                cache
-                    .run(
-                        &ctx,
-                        s.precision,
-                        &AttentionOp { p, variant },
-                        Batch::of(batch as u32),
-                        &[&qb, &out],
-                    )
-                    .unwrap();
+                s.run(
+                    &cache,
+                    &AttentionOp { p, variant },
+                    Batch::of(batch as u32),
+                    &[&qb, &out],
+                );
                 assert_close(
                     &format!(
                         "attention {variant:?} b{batch} n{tokens} h{heads} d{dim_head} {}",
@@ -681,15 +649,7 @@ fn token_mean_matches_reference() {
             };
             let xb = s.input("x", &x);
             let out = s.poisoned(batch * dim);
-            cache
-                .run(
-                    &ctx,
-                    s.precision,
-                    &PoolOp { p },
-                    Batch::of(batch as u32),
-                    &[&xb, &out],
-                )
-                .unwrap();
+            s.run(&cache, &PoolOp { p }, Batch::of(batch as u32), &[&xb, &out]);
             assert_close(
                 &format!("token mean {batch}x{tokens}x{dim} {}", s.name()),
                 &s.read(&out, batch * dim),
@@ -733,15 +693,12 @@ fn pose_matches_reference_for_both_rotation_kinds() {
             let rb = s.input("rot", &rot);
             // The poses are f32 in either precision.
             let out = poisoned(&ctx, batch * 7);
-            cache
-                .run(
-                    &ctx,
-                    s.precision,
-                    &PoseOp { p },
-                    Batch::of(batch as u32),
-                    &[&pb, &rb, &out],
-                )
-                .unwrap();
+            s.run(
+                &cache,
+                &PoseOp { p },
+                Batch::of(batch as u32),
+                &[&pb, &rb, &out],
+            );
             let got = ctx.read(&out, batch * 7).unwrap();
             let f64s = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
             let mut want = Vec::new();

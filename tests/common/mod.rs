@@ -152,6 +152,19 @@ impl Store<'_> {
         self.input("poisoned", &vec![f32::NAN; count])
     }
 
+    /// Runs one op on its own in this precision (see `PipelineCache::run`).
+    pub fn run(
+        &self,
+        cache: &thermalloc::gpu::pipeline::PipelineCache,
+        op: &dyn thermalloc::gpu::kernels::KernelOp,
+        batch: thermalloc::gpu::kernels::Batch,
+        buffers: &[&wgpu::Buffer],
+    ) {
+        cache
+            .run(self.ctx, self.precision, op, batch, buffers)
+            .unwrap()
+    }
+
     pub fn read(&self, buffer: &wgpu::Buffer, count: usize) -> Vec<f32> {
         self.ctx.read_as(buffer, count, self.precision).unwrap()
     }

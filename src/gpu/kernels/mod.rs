@@ -196,6 +196,11 @@ pub struct VariantPolicy {
     /// are what count (unmeasured here: no GPU was at hand; the tuner measures them where one
     /// is).
     pub workgroup_tiles: bool,
+    /// Fuse passes (each transformer pre-norm into the GEMM after it, SE reduce and expand into
+    /// one dispatch): a GPU, where a dispatch costs more than the work it saves. On llvmpipe
+    /// the fused GEMMs recompute their rows' norms per column tile and were 1.5× slower
+    /// (qkv and ff1: 0.70 → 1.06–1.12 s per batch of 8 at 270×480, against 0.06 s of norms).
+    pub fuse: bool,
     pub forced_gemm: Option<gemm::GemmVariant>,
     pub forced_depthwise: Option<depthwise::DepthwiseVariant>,
     pub forced_attention: Option<attention::AttentionVariant>,
@@ -287,6 +292,7 @@ impl VariantPolicy {
         VariantPolicy {
             subgroups: forced_gemm == Some(gemm::GemmVariant::Subgroup) || (cpu && subgroups_of_8),
             workgroup_tiles: !cpu,
+            fuse: !cpu,
             forced_gemm,
             forced_depthwise: None,
             forced_attention: None,

@@ -155,22 +155,29 @@ impl<'m> Builder<'m> {
         residual: (Residual, Arg),
         out: TensorId,
     ) {
-        self.gemm(
-            label,
-            x,
-            rows,
-            &l.weight,
-            l.out_features,
-            l.in_features,
-            l.bias.clone(),
-            act,
-            Prologue::Plain,
-            residual,
-            out,
-        );
+        self.linear_of(label, x, rows, l, act, Prologue::Plain, residual, out);
     }
 
-    /// A Linear of LayerNorm(x): the norm fused into the GEMM's loads of x.
+    #[allow(clippy::too_many_arguments)]
+    fn linear_of(
+        &mut self,
+        label: &str,
+        x: TensorId,
+        rows: usize,
+        l: &Linear,
+        act: Act,
+        prologue: Prologue,
+        residual: (Residual, Arg),
+        out: TensorId,
+    ) {
+        let (n, k) = (l.out_features, l.in_features);
+        let bias = l.bias.clone();
+        let w = &l.weight;
+        self.gemm(label, x, rows, w, n, k, bias, act, prologue, residual, out);
+    }
+
+    /// A Linear of LayerNorm(x): the norm fused into the GEMM's loads of x where the policy
+    /// fuses, else a LayerNorm op before it.
     #[allow(clippy::too_many_arguments)]
     fn normed_linear(
         &mut self,
@@ -183,21 +190,15 @@ impl<'m> Builder<'m> {
         act: Act,
         out: TensorId,
     ) {
+        if !self.policy.fuse {
+            let normed = self.layer_norm(norm_label, x, rows, ln);
+            let none = (Residual::None, Arg::Unused);
+            return self.linear(label, normed, rows, l, act, none, out);
+        }
         let gamma_beta = [ln.weight.as_slice(), ln.bias.as_slice()].concat();
-        let ln_arg = self.weight(norm_label, gamma_beta);
-        self.gemm(
-            label,
-            x,
-            rows,
-            &l.weight,
-            l.out_features,
-            l.in_features,
-            l.bias.clone(),
-            act,
-            Prologue::Norm(ln_arg),
-            (Residual::None, Arg::Unused),
-            out,
-        );
+        let norm = Prologue::Norm(self.weight(norm_label, gamma_beta));
+        let none = (Residual::None, Arg::Unused);
+        self.linear_of(label, x, rows, l, act, norm, none, out);
     }
 
     fn conv1x1(
@@ -349,22 +350,15 @@ impl<'m> Builder<'m> {
         };
         let pooled = self.graph.tensor(format!("{name}.se.pooled"), s.expanded);
         let gate = self.graph.tensor(format!("{name}.se.gate"), s.expanded);
-        let w1 = self.weight(
-            &format!("{name}.se.reduce.weight"),
-            blk.se_reduce.weight.clone(),
-        );
-        let b1 = self.weight(
-            &format!("{name}.se.reduce.bias"),
-            blk.se_reduce.bias.clone().unwrap_or_default(),
-        );
-        let w2 = self.weight(
-            &format!("{name}.se.expand.weight"),
-            blk.se_expand.weight.clone(),
-        );
-        let b2 = self.weight(
-            &format!("{name}.se.expand.bias"),
-            blk.se_expand.bias.clone().unwrap_or_default(),
-        );
+        // SE layers keep PyTorch's [out, in] layout: their kernels index it so.
+        let mut weights = |layer: &str, l: &Linear| {
+            let label = format!("{name}.se.{layer}");
+            let w = self.weight(&format!("{label}.weight"), l.weight.clone());
+            let bias = l.bias.clone().unwrap_or_default();
+            (w, self.weight(&format!("{label}.bias"), bias))
+        };
+        let (w1, b1) = weights("reduce", &blk.se_reduce);
+        let (w2, b2) = weights("expand", &blk.se_expand);
         let g = &mut self.graph;
         g.push(
             format!("{name}.se.mean"),
@@ -377,7 +371,7 @@ impl<'m> Builder<'m> {
             },
             vec![Arg::Tensor(d.id), Arg::Tensor(pooled)],
         );
-        if se.squeeze <= MAX_EXCITE_SQUEEZE {
+        if self.policy.fuse && se.squeeze <= MAX_EXCITE_SQUEEZE {
             g.push(
                 format!("{name}.se.excite"),
                 SeOp {
