@@ -1,6 +1,7 @@
 //! Every checkpoint variant of the contract loads from a file and runs on the GPU as on the CPU
 //! reference: three backbone namings, both paddings, both rotation heads, a single-Linear head,
-//! one full-width head without `to_out`, a 2-D `pos_embedding`, f16 and bf16 tensors.
+//! one full-width head without `to_out`, a 2-D `pos_embedding`, f16 and bf16 tensors, and
+//! transformers of depth 1 and 3.
 
 mod common;
 
@@ -89,6 +90,21 @@ fn variants() -> Vec<Variant> {
             Dtype::F16,
         ),
         v("bf16", Naming::EfficientNetPytorch, t(), false, Dtype::BF16),
+        // The paper's Table III varies the depth from 1 to 6.
+        v(
+            "depth 1",
+            Naming::Torchvision,
+            Config { depth: 1, ..t() },
+            false,
+            Dtype::F32,
+        ),
+        v(
+            "depth 3",
+            Naming::Timm,
+            Config { depth: 3, ..t() },
+            false,
+            Dtype::F32,
+        ),
     ]
 }
 

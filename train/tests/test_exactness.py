@@ -50,6 +50,9 @@ def engine_poses(binary, weights, frames, backend):
 
 @pytest.mark.parametrize("name,fields,sizes", [
     ("tiny", TINY, [(64, 96, False), (80, 120, True), (53, 77, True)]),
+    # Table III's depths: every depth >= 1 runs.
+    ("depth1", {**TINY, "depth": 1}, [(64, 96, False), (53, 77, True)]),
+    ("depth3", {**TINY, "depth": 3}, [(64, 96, True), (80, 120, False)]),
     ("default", {}, [(270, 480, True), (300, 500, False)]),
 ])
 def test_pytorch_and_engine_agree(tmp_path, thermalloc_bin, name, fields, sizes):
