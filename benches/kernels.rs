@@ -218,6 +218,7 @@ fn kernels(c: &mut Criterion) {
                     ..Default::default()
                 },
                 act: if residual { Act::None } else { Act::Silu },
+                norm: false,
                 residual: if residual {
                     Residual::Same
                 } else {

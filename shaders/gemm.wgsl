@@ -18,8 +18,7 @@ struct GemmParams {
     residual_rows: u32,
     // 0: no gate; else row r is scaled per k by gate[r / gate_rows, k] (the SE channel gate).
     gate_rows: u32,
-    // 1: A rows are LayerNorm-ed on the way in, ln = [gamma (k), beta (k)], eps 1e-5.
-    norm: u32,
+    _pad0: u32,
     _pad1: u32,
 }
 
@@ -31,6 +30,10 @@ struct GemmParams {
 @group(0) @binding(5) var<storage, read> residual: array<real>;
 @group(0) @binding(6) var<storage, read_write> out: array<real>;
 @group(0) @binding(13) var<storage, read> ln: array<real>;
+
+// 1: A rows are LayerNorm-ed on the way in, ln = [gamma (k), beta (k)], eps 1e-5. A pipeline
+// constant, as ACT is: llvmpipe keeps a runtime branch in every k step.
+override NORM: u32 = 0u;
 
 const TM: u32 = 4u;
 const TN: u32 = 4u;
@@ -46,7 +49,7 @@ const TN: u32 = 4u;
 // (mean, 1/sqrt(var + 1e-5)) of the row of A at a4 index `base`, two passes as layernorm.wgsl;
 // (0, 1) without the norm, so the callers' arithmetic is the identity.
 fn row_norm4(base: u32, k4: u32) -> vec2<f32> {
-    if (p.norm == 0u) {
+    if (NORM == 0u) {
         return vec2<f32>(0.0, 1.0);
     }
     var sum = vec4<f32>();
@@ -107,7 +110,7 @@ fn store4(r: u32, c: u32, n4: u32, acc: vec4<f32>) {
 fn a_block(rows: vec4<u32>, gates: vec4<u32>, norms: RowNorms, kk: u32) -> mat4x4<f32> {
     var m = mat4x4<f32>(vec4<f32>(a4[rows.x + kk]), vec4<f32>(a4[rows.y + kk]),
                         vec4<f32>(a4[rows.z + kk]), vec4<f32>(a4[rows.w + kk]));
-    if (p.norm != 0u) {
+    if (NORM != 0u) {
         m = mat4x4<f32>(normed4(m[0], vec2<f32>(norms.mean.x, norms.inv.x), kk),
                         normed4(m[1], vec2<f32>(norms.mean.y, norms.inv.y), kk),
                         normed4(m[2], vec2<f32>(norms.mean.z, norms.inv.z), kk),
@@ -254,7 +257,7 @@ fn gemm_vec4_wide(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
 
 // row_norm4 for the scalar entry point (any k).
 fn row_norm(base: u32) -> vec2<f32> {
-    if (p.norm == 0u) {
+    if (NORM == 0u) {
         return vec2<f32>(0.0, 1.0);
     }
     var sum = 0.0;
@@ -297,7 +300,7 @@ fn gemm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         let wv = vec4<f32>(f32(w[base + cols.x]), f32(w[base + cols.y]), f32(w[base + cols.z]), f32(w[base + cols.w]));
         for (var i = 0u; i < TM; i++) {
             var av = f32(a[rows[i] + kk]);
-            if (p.norm != 0u) {
+            if (NORM != 0u) {
                 av = (av - norms[i].x) * norms[i].y * f32(ln[kk]) + f32(ln[p.k + kk]);
             }
             if (p.gate_rows != 0u) {
@@ -370,7 +373,7 @@ fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
         let row = m0 + ar;
         if (row < p.m && kb + aq < k4) {
             av = vec4<f32>(a4[row * k4 + kb + aq]);
-            if (p.norm != 0u) {
+            if (NORM != 0u) {
                 av = normed4(av, tile_norms[ar], kb + aq);
             }
             if (p.gate_rows != 0u) {

@@ -66,30 +66,26 @@ fn pads(padding: Padding, h: usize, w: usize, k: usize, s: usize) -> (Pad2, usiz
 }
 
 /// Runs every GEMM variant the shape allows (the subgroup one where the adapter has it, as
-/// llvmpipe does) on poisoned outputs and checks each. `p.m` holds all rows (one "image").
-#[allow(clippy::too_many_arguments)]
+/// llvmpipe does) on poisoned outputs and checks each: `op` in every variant. `op.p.m` holds
+/// all rows (one "image").
 fn check_gemm_variants(
     s: &Store,
     cache: &PipelineCache,
-    p: &GemmParams,
-    act: Act,
-    residual: Residual,
+    op: &GemmOp,
     inputs: [&wgpu::Buffer; 6],
     want: &[f64],
     tolerance: f64,
     what: &str,
 ) {
     for variant in GemmVariant::ALL {
-        if !variant.fits(p.n, p.k)
+        if !variant.fits(op.p.n, op.p.k)
             || (variant == GemmVariant::Subgroup && !s.ctx.has_subgroups_of(8))
         {
             continue;
         }
         let op = GemmOp {
-            p: *p,
-            act,
-            residual,
             variant,
+            ..op.clone()
         };
         let out = s.poisoned(want.len());
         let [a, w, b, g, r, ln] = inputs;
@@ -167,9 +163,13 @@ fn gemm_as_conv1x1_matches_conv2d_bn() {
             check_gemm_variants(
                 &s,
                 &cache,
-                &p,
-                act,
-                Residual::None,
+                &GemmOp {
+                    p,
+                    act,
+                    residual: Residual::None,
+                    norm: false,
+                    variant: GemmVariant::Scalar,
+                },
                 [&a, &wb, &bias, &unused, &unused, &unused],
                 &want_nhwc,
                 s.tol(2.0 * TOL),
@@ -267,7 +267,6 @@ fn gemm_epilogues_match_linear() {
                     k: inp as u32,
                     has_bias: bias as u32,
                     gate_rows: if gated { rows as u32 } else { 0 },
-                    norm: normed as u32,
                     ..Default::default()
                 };
                 let residual_kind = match residual {
@@ -279,9 +278,13 @@ fn gemm_epilogues_match_linear() {
                 check_gemm_variants(
                     &s,
                     &cache,
-                    &p,
-                    act,
-                    residual_kind,
+                    &GemmOp {
+                        p,
+                        act,
+                        residual: residual_kind,
+                        norm: normed,
+                        variant: GemmVariant::Scalar,
+                    },
                     [
                         &xb,
                         &wb,

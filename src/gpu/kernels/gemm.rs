@@ -34,8 +34,7 @@ params! {
         residual_rows: u32,
         /// 0: no gate; else row r is scaled per k by gate[r / gate_rows, k] (the SE gate).
         gate_rows: u32,
-        /// 1: rows of a are LayerNorm-ed on the way in (ln = [gamma, beta], eps 1e-5).
-        norm: u32,
+        _pad0: u32,
         _pad1: u32,
     }
 }
@@ -168,6 +167,9 @@ pub struct GemmOp {
     pub p: GemmParams,
     pub act: Act,
     pub residual: Residual,
+    /// Rows of a LayerNorm-ed on the way in (ln = [gamma, beta], eps 1e-5): the `NORM`
+    /// pipeline constant.
+    pub norm: bool,
     pub variant: GemmVariant,
 }
 
@@ -200,7 +202,7 @@ impl KernelOp for GemmOp {
         PipelineSpec {
             shader,
             entry,
-            constants: vec![self.act.constant()],
+            constants: vec![self.act.constant(), ("NORM", self.norm as u32)],
             bindings,
         }
     }
@@ -278,6 +280,7 @@ pub fn catalogue() -> Vec<Interface> {
                 p: GemmParams::default(),
                 act: Act::None,
                 residual: Residual::None,
+                norm: false,
                 variant: *v,
             }
             .pipeline(),
@@ -318,11 +321,12 @@ mod tests {
             },
             act: Act::Silu,
             residual: Residual::PerImage { rows: 6 },
+            norm: false,
             variant: GemmVariant::Vec4Narrow,
         };
         let p = op.params(Batch::of(3));
         assert_eq!((p.m, p.residual_rows), (18, 6));
         assert_eq!(op.flops_per_image(), 2 * 6 * 8 * 4);
-        assert_eq!(op.pipeline().constants, vec![("ACT", 1)]);
+        assert_eq!(op.pipeline().constants, vec![("ACT", 1), ("NORM", 0)]);
     }
 }

@@ -116,7 +116,6 @@ impl<'m> Builder<'m> {
                 Prologue::Gate(_) => rows as u32,
                 _ => 0,
             },
-            norm: matches!(prologue, Prologue::Norm(_)) as u32,
             ..Default::default()
         };
         let (gate_arg, ln_arg) = match prologue {
@@ -130,6 +129,7 @@ impl<'m> Builder<'m> {
                 p,
                 act,
                 residual: residual.0,
+                norm: matches!(prologue, Prologue::Norm(_)),
                 variant: GemmVariant::choose(n, k, self.policy),
             },
             vec![
