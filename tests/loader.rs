@@ -111,6 +111,18 @@ fn config_fields_are_validated_by_name() {
             "array of 3",
         ),
         (r#"{"bn_eps": 0}"#, "bn_eps", "must be > 0"),
+        // §6: the other systems are named, not taken for ThermalLoc.
+        (r#"{"architecture": "atloc"}"#, "architecture", "not run"),
+        (r#"{"backbone": "resnet18"}"#, "backbone", "not run"),
+        (r#"{"bridge": "pooled"}"#, "bridge", "not run"),
+        (r#"{"bridge": "tokens"}"#, "bridge", "expected one of"),
+        (r#"{"patch_size": [3, 0]}"#, "patch_size", "out of range"),
+        (r#"{"patch_size": 3}"#, "patch_size", "[height, width]"),
+        (
+            r#"{"feat_dim": "wide"}"#,
+            "feat_dim",
+            "expected a whole number",
+        ),
     ] {
         let msg = Config::from_json(json).unwrap_err().to_string();
         assert!(
@@ -118,6 +130,21 @@ fn config_fields_are_validated_by_name() {
             "{json}: {msg}"
         );
     }
+}
+
+/// A file that spells out §6's defaults is ThermalLoc as §3 has it.
+#[test]
+fn section_6_defaults_are_accepted() {
+    let json = r#"{"dim": 64, "architecture": "thermalloc", "backbone": "efficientnet_b0",
+                   "bridge": "shape_first", "patch_size": [3, 3], "feat_dim": 2048}"#;
+    let c = Config::from_json(json).unwrap();
+    assert_eq!(
+        c,
+        Config {
+            dim: 64,
+            ..Config::default()
+        }
+    );
 }
 
 #[test]

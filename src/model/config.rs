@@ -117,6 +117,34 @@ pub const FIELDS: &[&str] = &[
     "sigma",
 ];
 
+/// The fields §6 adds (the paper's other systems). This engine runs their defaults, ThermalLoc
+/// as §3 has it; a file may name them with those values, and is refused, naming the field, with
+/// any other.
+pub const SYSTEM_FIELDS: &[&str] = &[
+    "architecture",
+    "backbone",
+    "bridge",
+    "patch_size",
+    "feat_dim",
+];
+
+/// A §6 choice: its default runs, the other values it lists are systems not run yet.
+fn system_choice(name: &str, v: &Value, runs: &str, others: &[&str]) -> Result<()> {
+    let all: Vec<&str> = std::iter::once(runs)
+        .chain(others.iter().copied())
+        .collect();
+    match choice(name, v, &all)? {
+        s if s == runs => Ok(()),
+        s => Err(Error::field(
+            name,
+            format!(
+                "{s:?} is one of the paper's other systems (§6), which this engine does not run \
+                 yet; it runs {runs:?}"
+            ),
+        )),
+    }
+}
+
 fn usize_field(name: &str, v: &Value, min: usize, max: usize) -> Result<usize> {
     let n = v
         .as_u64()
@@ -225,10 +253,31 @@ impl Config {
                 "brightness" => c.brightness = f32_field(name, v)?,
                 "sharpen" => c.sharpen = f32_field(name, v)?,
                 "sigma" => c.sigma = f32_field(name, v)?,
+                "architecture" => system_choice(name, v, "thermalloc", &["posenet", "atloc"])?,
+                "backbone" => system_choice(name, v, "efficientnet_b0", &["resnet18", "resnet34"])?,
+                "bridge" => {
+                    system_choice(name, v, "shape_first", &["patch_first", "pooled", "none"])?
+                }
+                // Checked for their type, ignored otherwise: they apply to patch_first and to
+                // posenet/atloc only.
+                "patch_size" => {
+                    let pair = v.as_array().filter(|a| a.len() == 2).ok_or_else(|| {
+                        Error::field(name, format!("expected [height, width], found {v}"))
+                    })?;
+                    for side in pair {
+                        usize_field(name, side, 1, MAX_INPUT_SIDE)?;
+                    }
+                }
+                "feat_dim" => {
+                    usize_field(name, v, 1, 1 << 20)?;
+                }
                 _ => {
                     return Err(Error::field(
                         name,
-                        format!("unknown field; the known fields are {FIELDS:?}"),
+                        format!(
+                            "unknown field; the known fields are {FIELDS:?} and §6's \
+                             {SYSTEM_FIELDS:?}"
+                        ),
                     ))
                 }
             }
