@@ -161,6 +161,38 @@ fn bench_json_has_the_figures_and_a_profile_that_adds_up() {
     assert!(ops.iter().any(|o| o["op"] == "stem") && ops.iter().any(|o| o["op"] == "pose"));
 }
 
+/// The profile's byte counts follow the precision: halved in f16 but for the f32 planes of
+/// preprocessing and the f32 poses.
+#[test]
+fn f16_profiles_count_half_the_bytes() {
+    let bytes = |precision: &str| -> std::collections::BTreeMap<String, (String, u64)> {
+        let out = thermalloc()
+            .args(["bench", "--weights"])
+            .arg(fixtures_dir().join("tiny.safetensors"))
+            .args(["--batch", "2", "--frames", "2", "--profile", "--json"])
+            .args(["--precision", precision])
+            .output()
+            .unwrap();
+        assert_succeeded(&out);
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(v["precision"], precision);
+        let ops = v["profile"]["ops"].as_array().unwrap();
+        ops.iter()
+            .map(|o| {
+                let name = |k: &str| o[k].as_str().unwrap().to_string();
+                (name("op"), (name("family"), o["bytes"].as_u64().unwrap()))
+            })
+            .collect()
+    };
+    let (full, half) = (bytes("f32"), bytes("f16"));
+    assert_eq!(full.len(), half.len());
+    for (op, (family, b)) in &full {
+        let f32_family = family == "pose" || family == "preprocess";
+        let want = if f32_family { *b } else { b / 2 };
+        assert_eq!(half[op].1, want, "{op}");
+    }
+}
+
 fn profile_ops(v: &serde_json::Value) -> usize {
     v["profile"]["ops"].as_array().map_or(0, |o| o.len())
 }

@@ -88,6 +88,8 @@ pub struct OpTime {
     pub share: f64,
     pub gflops_per_second: f64,
     pub gb_per_second: f64,
+    /// Bytes its buffers hold for the batch, each element once, as the precision stores them.
+    pub bytes: u64,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -201,6 +203,7 @@ fn summarise(timings: &[OpTiming], batch: usize) -> Profile {
             share: t.seconds / total,
             gflops_per_second: rate(t.flops, t.seconds),
             gb_per_second: rate(t.bytes, t.seconds),
+            bytes: t.bytes,
         })
         .collect();
     ops.sort_by(|a, b| b.ms.total_cmp(&a.ms));
