@@ -359,11 +359,14 @@ fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
     let aq = t % 4u;
     let wr = t / 16u;
     let wq = t % 16u;
-    // The block's 64 row statistics, once (the first 64 lanes, a row each).
-    if (t < TILE_ROWS) {
-        tile_norms[t] = row_norm4(min(m0 + t, p.m - 1u) * k4, k4);
+    // The block's 64 row statistics, once (the first 64 lanes, a row each); without the norm
+    // (a pipeline constant, so uniform) neither they nor their barrier are there.
+    if (NORM != 0u) {
+        if (t < TILE_ROWS) {
+            tile_norms[t] = row_norm4(min(m0 + t, p.m - 1u) * k4, k4);
+        }
+        workgroupBarrier();
     }
-    workgroupBarrier();
     var acc0 = vec4<f32>();
     var acc1 = vec4<f32>();
     var acc2 = vec4<f32>();

@@ -3,6 +3,7 @@
 //! family.
 
 use crate::gpu::kernels::KernelOp;
+use crate::gpu::pipeline::Access;
 use crate::gpu::precision::Precision;
 
 pub type TensorId = usize;
@@ -65,7 +66,6 @@ pub struct Graph {
 /// Which slot holds each tensor, and each slot's size per image.
 #[derive(Debug, PartialEq)]
 pub struct Plan {
-    pub precision: Precision,
     pub slot_of: Vec<usize>,
     pub slot_bytes: Vec<usize>,
 }
@@ -105,6 +105,22 @@ impl Graph {
             kernel: Box::new(kernel),
             args,
         });
+    }
+
+    /// How each of `weights` weight buffers is stored in a graph of `precision`: f32 where an
+    /// op binds it as a uniform (a uniform array's elements are 16-byte aligned, so the kernels
+    /// that want one take f32 vec4s), else `precision`.
+    pub fn weight_precisions(&self, weights: usize, precision: Precision) -> Vec<Precision> {
+        let mut stored = vec![precision; weights];
+        for op in &self.ops {
+            let bindings = op.kernel.pipeline().bindings;
+            for (arg, &(_, access)) in op.args.iter().zip(bindings) {
+                if let (Arg::Weight(w), Access::Uniform) = (arg, access) {
+                    stored[*w] = Precision::F32;
+                }
+            }
+        }
+        stored
     }
 
     /// FLOPs of one image as the ops count them (the cost model's figure, plus any op that
@@ -162,7 +178,6 @@ impl Graph {
             }
         }
         Plan {
-            precision,
             slot_of,
             slot_bytes,
         }

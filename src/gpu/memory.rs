@@ -22,10 +22,13 @@ pub fn memory_figures(model: &Model, precision: Precision) -> MemoryFigures {
     MemoryFigures {
         activations_per_frame: plan.activation_bytes_per_frame(pixels),
         largest_buffer_per_frame: plan.largest_buffer_per_frame(pixels),
-        weights: built
-            .weights
-            .iter()
-            .map(|(_, d)| (d.len() * precision.bytes()) as u64)
+        weights: (built.weights.iter())
+            .zip(
+                built
+                    .graph
+                    .weight_precisions(built.weights.len(), precision),
+            )
+            .map(|((_, d), stored)| (d.len() * stored.bytes()) as u64)
             .sum(),
     }
 }

@@ -9,7 +9,7 @@ use crate::gpu::graph::{Arg, Graph, IoBuffer, Plan, TensorId};
 use crate::gpu::kernels::preprocess::FrameInfo;
 use crate::gpu::kernels::{Batch, VariantPolicy};
 use crate::gpu::lowering::{build_graph, BuiltGraph};
-use crate::gpu::pipeline::{Access, Pipeline, PipelineCache};
+use crate::gpu::pipeline::{Pipeline, PipelineCache};
 use crate::gpu::precision::Precision;
 use crate::gpu::tuning::{TuneMode, TuneReport, TuningOptions};
 use crate::model::config::Config;
@@ -126,16 +126,9 @@ impl GpuEngine {
             )));
         }
         let capacity = max_batch.max(1).min(fits);
-        let in_uniforms = uniform_weights(&graph);
-        let weights = (weight_data.iter().enumerate())
-            .map(|(i, (label, d))| {
-                let stored = if in_uniforms.contains(&i) {
-                    Precision::F32
-                } else {
-                    precision
-                };
-                ctx.storage_as(label, d, stored)
-            })
+        let stored = graph.weight_precisions(weight_data.len(), precision);
+        let weights = (weight_data.iter().zip(stored))
+            .map(|((label, d), stored)| ctx.storage_as(label, d, stored))
             .collect();
         let slots = (plan.slot_bytes.iter().enumerate())
             .map(|(i, &b)| ctx.empty_bytes(&format!("slot{i}"), b * capacity))
@@ -410,21 +403,6 @@ impl GpuEngine {
             info.stored_as(self.precision),
         )
     }
-}
-
-/// The weights some op binds as a uniform buffer: those stay f32 (a uniform array's elements
-/// are 16-byte aligned, so the kernels that want one take f32 vec4s).
-fn uniform_weights(graph: &Graph) -> Vec<usize> {
-    let mut found = Vec::new();
-    for op in &graph.ops {
-        let spec = op.kernel.pipeline();
-        for (arg, &(_, access)) in op.args.iter().zip(spec.bindings) {
-            if let (Arg::Weight(w), Access::Uniform) = (arg, access) {
-                found.push(*w);
-            }
-        }
-    }
-    found
 }
 
 impl GpuEngine {

@@ -192,9 +192,9 @@ pub struct VariantPolicy {
     /// Take the subgroup kernels (GEMM and attention): a CPU adapter with subgroups of ≥ 8
     /// lanes, or forced.
     pub subgroups: bool,
-    /// Take the workgroup-memory GEMM, depthwise and attention: a GPU, where registers and coalesced loads
-    /// are what count (unmeasured here: no GPU was at hand; the tuner measures them where one
-    /// is).
+    /// Take the workgroup-memory GEMM, depthwise, attention and SE mean: a GPU, where registers
+    /// and coalesced loads are what count (unmeasured here: no GPU was at hand; the tuner
+    /// measures them where one is).
     pub workgroup_tiles: bool,
     /// Fuse passes (each transformer pre-norm into the GEMM after it, SE reduce and expand into
     /// one dispatch): a GPU, where a dispatch costs more than the work it saves. On llvmpipe

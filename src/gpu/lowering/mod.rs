@@ -50,7 +50,6 @@ struct Builder<'m> {
     weights: Vec<(String, Vec<f32>)>,
 }
 
-/// A planned activation with its NHWC extent per image.
 /// What a GEMM does to its rows of x as it loads them.
 #[derive(Clone, Copy)]
 enum Prologue {
@@ -61,6 +60,7 @@ enum Prologue {
     Norm(Arg),
 }
 
+/// A planned activation with its NHWC extent per image.
 #[derive(Clone, Copy)]
 struct Act4 {
     id: TensorId,
