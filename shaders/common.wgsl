@@ -40,6 +40,7 @@ fn gelu(x: f32) -> f32 {
 const ACT_NONE: u32 = 0u;
 const ACT_SILU: u32 = 1u;
 const ACT_GELU: u32 = 2u;
+const ACT_RELU: u32 = 3u;
 
 // The activation of kernels that end in one, fixed per pipeline: llvmpipe evaluates every case
 // of a switch on a runtime value (GELU's polynomial for a SiLU conv made the small-K expand
@@ -50,6 +51,11 @@ fn activate(x: f32) -> f32 {
     switch ACT {
         case ACT_SILU: { return silu(x); }
         case ACT_GELU: { return gelu(x); }
+        case ACT_RELU: { return max(x, 0.0); }
         default: { return x; }
     }
+}
+
+fn activate4(v: vec4<f32>) -> vec4<f32> {
+    return vec4<f32>(activate(v.x), activate(v.y), activate(v.z), activate(v.w));
 }

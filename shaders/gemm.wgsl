@@ -34,6 +34,8 @@ struct GemmParams {
 // 1: A rows are LayerNorm-ed on the way in, ln = [gamma (k), beta (k)], eps 1e-5. A pipeline
 // constant, as ACT is: llvmpipe keeps a runtime branch in every k step.
 override NORM: u32 = 0u;
+// 1: the residual is added before ACT rather than after (a ResNet block's relu(conv + x)).
+override SHORTCUT: u32 = 0u;
 
 const TM: u32 = 4u;
 const TN: u32 = 4u;
@@ -85,9 +87,6 @@ fn normed4(v: vec4<f32>, stats: vec2<f32>, kk: u32) -> vec4<f32> {
     return (v - stats.x) * stats.y * vec4<f32>(ln4[kk]) + vec4<f32>(ln4[k4 + kk]);
 }
 
-fn activate4(v: vec4<f32>) -> vec4<f32> {
-    return vec4<f32>(activate(v.x), activate(v.y), activate(v.z), activate(v.w));
-}
 
 // The 4×4 block of w at rows k4·4.. and vec4 column c, as a matrix whose column t is row t.
 fn w_block(k4: u32, c: u32, n4: u32) -> mat4x4<f32> {
@@ -100,9 +99,14 @@ fn store4(r: u32, c: u32, n4: u32, acc: vec4<f32>) {
     if (p.has_bias != 0u) {
         v += vec4<f32>(bias4[c]);
     }
-    v = activate4(v);
+    if (SHORTCUT == 0u) {
+        v = activate4(v);
+    }
     if (p.residual_rows != 0u) {
         v += vec4<f32>(residual4[(r % p.residual_rows) * n4 + c]);
+    }
+    if (SHORTCUT != 0u) {
+        v = activate4(v);
     }
     out4[r * n4 + c] = real4(v);
 }
@@ -323,9 +327,14 @@ fn gemm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             if (p.has_bias != 0u) {
                 v += f32(bias[c]);
             }
-            v = activate(v);
+            if (SHORTCUT == 0u) {
+                v = activate(v);
+            }
             if (p.residual_rows != 0u) {
                 v += f32(residual[(r % p.residual_rows) * p.n + c]);
+            }
+            if (SHORTCUT != 0u) {
+                v = activate(v);
             }
             out[r * p.n + c] = real(v);
         }

@@ -1,9 +1,11 @@
 // LayerNorm (eps 1e-5) over rows of `dim` numbers, one invocation per row, two passes.
+//   layernorm_add: then adds residual row (row % residual_rows), a per-image table such as
+//   Patch-First's position embedding after its last norm.
 
 struct LayerNormParams {
     rows: u32,
     dim: u32,
-    _pad0: u32,
+    residual_rows: u32,
     _pad1: u32,
 }
 
@@ -13,14 +15,10 @@ struct LayerNormParams {
 @group(0) @binding(3) var<storage, read> beta: array<real>;
 @group(0) @binding(4) var<storage, read_write> out: array<real>;
 
-@compute @workgroup_size(64)
-fn layernorm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-             @builtin(local_invocation_id) lid: vec3<u32>) {
-    let row = flat_id(wid, nwg, lid);
-    if (row >= p.rows) {
-        return;
-    }
-    let base = row * p.dim;
+@group(0) @binding(5) var<storage, read> residual: array<real>;
+
+// The row's mean and 1/√(var + eps), two passes.
+fn row_stats(base: u32) -> vec2<f32> {
     var sum = 0.0;
     for (var i = 0u; i < p.dim; i++) {
         sum += f32(x[base + i]);
@@ -31,8 +29,35 @@ fn layernorm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
         let d = f32(x[base + i]) - mean;
         sq += d * d;
     }
-    let inv = inverseSqrt(sq / f32(p.dim) + 1e-5);
+    return vec2<f32>(mean, inverseSqrt(sq / f32(p.dim) + 1e-5));
+}
+
+@compute @workgroup_size(64)
+fn layernorm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+             @builtin(local_invocation_id) lid: vec3<u32>) {
+    let row = flat_id(wid, nwg, lid);
+    if (row >= p.rows) {
+        return;
+    }
+    let base = row * p.dim;
+    let s = row_stats(base);
     for (var i = 0u; i < p.dim; i++) {
-        out[base + i] = real((f32(x[base + i]) - mean) * inv * f32(gamma[i]) + f32(beta[i]));
+        out[base + i] = real((f32(x[base + i]) - s.x) * s.y * f32(gamma[i]) + f32(beta[i]));
+    }
+}
+
+@compute @workgroup_size(64)
+fn layernorm_add(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                 @builtin(local_invocation_id) lid: vec3<u32>) {
+    let row = flat_id(wid, nwg, lid);
+    if (row >= p.rows) {
+        return;
+    }
+    let base = row * p.dim;
+    let s = row_stats(base);
+    let add = (row % p.residual_rows) * p.dim;
+    for (var i = 0u; i < p.dim; i++) {
+        let v = (f32(x[base + i]) - s.x) * s.y * f32(gamma[i]) + f32(beta[i]);
+        out[base + i] = real(v + f32(residual[add + i]));
     }
 }

@@ -63,7 +63,7 @@ fn the_unmutated_seed_loads() {
     let mut store = TensorStore::from_bytes(Path::new("tiny"), tiny_fixture().to_vec()).unwrap();
     let config = store.config().unwrap();
     let model = Model::from_store(&mut store, config).unwrap();
-    assert_eq!(model.blocks.len(), 16);
+    assert_eq!(model.efficientnet().unwrap().blocks.len(), 16);
 }
 
 /// Everything the loader does with a file, errors allowed, panics not.

@@ -247,6 +247,7 @@ fn gemm_epilogues_match_linear() {
                 match act {
                     Act::Gelu => ops::apply(&mut want, ops::gelu),
                     Act::Silu => ops::apply(&mut want, ops::silu),
+                    Act::Relu => ops::apply(&mut want, ops::relu),
                     Act::None => {}
                 }
                 for (i, v) in want.iter_mut().enumerate() {

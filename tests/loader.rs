@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use thermalloc::model::fixtures::{
     random_model, save_raw, save_with_metadata, state_dict, tiny_config, Entry,
 };
-use thermalloc::model::Naming;
+use thermalloc::model::{Naming, Tokenizer};
 use thermalloc::{Config, Error, Model};
 
 fn dir() -> PathBuf {
@@ -43,7 +43,7 @@ fn a_good_file_loads_with_its_config() {
     let m = load("good.safetensors", &tiny_dict(), Some(&tiny_json())).unwrap();
     assert_eq!(m.config, tiny_config());
     assert_eq!(m.grid, (2, 3));
-    assert_eq!(m.naming, Naming::Torchvision);
+    assert_eq!(m.naming(), Some(Naming::Torchvision));
     assert!(m.unused_keys.is_empty());
 }
 
@@ -111,10 +111,23 @@ fn config_fields_are_validated_by_name() {
             "array of 3",
         ),
         (r#"{"bn_eps": 0}"#, "bn_eps", "must be > 0"),
-        // §6: the other systems are named, not taken for ThermalLoc.
-        (r#"{"architecture": "atloc"}"#, "architecture", "not run"),
-        (r#"{"backbone": "resnet18"}"#, "backbone", "not run"),
-        (r#"{"bridge": "pooled"}"#, "bridge", "not run"),
+        // §6's fields and the relations between them (more in tests/systems.rs).
+        (
+            r#"{"architecture": "mapnet"}"#,
+            "architecture",
+            "expected one of",
+        ),
+        (r#"{"backbone": "resnet50"}"#, "backbone", "expected one of"),
+        (
+            r#"{"backbone": "resnet34", "padding": "tf_same"}"#,
+            "padding",
+            "symmetric",
+        ),
+        (
+            r#"{"architecture": "atloc", "feat_dim": 20}"#,
+            "feat_dim",
+            "multiple of 8",
+        ),
         (r#"{"bridge": "tokens"}"#, "bridge", "expected one of"),
         (r#"{"patch_size": [3, 0]}"#, "patch_size", "out of range"),
         (r#"{"patch_size": 3}"#, "patch_size", "[height, width]"),
@@ -252,7 +265,10 @@ fn half_precision_files_widen_to_the_same_model() {
         let m = Model::load(&path).unwrap();
         let want: Vec<f32> = t.iter().find(|e| e.0 == "embed.weight").unwrap().2.clone();
         let tol = if dtype == Dtype::F16 { 1e-3 } else { 8e-3 };
-        for (g, w) in m.embed.weight.iter().zip(&want) {
+        let Some(Tokenizer::Embed(embed)) = m.neck.transformer().map(|t| &t.tokenizer) else {
+            panic!("a Shape-First model has embed");
+        };
+        for (g, w) in embed.weight.iter().zip(&want) {
             assert!(
                 (g - w).abs() <= tol * w.abs().max(1e-2),
                 "{dtype:?}: {g} vs {w}"
@@ -302,9 +318,10 @@ fn namings_are_told_apart_and_never_mixed() {
             Some(&tiny_json()),
         )
         .unwrap();
-        assert_eq!(loaded.naming, naming);
-        assert_eq!(loaded.blocks[5].project.weight, m.blocks[5].project.weight);
-        assert_eq!(loaded.stem.bn.running_var, m.stem.bn.running_var);
+        assert_eq!(loaded.naming(), Some(naming));
+        let (got, want) = (loaded.efficientnet().unwrap(), m.efficientnet().unwrap());
+        assert_eq!(got.blocks[5].project.weight, want.blocks[5].project.weight);
+        assert_eq!(got.stem.bn.running_var, want.stem.bn.running_var);
     }
     let mut mixed = state_dict(&m, Naming::Torchvision);
     mixed.extend(

@@ -9,7 +9,7 @@ use common::*;
 use safetensors::Dtype;
 use thermalloc::data::test_frames::synthetic_frame;
 use thermalloc::gpu::GpuEngine;
-use thermalloc::model::arch::feature_size;
+use thermalloc::model::arch::b0_feature_size;
 use thermalloc::model::config::{Padding, Rotation};
 use thermalloc::model::fixtures::{random_model, save_with_metadata, state_dict, tiny_config};
 use thermalloc::model::Naming;
@@ -126,9 +126,11 @@ fn every_variant_runs_on_gpu_as_on_cpu() {
         let path = dir.join(format!("variant{i}.safetensors"));
         save_with_metadata(&path, &dict, Some(&v.config.to_json()), v.dtype).unwrap();
         let loaded = Model::load(&path).unwrap();
-        assert_eq!(loaded.naming, v.naming, "{}", v.name);
+        assert_eq!(loaded.naming(), Some(v.naming), "{}", v.name);
         assert_eq!(
-            loaded.layers[0].to_out.is_some(),
+            loaded.neck.transformer().unwrap().layers[0]
+                .to_out
+                .is_some(),
             v.config.has_to_out(),
             "{}",
             v.name
@@ -146,8 +148,8 @@ fn every_variant_runs_on_gpu_as_on_cpu() {
 /// places the padding differently, so the numbers differ.
 #[test]
 fn tf_same_pads_differently_at_the_same_sizes() {
-    assert_eq!(feature_size(Padding::Symmetric, 270, 480), (9, 15));
-    assert_eq!(feature_size(Padding::TfSame, 270, 480), (9, 15));
+    assert_eq!(b0_feature_size(Padding::Symmetric, 270, 480), (9, 15));
+    assert_eq!(b0_feature_size(Padding::TfSame, 270, 480), (9, 15));
     let sym = random_model(&tiny_config(), 7);
     let tf = Model {
         config: Config {

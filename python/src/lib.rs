@@ -204,7 +204,7 @@ fn info_json(engine: &thermalloc::Engine) -> String {
     let mem = memory_figures(m, engine.precision());
     let config: serde_json::Value = serde_json::from_str(&m.config.to_json()).expect("JSON");
     serde_json::json!({
-        "backbone_naming": m.naming.name(),
+        "backbone_naming": m.naming_name(),
         "config": config,
         "tokens": m.tokens(),
         "grid": [m.grid.0, m.grid.1],

@@ -6,8 +6,11 @@ pub mod preprocess;
 
 use crate::data::frame::Frame;
 use crate::model::arch::axis_pad;
-use crate::model::config::Config;
-use crate::model::{ConvBn, Linear, MbConv, Model};
+use crate::model::config::{Bridge, Config};
+use crate::model::resnet::BasicBlock;
+use crate::model::{
+    Backbone, Baseline, ConvBn, Linear, MbConv, Model, Neck, Tokenizer, Transformer,
+};
 use crate::pose::{finish_pose, Pose};
 use ops::{Pad2, Tensor4};
 
@@ -32,14 +35,20 @@ pub fn conv_bn(
     groups: usize,
     activate: bool,
 ) -> Tensor4 {
+    let mut y = conv_bn_plain(c, x, cb, stride, groups);
+    if activate {
+        ops::apply(&mut y.data, ops::silu);
+    }
+    y
+}
+
+/// conv → BN, no activation.
+fn conv_bn_plain(c: &Config, x: &Tensor4, cb: &ConvBn, stride: usize, groups: usize) -> Tensor4 {
     let pad = conv_pad(c, x, cb.kernel, stride);
     let mut y = ops::conv2d(
         x, &cb.weight, cb.out_ch, cb.kernel, stride, pad, groups, None,
     );
     ops::batch_norm(&mut y, &cb.bn, c.bn_eps);
-    if activate {
-        ops::apply(&mut y.data, ops::silu);
-    }
     y
 }
 
@@ -75,22 +84,47 @@ pub fn mbconv(c: &Config, x: &Tensor4, b: &MbConv) -> Tensor4 {
     out
 }
 
-/// The backbone: [n, 3, H, W] → [n, 1280, h, w].
-pub fn backbone(m: &Model, x: &Tensor4) -> Tensor4 {
-    let c = &m.config;
-    let mut y = conv_bn(c, x, &m.stem, 2, 1, true);
-    for b in &m.blocks {
-        y = mbconv(c, &y, b);
+/// torchvision's BasicBlock: relu(bn2(conv2(relu(bn1(conv1(x))))) + shortcut(x)).
+pub fn basic_block(c: &Config, x: &Tensor4, b: &BasicBlock) -> Tensor4 {
+    let mut y = conv_bn_plain(c, x, &b.conv1, b.spec.stride, 1);
+    ops::apply(&mut y.data, ops::relu);
+    let mut out = conv_bn_plain(c, &y, &b.conv2, 1, 1);
+    let shortcut = match &b.downsample {
+        Some(d) => conv_bn_plain(c, x, d, b.spec.stride, 1),
+        None => x.clone(),
+    };
+    for (o, s) in out.data.iter_mut().zip(&shortcut.data) {
+        *o = ops::relu(*o + s);
     }
-    conv_bn(c, &y, &m.head, 1, 1, true)
+    out
 }
 
-/// Bridge, transformer and pooling: features [n, 1280, h, w] → pooled [n, dim].
-pub fn transformer(m: &Model, f: &Tensor4) -> Vec<f64> {
+/// The backbone: [n, 3, H, W] → [n, C, h, w].
+pub fn backbone(m: &Model, x: &Tensor4) -> Tensor4 {
     let c = &m.config;
-    let tokens = f.h * f.w;
-    // Shape-First: token y·w + x holds the 1280 channels of that pixel.
-    let mut t = Vec::with_capacity(f.n * tokens * f.c);
+    match &m.backbone {
+        Backbone::EfficientNet(e) => {
+            let mut y = conv_bn(c, x, &e.stem, 2, 1, true);
+            for b in &e.blocks {
+                y = mbconv(c, &y, b);
+            }
+            conv_bn(c, &y, &e.head, 1, 1, true)
+        }
+        Backbone::ResNet(r) => {
+            let mut y = conv_bn_plain(c, x, &r.stem, 2, 1);
+            ops::apply(&mut y.data, ops::relu);
+            y = ops::max_pool(&y, 3, 2, 1);
+            for b in &r.blocks {
+                y = basic_block(c, &y, b);
+            }
+            y
+        }
+    }
+}
+
+/// Tokens [n·N, C] of the feature map, token y·w + x holding that pixel's channels.
+fn pixel_tokens(f: &Tensor4) -> Vec<f64> {
+    let mut t = Vec::with_capacity(f.data.len());
     for n in 0..f.n {
         for y in 0..f.h {
             for x in 0..f.w {
@@ -98,11 +132,33 @@ pub fn transformer(m: &Model, f: &Tensor4) -> Vec<f64> {
             }
         }
     }
-    let mut x = ops::linear(&t, &m.embed);
+    t
+}
+
+/// Bridge, transformer and pooling: features [n, C, h, w] → pooled [n, dim].
+pub fn transformer(m: &Model, t: &Transformer, f: &Tensor4) -> Vec<f64> {
+    let c = &m.config;
+    let mut x = match (&t.tokenizer, c.bridge) {
+        (Tokenizer::Embed(embed), Bridge::Pooled) => ops::linear(&ops::mean_hw(f), embed),
+        (Tokenizer::Embed(embed), _) => ops::linear(&pixel_tokens(f), embed),
+        (
+            Tokenizer::Patches {
+                norm_in,
+                linear,
+                norm_out,
+            },
+            _,
+        ) => {
+            let p = ops::patches(f, c.patch_size[0], c.patch_size[1]);
+            let y = ops::linear(&ops::layer_norm(&p, norm_in), linear);
+            ops::layer_norm(&y, norm_out)
+        }
+    };
+    let tokens = x.len() / (f.n * c.dim);
     for (i, v) in x.iter_mut().enumerate() {
-        *v += m.pos_embedding[i % (tokens * c.dim)] as f64;
+        *v += t.pos_embedding[i % (tokens * c.dim)] as f64;
     }
-    for layer in &m.layers {
+    for layer in &t.layers {
         let qkv = ops::linear(&ops::layer_norm(&x, &layer.attn_norm), &layer.to_qkv);
         let att = ops::attention(&qkv, f.n, tokens, c.heads, c.dim_head);
         let att = match &layer.to_out {
@@ -115,8 +171,36 @@ pub fn transformer(m: &Model, f: &Tensor4) -> Vec<f64> {
         let ff = ops::linear(&hid, &layer.ff2);
         x.iter_mut().zip(&ff).for_each(|(a, b)| *a += b);
     }
-    let x = ops::layer_norm(&x, &m.final_norm);
+    let x = ops::layer_norm(&x, &t.final_norm);
     ops::mean_tokens(&x, f.n, tokens, c.dim)
+}
+
+/// PoseNet's and AtLoc's feature vector: relu(fc(mean)), then AtLoc's W(attention) + x.
+pub fn baseline(b: &Baseline, f: &Tensor4) -> Vec<f64> {
+    let mut x = ops::linear(&ops::mean_hw(f), &b.fc);
+    ops::apply(&mut x, ops::relu);
+    if let Some(a) = &b.attention {
+        let d = a.g.out_features;
+        let y = ops::outer_attention(
+            &ops::linear(&x, &a.g),
+            &ops::linear(&x, &a.theta),
+            &ops::linear(&x, &a.phi),
+            d,
+        );
+        x.iter_mut()
+            .zip(ops::linear(&y, &a.w))
+            .for_each(|(v, w)| *v += w);
+    }
+    x
+}
+
+/// What the pose heads read: [n, head_input].
+pub fn neck(m: &Model, f: &Tensor4) -> Vec<f64> {
+    match &m.neck {
+        Neck::Transformer(t) => transformer(m, t, f),
+        Neck::Mean => ops::mean_hw(f),
+        Neck::Baseline(b) => baseline(b, f),
+    }
 }
 
 /// A pose head: one Linear, or Linear → GELU → Linear.
@@ -131,7 +215,7 @@ pub fn pose_head(layers: &[Linear], x: &[f64]) -> Vec<f64> {
 
 /// The whole model on preprocessed inputs [n, 3, H, W].
 pub fn forward(m: &Model, input: &Tensor4) -> Vec<Pose> {
-    let pooled = transformer(m, &backbone(m, input));
+    let pooled = neck(m, &backbone(m, input));
     let rot_n = m.config.rotation.outputs();
     let pos = pose_head(&m.fc_position, &pooled);
     let rot = pose_head(&m.fc_rotation, &pooled);

@@ -242,3 +242,67 @@ pub fn mean_tokens(x: &[f64], batch: usize, tokens: usize, dim: usize) -> Vec<f6
     }
     out
 }
+
+pub fn relu(x: f64) -> f64 {
+    x.max(0.0)
+}
+
+/// `nn.MaxPool2d(kernel, stride, padding)`: padding never wins the max.
+pub fn max_pool(x: &Tensor4, kernel: usize, stride: usize, pad: usize) -> Tensor4 {
+    let out_side = |n: usize| (n + 2 * pad - kernel) / stride + 1;
+    let (oh, ow) = (out_side(x.h), out_side(x.w));
+    let mut out = Tensor4::zeros(x.n, x.c, oh, ow);
+    for n in 0..x.n {
+        for c in 0..x.c {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let mut best = f64::NEG_INFINITY;
+                    for ky in 0..kernel {
+                        for kx in 0..kernel {
+                            let iy = (oy * stride + ky) as isize - pad as isize;
+                            let ix = (ox * stride + kx) as isize - pad as isize;
+                            if (0..x.h as isize).contains(&iy) && (0..x.w as isize).contains(&ix) {
+                                best = best.max(x.at(n, c, iy as usize, ix as usize));
+                            }
+                        }
+                    }
+                    out.data[((n * x.c + c) * oh + oy) * ow + ox] = best;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// vit-pytorch's `Rearrange('b c (h p1) (w p2) -> b (h w) (p1 p2 c)')`: [n·N, p1·p2·C].
+pub fn patches(f: &Tensor4, p1: usize, p2: usize) -> Vec<f64> {
+    let mut out = Vec::with_capacity(f.data.len());
+    for n in 0..f.n {
+        for gy in 0..f.h / p1 {
+            for gx in 0..f.w / p2 {
+                for i in 0..p1 {
+                    for j in 0..p2 {
+                        out.extend((0..f.c).map(|c| f.at(n, c, gy * p1 + i, gx * p2 + j)));
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// AtLoc's attention core on rows of g, θ, φ (each [rows, d]): f = φ·θᵀ, softmax over its last
+/// axis, times g: [rows, d].
+pub fn outer_attention(g: &[f64], theta: &[f64], phi: &[f64], d: usize) -> Vec<f64> {
+    let mut out = Vec::with_capacity(g.len());
+    for ((g, t), p) in g.chunks(d).zip(theta.chunks(d)).zip(phi.chunks(d)) {
+        for &pi in p {
+            let scores: Vec<f64> = t.iter().map(|tj| pi * tj).collect();
+            let max = scores.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            let exps: Vec<f64> = scores.iter().map(|s| (s - max).exp()).collect();
+            let total: f64 = exps.iter().sum();
+            out.push(exps.iter().zip(g).map(|(e, gj)| e * gj).sum::<f64>() / total);
+        }
+    }
+    out
+}

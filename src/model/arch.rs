@@ -1,6 +1,7 @@
-//! EfficientNet-B0's fixed shape (§3) and the conv arithmetic both backends share.
+//! EfficientNet-B0's fixed shape (§3), the conv arithmetic both backends share, and the
+//! feature-map size of every backbone.
 
-use crate::model::config::Padding;
+use crate::model::config::{Config, Padding};
 
 /// One stage of B0: (expand, kernel, stride of the first block, out channels, repeats).
 pub struct Stage {
@@ -103,8 +104,16 @@ pub fn axis_pad(padding: Padding, input: usize, kernel: usize, stride: usize) ->
     AxisPad { before, after, out }
 }
 
-/// Feature-map size (h, w) after the backbone for an input of `height`×`width`.
-pub fn feature_size(padding: Padding, height: usize, width: usize) -> (usize, usize) {
+/// Feature-map size (h, w) after the config's backbone for an input of `height`×`width`.
+pub fn feature_size(c: &Config, height: usize, width: usize) -> (usize, usize) {
+    match c.backbone.is_resnet() {
+        true => crate::model::resnet::feature_size(height, width),
+        false => b0_feature_size(c.padding, height, width),
+    }
+}
+
+/// Feature-map size (h, w) after EfficientNet-B0.
+pub fn b0_feature_size(padding: Padding, height: usize, width: usize) -> (usize, usize) {
     let mut h = axis_pad(padding, height, 3, 2).out;
     let mut w = axis_pad(padding, width, 3, 2).out;
     for b in blocks() {
@@ -130,8 +139,8 @@ mod tests {
 
     #[test]
     fn default_input_gives_9_by_15_tokens() {
-        assert_eq!(feature_size(Padding::Symmetric, 270, 480), (9, 15));
-        assert_eq!(feature_size(Padding::Symmetric, 64, 96), (2, 3));
+        assert_eq!(b0_feature_size(Padding::Symmetric, 270, 480), (9, 15));
+        assert_eq!(b0_feature_size(Padding::Symmetric, 64, 96), (2, 3));
     }
 
     #[test]

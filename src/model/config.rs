@@ -39,8 +39,85 @@ pub enum RawRange {
     Fixed { lo: f32, hi: f32 },
 }
 
+/// Which of the paper's systems the file holds (§6 `architecture`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Architecture {
+    /// §3 and its ablations (backbone and bridge vary).
+    ThermalLoc,
+    /// PoseNet as the MapNet authors build it (MapNet at inference).
+    PoseNet,
+    /// AtLoc, single image.
+    AtLoc,
+}
+
+impl Architecture {
+    pub const NAMES: [&str; 3] = ["thermalloc", "posenet", "atloc"];
+
+    pub fn name(self) -> &'static str {
+        Self::NAMES[self as usize]
+    }
+
+    /// PoseNet and AtLoc: a ResNet, a feature Linear, `fc_xyz`/`fc_wpqr`.
+    pub fn is_baseline(self) -> bool {
+        self != Architecture::ThermalLoc
+    }
+}
+
+/// The backbone CNN (§6 `backbone`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BackboneKind {
+    EfficientNetB0,
+    ResNet18,
+    ResNet34,
+}
+
+impl BackboneKind {
+    pub const NAMES: [&str; 3] = ["efficientnet_b0", "resnet18", "resnet34"];
+
+    pub fn name(self) -> &'static str {
+        Self::NAMES[self as usize]
+    }
+
+    pub fn is_resnet(self) -> bool {
+        self != BackboneKind::EfficientNetB0
+    }
+
+    /// Channels of the feature map it gives.
+    pub fn out_channels(self) -> usize {
+        match self {
+            BackboneKind::EfficientNetB0 => crate::model::arch::HEAD_OUT,
+            _ => crate::model::resnet::OUT_CHANNELS,
+        }
+    }
+}
+
+/// How ThermalLoc's feature map becomes tokens (§6 `bridge`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Bridge {
+    ShapeFirst,
+    PatchFirst,
+    Pooled,
+    /// No transformer: the pooled features go to the heads.
+    None,
+}
+
+impl Bridge {
+    pub const NAMES: [&str; 4] = ["shape_first", "patch_first", "pooled", "none"];
+
+    pub fn name(self) -> &'static str {
+        Self::NAMES[self as usize]
+    }
+}
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct Config {
+    pub architecture: Architecture,
+    pub backbone: BackboneKind,
+    pub bridge: Bridge,
+    /// Patch height and width on the feature map (patch_first).
+    pub patch_size: [usize; 2],
+    /// Feature width of PoseNet and AtLoc.
+    pub feat_dim: usize,
     pub input_height: usize,
     pub input_width: usize,
     pub padding: Padding,
@@ -66,6 +143,11 @@ pub struct Config {
 impl Default for Config {
     fn default() -> Self {
         Config {
+            architecture: Architecture::ThermalLoc,
+            backbone: BackboneKind::EfficientNetB0,
+            bridge: Bridge::ShapeFirst,
+            patch_size: [3, 3],
+            feat_dim: 2048,
             input_height: 270,
             input_width: 480,
             padding: Padding::Symmetric,
@@ -117,9 +199,7 @@ pub const FIELDS: &[&str] = &[
     "sigma",
 ];
 
-/// The fields §6 adds (the paper's other systems). This engine runs their defaults, ThermalLoc
-/// as §3 has it; a file may name them with those values, and is refused, naming the field, with
-/// any other.
+/// The fields §6 adds (the paper's other systems).
 pub const SYSTEM_FIELDS: &[&str] = &[
     "architecture",
     "backbone",
@@ -128,21 +208,10 @@ pub const SYSTEM_FIELDS: &[&str] = &[
     "feat_dim",
 ];
 
-/// A §6 choice: its default runs, the other values it lists are systems not run yet.
-fn system_choice(name: &str, v: &Value, runs: &str, others: &[&str]) -> Result<()> {
-    let all: Vec<&str> = std::iter::once(runs)
-        .chain(others.iter().copied())
-        .collect();
-    match choice(name, v, &all)? {
-        s if s == runs => Ok(()),
-        s => Err(Error::field(
-            name,
-            format!(
-                "{s:?} is one of the paper's other systems (§6), which this engine does not run \
-                 yet; it runs {runs:?}"
-            ),
-        )),
-    }
+/// The index of a string field's value among `names`.
+fn named_choice(name: &str, v: &Value, names: &[&str]) -> Result<usize> {
+    let s = choice(name, v, names)?;
+    Ok(names.iter().position(|n| *n == s).unwrap_or(0))
 }
 
 fn usize_field(name: &str, v: &Value, min: usize, max: usize) -> Result<usize> {
@@ -205,6 +274,7 @@ impl Config {
 
     fn from_map(map: &Map<String, Value>) -> Result<Config> {
         let mut c = Config::default();
+        let mut backbone_given = false;
         for (name, v) in map {
             let name = name.as_str();
             match name {
@@ -253,24 +323,39 @@ impl Config {
                 "brightness" => c.brightness = f32_field(name, v)?,
                 "sharpen" => c.sharpen = f32_field(name, v)?,
                 "sigma" => c.sigma = f32_field(name, v)?,
-                "architecture" => system_choice(name, v, "thermalloc", &["posenet", "atloc"])?,
-                "backbone" => system_choice(name, v, "efficientnet_b0", &["resnet18", "resnet34"])?,
-                "bridge" => {
-                    system_choice(name, v, "shape_first", &["patch_first", "pooled", "none"])?
+                "architecture" => {
+                    c.architecture = match named_choice(name, v, &Architecture::NAMES)? {
+                        0 => Architecture::ThermalLoc,
+                        1 => Architecture::PoseNet,
+                        _ => Architecture::AtLoc,
+                    }
                 }
-                // Checked for their type, ignored otherwise: they apply to patch_first and to
-                // posenet/atloc only.
+                "backbone" => {
+                    backbone_given = true;
+                    c.backbone = match named_choice(name, v, &BackboneKind::NAMES)? {
+                        0 => BackboneKind::EfficientNetB0,
+                        1 => BackboneKind::ResNet18,
+                        _ => BackboneKind::ResNet34,
+                    }
+                }
+                "bridge" => {
+                    c.bridge = match named_choice(name, v, &Bridge::NAMES)? {
+                        0 => Bridge::ShapeFirst,
+                        1 => Bridge::PatchFirst,
+                        2 => Bridge::Pooled,
+                        _ => Bridge::None,
+                    }
+                }
                 "patch_size" => {
                     let pair = v.as_array().filter(|a| a.len() == 2).ok_or_else(|| {
                         Error::field(name, format!("expected [height, width], found {v}"))
                     })?;
-                    for side in pair {
-                        usize_field(name, side, 1, MAX_INPUT_SIDE)?;
-                    }
+                    c.patch_size = [
+                        usize_field(name, &pair[0], 1, MAX_INPUT_SIDE)?,
+                        usize_field(name, &pair[1], 1, MAX_INPUT_SIDE)?,
+                    ];
                 }
-                "feat_dim" => {
-                    usize_field(name, v, 1, 1 << 20)?;
-                }
+                "feat_dim" => c.feat_dim = usize_field(name, v, 1, 1 << 20)?,
                 _ => {
                     return Err(Error::field(
                         name,
@@ -282,8 +367,21 @@ impl Config {
                 }
             }
         }
+        if !backbone_given && c.architecture.is_baseline() {
+            c.backbone = BackboneKind::ResNet34;
+        }
+        let c = c.resolved();
         c.validate()?;
         Ok(c)
+    }
+
+    /// The config as the chosen system reads it: PoseNet and AtLoc give a log quaternion
+    /// whatever `rotation` says (§6), as their code does.
+    pub fn resolved(mut self) -> Config {
+        if self.architecture.is_baseline() {
+            self.rotation = Rotation::LogQuaternion;
+        }
+        self
     }
 
     /// Checks the relations between fields that a single field's parse cannot see.
@@ -317,6 +415,48 @@ impl Config {
                 ));
             }
         }
+        if self.architecture.is_baseline() && !self.backbone.is_resnet() {
+            return Err(Error::field(
+                "backbone",
+                format!(
+                    "{} runs on a ResNet (resnet18 or resnet34), not {}",
+                    self.architecture.name(),
+                    self.backbone.name()
+                ),
+            ));
+        }
+        if self.backbone.is_resnet() && self.padding != Padding::Symmetric {
+            return Err(Error::field(
+                "padding",
+                format!(
+                    "\"tf_same\" does not apply to a ResNet backbone ({}): it pads \"symmetric\"",
+                    self.backbone.name()
+                ),
+            ));
+        }
+        if self.architecture == Architecture::AtLoc && !self.feat_dim.is_multiple_of(8) {
+            return Err(Error::field(
+                "feat_dim",
+                format!(
+                    "{} is not a multiple of 8, as AtLoc's attention needs",
+                    self.feat_dim
+                ),
+            ));
+        }
+        if self.runs_transformer() && self.bridge == Bridge::PatchFirst {
+            let (h, w) =
+                crate::model::arch::feature_size(self, self.input_height, self.input_width);
+            let [p1, p2] = self.patch_size;
+            if !h.is_multiple_of(p1) || !w.is_multiple_of(p2) {
+                return Err(Error::field(
+                    "patch_size",
+                    format!(
+                        "[{p1}, {p2}] does not divide the {h}×{w} feature map of a {}×{} input",
+                        self.input_height, self.input_width
+                    ),
+                ));
+            }
+        }
         if self.sigma > 64.0 {
             return Err(Error::field(
                 "sigma",
@@ -324,6 +464,31 @@ impl Config {
             ));
         }
         Ok(())
+    }
+
+    /// Whether the model has the transformer of §3 (ThermalLoc with a bridge other than none).
+    pub fn runs_transformer(&self) -> bool {
+        self.architecture == Architecture::ThermalLoc && self.bridge != Bridge::None
+    }
+
+    /// Tokens the transformer sees for an input of this size (0 without a transformer).
+    pub fn tokens_for(&self, height: usize, width: usize) -> usize {
+        let (h, w) = crate::model::arch::feature_size(self, height, width);
+        match (self.runs_transformer(), self.bridge) {
+            (false, _) => 0,
+            (_, Bridge::PatchFirst) => (h / self.patch_size[0]) * (w / self.patch_size[1]),
+            (_, Bridge::Pooled) => 1,
+            _ => h * w,
+        }
+    }
+
+    /// Width of the vector the pose heads read.
+    pub fn head_input(&self) -> usize {
+        match (self.architecture.is_baseline(), self.runs_transformer()) {
+            (true, _) => self.feat_dim,
+            (false, true) => self.dim,
+            (false, false) => self.backbone.out_channels(),
+        }
     }
 
     /// Inner width of attention, heads·dim_head.
@@ -351,6 +516,11 @@ impl Config {
             RawRange::Fixed { lo, hi } => Value::from(vec![short(lo), short(hi)]),
         };
         serde_json::json!({
+            "architecture": self.architecture.name(),
+            "backbone": self.backbone.name(),
+            "bridge": self.bridge.name(),
+            "patch_size": self.patch_size,
+            "feat_dim": self.feat_dim,
             "input_height": self.input_height,
             "input_width": self.input_width,
             "padding": match self.padding { Padding::Symmetric => "symmetric", Padding::TfSame => "tf_same" },

@@ -1,12 +1,16 @@
-//! Deterministic fixtures: random ThermalLoc weights of any config written as a PyTorch
+//! Deterministic fixtures: random weights of any config (§3 and §6's systems) written as a PyTorch
 //! `state_dict` would be (any backbone naming), and synthetic thermal frames.
 
 use crate::data::test_frames::{synthetic_frame, FIXTURE_FRAMES};
 use crate::error::{Error, Result};
 use crate::model::arch::{self, HEAD_OUT, STEM_OUT};
-use crate::model::config::Config;
+use crate::model::config::{Architecture, BackboneKind, Bridge, Config};
+use crate::model::resnet::{self, BasicBlock, ResNet};
 use crate::model::weights::CONFIG_KEY;
-use crate::model::{BatchNorm, ConvBn, LayerNorm, Linear, MbConv, Model, Naming, TransformerLayer};
+use crate::model::{
+    AtLocAttention, Backbone, Baseline, BatchNorm, ConvBn, EfficientNet, LayerNorm, Linear, MbConv,
+    Model, Naming, Neck, Tokenizer, Transformer, TransformerLayer,
+};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use safetensors::Dtype;
@@ -87,12 +91,87 @@ impl Init {
     }
 }
 
-/// A ThermalLoc with random weights of this config, the same for the same seed.
+/// A model of this config (any §6 system) with random weights, the same for the same seed.
 pub fn random_model(config: &Config, seed: u64) -> Model {
     let mut r = Init {
         rng: Pcg64::seed_from_u64(seed),
     };
-    let c = config;
+    let c = &config.clone().resolved();
+    let backbone = match c.backbone {
+        BackboneKind::EfficientNetB0 => Backbone::EfficientNet(random_efficientnet(&mut r)),
+        kind => Backbone::ResNet(random_resnet(&mut r, kind)),
+    };
+    let grid = arch::feature_size(c, c.input_height, c.input_width);
+    let channels = c.backbone.out_channels();
+    let neck = if c.architecture.is_baseline() {
+        let d = c.feat_dim;
+        let attention = (c.architecture == Architecture::AtLoc).then(|| AtLocAttention {
+            g: r.linear(d / 8, d, true),
+            theta: r.linear(d / 8, d, true),
+            phi: r.linear(d / 8, d, true),
+            w: r.linear(d, d / 8, true),
+        });
+        Neck::Baseline(Baseline {
+            fc: r.linear(d, channels, true),
+            attention,
+        })
+    } else if c.runs_transformer() {
+        let tokenizer = match c.bridge {
+            Bridge::PatchFirst => {
+                let width = c.patch_size[0] * c.patch_size[1] * channels;
+                Tokenizer::Patches {
+                    norm_in: r.layer_norm(width),
+                    linear: r.linear(c.dim, width, true),
+                    norm_out: r.layer_norm(c.dim),
+                }
+            }
+            _ => Tokenizer::Embed(r.linear(c.dim, channels, true)),
+        };
+        let n = c.tokens_for(c.input_height, c.input_width);
+        let inner = c.inner();
+        let pos_embedding = r.symmetric(n * c.dim, 0.5);
+        let layers = (0..c.depth)
+            .map(|_| TransformerLayer {
+                attn_norm: r.layer_norm(c.dim),
+                to_qkv: r.linear(3 * inner, c.dim, false),
+                to_out: c.has_to_out().then(|| r.linear(c.dim, inner, true)),
+                ff_norm: r.layer_norm(c.dim),
+                ff1: r.linear(c.mlp_dim, c.dim, true),
+                ff2: r.linear(c.dim, c.mlp_dim, true),
+            })
+            .collect();
+        Neck::Transformer(Transformer {
+            tokenizer,
+            pos_embedding,
+            layers,
+            final_norm: r.layer_norm(c.dim),
+        })
+    } else {
+        Neck::Mean
+    };
+    let inp = c.head_input();
+    let head_layers = |r: &mut Init, outputs: usize| {
+        if c.head_hidden == 0 || c.architecture.is_baseline() {
+            vec![r.linear(outputs, inp, true)]
+        } else {
+            vec![
+                r.linear(c.head_hidden, inp, true),
+                r.linear(outputs, c.head_hidden, true),
+            ]
+        }
+    };
+    Model {
+        config: c.clone(),
+        backbone,
+        grid,
+        neck,
+        fc_position: head_layers(&mut r, 3),
+        fc_rotation: head_layers(&mut r, c.rotation.outputs()),
+        unused_keys: Vec::new(),
+    }
+}
+
+fn random_efficientnet(r: &mut Init) -> EfficientNet {
     let stem = r.conv_bn(STEM_OUT, 3, 3, 1.0);
     let blocks = arch::blocks()
         .into_iter()
@@ -112,45 +191,29 @@ pub fn random_model(config: &Config, seed: u64) -> Model {
             }
         })
         .collect();
-    let head = r.conv_bn(HEAD_OUT, 320, 1, 1.5);
-    let grid = arch::feature_size(c.padding, c.input_height, c.input_width);
-    let n = grid.0 * grid.1;
-    let inner = c.inner();
-    let layers = (0..c.depth)
-        .map(|_| TransformerLayer {
-            attn_norm: r.layer_norm(c.dim),
-            to_qkv: r.linear(3 * inner, c.dim, false),
-            to_out: c.has_to_out().then(|| r.linear(c.dim, inner, true)),
-            ff_norm: r.layer_norm(c.dim),
-            ff1: r.linear(c.mlp_dim, c.dim, true),
-            ff2: r.linear(c.dim, c.mlp_dim, true),
-        })
-        .collect();
-    let head_layers = |r: &mut Init, outputs: usize| {
-        if c.head_hidden == 0 {
-            vec![r.linear(outputs, c.dim, true)]
-        } else {
-            vec![
-                r.linear(c.head_hidden, c.dim, true),
-                r.linear(outputs, c.head_hidden, true),
-            ]
-        }
-    };
-    Model {
-        config: c.clone(),
+    EfficientNet {
         naming: Naming::Torchvision,
         stem,
         blocks,
-        head,
-        grid,
-        embed: r.linear(c.dim, HEAD_OUT, true),
-        pos_embedding: r.symmetric(n * c.dim, 0.5),
-        layers,
-        final_norm: r.layer_norm(c.dim),
-        fc_position: head_layers(&mut r, 3),
-        fc_rotation: head_layers(&mut r, c.rotation.outputs()),
-        unused_keys: Vec::new(),
+        head: r.conv_bn(HEAD_OUT, 320, 1, 1.5),
     }
+}
+
+fn random_resnet(r: &mut Init, kind: BackboneKind) -> ResNet {
+    let stem = r.conv_bn(resnet::STEM_OUT, 3, resnet::STEM_KERNEL, 1.0);
+    let blocks = resnet::specs(kind)
+        .into_iter()
+        .map(|s| BasicBlock {
+            conv1: r.conv_bn(s.out_ch, s.in_ch, 3, 1.5),
+            // The residual branch kept smaller than the shortcut, so 16 blocks stay bounded.
+            conv2: r.conv_bn(s.out_ch, s.out_ch, 3, 0.5),
+            downsample: s
+                .has_downsample()
+                .then(|| r.conv_bn(s.out_ch, s.in_ch, 1, 1.0)),
+            spec: s,
+        })
+        .collect();
+    ResNet { kind, stem, blocks }
 }
 
 /// A named tensor of a state_dict.
@@ -197,46 +260,48 @@ fn push_layer_norm(out: &mut Vec<Entry>, name: &str, ln: &LayerNorm) {
     out.push((format!("{name}.bias"), vec![ln.bias.len()], ln.bias.clone()));
 }
 
-/// The model as the `state_dict` of the PyTorch module of §3, backbone named as `naming`.
+/// The model as the `state_dict` of its PyTorch module (§3, §6), an EfficientNet backbone named
+/// as `naming`.
 pub fn state_dict(m: &Model, naming: Naming) -> Vec<Entry> {
     let c = &m.config;
     let mut out = Vec::new();
-    let stem = naming.stem();
-    push_conv_bn(&mut out, &stem.conv, &stem.bn, &m.stem);
-    for (i, b) in m.blocks.iter().enumerate() {
-        let (expand, dw, proj, se) = naming.block(&b.spec, i);
-        if let (Some(n), Some(cb)) = (expand, &b.expand) {
-            push_conv_bn(&mut out, &n.conv, &n.bn, cb);
+    let root = match c.architecture.is_baseline() {
+        true => "feature_extractor.",
+        false => "backbone.",
+    };
+    match &m.backbone {
+        Backbone::EfficientNet(e) => push_efficientnet(&mut out, e, naming),
+        Backbone::ResNet(net) => {
+            let (conv, bn) = (format!("{root}conv1"), format!("{root}bn1"));
+            push_conv_bn(&mut out, &conv, &bn, &net.stem);
+            for b in &net.blocks {
+                let [c1, c2, ds] = resnet::conv_names(&b.spec, root);
+                push_conv_bn(&mut out, &c1.0, &c1.1, &b.conv1);
+                push_conv_bn(&mut out, &c2.0, &c2.1, &b.conv2);
+                if let Some(d) = &b.downsample {
+                    push_conv_bn(&mut out, &ds.0, &ds.1, d);
+                }
+            }
         }
-        push_conv_bn(&mut out, &dw.conv, &dw.bn, &b.depthwise);
-        push_linear(&mut out, &se[0], &b.se_reduce, true);
-        push_linear(&mut out, &se[1], &b.se_expand, true);
-        push_conv_bn(&mut out, &proj.conv, &proj.bn, &b.project);
     }
-    let head = naming.head();
-    push_conv_bn(&mut out, &head.conv, &head.bn, &m.head);
-    push_linear(&mut out, "embed", &m.embed, false);
-    out.push((
-        "pos_embedding".into(),
-        vec![1, m.tokens(), c.dim],
-        m.pos_embedding.clone(),
-    ));
-    for (i, l) in m.layers.iter().enumerate() {
-        let p = format!("transformer.layers.{i}");
-        push_layer_norm(&mut out, &format!("{p}.0.norm"), &l.attn_norm);
-        push_linear(&mut out, &format!("{p}.0.to_qkv"), &l.to_qkv, false);
-        if let Some(o) = &l.to_out {
-            push_linear(&mut out, &format!("{p}.0.to_out.0"), o, false);
+    match &m.neck {
+        Neck::Transformer(t) => push_transformer(&mut out, c, t),
+        Neck::Mean => {}
+        Neck::Baseline(b) => {
+            push_linear(&mut out, "feature_extractor.fc", &b.fc, false);
+            if let Some(a) = &b.attention {
+                for (name, l) in [("g", &a.g), ("theta", &a.theta), ("phi", &a.phi)] {
+                    push_linear(&mut out, &format!("att.{name}"), l, false);
+                }
+                push_linear(&mut out, "att.W", &a.w, false);
+            }
         }
-        push_layer_norm(&mut out, &format!("{p}.1.net.0"), &l.ff_norm);
-        push_linear(&mut out, &format!("{p}.1.net.1"), &l.ff1, false);
-        push_linear(&mut out, &format!("{p}.1.net.4"), &l.ff2, false);
     }
-    push_layer_norm(&mut out, "transformer.norm", &m.final_norm);
-    for (name, layers) in [
-        ("fc_position", &m.fc_position),
-        ("fc_rotation", &m.fc_rotation),
-    ] {
+    let names = match c.architecture.is_baseline() {
+        true => ["fc_xyz", "fc_wpqr"],
+        false => ["fc_position", "fc_rotation"],
+    };
+    for (name, layers) in names.into_iter().zip([&m.fc_position, &m.fc_rotation]) {
         match layers.as_slice() {
             [one] => push_linear(&mut out, name, one, false),
             [first, last] => {
@@ -247,6 +312,56 @@ pub fn state_dict(m: &Model, naming: Naming) -> Vec<Entry> {
         }
     }
     out
+}
+
+fn push_efficientnet(out: &mut Vec<Entry>, e: &EfficientNet, naming: Naming) {
+    let stem = naming.stem();
+    push_conv_bn(out, &stem.conv, &stem.bn, &e.stem);
+    for (i, b) in e.blocks.iter().enumerate() {
+        let (expand, dw, proj, se) = naming.block(&b.spec, i);
+        if let (Some(n), Some(cb)) = (expand, &b.expand) {
+            push_conv_bn(out, &n.conv, &n.bn, cb);
+        }
+        push_conv_bn(out, &dw.conv, &dw.bn, &b.depthwise);
+        push_linear(out, &se[0], &b.se_reduce, true);
+        push_linear(out, &se[1], &b.se_expand, true);
+        push_conv_bn(out, &proj.conv, &proj.bn, &b.project);
+    }
+    let head = naming.head();
+    push_conv_bn(out, &head.conv, &head.bn, &e.head);
+}
+
+fn push_transformer(out: &mut Vec<Entry>, c: &Config, t: &Transformer) {
+    match &t.tokenizer {
+        Tokenizer::Embed(l) => push_linear(out, "embed", l, false),
+        Tokenizer::Patches {
+            norm_in,
+            linear,
+            norm_out,
+        } => {
+            push_layer_norm(out, "to_patch_embedding.1", norm_in);
+            push_linear(out, "to_patch_embedding.2", linear, false);
+            push_layer_norm(out, "to_patch_embedding.3", norm_out);
+        }
+    }
+    let n = t.pos_embedding.len() / c.dim;
+    out.push((
+        "pos_embedding".into(),
+        vec![1, n, c.dim],
+        t.pos_embedding.clone(),
+    ));
+    for (i, l) in t.layers.iter().enumerate() {
+        let p = format!("transformer.layers.{i}");
+        push_layer_norm(out, &format!("{p}.0.norm"), &l.attn_norm);
+        push_linear(out, &format!("{p}.0.to_qkv"), &l.to_qkv, false);
+        if let Some(o) = &l.to_out {
+            push_linear(out, &format!("{p}.0.to_out.0"), o, false);
+        }
+        push_layer_norm(out, &format!("{p}.1.net.0"), &l.ff_norm);
+        push_linear(out, &format!("{p}.1.net.1"), &l.ff1, false);
+        push_linear(out, &format!("{p}.1.net.4"), &l.ff2, false);
+    }
+    push_layer_norm(out, "transformer.norm", &t.final_norm);
 }
 
 /// Writes f32 tensors to safetensors, with the config as `thermalloc.config` when given.

@@ -1,19 +1,24 @@
-//! The typed weights of one ThermalLoc model (§3), read from a [`TensorStore`] under any of the
-//! three backbone namings. Both backends build from this; BN is kept unfolded here.
+//! The typed weights of one model of the contract (§3, and §6's other systems), read from a
+//! [`TensorStore`] under any of the accepted namings. Both backends build from this; BN is kept
+//! unfolded here.
 
 pub mod arch;
 pub mod config;
 pub mod cost;
 pub mod fixtures;
 pub mod naming;
+pub mod neck;
 pub mod preprocess;
+pub mod resnet;
 pub mod weights;
 
 use crate::error::{Error, Result};
 use arch::{Block, HEAD_OUT, STEM_OUT};
-use config::Config;
+use config::{BackboneKind, Config};
 use naming::ConvNames;
 pub use naming::Naming;
+pub use neck::{AtLocAttention, Baseline, Neck, Tokenizer, Transformer};
+use resnet::ResNet;
 use std::path::Path;
 use weights::TensorStore;
 
@@ -71,21 +76,30 @@ pub struct TransformerLayer {
     pub ff2: Linear,
 }
 
+/// EfficientNet-B0 (§3) under the naming its file uses.
 #[derive(Clone, Debug)]
-pub struct Model {
-    pub config: Config,
+pub struct EfficientNet {
     pub naming: Naming,
     pub stem: ConvBn,
     pub blocks: Vec<MbConv>,
     pub head: ConvBn,
-    /// Token grid (h, w) for the config's input size.
+}
+
+#[derive(Clone, Debug)]
+pub enum Backbone {
+    EfficientNet(EfficientNet),
+    ResNet(ResNet),
+}
+
+#[derive(Clone, Debug)]
+pub struct Model {
+    pub config: Config,
+    pub backbone: Backbone,
+    /// Feature-map size (h, w) for the config's input size.
     pub grid: (usize, usize),
-    pub embed: Linear,
-    /// [N, dim].
-    pub pos_embedding: Vec<f32>,
-    pub layers: Vec<TransformerLayer>,
-    pub final_norm: LayerNorm,
-    /// One Linear, or Linear → GELU → Linear.
+    /// What lies between the backbone and the pose heads.
+    pub neck: Neck,
+    /// One Linear, or Linear → GELU → Linear (`fc_xyz` and `fc_wpqr` for PoseNet and AtLoc).
     pub fc_position: Vec<Linear>,
     pub fc_rotation: Vec<Linear>,
     /// File keys nothing took.
@@ -93,7 +107,8 @@ pub struct Model {
 }
 
 /// An input size whose grid has `tokens` cells, the grid's aspect as close to the config's
-/// input as the factors of `tokens` allow (each side 32× its grid side: B0 divides by 32).
+/// input as the factors of `tokens` allow (each side 32× its grid side: both backbones divide
+/// by 32).
 pub fn input_size_for_tokens(c: &Config, tokens: usize) -> Option<(usize, usize)> {
     let aspect = c.input_width as f64 / c.input_height as f64;
     (1..=tokens)
@@ -108,14 +123,34 @@ pub fn input_size_for_tokens(c: &Config, tokens: usize) -> Option<(usize, usize)
             off(*a).total_cmp(&off(*b))
         })
         .map(|(h, w)| (32 * h, 32 * w))
-        .filter(|&(h, w)| {
-            arch::feature_size(c.padding, h, w).0 * arch::feature_size(c.padding, h, w).1 == tokens
-        })
+        .filter(|&(h, w)| c.tokens_for(h, w) == tokens)
 }
 
 impl Model {
+    /// Tokens the transformer sees (0 without one).
     pub fn tokens(&self) -> usize {
-        self.grid.0 * self.grid.1
+        self.config
+            .tokens_for(self.config.input_height, self.config.input_width)
+    }
+
+    /// The EfficientNet naming the file used; None for a ResNet (torchvision's names).
+    pub fn naming(&self) -> Option<Naming> {
+        match &self.backbone {
+            Backbone::EfficientNet(e) => Some(e.naming),
+            Backbone::ResNet(_) => None,
+        }
+    }
+
+    pub fn efficientnet(&self) -> Option<&EfficientNet> {
+        match &self.backbone {
+            Backbone::EfficientNet(e) => Some(e),
+            Backbone::ResNet(_) => None,
+        }
+    }
+
+    /// The naming as `info` prints it.
+    pub fn naming_name(&self) -> &'static str {
+        self.naming().map_or("torchvision", Naming::name)
     }
 
     /// The same weights at another input size, for speed and memory figures only: the
@@ -134,8 +169,11 @@ impl Model {
                 crate::model::config::MAX_INPUT_SIDE
             )));
         }
-        m.grid = arch::feature_size(m.config.padding, height, width);
-        m.pos_embedding = vec![0.0; m.tokens() * m.config.dim];
+        m.grid = arch::feature_size(&m.config, height, width);
+        let positions = m.tokens() * m.config.dim;
+        if let Neck::Transformer(t) = &mut m.neck {
+            t.pos_embedding = vec![0.0; positions];
+        }
         Ok(m)
     }
 }
@@ -156,15 +194,26 @@ fn conv_bn(
     in_per_group: usize,
     kernel: usize,
 ) -> Result<ConvBn> {
+    conv_bn_named(store, &names.conv, &names.bn, out_ch, in_per_group, kernel)
+}
+
+pub(crate) fn conv_bn_named(
+    store: &mut TensorStore,
+    conv: &str,
+    bn: &str,
+    out_ch: usize,
+    in_per_group: usize,
+    kernel: usize,
+) -> Result<ConvBn> {
     Ok(ConvBn {
         weight: store.take(
-            &format!("{}.weight", names.conv),
+            &format!("{conv}.weight"),
             &[out_ch, in_per_group, kernel, kernel],
         )?,
         out_ch,
         in_per_group,
         kernel,
-        bn: batch_norm(store, &names.bn, out_ch)?,
+        bn: batch_norm(store, bn, out_ch)?,
     })
 }
 
@@ -178,7 +227,7 @@ fn conv1x1_linear(store: &mut TensorStore, prefix: &str, out: usize, inp: usize)
     })
 }
 
-fn linear(
+pub(crate) fn linear(
     store: &mut TensorStore,
     prefix: &str,
     out: usize,
@@ -197,7 +246,7 @@ fn linear(
     })
 }
 
-fn layer_norm(store: &mut TensorStore, prefix: &str, dim: usize) -> Result<LayerNorm> {
+pub(crate) fn layer_norm(store: &mut TensorStore, prefix: &str, dim: usize) -> Result<LayerNorm> {
     Ok(LayerNorm {
         weight: store.take(&format!("{prefix}.weight"), &[dim])?,
         bias: store.take(&format!("{prefix}.bias"), &[dim])?,
@@ -210,11 +259,12 @@ fn pose_head(
     c: &Config,
     outputs: usize,
 ) -> Result<Vec<Linear>> {
-    if c.head_hidden == 0 {
-        Ok(vec![linear(store, name, outputs, c.dim, true)?])
+    let inp = c.head_input();
+    if c.head_hidden == 0 || c.architecture.is_baseline() {
+        Ok(vec![linear(store, name, outputs, inp, true)?])
     } else {
         Ok(vec![
-            linear(store, &format!("{name}.0"), c.head_hidden, c.dim, true)?,
+            linear(store, &format!("{name}.0"), c.head_hidden, inp, true)?,
             linear(store, &format!("{name}.2"), outputs, c.head_hidden, true)?,
         ])
     }
@@ -230,97 +280,70 @@ impl Model {
 
     /// Builds from a store with a given config (the file's, or one a caller overrides).
     pub fn from_store(store: &mut TensorStore, config: Config) -> Result<Model> {
+        let config = config.resolved();
         config.validate()?;
-        let naming = Naming::detect(store)?;
         let c = &config;
-        let stem = conv_bn(store, &naming.stem(), STEM_OUT, 3, 3)?;
-        let mut blocks = Vec::new();
-        for (i, spec) in arch::blocks().into_iter().enumerate() {
-            let (expand_names, dw_names, proj_names, se_names) = naming.block(&spec, i);
-            let expand = match expand_names {
-                Some(n) => Some(conv_bn(store, &n, spec.expanded, spec.in_ch, 1)?),
-                None => None,
-            };
-            blocks.push(MbConv {
-                expand,
-                depthwise: conv_bn(store, &dw_names, spec.expanded, 1, spec.kernel)?,
-                se_reduce: conv1x1_linear(store, &se_names[0], spec.squeeze, spec.expanded)?,
-                se_expand: conv1x1_linear(store, &se_names[1], spec.expanded, spec.squeeze)?,
-                project: conv_bn(store, &proj_names, spec.out_ch, spec.expanded, 1)?,
-                spec,
-            });
+        // PoseNet and AtLoc name their ResNet `feature_extractor.`; MapNet's wrapper adds a
+        // leading `mapnet.` to every key.
+        let baseline = c.architecture.is_baseline();
+        if baseline && store.contains("mapnet.feature_extractor.conv1.weight") {
+            store.set_prefix("mapnet.");
         }
-        let head = conv_bn(store, &naming.head(), HEAD_OUT, 320, 1)?;
-
-        let grid = arch::feature_size(c.padding, c.input_height, c.input_width);
-        let n = grid.0 * grid.1;
-        let embed = linear(store, "embed", c.dim, HEAD_OUT, true)?;
-        let pos = store.take_any("pos_embedding", &[1, n, c.dim])?;
-        if pos.shape != [1, n, c.dim] && pos.shape != [n, c.dim] {
-            let found_n = match pos.shape.as_slice() {
-                [1, t, d] | [t, d] if *d == c.dim => Some(*t),
-                _ => None,
-            };
-            let fits = found_n
-                .and_then(|t| input_size_for_tokens(c, t))
-                .map(|(h, w)| {
-                    format!(
-                        "; its N = {} fits an input of {h}×{w}",
-                        found_n.unwrap_or(0)
-                    )
-                })
-                .unwrap_or_default();
-            return Err(Error::ShapeMismatch {
-                key: format!(
-                    "pos_embedding (input {}×{} gives a {}×{} grid, N = {n}{fits})",
-                    c.input_height, c.input_width, grid.0, grid.1
-                ),
-                expected: vec![1, n, c.dim],
-                found: pos.shape,
-            });
-        }
-
-        let inner = c.inner();
-        let mut layers = Vec::new();
-        for i in 0..c.depth {
-            let p = format!("transformer.layers.{i}");
-            layers.push(TransformerLayer {
-                attn_norm: layer_norm(store, &format!("{p}.0.norm"), c.dim)?,
-                to_qkv: linear(store, &format!("{p}.0.to_qkv"), 3 * inner, c.dim, false)?,
-                to_out: if c.has_to_out() {
-                    Some(linear(
-                        store,
-                        &format!("{p}.0.to_out.0"),
-                        c.dim,
-                        inner,
-                        true,
-                    )?)
-                } else {
-                    None
-                },
-                ff_norm: layer_norm(store, &format!("{p}.1.net.0"), c.dim)?,
-                ff1: linear(store, &format!("{p}.1.net.1"), c.mlp_dim, c.dim, true)?,
-                ff2: linear(store, &format!("{p}.1.net.4"), c.dim, c.mlp_dim, true)?,
-            });
-        }
-        let final_norm = layer_norm(store, "transformer.norm", c.dim)?;
-        let fc_position = pose_head(store, "fc_position", c, 3)?;
-        let fc_rotation = pose_head(store, "fc_rotation", c, c.rotation.outputs())?;
+        let root = if baseline {
+            "feature_extractor."
+        } else {
+            "backbone."
+        };
+        let backbone = match c.backbone {
+            BackboneKind::EfficientNetB0 => Backbone::EfficientNet(efficientnet(store)?),
+            kind => Backbone::ResNet(resnet::load(store, root, kind)?),
+        };
+        let grid = arch::feature_size(c, c.input_height, c.input_width);
+        let neck = neck::load(store, c, grid)?;
+        let (pos_name, rot_name) = match baseline {
+            true => ("fc_xyz", "fc_wpqr"),
+            false => ("fc_position", "fc_rotation"),
+        };
+        let fc_position = pose_head(store, pos_name, c, 3)?;
+        let fc_rotation = pose_head(store, rot_name, c, c.rotation.outputs())?;
         let unused_keys = store.unused().into_iter().map(String::from).collect();
         Ok(Model {
             config,
-            naming,
-            stem,
-            blocks,
-            head,
+            backbone,
             grid,
-            embed,
-            pos_embedding: pos.data,
-            layers,
-            final_norm,
+            neck,
             fc_position,
             fc_rotation,
             unused_keys,
         })
     }
+}
+
+/// EfficientNet-B0 under `backbone.`, in whichever of the three namings the file uses.
+fn efficientnet(store: &mut TensorStore) -> Result<EfficientNet> {
+    let naming = Naming::detect(store)?;
+    let stem = conv_bn(store, &naming.stem(), STEM_OUT, 3, 3)?;
+    let mut blocks = Vec::new();
+    for (i, spec) in arch::blocks().into_iter().enumerate() {
+        let (expand_names, dw_names, proj_names, se_names) = naming.block(&spec, i);
+        let expand = match expand_names {
+            Some(n) => Some(conv_bn(store, &n, spec.expanded, spec.in_ch, 1)?),
+            None => None,
+        };
+        blocks.push(MbConv {
+            expand,
+            depthwise: conv_bn(store, &dw_names, spec.expanded, 1, spec.kernel)?,
+            se_reduce: conv1x1_linear(store, &se_names[0], spec.squeeze, spec.expanded)?,
+            se_expand: conv1x1_linear(store, &se_names[1], spec.expanded, spec.squeeze)?,
+            project: conv_bn(store, &proj_names, spec.out_ch, spec.expanded, 1)?,
+            spec,
+        });
+    }
+    let head = conv_bn(store, &naming.head(), HEAD_OUT, 320, 1)?;
+    Ok(EfficientNet {
+        naming,
+        stem,
+        blocks,
+        head,
+    })
 }

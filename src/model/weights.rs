@@ -37,6 +37,8 @@ pub struct TensorStore {
     bytes: Vec<u8>,
     tensors: BTreeMap<String, Stored>,
     taken: BTreeSet<String>,
+    /// Put before every key taken (MapNet's `mapnet.`).
+    prefix: String,
     /// The config from the metadata, or None when the file carries none.
     pub config_json: Option<String>,
 }
@@ -101,6 +103,7 @@ impl TensorStore {
             bytes,
             tensors,
             taken: BTreeSet::new(),
+            prefix: String::new(),
             config_json,
         })
     }
@@ -113,8 +116,14 @@ impl TensorStore {
         }
     }
 
+    /// From now on every key taken or looked up is read as `prefix` + key.
+    pub fn set_prefix(&mut self, prefix: &str) {
+        self.prefix = prefix.to_string();
+    }
+
     pub fn contains(&self, key: &str) -> bool {
-        self.tensors.contains_key(key)
+        let key = format!("{}{key}", self.prefix);
+        self.tensors.contains_key(&key)
     }
 
     pub fn keys(&self) -> impl Iterator<Item = &str> {
@@ -126,7 +135,7 @@ impl TensorStore {
         let t = self.take_any(key, expected)?;
         if t.shape != expected {
             return Err(Error::ShapeMismatch {
-                key: key.to_string(),
+                key: format!("{}{key}", self.prefix),
                 expected: expected.to_vec(),
                 found: t.shape,
             });
@@ -136,6 +145,7 @@ impl TensorStore {
 
     /// Takes a tensor whatever its shape; `expected` only words the error when it is missing.
     pub fn take_any(&mut self, key: &str, expected: &[usize]) -> Result<Tensor> {
+        let key = &format!("{}{key}", self.prefix);
         let stored = self.tensors.get(key).ok_or_else(|| Error::MissingTensor {
             key: key.to_string(),
             expected: expected.to_vec(),

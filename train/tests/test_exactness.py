@@ -1,5 +1,5 @@
-"""A randomly initialised ThermalLoc saved by `save` gives the same poses in PyTorch (eval,
-float64) and in `thermalloc infer` on the GPU and the CPU backends."""
+"""A randomly initialised model of every system (§3, §6) saved by `save` gives the same poses in
+PyTorch (eval, float64) and in `thermalloc infer` on the GPU and the CPU backends."""
 
 import csv
 import io
@@ -8,9 +8,10 @@ import subprocess
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file, save_file
 
 from conftest import random_frame, write_png
-from thermalloc_train import ThermalLoc, ThermalLocConfig, save
+from thermalloc_train import ThermalLocConfig, build, save
 from thermalloc_train.data import read_frame
 from thermalloc_train.preprocess import preprocess
 
@@ -28,6 +29,9 @@ def randomise(model, generator):
             if isinstance(m, torch.nn.Conv2d):
                 fan_in = m.in_channels // m.groups * m.kernel_size[0] * m.kernel_size[1]
                 gain = 1.0 if (m.out_channels < m.in_channels or m.in_channels == 3) else 1.5
+                if name.endswith("conv2") or "downsample" in name:
+                    # A BasicBlock's branch kept below its shortcut, so 16 blocks stay bounded.
+                    gain = 0.5 if name.endswith("conv2") else 1.0
                 m.weight.uniform_(-1, 1, generator=generator).mul_(gain * (3.0 / fan_in) ** 0.5)
                 if m.bias is not None:
                     lo = 0.5 if name.endswith(("fc2", "conv_expand", "_se_expand")) else -0.1
@@ -37,7 +41,8 @@ def randomise(model, generator):
                 m.running_var.uniform_(0.5, 1.5, generator=generator)
                 m.weight.uniform_(0.8, 1.2, generator=generator)
                 m.bias.uniform_(-0.1, 0.1, generator=generator)
-        model.pos_embedding.mul_(0.5)
+        if hasattr(model, "pos_embedding"):
+            model.pos_embedding.mul_(0.5)
 
 
 def engine_poses(binary, weights, frames, backend):
@@ -54,11 +59,23 @@ def engine_poses(binary, weights, frames, backend):
     ("depth1", {**TINY, "depth": 1}, [(64, 96, False), (53, 77, True)]),
     ("depth3", {**TINY, "depth": 3}, [(64, 96, True), (80, 120, False)]),
     ("default", {}, [(270, 480, True), (300, 500, False)]),
+    # §6's systems: Tables II, IV and V.
+    ("resnet18", {**TINY, "backbone": "resnet18"}, [(64, 96, True), (53, 77, False)]),
+    ("resnet34", {**TINY, "backbone": "resnet34"}, [(64, 96, True), (80, 120, False)]),
+    ("patch_first", {**TINY, "bridge": "patch_first", "patch_size": [2, 3], "input_height": 128, "input_width": 192},
+     [(128, 192, True), (100, 150, False)]),
+    ("patch_first_resnet", {**TINY, "bridge": "patch_first", "backbone": "resnet18", "patch_size": [1, 3]},
+     [(64, 96, True), (70, 90, False)]),
+    ("pooled", {**TINY, "bridge": "pooled"}, [(64, 96, True), (53, 77, False)]),
+    ("none", {**TINY, "bridge": "none"}, [(64, 96, True), (53, 77, False)]),
+    ("posenet", {**TINY, "architecture": "posenet", "feat_dim": 64}, [(64, 96, True), (53, 77, False)]),
+    ("atloc", {**TINY, "architecture": "atloc", "backbone": "resnet18", "feat_dim": 64},
+     [(64, 96, True), (80, 120, False)]),
 ])
 def test_pytorch_and_engine_agree(tmp_path, thermalloc_bin, name, fields, sizes):
     torch.manual_seed(1)
     cfg = ThermalLocConfig(**fields)
-    model = ThermalLoc(cfg)
+    model = build(cfg)
     randomise(model, torch.Generator().manual_seed(2))
     model.eval()
     weights = str(tmp_path / f"{name}.safetensors")
@@ -77,3 +94,34 @@ def test_pytorch_and_engine_agree(tmp_path, thermalloc_bin, name, fields, sizes)
         scale = np.maximum(1.0, np.abs(want[:, :3]))
         assert np.max(np.abs(got[:, :3] - want[:, :3]) / scale) < 5e-5, (backend, got, want)
         assert np.max(np.abs(got[:, 3:] - want[:, 3:])) < 5e-5, (backend, got, want)
+
+
+class MapNet(torch.nn.Module):
+    """MapNet's wrapper as its authors' code has it: the PoseNet under `mapnet`, so every key of
+    its checkpoint starts with `mapnet.`."""
+
+    def __init__(self, posenet):
+        super().__init__()
+        self.mapnet = posenet
+
+
+def test_a_mapnet_checkpoint_runs_with_its_prefix(tmp_path, thermalloc_bin):
+    torch.manual_seed(4)
+    cfg = ThermalLocConfig(**{**TINY, "architecture": "posenet", "backbone": "resnet18", "feat_dim": 32})
+    posenet = build(cfg)
+    randomise(posenet, torch.Generator().manual_seed(5))
+    wrapped = MapNet(posenet).eval()
+    assert all(k.startswith("mapnet.") for k in wrapped.state_dict())
+    weights = str(tmp_path / "mapnet.safetensors")
+    save_file({k: v.contiguous() for k, v in wrapped.state_dict().items()}, weights,
+              metadata={"thermalloc.config": cfg.to_json()})
+    assert all(k.startswith("mapnet.") for k in load_file(weights))
+    rng = np.random.default_rng(6)
+    frames = [write_png(str(tmp_path / f"m{i}.png"), random_frame(rng, 64, 96, i % 2 == 0)) for i in range(2)]
+    with torch.no_grad():
+        x = torch.stack([preprocess(read_frame(f), cfg, torch.float64) for f in frames])
+        pos, quat = posenet.double().poses(x)
+    want = torch.cat([pos, quat], dim=1).numpy()
+    for backend in ["cpu", "gpu"]:
+        got = engine_poses(thermalloc_bin, weights, frames, backend)
+        assert np.max(np.abs(got - want) / np.maximum(1.0, np.abs(want))) < 5e-5, (backend, got, want)

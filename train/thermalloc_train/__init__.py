@@ -5,7 +5,7 @@ Train with `python -m thermalloc_train fit ...`, export with `save`, run the fil
 """
 
 from .config import ThermalLocConfig
-from .model import ThermalLoc, save, load
+from .model import PoseNet, ThermalLoc, build, save, load
 from .loss import ThermalLocLoss, log_quaternion
 
-__all__ = ["ThermalLocConfig", "ThermalLoc", "save", "load", "ThermalLocLoss", "log_quaternion"]
+__all__ = ["ThermalLocConfig", "ThermalLoc", "PoseNet", "build", "save", "load", "ThermalLocLoss", "log_quaternion"]

@@ -1,4 +1,4 @@
-"""The config of §2 of the contract, stored as the `thermalloc.config` metadata."""
+"""The config of §2 and §6 of the contract, stored as the `thermalloc.config` metadata."""
 
 from __future__ import annotations
 
@@ -7,8 +7,21 @@ import json
 from dataclasses import dataclass, field
 
 
+SYSTEMS = {
+    "architecture": ("thermalloc", "posenet", "atloc"),
+    "backbone": ("efficientnet_b0", "resnet18", "resnet34"),
+    "bridge": ("shape_first", "patch_first", "pooled", "none"),
+}
+
+
 @dataclass
 class ThermalLocConfig:
+    architecture: str = "thermalloc"
+    # None: the architecture's default (efficientnet_b0 for thermalloc, resnet34 otherwise).
+    backbone: object = None
+    bridge: str = "shape_first"
+    patch_size: list = field(default_factory=lambda: [3, 3])
+    feat_dim: int = 2048
     input_height: int = 270
     input_width: int = 480
     padding: str = "symmetric"
@@ -30,6 +43,36 @@ class ThermalLocConfig:
     sharpen: float = 1.0
     sigma: float = 1.0
 
+    def __post_init__(self):
+        for name, allowed in SYSTEMS.items():
+            value = getattr(self, name)
+            if value is not None and value not in allowed:
+                raise ValueError(f"config field {name}: expected one of {allowed}, found {value!r}")
+        if self.backbone is None:
+            self.backbone = "efficientnet_b0" if self.architecture == "thermalloc" else "resnet34"
+        if self.baseline:
+            # PoseNet and AtLoc regress a log quaternion whatever `rotation` says (§6).
+            self.rotation = "log_quaternion"
+
+    @property
+    def baseline(self) -> bool:
+        """PoseNet or AtLoc: a ResNet, a feature Linear, fc_xyz and fc_wpqr."""
+        return self.architecture != "thermalloc"
+
+    @property
+    def transformer(self) -> bool:
+        return not self.baseline and self.bridge != "none"
+
+    @property
+    def channels(self) -> int:
+        """The backbone's output channels."""
+        return 1280 if self.backbone == "efficientnet_b0" else 512
+
+    def tokens(self) -> int:
+        h, w = self.grid()
+        return {"patch_first": (h // self.patch_size[0]) * (w // self.patch_size[1]), "pooled": 1}.get(
+            self.bridge, h * w)
+
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self))
 
@@ -47,8 +90,8 @@ class ThermalLocConfig:
         return self.heads * self.dim_head
 
     def grid(self) -> tuple[int, int]:
-        """Token grid after the backbone: five stride-2 stages, each ceil(n / 2) (both paddings
-        give that with B0's odd kernels)."""
+        """Feature map after the backbone: five stride-2 stages, each ceil(n / 2) (both B0
+        paddings give that with its odd kernels; so do the ResNet's convs and max-pool)."""
         h, w = self.input_height, self.input_width
         for _ in range(5):
             h, w = (h + 1) // 2, (w + 1) // 2

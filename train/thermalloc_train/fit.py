@@ -16,7 +16,7 @@ import torch
 from .config import ThermalLocConfig
 from .data import read_frame, read_sequence
 from .loss import ThermalLocLoss
-from .model import ThermalLoc, save
+from .model import build, save
 from .preprocess import preprocess
 
 
@@ -46,43 +46,58 @@ def table(p_err, r_err) -> str:
             f"mean {np.mean(p_err):.3f} m {np.mean(r_err):.3f}°")
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m thermalloc_train")
-    sub = ap.add_subparsers(dest="command", required=True)
-    f = sub.add_parser("fit", help="train on sequence folders and save a weights file for thermalloc")
+def add_recipe(f, epochs: int):
+    """The training options `fit` and `ablation` share."""
     f.add_argument("--train", nargs="+", required=True, help="training sequence folders")
     f.add_argument("--val", required=True, help="validation sequence folder")
-    f.add_argument("--out", required=True, help="the .safetensors file to write")
-    f.add_argument("--epochs", type=int, default=30)
+    f.add_argument("--epochs", type=int, default=epochs)
     f.add_argument("--batch", type=int, default=8)
     f.add_argument("--lr", type=float, default=5e-5)
     f.add_argument("--dropout", type=float, default=0.1)
     f.add_argument("--beta", type=float, default=-3.0)
     f.add_argument("--gamma", type=float, default=0.0)
-    f.add_argument("--config", default="{}", help="JSON overriding config fields (§2)")
+    f.add_argument("--config", default="{}", help="JSON overriding config fields (§2, §6)")
     f.add_argument("--pretrained", action="store_true", help="ImageNet backbone weights, if cached")
     f.add_argument("--half", action="store_true", help="store the weights as f16")
-    f.add_argument("--resume", action="store_true", help="continue from the last epoch checkpoint")
     f.add_argument("--seed", type=int, default=0)
     f.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's choice)")
-    a = ap.parse_args(argv)
 
+
+def main(argv=None):
+    from . import ablation
+
+    ap = argparse.ArgumentParser(prog="python -m thermalloc_train")
+    sub = ap.add_subparsers(dest="command", required=True)
+    f = sub.add_parser("fit", help="train on sequence folders and save a weights file for thermalloc")
+    add_recipe(f, epochs=30)
+    f.add_argument("--out", required=True, help="the .safetensors file to write")
+    f.add_argument("--resume", action="store_true", help="continue from the last epoch checkpoint")
+    ablation.add_parser(sub)
+    a = ap.parse_args(argv)
+    if a.command == "ablation":
+        return ablation.run(a)
+    fit(a)
+
+
+def fit(a) -> dict:
+    """Trains one model as the options say and saves it to `a.out`; returns the last
+    validation errors (PyTorch's, per §5) and the training time."""
     torch.manual_seed(a.seed)
     if a.threads:
         torch.set_num_threads(a.threads)
-    cfg = ThermalLocConfig(**{**ThermalLocConfig().__dict__, **json.loads(a.config)})
+    cfg = ThermalLocConfig(**json.loads(a.config))
     train_x, train_p, train_q = load_split(a.train, cfg)
     cfg.position_mean = train_p.mean(0).tolist()
     cfg.position_std = train_p.std(0).clamp(min=1e-6).tolist()
     val_x, val_p, val_q = load_split([a.val], cfg)
     print(f"train: {len(train_x)} frames from {len(a.train)} sequences; val: {len(val_x)} frames", flush=True)
 
-    model = ThermalLoc(cfg, pretrained=a.pretrained, dropout=a.dropout)
+    model = build(cfg, pretrained=a.pretrained, dropout=a.dropout)
     loss_fn = ThermalLocLoss(a.beta, a.gamma, cfg.rotation)
     opt = torch.optim.Adam(list(model.parameters()) + list(loss_fn.parameters()), lr=a.lr)
     checkpoint = a.out + ".checkpoint.pt"
-    start = 0
-    if a.resume and os.path.exists(checkpoint):
+    start, began = 0, time.time()
+    if getattr(a, "resume", False) and os.path.exists(checkpoint):
         state = torch.load(checkpoint, weights_only=False)
         model.load_state_dict(state["model"])
         loss_fn.load_state_dict(state["loss"])
@@ -112,3 +127,6 @@ def main(argv=None):
                     "epoch": epoch}, checkpoint)
     save(model, a.out, torch.float16 if a.half else torch.float32)
     print(f"wrote {a.out}", flush=True)
+    p_err, r_err = errors(model, val_x, val_p, val_q)
+    return {"pytorch_median_position": float(np.median(p_err)), "pytorch_median_rotation": float(np.median(r_err)),
+            "train_seconds": time.time() - began, "parameters": sum(p.numel() for p in model.parameters())}

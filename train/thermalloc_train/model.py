@@ -1,5 +1,7 @@
-"""The ThermalLoc module of §3: torchvision EfficientNet-B0, the Shape-First bridge,
-vit-pytorch's Transformer, mean pooling and two pose heads."""
+"""The modules of the contract: ThermalLoc (§3: torchvision EfficientNet-B0, the Shape-First
+bridge, vit-pytorch's Transformer, mean pooling, two pose heads) with §6's other backbones
+(torchvision's ResNet-18/34) and bridges (Patch-First, pooled, none), and the baselines PoseNet
+(MapNet's code) and AtLoc."""
 
 from __future__ import annotations
 
@@ -8,7 +10,8 @@ import torchvision
 from safetensors.torch import load_file, save_file
 from safetensors import safe_open
 from torch import nn
-from vit_pytorch.vit import Transformer
+from torch.nn import functional as F
+from vit_pytorch.vit import ViT, Transformer
 
 from .config import ThermalLocConfig
 
@@ -35,34 +38,51 @@ class Backbone(nn.Module):
         return self.features(x)
 
 
+def _resnet(name: str, pretrained: bool, bn_eps: float) -> nn.Module:
+    """torchvision's resnet18/34, ImageNet weights when cached and asked for."""
+    weights = None
+    if pretrained:
+        weights = {"resnet18": torchvision.models.ResNet18_Weights,
+                   "resnet34": torchvision.models.ResNet34_Weights}[name].IMAGENET1K_V1
+    net = getattr(torchvision.models, name)(weights=weights)
+    for m in net.modules():
+        if isinstance(m, nn.BatchNorm2d):
+            m.eps = bn_eps
+    return net
+
+
+class ResNetBackbone(nn.Module):
+    """torchvision's ResNet without avgpool and fc (§6), so the keys are `backbone.conv1`,
+    `backbone.layer1.0.conv1`, …"""
+
+    def __init__(self, name: str, pretrained: bool, bn_eps: float):
+        super().__init__()
+        net = _resnet(name, pretrained, bn_eps)
+        self.conv1, self.bn1, self.relu, self.maxpool = net.conv1, net.bn1, net.relu, net.maxpool
+        self.layer1, self.layer2, self.layer3, self.layer4 = net.layer1, net.layer2, net.layer3, net.layer4
+
+    def forward(self, x):
+        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        return self.layer4(self.layer3(self.layer2(self.layer1(x))))
+
+
+def make_backbone(cfg: ThermalLocConfig, pretrained: bool) -> nn.Module:
+    if cfg.backbone == "efficientnet_b0":
+        return Backbone(pretrained, cfg.bn_eps)
+    if cfg.padding != "symmetric":
+        raise ValueError("config field padding: a ResNet backbone pads symmetrically")
+    return ResNetBackbone(cfg.backbone, pretrained, cfg.bn_eps)
+
+
 def _head(dim: int, hidden: int, outputs: int) -> nn.Module:
     if hidden == 0:
         return nn.Linear(dim, outputs)
     return nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, outputs))
 
 
-class ThermalLoc(nn.Module):
-    def __init__(self, cfg: ThermalLocConfig, pretrained: bool = False, dropout: float = 0.1):
-        super().__init__()
-        self.cfg = cfg
-        h, w = cfg.grid()
-        if cfg.padding != "symmetric":
-            raise ValueError("ThermalLoc builds torchvision's backbone, which pads symmetrically")
-        self.backbone = Backbone(pretrained, cfg.bn_eps)
-        self.embed = nn.Linear(1280, cfg.dim)
-        self.pos_embedding = nn.Parameter(torch.randn(1, h * w, cfg.dim))
-        self.transformer = Transformer(cfg.dim, cfg.depth, cfg.heads, cfg.dim_head, cfg.mlp_dim, dropout)
-        rotation_outputs = {"quaternion": 4, "log_quaternion": 3}[cfg.rotation]
-        self.fc_position = _head(cfg.dim, cfg.head_hidden, 3)
-        self.fc_rotation = _head(cfg.dim, cfg.head_hidden, rotation_outputs)
-
-    def forward(self, x: torch.Tensor):
-        """x: [B, 3, H, W] preprocessed. Returns the raw head outputs (position normalised)."""
-        f = self.backbone(x)  # [B, 1280, h, w]
-        tokens = f.flatten(2).transpose(1, 2)  # Shape-First: token n = y·w + x
-        t = self.embed(tokens) + self.pos_embedding
-        pooled = self.transformer(t).mean(dim=1)
-        return self.fc_position(pooled), self.fc_rotation(pooled)
+class PoseModel(nn.Module):
+    """What every system shares: `forward` gives the raw head outputs (position normalised),
+    `poses` the metric positions and unit quaternions of §3."""
 
     def poses(self, x: torch.Tensor):
         """Metric positions [B, 3] and unit quaternions (w, x, y, z) with w >= 0, per §3."""
@@ -70,6 +90,115 @@ class ThermalLoc(nn.Module):
         std = torch.tensor(self.cfg.position_std, dtype=pos.dtype)
         mean = torch.tensor(self.cfg.position_mean, dtype=pos.dtype)
         return pos * std + mean, finish_rotation(rot, self.cfg.rotation)
+
+
+class ThermalLoc(PoseModel):
+    """§3, with §6's backbones (`backbone`) and bridges (`bridge`)."""
+
+    def __init__(self, cfg: ThermalLocConfig, pretrained: bool = False, dropout: float = 0.1):
+        super().__init__()
+        if cfg.baseline:
+            raise ValueError(f"{cfg.architecture} is built by PoseNet, not ThermalLoc")
+        self.cfg = cfg
+        h, w = cfg.grid()
+        if cfg.padding != "symmetric":
+            raise ValueError("ThermalLoc builds torchvision's backbone, which pads symmetrically")
+        self.backbone = make_backbone(cfg, pretrained)
+        if cfg.bridge == "patch_first":
+            p1, p2 = cfg.patch_size
+            if h % p1 or w % p2:
+                raise ValueError(f"config field patch_size: {cfg.patch_size} does not divide the {h}×{w} feature map")
+            # vit-pytorch's own patch embedding: Rearrange, LayerNorm, Linear, LayerNorm.
+            self.to_patch_embedding = ViT(image_size=(h, w), patch_size=(p1, p2), num_classes=0, dim=cfg.dim,
+                                          depth=1, heads=1, mlp_dim=1, channels=cfg.channels,
+                                          dim_head=1).to_patch_embedding
+        elif cfg.bridge in ("shape_first", "pooled"):
+            self.embed = nn.Linear(cfg.channels, cfg.dim)
+        head_in = cfg.channels
+        if cfg.transformer:
+            self.pos_embedding = nn.Parameter(torch.randn(1, cfg.tokens(), cfg.dim))
+            self.transformer = Transformer(cfg.dim, cfg.depth, cfg.heads, cfg.dim_head, cfg.mlp_dim, dropout)
+            head_in = cfg.dim
+        rotation_outputs = {"quaternion": 4, "log_quaternion": 3}[cfg.rotation]
+        self.fc_position = _head(head_in, cfg.head_hidden, 3)
+        self.fc_rotation = _head(head_in, cfg.head_hidden, rotation_outputs)
+
+    def pooled(self, x: torch.Tensor) -> torch.Tensor:
+        """The vector the heads read, [B, dim] (or [B, C] without a transformer)."""
+        f = self.backbone(x)  # [B, C, h, w]
+        bridge = self.cfg.bridge
+        if bridge == "none":
+            return f.mean(dim=(2, 3))
+        if bridge == "shape_first":
+            t = self.embed(f.flatten(2).transpose(1, 2))  # token n = y·w + x
+        elif bridge == "pooled":
+            t = self.embed(f.mean(dim=(2, 3)))[:, None]  # one token per observation
+        else:
+            t = self.to_patch_embedding(f)
+        return self.transformer(t + self.pos_embedding).mean(dim=1)
+
+    def forward(self, x: torch.Tensor):
+        """x: [B, 3, H, W] preprocessed. Returns the raw head outputs (position normalised)."""
+        pooled = self.pooled(x)
+        return self.fc_position(pooled), self.fc_rotation(pooled)
+
+
+class AttentionBlock(nn.Module):
+    """AtLoc's attention on a feature vector: softmax(φ·θᵀ)·g through W, plus the input."""
+
+    def __init__(self, channels: int):
+        super().__init__()
+        self.g = nn.Linear(channels, channels // 8)
+        self.theta = nn.Linear(channels, channels // 8)
+        self.phi = nn.Linear(channels, channels // 8)
+        self.W = nn.Linear(channels // 8, channels)
+
+    def forward(self, x):
+        b, d = x.shape
+        g = self.g(x).view(b, d // 8, 1)
+        theta = self.theta(x).view(b, d // 8, 1).permute(0, 2, 1)
+        phi = self.phi(x).view(b, d // 8, 1)
+        f = F.softmax(torch.matmul(phi, theta), dim=-1)
+        y = torch.matmul(f, g).view(b, d // 8)
+        return self.W(y) + x
+
+
+class PoseNet(PoseModel):
+    """PoseNet as MapNet's code builds it (a MapNet network at inference) and, with `att`,
+    single-image AtLoc: a torchvision ResNet as `feature_extractor` whose avgpool is global and
+    whose fc gives feat_dim, ReLU, [attention], dropout, `fc_xyz` and `fc_wpqr` (log q)."""
+
+    def __init__(self, cfg: ThermalLocConfig, pretrained: bool = False, dropout: float = 0.5):
+        super().__init__()
+        if not cfg.baseline:
+            raise ValueError("PoseNet builds the posenet and atloc architectures")
+        if not cfg.backbone.startswith("resnet"):
+            raise ValueError(f"config field backbone: {cfg.architecture} runs on a ResNet, not {cfg.backbone}")
+        if cfg.architecture == "atloc" and cfg.feat_dim % 8:
+            raise ValueError(f"config field feat_dim: {cfg.feat_dim} is not a multiple of 8")
+        self.cfg = cfg
+        self.dropout = dropout
+        self.feature_extractor = _resnet(cfg.backbone, pretrained, cfg.bn_eps)
+        self.feature_extractor.avgpool = nn.AdaptiveAvgPool2d(1)
+        self.feature_extractor.fc = nn.Linear(self.feature_extractor.fc.in_features, cfg.feat_dim)
+        if cfg.architecture == "atloc":
+            self.att = AttentionBlock(cfg.feat_dim)
+        self.fc_xyz = nn.Linear(cfg.feat_dim, 3)
+        self.fc_wpqr = nn.Linear(cfg.feat_dim, 3)
+
+    def forward(self, x: torch.Tensor):
+        x = F.relu(self.feature_extractor(x))
+        if hasattr(self, "att"):
+            x = self.att(x)
+        x = F.dropout(x, p=self.dropout, training=self.training)
+        return self.fc_xyz(x), self.fc_wpqr(x)
+
+
+def build(cfg: ThermalLocConfig, pretrained: bool = False, dropout: float = 0.1) -> PoseModel:
+    """The module the config names (§6 `architecture`)."""
+    if cfg.baseline:
+        return PoseNet(cfg, pretrained, dropout)
+    return ThermalLoc(cfg, pretrained, dropout)
 
 
 def finish_rotation(rot: torch.Tensor, kind: str) -> torch.Tensor:
@@ -87,7 +216,7 @@ def finish_rotation(rot: torch.Tensor, kind: str) -> torch.Tensor:
     return unit * sign
 
 
-def save(model: ThermalLoc, path: str, dtype: torch.dtype = torch.float32) -> None:
+def save(model: PoseModel, path: str, dtype: torch.dtype = torch.float32) -> None:
     """The state_dict and the config, as the engine reads them (§1). Floating tensors are
     stored as `dtype` (f32, f16 or bf16); integer buffers as they are."""
     tensors = {}
@@ -97,11 +226,14 @@ def save(model: ThermalLoc, path: str, dtype: torch.dtype = torch.float32) -> No
     save_file(tensors, path, metadata={CONFIG_KEY: model.cfg.to_json()})
 
 
-def load(path: str, dropout: float = 0.1) -> ThermalLoc:
+def load(path: str, dropout: float = 0.1) -> PoseModel:
     with safe_open(path, framework="pt") as f:
         meta = f.metadata() or {}
     cfg = ThermalLocConfig.from_json(meta.get(CONFIG_KEY, "{}"))
-    model = ThermalLoc(cfg, dropout=dropout)
+    model = build(cfg, dropout=dropout)
     state = {k: v.float() if v.is_floating_point() else v for k, v in load_file(path).items()}
+    # MapNet's wrapper names every key `mapnet.…`.
+    if cfg.baseline and any(k.startswith("mapnet.") for k in state):
+        state = {k.removeprefix("mapnet."): v for k, v in state.items()}
     model.load_state_dict(state, strict=True)
     return model

@@ -2,7 +2,7 @@
 
 use crate::input_size::InputSize;
 use std::path::PathBuf;
-use thermalloc::model::config::FIELDS;
+use thermalloc::model::config::{FIELDS, SYSTEM_FIELDS};
 use thermalloc::model::cost::{flops_per_frame, parameter_counts};
 use thermalloc::model::weights::TensorStore;
 use thermalloc::{
@@ -102,10 +102,23 @@ fn report(
     let mut s = String::new();
     let mib = |b: u64| b as f64 / (1024.0 * 1024.0);
     writeln!(s, "file: {}", path.display()).unwrap();
-    writeln!(s, "backbone naming: {}", m.naming.name()).unwrap();
+    let c = &m.config;
+    let bridge = match (c.architecture.is_baseline(), c.runs_transformer()) {
+        (true, _) => format!("feature Linear to {}", c.feat_dim),
+        (false, true) => format!("{} bridge, transformer depth {}", c.bridge.name(), c.depth),
+        (false, false) => "no transformer (bridge none)".to_string(),
+    };
+    writeln!(
+        s,
+        "system: {} on {}, {bridge}",
+        c.architecture.name(),
+        c.backbone.name()
+    )
+    .unwrap();
+    writeln!(s, "backbone naming: {}", m.naming_name()).unwrap();
     writeln!(s, "config:").unwrap();
     let values: serde_json::Value = serde_json::from_str(&m.config.to_json()).expect("valid JSON");
-    for field in FIELDS {
+    for field in FIELDS.iter().chain(SYSTEM_FIELDS) {
         let source = if from_file.iter().any(|f| f == field) {
             "file"
         } else {

@@ -49,6 +49,9 @@ pub enum Residual {
     PerImage {
         rows: u32,
     },
+    /// Same shape as the output, added before the activation: a ResNet block's
+    /// relu(conv + shortcut). The `SHORTCUT` pipeline constant.
+    Shortcut,
 }
 
 /// Which GEMM kernel an op runs, chosen from its shape.
@@ -180,7 +183,7 @@ impl GemmOp {
             m: self.p.m * batch.images,
             residual_rows: match self.residual {
                 Residual::None => 0,
-                Residual::Same => u32::MAX,
+                Residual::Same | Residual::Shortcut => u32::MAX,
                 Residual::PerImage { rows } => rows,
             },
             ..self.p
@@ -202,7 +205,11 @@ impl KernelOp for GemmOp {
         PipelineSpec {
             shader,
             entry,
-            constants: vec![self.act.constant(), ("NORM", self.norm as u32)],
+            constants: vec![
+                self.act.constant(),
+                ("NORM", self.norm as u32),
+                ("SHORTCUT", (self.residual == Residual::Shortcut) as u32),
+            ],
             bindings,
         }
     }
@@ -236,7 +243,7 @@ impl KernelOp for GemmOp {
         let (m, n, k) = (p.m as u64, p.n as u64, p.k as u64);
         let residual = match self.residual {
             Residual::None => 0,
-            Residual::Same => m * n,
+            Residual::Same | Residual::Shortcut => m * n,
             Residual::PerImage { rows } => rows as u64 * n,
         };
         let gate = if p.gate_rows > 0 {

@@ -12,17 +12,25 @@ params! {
     LayerNormParams {
         rows: u32,
         dim: u32,
-        _pad0: u32,
+        /// layernorm_add: rows of the per-image table added after the norm.
+        residual_rows: u32,
         _pad1: u32,
     }
 }
 
-/// Buffers: x [rows, dim], gamma, beta, out.
+/// Buffers: x [rows, dim], gamma, beta, out; and with an add, the table [residual_rows, dim].
 const BINDINGS: &[(u32, Access)] = &[
     (1, Access::Read),
     (2, Access::Read),
     (3, Access::Read),
     (4, Access::ReadWrite),
+];
+const ADD_BINDINGS: &[(u32, Access)] = &[
+    (1, Access::Read),
+    (2, Access::Read),
+    (3, Access::Read),
+    (4, Access::ReadWrite),
+    (5, Access::Read),
 ];
 
 #[derive(Clone, Debug, PartialEq)]
@@ -46,11 +54,17 @@ impl KernelOp for LayerNormOp {
     }
 
     fn variant(&self) -> &'static str {
-        "row_per_invocation"
+        match self.p.residual_rows {
+            0 => "row_per_invocation",
+            _ => "row_per_invocation_add",
+        }
     }
 
     fn pipeline(&self) -> PipelineSpec {
-        PipelineSpec::plain(&SHADER, "layernorm", BINDINGS)
+        match self.p.residual_rows {
+            0 => PipelineSpec::plain(&SHADER, "layernorm", BINDINGS),
+            _ => PipelineSpec::plain(&SHADER, "layernorm_add", ADD_BINDINGS),
+        }
     }
 
     fn uniform(&self, batch: Batch) -> Vec<u8> {
@@ -68,11 +82,17 @@ impl KernelOp for LayerNormOp {
 }
 
 pub fn catalogue() -> Vec<Interface> {
-    vec![Interface {
-        spec: LayerNormOp {
-            p: LayerNormParams::default(),
-        }
-        .pipeline(),
-        params: ParamsLayout::of::<LayerNormParams>(),
-    }]
+    [0, 1]
+        .into_iter()
+        .map(|residual_rows| Interface {
+            spec: LayerNormOp {
+                p: LayerNormParams {
+                    residual_rows,
+                    ..Default::default()
+                },
+            }
+            .pipeline(),
+            params: ParamsLayout::of::<LayerNormParams>(),
+        })
+        .collect()
 }

@@ -3,10 +3,14 @@
 //! layout it wants and its variants. A new variant is a new entry point in the family's WGSL
 //! file and a new case in its Rust file, listed in that file's `catalogue`.
 
+pub mod atloc;
 pub mod attention;
+pub mod conv;
 pub mod depthwise;
 pub mod gemm;
 pub mod layernorm;
+pub mod maxpool;
+pub mod patches;
 pub mod pooling;
 pub mod pose;
 pub mod preprocess;
@@ -133,10 +137,14 @@ pub struct Interface {
 /// Every entry point of every family (each variant once, whatever its constants).
 pub fn catalogue() -> Vec<Interface> {
     [
+        atloc::catalogue(),
         attention::catalogue(),
+        conv::catalogue(),
         depthwise::catalogue(),
         gemm::catalogue(),
         layernorm::catalogue(),
+        maxpool::catalogue(),
+        patches::catalogue(),
         pooling::catalogue(),
         pose::catalogue(),
         preprocess::catalogue(),
@@ -167,6 +175,7 @@ pub enum Act {
     None = 0,
     Silu = 1,
     Gelu = 2,
+    Relu = 3,
 }
 
 impl Act {
@@ -182,6 +191,8 @@ pub const GEMM_VARIANT_ENV: &str = "THERMALLOC_GEMM";
 pub const DEPTHWISE_VARIANT_ENV: &str = "THERMALLOC_DEPTHWISE";
 /// The same for attention (`scalar`, `vec4`, `subgroup`, `tiled`).
 pub const ATTENTION_VARIANT_ENV: &str = "THERMALLOC_ATTENTION";
+/// `implicit` or `im2col`: how dense convs run (see [`VariantPolicy::implicit_conv`]).
+pub const CONV_ENV: &str = "THERMALLOC_CONV";
 /// `gpu` or `cpu`: the fixed policy of that kind of adapter whatever this one is (so a CPU
 /// rasteriser can run, and test, every GPU choice at once).
 pub const POLICY_ENV: &str = "THERMALLOC_POLICY";
@@ -204,6 +215,10 @@ pub struct VariantPolicy {
     pub forced_gemm: Option<gemm::GemmVariant>,
     pub forced_depthwise: Option<depthwise::DepthwiseVariant>,
     pub forced_attention: Option<attention::AttentionVariant>,
+    /// Dense k×k convs (ResNet) as the conv kernels' implicit GEMM rather than im2col and the
+    /// GEMM kernels. Off by default: on llvmpipe im2col and the subgroup GEMM were ~5× faster;
+    /// forced by `THERMALLOC_CONV=implicit`.
+    pub implicit_conv: bool,
 }
 
 /// The variant `var` names among `(name, variant)`, None when unset; an unknown name, or
@@ -270,6 +285,13 @@ impl VariantPolicy {
         let device = forced(POLICY_ENV, &kinds, &[], &adapter)?.unwrap_or(ctx.info.device_type);
         Ok(VariantPolicy {
             forced_depthwise: forced(DEPTHWISE_VARIANT_ENV, &depthwise_names, &[], &adapter)?,
+            implicit_conv: forced(
+                CONV_ENV,
+                &[("implicit", true), ("im2col", false)],
+                &[],
+                &adapter,
+            )?
+            .unwrap_or(false),
             forced_attention: forced(
                 ATTENTION_VARIANT_ENV,
                 &attention_names,
@@ -296,6 +318,7 @@ impl VariantPolicy {
             forced_gemm,
             forced_depthwise: None,
             forced_attention: None,
+            implicit_conv: false,
         }
     }
 }

@@ -1,7 +1,9 @@
-//! Lowering: the ThermalLoc graph from a [`Model`], made once and without a device — BN folded,
-//! weights in the layouts their kernels want, NHWC activations (so 1×1 convs are GEMMs and the
-//! Shape-First bridge is a view), each op's variant picked by the adapter's policy.
+//! Lowering: the graph of a [`Model`] (ThermalLoc and §6's systems), made once and without a
+//! device — BN folded, weights in the layouts their kernels want, NHWC activations (so 1×1 convs
+//! are GEMMs and the Shape-First bridge is a view), each op's variant picked by the adapter's
+//! policy.
 
+mod resnet;
 mod transformer;
 
 use crate::gpu::graph::{Arg, Graph, IoBuffer, TensorId};
@@ -12,9 +14,9 @@ use crate::gpu::kernels::preprocess::{PreOp, PreParams, PreStage};
 use crate::gpu::kernels::squeeze_excite::{SeOp, SeParams, SeStage, MAX_EXCITE_SQUEEZE};
 use crate::gpu::kernels::stem::{StemOp, StemParams};
 use crate::gpu::kernels::{Act, VariantPolicy};
-use crate::model::arch::{axis_pad, HEAD_OUT, STEM_OUT};
+use crate::model::arch::{axis_pad, STEM_OUT};
 use crate::model::config::Rotation;
-use crate::model::{ConvBn, Linear, Model};
+use crate::model::{Backbone, ConvBn, EfficientNet, Linear, Model, Neck};
 
 /// BN folded into the conv before it: (scaled weight, bias), weight still [out, …].
 pub fn fold_bn(cb: &ConvBn, eps: f32) -> (Vec<f32>, Vec<f32>) {
@@ -102,16 +104,33 @@ impl<'m> Builder<'m> {
         out: TensorId,
     ) {
         let w = self.weight(&format!("{label}.weight"), transpose(weight_nk, n, k));
-        let has_bias = bias.is_some();
         let b = match bias {
             Some(b) => self.weight(&format!("{label}.bias"), b),
             None => Arg::Unused,
         };
+        let shape = (rows, k, n);
+        self.gemm_of(label, x, shape, (w, b), act, prologue, residual, out);
+    }
+
+    /// As `gemm`, the weight already a [k, n] buffer and the bias a buffer or `Arg::Unused`;
+    /// `shape` is (rows per image, k, n).
+    #[allow(clippy::too_many_arguments)]
+    fn gemm_of(
+        &mut self,
+        label: &str,
+        x: TensorId,
+        (rows, k, n): (usize, usize, usize),
+        (w, b): (Arg, Arg),
+        act: Act,
+        prologue: Prologue,
+        residual: (Residual, Arg),
+        out: TensorId,
+    ) {
         let p = GemmParams {
             m: rows as u32,
             n: n as u32,
             k: k as u32,
-            has_bias: has_bias as u32,
+            has_bias: (b != Arg::Unused) as u32,
             gate_rows: match prologue {
                 Prologue::Gate(_) => rows as u32,
                 _ => 0,
@@ -270,13 +289,13 @@ impl<'m> Builder<'m> {
         input
     }
 
-    fn stem(&mut self, x: Act4) -> Act4 {
+    fn stem(&mut self, net: &EfficientNet, x: Act4) -> Act4 {
         let c = &self.model.config;
         let (v, h) = (
             axis_pad(c.padding, x.h, 3, 2),
             axis_pad(c.padding, x.w, 3, 2),
         );
-        let (w, b) = fold_bn(&self.model.stem, c.bn_eps);
+        let (w, b) = fold_bn(&net.stem, c.bn_eps);
         let out = self.act("stem", v.out, h.out, STEM_OUT);
         let p = StemParams {
             batch: 0,
@@ -298,11 +317,10 @@ impl<'m> Builder<'m> {
         out
     }
 
-    fn mbconv(&mut self, i: usize, x: Act4) -> Act4 {
-        let model = self.model;
-        let blk = &model.blocks[i];
+    fn mbconv(&mut self, net: &EfficientNet, i: usize, x: Act4) -> Act4 {
+        let blk = &net.blocks[i];
         let s = &blk.spec;
-        let c = &model.config;
+        let c = &self.model.config;
         let name = format!("block{i}");
         let e = match &blk.expand {
             Some(cb) => self.conv1x1(&format!("{name}.expand"), x, cb, Act::Silu, None, None),
@@ -410,19 +428,34 @@ impl<'m> Builder<'m> {
         )
     }
 
+    fn efficientnet(&mut self, net: &EfficientNet, input: Act4) -> Act4 {
+        let mut x = self.stem(net, input);
+        for i in 0..net.blocks.len() {
+            x = self.mbconv(net, i, x);
+        }
+        self.conv1x1("head", x, &net.head, Act::Silu, None, None)
+    }
+
     fn build(mut self) -> (Graph, Vec<(String, Vec<f32>)>, TensorId) {
         let model = self.model;
-        let mut x = self.preprocess();
-        x = self.stem(x);
-        for i in 0..model.blocks.len() {
-            x = self.mbconv(i, x);
-        }
-        let features = self.conv1x1("head", x, &model.head, Act::Silu, None, None);
+        let input = self.preprocess();
+        let features = match &model.backbone {
+            Backbone::EfficientNet(net) => self.efficientnet(net, input),
+            Backbone::ResNet(net) => self.resnet(net, input),
+        };
         debug_assert_eq!(
             (features.h, features.w, features.c),
-            (model.grid.0, model.grid.1, HEAD_OUT)
+            (
+                model.grid.0,
+                model.grid.1,
+                model.config.backbone.out_channels()
+            )
         );
-        let pooled = self.transformer(features);
+        let pooled = match &model.neck {
+            Neck::Transformer(t) => self.transformer(t, features),
+            Neck::Mean => self.mean("pooled", features),
+            Neck::Baseline(b) => self.baseline(b, features),
+        };
         let pos = self.pose_head("fc_position", pooled, &model.fc_position);
         let rot = self.pose_head("fc_rotation", pooled, &model.fc_rotation);
         let c = &model.config;

@@ -1,14 +1,17 @@
-//! The transformer half of the lowering: the Shape-First bridge, the layers (their pre-norms
-//! fused into the GEMMs after them), the final norm, the token mean and the pose heads.
+//! The transformer half of the lowering: the bridges (Shape-First, Patch-First, pooled), the
+//! layers (their pre-norms fused into the GEMMs after them), the final norm, the token mean and
+//! the pose heads.
 
 use super::{Act4, Builder, Prologue};
 use crate::gpu::graph::{Arg, TensorId};
 use crate::gpu::kernels::attention::{AttentionOp, AttentionParams, AttentionVariant};
 use crate::gpu::kernels::gemm::Residual;
 use crate::gpu::kernels::layernorm::{LayerNormOp, LayerNormParams};
+use crate::gpu::kernels::patches::{PatchOp, PatchParams};
 use crate::gpu::kernels::pooling::{PoolOp, PoolParams};
 use crate::gpu::kernels::Act;
-use crate::model::Linear;
+use crate::model::config::Bridge;
+use crate::model::{LayerNorm, Linear, Tokenizer, Transformer};
 
 impl Builder<'_> {
     pub(super) fn layer_norm(
@@ -16,7 +19,30 @@ impl Builder<'_> {
         label: &str,
         x: TensorId,
         rows: usize,
-        ln: &crate::model::LayerNorm,
+        ln: &LayerNorm,
+    ) -> TensorId {
+        self.layer_norm_then(label, x, rows, ln, None)
+    }
+
+    /// LayerNorm, then the per-image table `add` ([rows, dim]) added.
+    fn layer_norm_add(
+        &mut self,
+        label: &str,
+        x: TensorId,
+        rows: usize,
+        ln: &LayerNorm,
+        add: Arg,
+    ) -> TensorId {
+        self.layer_norm_then(label, x, rows, ln, Some(add))
+    }
+
+    fn layer_norm_then(
+        &mut self,
+        label: &str,
+        x: TensorId,
+        rows: usize,
+        ln: &LayerNorm,
+        add: Option<Arg>,
     ) -> TensorId {
         let dim = ln.weight.len();
         let out = self.graph.tensor(label, rows * dim);
@@ -25,35 +51,101 @@ impl Builder<'_> {
         let p = LayerNormParams {
             rows: rows as u32,
             dim: dim as u32,
+            residual_rows: if add.is_some() { rows as u32 } else { 0 },
+            ..Default::default()
+        };
+        let mut args = vec![Arg::Tensor(x), g, b, Arg::Tensor(out)];
+        args.extend(add);
+        self.graph.push(label, LayerNormOp { p }, args);
+        out
+    }
+
+    /// The mean over the rows (tokens or pixels) of each image: [rows, C] → [C].
+    pub(super) fn mean(&mut self, label: &str, x: Act4) -> TensorId {
+        let pooled = self.graph.tensor(label, x.c);
+        let p = PoolParams {
+            batch: 0,
+            tokens: (x.h * x.w) as u32,
+            dim: x.c as u32,
             ..Default::default()
         };
         self.graph.push(
             label,
-            LayerNormOp { p },
-            vec![Arg::Tensor(x), g, b, Arg::Tensor(out)],
+            PoolOp { p },
+            vec![Arg::Tensor(x.id), Arg::Tensor(pooled)],
         );
-        out
+        pooled
     }
 
-    /// Bridge, transformer, pooling: tokens [N, 1280] → pooled [dim].
-    pub(super) fn transformer(&mut self, features: Act4) -> TensorId {
+    /// The bridge: the feature map [h·w, C] → tokens [N, dim], the position embedding added.
+    fn tokens(&mut self, t: &Transformer, features: Act4) -> (TensorId, usize) {
         let model = self.model;
         let c = &model.config;
-        let n = features.h * features.w;
+        let dim = c.dim;
+        let pos = self.weight("pos_embedding", t.pos_embedding.clone());
+        match (&t.tokenizer, c.bridge) {
+            (Tokenizer::Embed(embed), bridge) => {
+                // Shape-First: the NHWC feature map already is [N, C] token-major; pooled: its
+                // mean is the one token.
+                let (rows, source) = match bridge {
+                    Bridge::Pooled => (1, self.mean("pooled_features", features)),
+                    _ => (features.h * features.w, features.id),
+                };
+                let x = self.graph.tensor("embed", rows * dim);
+                let add = (Residual::PerImage { rows: rows as u32 }, pos);
+                self.linear("embed", source, rows, embed, Act::None, add, x);
+                (x, rows)
+            }
+            (
+                Tokenizer::Patches {
+                    norm_in,
+                    linear,
+                    norm_out,
+                },
+                _,
+            ) => {
+                let [p1, p2] = c.patch_size;
+                let n = (features.h / p1) * (features.w / p2);
+                let width = p1 * p2 * features.c;
+                let patches = self.graph.tensor("patches", n * width);
+                let p = PatchParams {
+                    batch: 0,
+                    height: features.h as u32,
+                    width: features.w as u32,
+                    channels: features.c as u32,
+                    patch_h: p1 as u32,
+                    patch_w: p2 as u32,
+                    ..Default::default()
+                };
+                self.graph.push(
+                    "patches",
+                    PatchOp { p },
+                    vec![Arg::Tensor(features.id), Arg::Tensor(patches)],
+                );
+                let embedded = self.graph.tensor("patch_embed", n * dim);
+                self.normed_linear(
+                    "patch_embed",
+                    "patch_embed.norm_in",
+                    norm_in,
+                    patches,
+                    n,
+                    linear,
+                    Act::None,
+                    embedded,
+                );
+                let x = self.layer_norm_add("patch_embed.norm_out", embedded, n, norm_out, pos);
+                (x, n)
+            }
+        }
+    }
+
+    /// Bridge, transformer, pooling: the feature map → pooled [dim].
+    pub(super) fn transformer(&mut self, t: &Transformer, features: Act4) -> TensorId {
+        let model = self.model;
+        let c = &model.config;
         let (dim, inner) = (c.dim, c.inner());
-        // Shape-First: the NHWC feature map already is [N, 1280] token-major.
-        let mut x = self.graph.tensor("embed", n * dim);
-        let pos = self.weight("pos_embedding", model.pos_embedding.clone());
-        self.linear(
-            "embed",
-            features.id,
-            n,
-            &model.embed,
-            Act::None,
-            (Residual::PerImage { rows: n as u32 }, pos),
-            x,
-        );
-        for (i, layer) in model.layers.iter().enumerate() {
+        let (mut x, n) = self.tokens(t, features);
+        for (i, layer) in t.layers.iter().enumerate() {
             let name = format!("layer{i}");
             let qkv = self.graph.tensor(format!("{name}.qkv"), n * 3 * inner);
             self.normed_linear(
@@ -139,7 +231,7 @@ impl Builder<'_> {
             );
             x = x2;
         }
-        let xn = self.layer_norm("transformer.norm", x, n, &model.final_norm);
+        let xn = self.layer_norm("transformer.norm", x, n, &t.final_norm);
         let pooled = self.graph.tensor("pooled", dim);
         let p = PoolParams {
             batch: 0,

@@ -1,0 +1,312 @@
+//! §6: every system of the paper runs from a file on the GPU as on the CPU reference — ThermalLoc
+//! on ResNet-18/34, the Patch-First, pooled (ViNT-like) and no-transformer (EfficientNet-only)
+//! bridges, PoseNet (with and without MapNet's `mapnet.` prefix) and AtLoc — and the errors
+//! §6 asks for name their field.
+
+mod common;
+
+use common::*;
+use thermalloc::data::test_frames::synthetic_frame;
+use thermalloc::gpu::GpuEngine;
+use thermalloc::model::config::{Architecture, BackboneKind, Bridge, Rotation};
+use thermalloc::model::fixtures::{random_model, save, state_dict, tiny_config};
+use thermalloc::model::{Naming, Neck};
+use thermalloc::{cpu, Config, Model};
+
+/// Each system at a small size, by name.
+pub fn systems() -> Vec<(&'static str, Config)> {
+    let t = tiny_config;
+    let wide = || Config {
+        input_height: 128,
+        input_width: 192,
+        ..t()
+    };
+    vec![
+        (
+            "resnet18",
+            Config {
+                backbone: BackboneKind::ResNet18,
+                ..t()
+            },
+        ),
+        (
+            "resnet34",
+            Config {
+                backbone: BackboneKind::ResNet34,
+                ..t()
+            },
+        ),
+        (
+            "patch_first",
+            Config {
+                bridge: Bridge::PatchFirst,
+                patch_size: [2, 3],
+                ..wide()
+            },
+        ),
+        (
+            "patch_first resnet18",
+            Config {
+                bridge: Bridge::PatchFirst,
+                backbone: BackboneKind::ResNet18,
+                patch_size: [2, 1],
+                ..wide()
+            },
+        ),
+        (
+            "pooled",
+            Config {
+                bridge: Bridge::Pooled,
+                ..t()
+            },
+        ),
+        (
+            "none",
+            Config {
+                bridge: Bridge::None,
+                ..t()
+            },
+        ),
+        (
+            "posenet",
+            Config {
+                architecture: Architecture::PoseNet,
+                backbone: BackboneKind::ResNet34,
+                feat_dim: 64,
+                ..t()
+            },
+        ),
+        (
+            "atloc",
+            Config {
+                architecture: Architecture::AtLoc,
+                backbone: BackboneKind::ResNet18,
+                feat_dim: 64,
+                ..t()
+            },
+        ),
+    ]
+}
+
+fn frames(c: &Config) -> Vec<thermalloc::Frame> {
+    vec![
+        synthetic_frame(c.input_width, c.input_height, true, 1),
+        synthetic_frame(c.input_width + 9, c.input_height - 7, false, 2),
+        synthetic_frame(c.input_width, c.input_height, true, 3),
+    ]
+}
+
+#[test]
+fn every_system_runs_on_gpu_as_on_cpu() {
+    let dir = temp_dir("systems");
+    for (i, (name, config)) in systems().into_iter().enumerate() {
+        let model = random_model(&config, 300 + i as u64);
+        let path = dir.join(format!("{i}.safetensors"));
+        save(
+            &path,
+            &state_dict(&model, Naming::Torchvision),
+            Some(&config),
+        )
+        .unwrap();
+        let loaded = Model::load(&path).unwrap();
+        assert!(
+            loaded.unused_keys.is_empty(),
+            "{name}: {:?}",
+            loaded.unused_keys
+        );
+        let frames = frames(&config);
+        let want = cpu::infer(&loaded, &frames);
+        assert!(
+            (want[0].position - want[1].position).length() > 1e-3,
+            "{name}: the frames must give different poses"
+        );
+        let got = GpuEngine::new(gpu(), &loaded, 2)
+            .unwrap()
+            .infer(&frames)
+            .unwrap();
+        assert_poses_close(name, &got, &want, 1e-4);
+    }
+}
+
+#[test]
+fn posenet_and_atloc_give_log_quaternions_whatever_rotation_says() {
+    let c = Config::from_json(r#"{"architecture": "posenet", "rotation": "quaternion"}"#).unwrap();
+    assert_eq!(c.rotation, Rotation::LogQuaternion);
+    assert_eq!(
+        c.backbone,
+        BackboneKind::ResNet34,
+        "posenet's default backbone"
+    );
+    let c = Config::from_json(r#"{"architecture": "atloc", "backbone": "resnet18"}"#).unwrap();
+    assert_eq!(
+        (c.backbone, c.rotation),
+        (BackboneKind::ResNet18, Rotation::LogQuaternion)
+    );
+    // Fields of other systems are checked for type, and ignored.
+    let c = Config::from_json(r#"{"architecture": "posenet", "bridge": "pooled", "dim": 8}"#);
+    assert!(c.is_ok());
+    let err = Config::from_json(r#"{"feat_dim": "wide"}"#)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("feat_dim"), "{err}");
+}
+
+#[test]
+fn a_mapnet_checkpoint_loads_with_and_without_its_prefix() {
+    let dir = temp_dir("mapnet");
+    let (_, config) = systems().into_iter().find(|s| s.0 == "posenet").unwrap();
+    let model = random_model(&config, 5);
+    let dict = state_dict(&model, Naming::Torchvision);
+    assert!(dict
+        .iter()
+        .any(|e| e.0 == "feature_extractor.layer4.2.bn2.running_var"));
+    assert!(dict.iter().any(|e| e.0 == "fc_wpqr.weight"));
+    let prefixed: Vec<_> = dict
+        .iter()
+        .map(|(k, s, d)| (format!("mapnet.{k}"), s.clone(), d.clone()))
+        .collect();
+    let frames = frames(&config);
+    let mut poses = Vec::new();
+    for (name, d) in [("plain", &dict), ("mapnet", &prefixed)] {
+        let path = dir.join(format!("{name}.safetensors"));
+        save(&path, d, Some(&config)).unwrap();
+        let m = Model::load(&path).unwrap();
+        assert!(m.unused_keys.is_empty(), "{name}: {:?}", m.unused_keys);
+        assert!(matches!(m.neck, Neck::Baseline(_)));
+        poses.push(cpu::infer(&m, &frames));
+    }
+    assert_eq!(poses[0], poses[1]);
+    // A missing tensor names the key as the file has it.
+    let short: Vec<_> = prefixed
+        .into_iter()
+        .filter(|e| e.0 != "mapnet.fc_xyz.bias")
+        .collect();
+    let path = dir.join("short.safetensors");
+    save(&path, &short, Some(&config)).unwrap();
+    let err = Model::load(&path).unwrap_err().to_string();
+    assert!(err.contains("mapnet.fc_xyz.bias"), "{err}");
+}
+
+#[test]
+fn system_errors_name_their_field() {
+    let cases = [
+        (
+            r#"{"backbone": "resnet18", "padding": "tf_same"}"#,
+            "padding",
+        ),
+        (r#"{"architecture": "atloc", "feat_dim": 100}"#, "feat_dim"),
+        (
+            r#"{"bridge": "patch_first", "patch_size": [2, 4]}"#,
+            "patch_size",
+        ),
+        (
+            r#"{"architecture": "posenet", "backbone": "efficientnet_b0"}"#,
+            "backbone",
+        ),
+        (r#"{"architecture": "mapnet"}"#, "architecture"),
+        (r#"{"bridge": "vint"}"#, "bridge"),
+        (r#"{"patch_size": [3]}"#, "patch_size"),
+    ];
+    for (json, field) in cases {
+        let err = Config::from_json(json).unwrap_err().to_string();
+        assert!(err.contains(field), "{json}: {err}");
+    }
+    // 270×480 gives a 9×15 map: [2, 4] divides neither side, and the error says both sizes.
+    let err = Config::from_json(r#"{"bridge": "patch_first", "patch_size": [2, 4]}"#)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("9×15") && err.contains("[2, 4]"), "{err}");
+}
+
+/// Poses of `thermalloc infer` as rows of 7 numbers.
+fn infer_cli(
+    weights: &std::path::Path,
+    frames: &[std::path::PathBuf],
+    args: &[&str],
+    env: &[(&str, &str)],
+) -> Vec<[f64; 7]> {
+    let out = thermalloc()
+        .arg("infer")
+        .arg("--weights")
+        .arg(weights)
+        .args(args)
+        .args(frames)
+        .envs(env.iter().copied())
+        .output()
+        .unwrap();
+    assert_succeeded(&out);
+    String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let v: Vec<f64> = l.split(',').skip(1).map(|x| x.parse().unwrap()).collect();
+            v.try_into().unwrap()
+        })
+        .collect()
+}
+
+/// Every GPU choice at once (tiled GEMMs, fusion), the implicit-GEMM conv kernels, and f16, on
+/// the systems with new kernels, against the CPU reference through the command line.
+#[test]
+fn every_kernel_choice_runs_each_system() {
+    let dir = temp_dir("system-choices");
+    for (i, (name, config)) in systems().into_iter().enumerate() {
+        if !matches!(name, "resnet18" | "patch_first" | "pooled" | "atloc") {
+            continue;
+        }
+        let path = dir.join(format!("{i}.safetensors"));
+        let model = random_model(&config, 400 + i as u64);
+        save(
+            &path,
+            &state_dict(&model, Naming::Torchvision),
+            Some(&config),
+        )
+        .unwrap();
+        let frames: Vec<_> = frames(&config)
+            .iter()
+            .enumerate()
+            .map(|(j, f)| {
+                let p = dir.join(format!("{i}-{j}.png"));
+                f.save(&p).unwrap();
+                p
+            })
+            .collect();
+        let want = infer_cli(&path, &frames, &["--backend", "cpu"], &[]);
+        for (what, args, env, bound) in [
+            (
+                "GPU policy",
+                vec![],
+                vec![("THERMALLOC_POLICY", "gpu")],
+                1e-4,
+            ),
+            (
+                "implicit conv",
+                vec![],
+                vec![("THERMALLOC_CONV", "implicit")],
+                1e-4,
+            ),
+            ("f16", vec!["--precision", "f16"], vec![], 5e-3),
+        ] {
+            let mut args = args;
+            args.extend(["--backend", "gpu"]);
+            let got = infer_cli(&path, &frames, &args, &env);
+            let worst = got
+                .iter()
+                .zip(&want)
+                .flat_map(|(g, w)| {
+                    (0..7).map(move |k| {
+                        let scale = if k < 3 {
+                            config.position_std[k] as f64
+                        } else {
+                            1.0
+                        };
+                        (g[k] - w[k]).abs() / scale
+                    })
+                })
+                .fold(0.0, f64::max);
+            eprintln!("{name} {what}: {worst:.2e}");
+            assert!(worst <= bound, "{name} {what}: {worst:.2e} > {bound:.0e}");
+        }
+    }
+}
