@@ -4,6 +4,8 @@
 # target/release/thermalloc (or THERMALLOC_BIN) and python3 with torch (PYTHON to pick another).
 #   benches/gpu.sh           default weights made on the spot, 270×480, batch 1/8/64, f32 and f16
 #   benches/gpu.sh --quick   the tiny fixture at batch 1 and 8 (CI runs this on llvmpipe)
+#   benches/gpu.sh --systems every system of §6 (the paper's tables) at 270×480, batch 8; the
+#                            full run ends with this table too
 # A Vulkan loader or ICD brought along: VULKAN_LIB_DIR (libvulkan.so.1) joins LD_LIBRARY_PATH,
 # and the loader itself honours VK_ICD_FILENAMES (e.g. NVIDIA's nvidia_icd.json).
 # THERMALLOC_PYDEPS: a folder of extra Python packages (vit_pytorch, safetensors) for a

@@ -88,11 +88,46 @@ def torch_rows(weights: Path, batches: list[int], quick: bool) -> tuple[str, lis
     return name, rows
 
 
+def systems_table(binary: str, work: Path, batch: int, frames: int) -> list[dict]:
+    """Every system of the paper's tables (the ablation's rows) at 270×480 with random weights:
+    the engine at `batch` in f32, and PyTorch eager fp32 on the same weights."""
+    from thermalloc_train.ablation import SYSTEMS, slug
+
+    rows = []
+    for table, name, fields in SYSTEMS:
+        if fields.get("bridge") == "patch_first":
+            fields = {**fields, "patch_size": [3, 3]}
+        subprocess.run([binary, "fixtures", "--config", json.dumps(fields), "--name", slug(name),
+                        "--out", str(work)], check=True, stdout=subprocess.DEVNULL)
+        weights = work / f"{slug(name)}.safetensors"
+        r = engine_bench(binary, weights, batch, frames, "f32")
+        row = {"table": table, "system": name, "config": fields, **{k: r.get(k) for k in (
+            "frames_per_second", "ms_per_frame_median", "gflop_per_frame", "gflops_per_second",
+            "batch", "dispatches", "adapter", "error")}}
+        device, torch_results = torch_rows(weights, [batch], quick=True)
+        eager = next((t for t in torch_results if t["system"] == "PyTorch eager fp32"), {})
+        row.update(torch_device=device, torch_ms_per_frame=eager.get("ms_per_frame"))
+        rows.append(row)
+        print(f"{table:<5} {name:<44} {row['gflop_per_frame'] or 0:>8.3f} GFLOP "
+              f"{row['frames_per_second'] or 0:>8.2f} frames/s (batch {row['batch']}) "
+              f"{row['gflops_per_second'] or 0:>7.1f} GFLOP/s; PyTorch eager "
+              f"{eager.get('ms_per_frame', float('nan')):.1f} ms/frame on {device}", flush=True)
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="the tiny config at batch 1 and 8")
+    ap.add_argument("--systems", action="store_true",
+                    help="only the table of §6's systems at 270×480, batch 8 (the full run ends with it)")
     ap.add_argument("--bin", default=str(ROOT / "target" / "release" / "thermalloc"))
     args = ap.parse_args()
+    if args.systems:
+        rows = systems_table(args.bin, Path(tempfile.mkdtemp(prefix="thermalloc-systems-")), 8, 16)
+        out = os.environ.get("OUT")
+        if out:
+            (Path(out) / "systems_bench.json").write_text(json.dumps(rows, indent=2))
+        return
     plan = QUICK if args.quick else FULL
     work = Path(tempfile.mkdtemp(prefix="thermalloc-gpu-bench-"))
     if args.quick:
@@ -148,9 +183,11 @@ def main() -> None:
         p = profile["profile"]
         print(f"profile (f32, batch {p['batch']}): {profile['dispatches']} dispatches, "
               f"{p['gpu_ms_total']:.2f} GPU ms per batch")
+    systems = [] if args.quick else systems_table(args.bin, work, 8, 128)
     report = {"quick": args.quick, "weights": weights.name, "gflop_per_frame": gflop,
               "adapter": adapter, "torch_device": device, "rows": rows,
-              "profile": profile.get("profile"), "dispatches": profile.get("dispatches")}
+              "profile": profile.get("profile"), "dispatches": profile.get("dispatches"),
+              "systems": systems}
     out = os.environ.get("OUT")
     if out:
         path = Path(out) / "gpu_bench.json"

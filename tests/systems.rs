@@ -310,3 +310,46 @@ fn every_kernel_choice_runs_each_system() {
         }
     }
 }
+
+/// The cost model's FLOPs per frame against the GPU graph's own op shapes, for every system and
+/// both ways of running a conv: the implicit kernels count the same multiply-adds; im2col's GEMMs
+/// also multiply the ResNet stem's zero column (K = 7·7·3 = 147 padded to 148).
+#[test]
+fn every_system_costs_what_its_graph_computes() {
+    use thermalloc::gpu::kernels::VariantPolicy;
+    use thermalloc::gpu::lowering::build_graph;
+    use thermalloc::model::cost::flops_per_frame;
+    use thermalloc::model::resnet;
+    for (name, config) in systems() {
+        let model = random_model(&config, 9);
+        let cost = flops_per_frame(&model.config);
+        let implicit = VariantPolicy {
+            implicit_conv: true,
+            ..Default::default()
+        };
+        let graph = build_graph(&model, implicit).graph;
+        assert_eq!(graph.flops_per_image(), cost, "{name}, implicit convs");
+        let padding = match config.backbone.is_resnet() {
+            true => {
+                let (h, w) = (
+                    resnet::stem_sizes(config.input_height).0,
+                    resnet::stem_sizes(config.input_width).0,
+                );
+                2 * (h * w * resnet::STEM_OUT) as u64
+            }
+            false => 0,
+        };
+        let graph = build_graph(&model, Default::default()).graph;
+        assert_eq!(graph.flops_per_image(), cost + padding, "{name}, im2col");
+    }
+    // ResNet-34 at 224×224: torchvision lists 3.66 GMAC (its fc, 0.0005, included).
+    let r34 = Config {
+        input_height: 224,
+        input_width: 224,
+        bridge: Bridge::None,
+        backbone: BackboneKind::ResNet34,
+        ..Config::default()
+    };
+    let backbone_gmac = flops_per_frame(&r34) as f64 / 2e9;
+    assert!((backbone_gmac - 3.66).abs() < 0.005, "{backbone_gmac}");
+}

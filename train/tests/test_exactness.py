@@ -80,6 +80,11 @@ def test_pytorch_and_engine_agree(tmp_path, thermalloc_bin, name, fields, sizes)
     model.eval()
     weights = str(tmp_path / f"{name}.safetensors")
     save(model, weights)
+    # `info` counts the parameters as PyTorch does (BN statistics are buffers).
+    info = subprocess.run([thermalloc_bin, "info", "--weights", weights], check=True, capture_output=True,
+                          text=True).stdout
+    total = int(info.split("parameters:")[1].split("total ")[1].split()[0])
+    assert total == sum(p.numel() for p in model.parameters()), info
     rng = np.random.default_rng(3)
     frames = [write_png(str(tmp_path / f"f{i}.png"), random_frame(rng, h, w, s)) for i, (h, w, s) in enumerate(sizes)]
     with torch.no_grad():

@@ -74,3 +74,35 @@ def test_fit_writes_checkpoints_and_resumes(tmp_path):
     # Positions are normalised by the training set: mean of x over 0..3 is 1.5.
     assert abs(model.cfg.position_mean[0] - 1.5) < 1e-6
     assert model.cfg.input_width == 48
+
+
+def test_the_ablation_runs_end_to_end_on_the_synthetic_scene(tmp_path, thermalloc_bin, monkeypatch):
+    import json
+    import subprocess
+
+    from thermalloc_train.ablation import SYSTEMS
+    from thermalloc_train.fit import main
+
+    monkeypatch.setenv("THERMALLOC_TUNE", "off")  # the fixed policy: tuning would only cost time here
+    passes = []
+    for p in range(3):
+        d = str(tmp_path / f"pass{p}")
+        subprocess.run([thermalloc_bin, "synth", "--out", d, "--frames", "8", "--pass", str(p), "--seed", "7",
+                        "--width", "48", "--height", "32"], check=True, capture_output=True)
+        passes.append(d)
+    out = tmp_path / "ablation"
+    shared = dict(input_height=32, input_width=48, dim=16, depth=1, heads=2, dim_head=8, mlp_dim=16, head_hidden=8,
+                  feat_dim=16, patch_size=[1, 2])
+    # AtLoc, ThermalLoc, EfficientNet-only, Patch-First: a baseline, a transformer and a bridge.
+    rows = [i + 1 for i, s in enumerate(SYSTEMS) if s[1].split(" ")[0] in ("AtLoc", "ThermalLoc", "Patch-First")][:3]
+    rows.append(next(i + 1 for i, s in enumerate(SYSTEMS) if s[2] == {"bridge": "none"}))
+    main(["ablation", "--train", passes[0], passes[1], "--val", passes[2], "--out", str(out), "--epochs", "1",
+          "--batch", "4", "--config", json.dumps(shared), "--systems", ",".join(map(str, rows)),
+          "--thermalloc", thermalloc_bin, "--bench-batch", "2"])
+    table = json.loads((out / "ablation.json").read_text())
+    assert [r["system"] for r in table] == [SYSTEMS[i - 1][1] for i in rows]
+    for r in table:
+        assert r["frames"] == 8 and r["frames_per_second"] > 0 and r["gflop_per_frame"] > 0, r
+        assert r["median_rotation_deg"] > 0 and r["mean_position_m"] > 0, r
+    md = (out / "ablation.md").read_text()
+    assert md.startswith("| table | system |") and all(s in md for s in (r["system"] for r in table))
