@@ -145,6 +145,7 @@ fn conv_vec4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
 // One invocation per (output pixel, tap) copies that tap's C_in channels, so the index
 // arithmetic (integer division is scalar on llvmpipe) is paid once per channel run.
 //   im2col_vec4: C_in a multiple of 4 (every conv after a ResNet's stem), vec4 copies.
+//   im2col_coalesced (last): the same for GPUs, one vec4 per invocation.
 @group(0) @binding(11) var<storage, read> xi: array<real>;
 @group(0) @binding(12) var<storage, read_write> cols: array<real>;
 @group(0) @binding(13) var<storage, read> xi4: array<real4>;
@@ -207,4 +208,24 @@ fn im2col_vec4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
         }
         cols4[dst + c] = real4(v);
     }
+}
+
+// im2col_coalesced, for GPUs: one vec4 of channels per invocation, neighbouring lanes on
+// neighbouring vec4s of one tap, so each warp's loads and stores are contiguous runs. C_in a
+// multiple of 4.
+@compute @workgroup_size(64)
+fn im2col_coalesced(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                    @builtin(local_invocation_id) lid: vec3<u32>) {
+    let c4n = p.in_ch / 4u;
+    let taps = p.kernel * p.kernel;
+    let id = flat_id(wid, nwg, lid);
+    if (id >= p.batch * p.out_height * p.out_width * taps * c4n) {
+        return;
+    }
+    let at = im2col_source(id / c4n, taps * p.in_ch);
+    var v = vec4<f32>(0.0);
+    if (at.x >= 0) {
+        v = vec4<f32>(xi4[u32(at.x) / 4u + id % c4n]);
+    }
+    cols4[u32(at.y) / 4u + id % c4n] = real4(v);
 }

@@ -13,16 +13,6 @@ use thermalloc::Config;
 
 const BOUND: f64 = 5e-5;
 
-fn parse(csv: &str) -> Vec<[f64; 7]> {
-    csv.lines()
-        .skip(1)
-        .map(|l| {
-            let v: Vec<f64> = l.split(',').skip(1).map(|x| x.parse().unwrap()).collect();
-            v.try_into().unwrap()
-        })
-        .collect()
-}
-
 #[test]
 fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant() {
     let dir = temp_dir("fidelity");
@@ -59,7 +49,7 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
             .output()
             .unwrap();
         assert_succeeded(&out);
-        parse(&String::from_utf8(out.stdout).unwrap())
+        parse_poses(&String::from_utf8(out.stdout).unwrap())
     };
     let want = infer(&[], "cpu", "f32");
     let off = [("THERMALLOC_TUNE", "off")];

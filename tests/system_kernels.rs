@@ -132,10 +132,26 @@ fn conv_matches_conv2d_bn_residual_and_activation() {
             }
             // The same conv as im2col (columns poisoned too) and each GEMM variant, the
             // shortcut added before the activation.
-            let im2col = Im2colOp { p };
             let cols = Im2colOp::columns(&p) as usize;
             let a = s.poisoned(n * oh * ow * cols);
+            // Both forms write the same columns: the GPU one is checked against the other.
+            let gpu_form = Im2colOp { p, coalesced: true };
+            s.run(&cache, &gpu_form, Batch::of(n as u32), &[&xb, &a]);
+            let coalesced = s.read(&a, n * oh * ow * cols);
+            let im2col = Im2colOp {
+                p,
+                coalesced: false,
+            };
+            let a = s.poisoned(n * oh * ow * cols);
             s.run(&cache, &im2col, Batch::of(n as u32), &[&xb, &a]);
+            let cpu_form = s.read(&a, n * oh * ow * cols);
+            let same = coalesced.iter().zip(&cpu_form).all(|(x, y)| x == y);
+            assert!(
+                same,
+                "{} and {} differ: {what}",
+                gpu_form.variant(),
+                im2col.variant()
+            );
             let mut w_kn = ConvOp::layout_weight(&wf, cout, cin, k);
             w_kn.resize(cols * cout, 0.0);
             let wkb = s.input("w_kn", &w_kn);

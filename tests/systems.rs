@@ -235,15 +235,7 @@ fn infer_cli(
         .output()
         .unwrap();
     assert_succeeded(&out);
-    String::from_utf8(out.stdout)
-        .unwrap()
-        .lines()
-        .skip(1)
-        .map(|l| {
-            let v: Vec<f64> = l.split(',').skip(1).map(|x| x.parse().unwrap()).collect();
-            v.try_into().unwrap()
-        })
-        .collect()
+    parse_poses(&String::from_utf8(out.stdout).unwrap())
 }
 
 /// Every GPU choice at once (tiled GEMMs, fusion), the implicit-GEMM conv kernels, and f16, on

@@ -116,6 +116,18 @@ pub fn random_model(config: &Config, seed: u64) -> Model {
             attention,
         })
     } else if c.runs_transformer() {
+        // Layers drawn before the bridge, as the first fixtures were (their bytes stay put).
+        let inner = c.inner();
+        let layers = (0..c.depth)
+            .map(|_| TransformerLayer {
+                attn_norm: r.layer_norm(c.dim),
+                to_qkv: r.linear(3 * inner, c.dim, false),
+                to_out: c.has_to_out().then(|| r.linear(c.dim, inner, true)),
+                ff_norm: r.layer_norm(c.dim),
+                ff1: r.linear(c.mlp_dim, c.dim, true),
+                ff2: r.linear(c.dim, c.mlp_dim, true),
+            })
+            .collect();
         let tokenizer = match c.bridge {
             Bridge::PatchFirst => {
                 let width = c.patch_size[0] * c.patch_size[1] * channels;
@@ -128,18 +140,7 @@ pub fn random_model(config: &Config, seed: u64) -> Model {
             _ => Tokenizer::Embed(r.linear(c.dim, channels, true)),
         };
         let n = c.tokens_for(c.input_height, c.input_width);
-        let inner = c.inner();
         let pos_embedding = r.symmetric(n * c.dim, 0.5);
-        let layers = (0..c.depth)
-            .map(|_| TransformerLayer {
-                attn_norm: r.layer_norm(c.dim),
-                to_qkv: r.linear(3 * inner, c.dim, false),
-                to_out: c.has_to_out().then(|| r.linear(c.dim, inner, true)),
-                ff_norm: r.layer_norm(c.dim),
-                ff1: r.linear(c.mlp_dim, c.dim, true),
-                ff2: r.linear(c.dim, c.mlp_dim, true),
-            })
-            .collect();
         Neck::Transformer(Transformer {
             tokenizer,
             pos_embedding,

@@ -188,3 +188,14 @@ impl Store<'_> {
         self.precision.name()
     }
 }
+
+/// The poses of `thermalloc infer`'s CSV, 7 numbers a row (the frame column dropped).
+pub fn parse_poses(csv: &str) -> Vec<[f64; 7]> {
+    csv.lines()
+        .skip(1)
+        .map(|l| {
+            let v: Vec<f64> = l.split(',').skip(1).map(|x| x.parse().unwrap()).collect();
+            v.try_into().unwrap()
+        })
+        .collect()
+}

@@ -135,14 +135,14 @@ fn report(
         m = m.resized_for_figures(h, w)?;
     }
     let c = &m.config;
+    let tokens = match m.tokens() {
+        0 => "none (no transformer)".to_string(),
+        n => format!("N = {n}"),
+    };
     writeln!(
         s,
-        "tokens: N = {} ({}×{} grid at {}×{} input)",
-        m.tokens(),
-        m.grid.0,
-        m.grid.1,
-        c.input_height,
-        c.input_width
+        "tokens: {tokens} ({}×{} grid at {}×{} input)",
+        m.grid.0, m.grid.1, c.input_height, c.input_width
     )
     .unwrap();
     if m.tokens() != file_model.tokens() {

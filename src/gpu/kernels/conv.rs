@@ -185,6 +185,10 @@ const IM2COL_VEC4_BINDINGS: &[(u32, Access)] = &[(13, Access::Read), (14, Access
 #[derive(Clone, Debug, PartialEq)]
 pub struct Im2colOp {
     pub p: ConvParams,
+    /// One vec4 per invocation, lanes along the channels (GPUs: coalesced); else one tap's
+    /// channel run per invocation (llvmpipe: index arithmetic once per run). C_in a multiple
+    /// of 4 for either vec4 form.
+    pub coalesced: bool,
 }
 
 impl Im2colOp {
@@ -193,9 +197,13 @@ impl Im2colOp {
         (p.kernel * p.kernel * p.in_ch).div_ceil(4) * 4
     }
 
-    /// Whether the vec4 copies run it (C_in a multiple of 4).
-    pub fn vec4(&self) -> bool {
-        self.p.in_ch.is_multiple_of(4)
+    /// Which entry point runs it.
+    fn entry(&self) -> (&'static str, &'static [(u32, Access)]) {
+        match (self.p.in_ch.is_multiple_of(4), self.coalesced) {
+            (false, _) => ("im2col", IM2COL_BINDINGS),
+            (true, false) => ("im2col_vec4", IM2COL_VEC4_BINDINGS),
+            (true, true) => ("im2col_coalesced", IM2COL_VEC4_BINDINGS),
+        }
     }
 }
 
@@ -205,17 +213,12 @@ impl KernelOp for Im2colOp {
     }
 
     fn variant(&self) -> &'static str {
-        match self.vec4() {
-            true => "im2col_vec4",
-            false => "im2col",
-        }
+        self.entry().0
     }
 
     fn pipeline(&self) -> PipelineSpec {
-        match self.vec4() {
-            true => PipelineSpec::plain(&SHADER, "im2col_vec4", IM2COL_VEC4_BINDINGS),
-            false => PipelineSpec::plain(&SHADER, "im2col", IM2COL_BINDINGS),
-        }
+        let (entry, bindings) = self.entry();
+        PipelineSpec::plain(&SHADER, entry, bindings)
     }
 
     fn uniform(&self, batch: Batch) -> Vec<u8> {
@@ -227,7 +230,11 @@ impl KernelOp for Im2colOp {
 
     fn grid(&self, batch: Batch) -> Grid {
         let p = &self.p;
-        Grid::Flat(batch.images * p.out_height * p.out_width * p.kernel * p.kernel)
+        let per_tap = match self.entry().0 {
+            "im2col_coalesced" => p.in_ch / 4,
+            _ => 1,
+        };
+        Grid::Flat(batch.images * p.out_height * p.out_width * p.kernel * p.kernel * per_tap)
     }
 
     fn bytes(&self, batch: Batch) -> u64 {
@@ -251,13 +258,14 @@ pub fn catalogue() -> Vec<Interface> {
             params: ParamsLayout::of::<ConvParams>(),
         })
         .collect();
-    for in_ch in [3, 4] {
+    for (in_ch, coalesced) in [(3, false), (4, false), (4, true)] {
         all.push(Interface {
             spec: Im2colOp {
                 p: ConvParams {
                     in_ch,
                     ..Default::default()
                 },
+                coalesced,
             }
             .pipeline(),
             params: ParamsLayout::of::<ConvParams>(),

@@ -334,6 +334,9 @@ mod tests {
         let p = op.params(Batch::of(3));
         assert_eq!((p.m, p.residual_rows), (18, 6));
         assert_eq!(op.flops_per_image(), 2 * 6 * 8 * 4);
-        assert_eq!(op.pipeline().constants, vec![("ACT", 1), ("NORM", 0)]);
+        assert_eq!(
+            op.pipeline().constants,
+            vec![("ACT", 1), ("NORM", 0), ("SHORTCUT", 0)]
+        );
     }
 }

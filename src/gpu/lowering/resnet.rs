@@ -48,7 +48,10 @@ impl Builder<'_> {
             let a = self.graph.tensor(format!("{label}.im2col"), oh * ow * cols);
             self.graph.push(
                 format!("{label}.im2col"),
-                Im2colOp { p },
+                Im2colOp {
+                    p,
+                    coalesced: self.policy.workgroup_tiles,
+                },
                 vec![Arg::Tensor(x.id), Arg::Tensor(a)],
             );
             let mut w_kn = w_layout;
