@@ -243,6 +243,22 @@ impl KernelOp for Im2colOp {
         let cols = b * (p.out_height * p.out_width * Im2colOp::columns(p)) as u64;
         f32_bytes(b * (p.height * p.width * p.in_ch) as u64 + cols)
     }
+
+    /// Both vec4 forms write the same columns; which is faster is the adapter's to say.
+    fn candidates(&self, _adapter: Adapter) -> Vec<Box<dyn KernelOp>> {
+        if !self.p.in_ch.is_multiple_of(4) {
+            return Vec::new();
+        }
+        [false, true]
+            .into_iter()
+            .map(|coalesced| -> Box<dyn KernelOp> {
+                Box::new(Im2colOp {
+                    coalesced,
+                    ..self.clone()
+                })
+            })
+            .collect()
+    }
 }
 
 pub fn catalogue() -> Vec<Interface> {
