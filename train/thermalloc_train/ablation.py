@@ -80,7 +80,7 @@ def run(a):
         with open(os.path.join(eval_dir, "summary.json")) as f:
             summary = json.load(f)["average"]
         bench = engine_json(binary, ["bench", "--weights", weights, "--batch", str(a.bench_batch),
-                                     "--frames", str(2 * a.bench_batch), "--json"])
+                                     "--frames", str(8 * a.bench_batch), "--json"])
         rows.append({"table": table, "system": name, "config": cfg, "weights": weights,
                      "median_position_m": summary["median_position_m"],
                      "median_rotation_deg": summary["median_rotation_deg"],
