@@ -216,7 +216,7 @@ pub struct VariantPolicy {
     pub forced_depthwise: Option<depthwise::DepthwiseVariant>,
     pub forced_attention: Option<attention::AttentionVariant>,
     /// Dense k×k convs (ResNet) as the conv kernels' implicit GEMM rather than im2col and the
-    /// GEMM kernels. Off by default: on llvmpipe im2col and the subgroup GEMM were ~5× faster;
+    /// GEMM kernels. Off by default: on llvmpipe im2col and the subgroup GEMM were ~3× faster;
     /// forced by `THERMALLOC_CONV=implicit`.
     pub implicit_conv: bool,
 }
