@@ -265,7 +265,7 @@ fn half_precision_files_widen_to_the_same_model() {
         let m = Model::load(&path).unwrap();
         let want: Vec<f32> = t.iter().find(|e| e.0 == "embed.weight").unwrap().2.clone();
         let tol = if dtype == Dtype::F16 { 1e-3 } else { 8e-3 };
-        let Some(Tokenizer::Embed(embed)) = m.neck.transformer().map(|t| &t.tokenizer) else {
+        let Some(Tokenizer::Pixels(embed)) = m.neck.transformer().map(|t| &t.tokenizer) else {
             panic!("a Shape-First model has embed");
         };
         for (g, w) in embed.weight.iter().zip(&want) {

@@ -106,10 +106,7 @@ fn conv_matches_conv2d_bn_residual_and_activation() {
                 has_residual: with_residual as u32,
             };
             let want = nhwc(&want);
-            assert_eq!(
-                ConvVariant::choose(&p, Default::default()) == ConvVariant::Vec4,
-                cout % 8 == 0
-            );
+            assert_eq!(ConvVariant::choose(&p) == ConvVariant::Vec4, cout % 8 == 0);
             let what = format!(
                 "{n}x{cin}x{h}x{w}→{cout} k{k} s{stride} {act:?} {}",
                 s.name()

@@ -6,7 +6,7 @@ pub mod preprocess;
 
 use crate::data::frame::Frame;
 use crate::model::arch::axis_pad;
-use crate::model::config::{Bridge, Config};
+use crate::model::config::Config;
 use crate::model::resnet::BasicBlock;
 use crate::model::{
     Backbone, Baseline, ConvBn, Linear, MbConv, Model, Neck, Tokenizer, Transformer,
@@ -138,17 +138,14 @@ fn pixel_tokens(f: &Tensor4) -> Vec<f64> {
 /// Bridge, transformer and pooling: features [n, C, h, w] → pooled [n, dim].
 pub fn transformer(m: &Model, t: &Transformer, f: &Tensor4) -> Vec<f64> {
     let c = &m.config;
-    let mut x = match (&t.tokenizer, c.bridge) {
-        (Tokenizer::Embed(embed), Bridge::Pooled) => ops::linear(&ops::mean_hw(f), embed),
-        (Tokenizer::Embed(embed), _) => ops::linear(&pixel_tokens(f), embed),
-        (
-            Tokenizer::Patches {
-                norm_in,
-                linear,
-                norm_out,
-            },
-            _,
-        ) => {
+    let mut x = match &t.tokenizer {
+        Tokenizer::Pooled(embed) => ops::linear(&ops::mean_hw(f), embed),
+        Tokenizer::Pixels(embed) => ops::linear(&pixel_tokens(f), embed),
+        Tokenizer::Patches {
+            norm_in,
+            linear,
+            norm_out,
+        } => {
             let p = ops::patches(f, c.patch_size[0], c.patch_size[1]);
             let y = ops::linear(&ops::layer_norm(&p, norm_in), linear);
             ops::layer_norm(&y, norm_out)

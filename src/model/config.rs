@@ -52,6 +52,11 @@ pub enum Architecture {
 
 impl Architecture {
     pub const NAMES: [&str; 3] = ["thermalloc", "posenet", "atloc"];
+    const ALL: [Architecture; 3] = [
+        Architecture::ThermalLoc,
+        Architecture::PoseNet,
+        Architecture::AtLoc,
+    ];
 
     pub fn name(self) -> &'static str {
         Self::NAMES[self as usize]
@@ -60,6 +65,22 @@ impl Architecture {
     /// PoseNet and AtLoc: a ResNet, a feature Linear, `fc_xyz`/`fc_wpqr`.
     pub fn is_baseline(self) -> bool {
         self != Architecture::ThermalLoc
+    }
+
+    /// The prefix of the backbone's keys: PoseNet's and AtLoc's code call it `feature_extractor`.
+    pub fn backbone_root(self) -> &'static str {
+        match self.is_baseline() {
+            true => "feature_extractor.",
+            false => "backbone.",
+        }
+    }
+
+    /// The keys of the position and rotation heads.
+    pub fn head_names(self) -> [&'static str; 2] {
+        match self.is_baseline() {
+            true => ["fc_xyz", "fc_wpqr"],
+            false => ["fc_position", "fc_rotation"],
+        }
     }
 }
 
@@ -73,6 +94,11 @@ pub enum BackboneKind {
 
 impl BackboneKind {
     pub const NAMES: [&str; 3] = ["efficientnet_b0", "resnet18", "resnet34"];
+    const ALL: [BackboneKind; 3] = [
+        BackboneKind::EfficientNetB0,
+        BackboneKind::ResNet18,
+        BackboneKind::ResNet34,
+    ];
 
     pub fn name(self) -> &'static str {
         Self::NAMES[self as usize]
@@ -103,6 +129,12 @@ pub enum Bridge {
 
 impl Bridge {
     pub const NAMES: [&str; 4] = ["shape_first", "patch_first", "pooled", "none"];
+    const ALL: [Bridge; 4] = [
+        Bridge::ShapeFirst,
+        Bridge::PatchFirst,
+        Bridge::Pooled,
+        Bridge::None,
+    ];
 
     pub fn name(self) -> &'static str {
         Self::NAMES[self as usize]
@@ -208,10 +240,10 @@ pub const SYSTEM_FIELDS: &[&str] = &[
     "feat_dim",
 ];
 
-/// The index of a string field's value among `names`.
-fn named_choice(name: &str, v: &Value, names: &[&str]) -> Result<usize> {
+/// The value of a string field among `names`, as the matching entry of `values`.
+fn named_choice<T: Copy>(name: &str, v: &Value, names: &[&str], values: &[T]) -> Result<T> {
     let s = choice(name, v, names)?;
-    Ok(names.iter().position(|n| *n == s).unwrap_or(0))
+    Ok(values[names.iter().position(|n| *n == s).unwrap_or(0)])
 }
 
 fn usize_field(name: &str, v: &Value, min: usize, max: usize) -> Result<usize> {
@@ -324,28 +356,14 @@ impl Config {
                 "sharpen" => c.sharpen = f32_field(name, v)?,
                 "sigma" => c.sigma = f32_field(name, v)?,
                 "architecture" => {
-                    c.architecture = match named_choice(name, v, &Architecture::NAMES)? {
-                        0 => Architecture::ThermalLoc,
-                        1 => Architecture::PoseNet,
-                        _ => Architecture::AtLoc,
-                    }
+                    c.architecture =
+                        named_choice(name, v, &Architecture::NAMES, &Architecture::ALL)?
                 }
                 "backbone" => {
                     backbone_given = true;
-                    c.backbone = match named_choice(name, v, &BackboneKind::NAMES)? {
-                        0 => BackboneKind::EfficientNetB0,
-                        1 => BackboneKind::ResNet18,
-                        _ => BackboneKind::ResNet34,
-                    }
+                    c.backbone = named_choice(name, v, &BackboneKind::NAMES, &BackboneKind::ALL)?
                 }
-                "bridge" => {
-                    c.bridge = match named_choice(name, v, &Bridge::NAMES)? {
-                        0 => Bridge::ShapeFirst,
-                        1 => Bridge::PatchFirst,
-                        2 => Bridge::Pooled,
-                        _ => Bridge::None,
-                    }
-                }
+                "bridge" => c.bridge = named_choice(name, v, &Bridge::NAMES, &Bridge::ALL)?,
                 "patch_size" => {
                     let pair = v.as_array().filter(|a| a.len() == 2).ok_or_else(|| {
                         Error::field(name, format!("expected [height, width], found {v}"))

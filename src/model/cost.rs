@@ -67,7 +67,7 @@ pub fn parameter_counts(m: &Model) -> ParameterCounts {
     let (bridge, transformer) = match &m.neck {
         Neck::Transformer(t) => {
             let tokenizer = match &t.tokenizer {
-                Tokenizer::Embed(l) => linear(l),
+                Tokenizer::Pixels(l) | Tokenizer::Pooled(l) => linear(l),
                 Tokenizer::Patches {
                     norm_in,
                     linear: l,

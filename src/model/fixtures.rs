@@ -137,7 +137,8 @@ pub fn random_model(config: &Config, seed: u64) -> Model {
                     norm_out: r.layer_norm(c.dim),
                 }
             }
-            _ => Tokenizer::Embed(r.linear(c.dim, channels, true)),
+            Bridge::Pooled => Tokenizer::Pooled(r.linear(c.dim, channels, true)),
+            _ => Tokenizer::Pixels(r.linear(c.dim, channels, true)),
         };
         let n = c.tokens_for(c.input_height, c.input_width);
         let pos_embedding = r.symmetric(n * c.dim, 0.5);
@@ -266,14 +267,11 @@ fn push_layer_norm(out: &mut Vec<Entry>, name: &str, ln: &LayerNorm) {
 pub fn state_dict(m: &Model, naming: Naming) -> Vec<Entry> {
     let c = &m.config;
     let mut out = Vec::new();
-    let root = match c.architecture.is_baseline() {
-        true => "feature_extractor.",
-        false => "backbone.",
-    };
+    let root = c.architecture.backbone_root();
     match &m.backbone {
         Backbone::EfficientNet(e) => push_efficientnet(&mut out, e, naming),
         Backbone::ResNet(net) => {
-            let (conv, bn) = (format!("{root}conv1"), format!("{root}bn1"));
+            let (conv, bn) = resnet::stem_names(root);
             push_conv_bn(&mut out, &conv, &bn, &net.stem);
             for b in &net.blocks {
                 let [c1, c2, ds] = resnet::conv_names(&b.spec, root);
@@ -298,10 +296,7 @@ pub fn state_dict(m: &Model, naming: Naming) -> Vec<Entry> {
             }
         }
     }
-    let names = match c.architecture.is_baseline() {
-        true => ["fc_xyz", "fc_wpqr"],
-        false => ["fc_position", "fc_rotation"],
-    };
+    let names = c.architecture.head_names();
     for (name, layers) in names.into_iter().zip([&m.fc_position, &m.fc_rotation]) {
         match layers.as_slice() {
             [one] => push_linear(&mut out, name, one, false),
@@ -334,7 +329,7 @@ fn push_efficientnet(out: &mut Vec<Entry>, e: &EfficientNet, naming: Naming) {
 
 fn push_transformer(out: &mut Vec<Entry>, c: &Config, t: &Transformer) {
     match &t.tokenizer {
-        Tokenizer::Embed(l) => push_linear(out, "embed", l, false),
+        Tokenizer::Pixels(l) | Tokenizer::Pooled(l) => push_linear(out, "embed", l, false),
         Tokenizer::Patches {
             norm_in,
             linear,

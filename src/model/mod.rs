@@ -285,25 +285,17 @@ impl Model {
         let c = &config;
         // PoseNet and AtLoc name their ResNet `feature_extractor.`; MapNet's wrapper adds a
         // leading `mapnet.` to every key.
-        let baseline = c.architecture.is_baseline();
-        if baseline && store.contains("mapnet.feature_extractor.conv1.weight") {
+        let root = c.architecture.backbone_root();
+        if c.architecture.is_baseline() && store.contains(&format!("mapnet.{root}conv1.weight")) {
             store.set_prefix("mapnet.");
         }
-        let root = if baseline {
-            "feature_extractor."
-        } else {
-            "backbone."
-        };
         let backbone = match c.backbone {
             BackboneKind::EfficientNetB0 => Backbone::EfficientNet(efficientnet(store)?),
             kind => Backbone::ResNet(resnet::load(store, root, kind)?),
         };
         let grid = arch::feature_size(c, c.input_height, c.input_width);
         let neck = neck::load(store, c, grid)?;
-        let (pos_name, rot_name) = match baseline {
-            true => ("fc_xyz", "fc_wpqr"),
-            false => ("fc_position", "fc_rotation"),
-        };
+        let [pos_name, rot_name] = c.architecture.head_names();
         let fc_position = pose_head(store, pos_name, c, 3)?;
         let fc_rotation = pose_head(store, rot_name, c, c.rotation.outputs())?;
         let unused_keys = store.unused().into_iter().map(String::from).collect();

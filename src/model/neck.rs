@@ -9,8 +9,10 @@ use crate::error::{Error, Result};
 
 #[derive(Clone, Debug)]
 pub enum Tokenizer {
-    /// `embed` per token: every pixel a token (shape_first) or one token, the mean (pooled).
-    Embed(Linear),
+    /// Shape-First: `embed` on every pixel, token y·w + x.
+    Pixels(Linear),
+    /// Pooled (ViNT-like): `embed` on the mean over h×w, one token.
+    Pooled(Linear),
     /// patch_first: `to_patch_embedding.{1,2,3}`, LayerNorm → Linear → LayerNorm.
     Patches {
         norm_in: LayerNorm,
@@ -81,9 +83,8 @@ pub(crate) fn load(store: &mut TensorStore, c: &Config, grid: (usize, usize)) ->
     }
     let tokenizer = match c.bridge {
         Bridge::None => return Ok(Neck::Mean),
-        Bridge::ShapeFirst | Bridge::Pooled => {
-            Tokenizer::Embed(linear(store, "embed", c.dim, channels, true)?)
-        }
+        Bridge::ShapeFirst => Tokenizer::Pixels(linear(store, "embed", c.dim, channels, true)?),
+        Bridge::Pooled => Tokenizer::Pooled(linear(store, "embed", c.dim, channels, true)?),
         Bridge::PatchFirst => {
             let width = c.patch_size[0] * c.patch_size[1] * channels;
             Tokenizer::Patches {

@@ -87,8 +87,8 @@ pub struct ResNet {
     pub blocks: Vec<BasicBlock>,
 }
 
-/// Keys of each conv+BN pair under `root` ("backbone." or "feature_extractor."): stem first,
-/// then per block conv1, conv2 and the downsample when it has one.
+/// Keys of a block's conv+BN pairs under `root` ("backbone." or "feature_extractor."): conv1,
+/// conv2 and the downsample (used when it has one).
 pub fn conv_names(spec: &BasicSpec, root: &str) -> [(String, String); 3] {
     let p = spec.prefix(root);
     [
@@ -98,15 +98,14 @@ pub fn conv_names(spec: &BasicSpec, root: &str) -> [(String, String); 3] {
     ]
 }
 
+/// Keys of the stem's conv and BN under `root`.
+pub fn stem_names(root: &str) -> (String, String) {
+    (format!("{root}conv1"), format!("{root}bn1"))
+}
+
 pub fn load(store: &mut TensorStore, root: &str, kind: BackboneKind) -> Result<ResNet> {
-    let stem = conv_bn_named(
-        store,
-        &format!("{root}conv1"),
-        &format!("{root}bn1"),
-        STEM_OUT,
-        3,
-        STEM_KERNEL,
-    )?;
+    let (conv, bn) = stem_names(root);
+    let stem = conv_bn_named(store, &conv, &bn, STEM_OUT, 3, STEM_KERNEL)?;
     let mut blocks = Vec::new();
     for spec in specs(kind) {
         let [c1, c2, ds] = conv_names(&spec, root);

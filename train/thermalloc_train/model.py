@@ -69,8 +69,6 @@ class ResNetBackbone(nn.Module):
 def make_backbone(cfg: ThermalLocConfig, pretrained: bool) -> nn.Module:
     if cfg.backbone == "efficientnet_b0":
         return Backbone(pretrained, cfg.bn_eps)
-    if cfg.padding != "symmetric":
-        raise ValueError("config field padding: a ResNet backbone pads symmetrically")
     return ResNetBackbone(cfg.backbone, pretrained, cfg.bn_eps)
 
 

@@ -1,9 +1,7 @@
 //! `shaders/conv.wgsl`: dense k×k conv as an implicit GEMM, any stride and padding, the folded
 //! BN, the residual add and the pipeline's activation fused (the ResNet backbones of §6).
 
-use super::{
-    bytes, f32_bytes, params, Act, Adapter, Batch, Interface, KernelOp, ParamsLayout, VariantPolicy,
-};
+use super::{bytes, f32_bytes, params, Act, Adapter, Batch, Interface, KernelOp, ParamsLayout};
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
@@ -64,7 +62,7 @@ impl ConvVariant {
     }
 
     /// The register-tiled variant wherever it fits (when the policy runs convs implicitly).
-    pub fn choose(p: &ConvParams, _policy: VariantPolicy) -> ConvVariant {
+    pub fn choose(p: &ConvParams) -> ConvVariant {
         match ConvVariant::Vec4.fits(p) {
             true => ConvVariant::Vec4,
             false => ConvVariant::Scalar,
@@ -197,12 +195,12 @@ impl Im2colOp {
         (p.kernel * p.kernel * p.in_ch).div_ceil(4) * 4
     }
 
-    /// Which entry point runs it.
-    fn entry(&self) -> (&'static str, &'static [(u32, Access)]) {
+    /// Which entry point runs it, and how many invocations each (pixel, tap) gets.
+    fn entry(&self) -> (&'static str, &'static [(u32, Access)], u32) {
         match (self.p.in_ch.is_multiple_of(4), self.coalesced) {
-            (false, _) => ("im2col", IM2COL_BINDINGS),
-            (true, false) => ("im2col_vec4", IM2COL_VEC4_BINDINGS),
-            (true, true) => ("im2col_coalesced", IM2COL_VEC4_BINDINGS),
+            (false, _) => ("im2col", IM2COL_BINDINGS, 1),
+            (true, false) => ("im2col_vec4", IM2COL_VEC4_BINDINGS, 1),
+            (true, true) => ("im2col_coalesced", IM2COL_VEC4_BINDINGS, self.p.in_ch / 4),
         }
     }
 }
@@ -217,7 +215,7 @@ impl KernelOp for Im2colOp {
     }
 
     fn pipeline(&self) -> PipelineSpec {
-        let (entry, bindings) = self.entry();
+        let (entry, bindings, _) = self.entry();
         PipelineSpec::plain(&SHADER, entry, bindings)
     }
 
@@ -230,10 +228,7 @@ impl KernelOp for Im2colOp {
 
     fn grid(&self, batch: Batch) -> Grid {
         let p = &self.p;
-        let per_tap = match self.entry().0 {
-            "im2col_coalesced" => p.in_ch / 4,
-            _ => 1,
-        };
+        let per_tap = self.entry().2;
         Grid::Flat(batch.images * p.out_height * p.out_width * p.kernel * p.kernel * per_tap)
     }
 

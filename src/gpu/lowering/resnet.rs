@@ -1,5 +1,5 @@
-//! The lowering of §6's ResNet backbones (implicit-GEMM convs with BN, ReLU and the shortcut
-//! fused, the stem's max-pool) and of PoseNet's and AtLoc's feature head.
+//! The lowering of §6's ResNet backbones (convs with BN, ReLU and the shortcut fused, the
+//! stem's max-pool) and of PoseNet's and AtLoc's feature head.
 
 use super::{fold_bn, Act4, Builder, Prologue};
 use crate::gpu::graph::{Arg, TensorId};
@@ -12,7 +12,8 @@ use crate::model::resnet::{conv_out, ResNet};
 use crate::model::{Baseline, ConvBn, Linear};
 
 impl Builder<'_> {
-    /// conv (k×k, stride, pad (k−1)/2) → BN → (+ shortcut) → act, as one dispatch.
+    /// conv (k×k, stride, pad (k−1)/2) → BN → (+ shortcut) → act: im2col and one GEMM whose
+    /// epilogue does the rest, or one implicit-GEMM conv dispatch when the policy says so.
     fn conv(
         &mut self,
         label: &str,
@@ -81,7 +82,7 @@ impl Builder<'_> {
             ConvOp {
                 p,
                 act,
-                variant: ConvVariant::choose(&p, self.policy),
+                variant: ConvVariant::choose(&p),
             },
             vec![Arg::Tensor(x.id), w, b, residual, Arg::Tensor(out.id)],
         );

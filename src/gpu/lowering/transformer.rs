@@ -10,7 +10,6 @@ use crate::gpu::kernels::layernorm::{LayerNormOp, LayerNormParams};
 use crate::gpu::kernels::patches::{PatchOp, PatchParams};
 use crate::gpu::kernels::pooling::{PoolOp, PoolParams};
 use crate::gpu::kernels::Act;
-use crate::model::config::Bridge;
 use crate::model::{LayerNorm, Linear, Tokenizer, Transformer};
 
 impl Builder<'_> {
@@ -24,18 +23,7 @@ impl Builder<'_> {
         self.layer_norm_then(label, x, rows, ln, None)
     }
 
-    /// LayerNorm, then the per-image table `add` ([rows, dim]) added.
-    fn layer_norm_add(
-        &mut self,
-        label: &str,
-        x: TensorId,
-        rows: usize,
-        ln: &LayerNorm,
-        add: Arg,
-    ) -> TensorId {
-        self.layer_norm_then(label, x, rows, ln, Some(add))
-    }
-
+    /// LayerNorm, then the per-image table `add` ([rows, dim]) added when given.
     fn layer_norm_then(
         &mut self,
         label: &str,
@@ -79,64 +67,64 @@ impl Builder<'_> {
 
     /// The bridge: the feature map [h·w, C] → tokens [N, dim], the position embedding added.
     fn tokens(&mut self, t: &Transformer, features: Act4) -> (TensorId, usize) {
-        let model = self.model;
-        let c = &model.config;
-        let dim = c.dim;
+        let dim = self.model.config.dim;
         let pos = self.weight("pos_embedding", t.pos_embedding.clone());
-        match (&t.tokenizer, c.bridge) {
-            (Tokenizer::Embed(embed), bridge) => {
-                // Shape-First: the NHWC feature map already is [N, C] token-major; pooled: its
-                // mean is the one token.
-                let (rows, source) = match bridge {
-                    Bridge::Pooled => (1, self.mean("pooled_features", features)),
-                    _ => (features.h * features.w, features.id),
-                };
-                let x = self.graph.tensor("embed", rows * dim);
-                let add = (Residual::PerImage { rows: rows as u32 }, pos);
-                self.linear("embed", source, rows, embed, Act::None, add, x);
-                (x, rows)
-            }
-            (
-                Tokenizer::Patches {
-                    norm_in,
-                    linear,
-                    norm_out,
-                },
-                _,
-            ) => {
-                let [p1, p2] = c.patch_size;
-                let n = (features.h / p1) * (features.w / p2);
-                let width = p1 * p2 * features.c;
-                let patches = self.graph.tensor("patches", n * width);
-                let p = PatchParams {
-                    batch: 0,
-                    height: features.h as u32,
-                    width: features.w as u32,
-                    channels: features.c as u32,
-                    patch_h: p1 as u32,
-                    patch_w: p2 as u32,
-                    ..Default::default()
-                };
-                self.graph.push(
-                    "patches",
-                    PatchOp { p },
-                    vec![Arg::Tensor(features.id), Arg::Tensor(patches)],
-                );
-                let embedded = self.graph.tensor("patch_embed", n * dim);
-                self.normed_linear(
-                    "patch_embed",
-                    "patch_embed.norm_in",
-                    norm_in,
-                    patches,
-                    n,
-                    linear,
-                    Act::None,
-                    embedded,
-                );
-                let x = self.layer_norm_add("patch_embed.norm_out", embedded, n, norm_out, pos);
-                (x, n)
-            }
-        }
+        // Shape-First: the NHWC feature map already is [N, C] token-major; pooled: its mean is
+        // the one token.
+        let (embed, rows, source) = match &t.tokenizer {
+            Tokenizer::Pixels(embed) => (embed, features.h * features.w, features.id),
+            Tokenizer::Pooled(embed) => (embed, 1, self.mean("pooled_features", features)),
+            Tokenizer::Patches {
+                norm_in,
+                linear,
+                norm_out,
+            } => return self.patch_tokens(features, norm_in, linear, norm_out, pos),
+        };
+        let x = self.graph.tensor("embed", rows * dim);
+        let add = (Residual::PerImage { rows: rows as u32 }, pos);
+        self.linear("embed", source, rows, embed, Act::None, add, x);
+        (x, rows)
+    }
+
+    /// Patch-First: the patch gather, LayerNorm → Linear, then LayerNorm with `pos` added.
+    fn patch_tokens(
+        &mut self,
+        features: Act4,
+        norm_in: &LayerNorm,
+        linear: &Linear,
+        norm_out: &LayerNorm,
+        pos: Arg,
+    ) -> (TensorId, usize) {
+        let [p1, p2] = self.model.config.patch_size;
+        let n = (features.h / p1) * (features.w / p2);
+        let patches = self.graph.tensor("patches", n * p1 * p2 * features.c);
+        let p = PatchParams {
+            batch: 0,
+            height: features.h as u32,
+            width: features.w as u32,
+            channels: features.c as u32,
+            patch_h: p1 as u32,
+            patch_w: p2 as u32,
+            ..Default::default()
+        };
+        self.graph.push(
+            "patches",
+            PatchOp { p },
+            vec![Arg::Tensor(features.id), Arg::Tensor(patches)],
+        );
+        let embedded = self.graph.tensor("patch_embed", n * linear.out_features);
+        self.normed_linear(
+            "patch_embed",
+            "patch_embed.norm_in",
+            norm_in,
+            patches,
+            n,
+            linear,
+            Act::None,
+            embedded,
+        );
+        let x = self.layer_norm_then("patch_embed.norm_out", embedded, n, norm_out, Some(pos));
+        (x, n)
     }
 
     /// Bridge, transformer, pooling: the feature map → pooled [dim].
