@@ -103,7 +103,7 @@ def systems_table(binary: str, work: Path, batch: int, frames: int) -> list[dict
         r = engine_bench(binary, weights, batch, frames, "f32")
         row = {"table": table, "system": name, "config": fields, **{k: r.get(k) for k in (
             "frames_per_second", "ms_per_frame_median", "gflop_per_frame", "gflops_per_second",
-            "batch", "dispatches", "adapter", "error")}}
+            "batch_requested", "batch", "frames_timed", "dispatches", "adapter", "error")}}
         device, torch_results = torch_rows(weights, [batch], quick=True)
         eager = next((t for t in torch_results if t["system"] == "PyTorch eager fp32"), {})
         row.update(torch_device=device, torch_ms_per_frame=eager.get("ms_per_frame"))
@@ -127,7 +127,10 @@ def main() -> None:
         out = os.environ.get("OUT")
         if out:
             (Path(out) / "systems_bench.json").write_text(json.dumps(rows, indent=2))
-        return
+        failed = [r for r in rows if r.get("error")]
+        for r in failed:
+            print(f"error: {r['system']}: {r['error']}", file=sys.stderr)
+        sys.exit(1 if failed else 0)
     plan = QUICK if args.quick else FULL
     work = Path(tempfile.mkdtemp(prefix="thermalloc-gpu-bench-"))
     if args.quick:
@@ -147,7 +150,10 @@ def main() -> None:
                 row["error"] = r["error"]
             else:
                 adapter = r["adapter"]
-                row.update(frames_per_second=r["frames_per_second"],
+                # The frames each timed submission ran: fewer than asked where the adapter caps.
+                row.update(batch=r["batch"], batch_requested=r["batch_requested"],
+                           frames_timed=r["frames_timed"],
+                           frames_per_second=r["frames_per_second"],
                            ms_per_frame=r["ms_per_frame_median"],
                            gflop_per_frame=r["gflop_per_frame"], dispatches=r["dispatches"],
                            variants=r["variants"])
@@ -193,6 +199,14 @@ def main() -> None:
         path = Path(out) / "gpu_bench.json"
         path.write_text(json.dumps(report, indent=2))
         print(f"written: {path}")
+    # A failed engine row fails the run, so that CI and a GPU session see it.
+    failed = [r for r in engine + systems if r.get("error")]
+    if "error" in profile:
+        failed.append({"system": "thermalloc f32 profile", "error": profile["error"]})
+    if failed:
+        for r in failed:
+            print(f"error: {r['system']}: {r['error']}", file=sys.stderr)
+        sys.exit(1)
 
 
 if __name__ == "__main__":

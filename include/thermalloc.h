@@ -12,14 +12,47 @@
 #include <stdint.h>
 
 /*
+ What a call did: `THERMALLOC_OK`, or why it failed.
+ */
+typedef enum thermalloc_status {
+  THERMALLOC_OK = 0,
+  /*
+   A NULL or malformed argument, a bad weights file, frame or option.
+   */
+  THERMALLOC_INVALID_ARGUMENT = 1,
+  /*
+   A file that is not there.
+   */
+  THERMALLOC_NOT_FOUND = 2,
+  /*
+   No GPU adapter, or none matching `options.adapter`.
+   */
+  THERMALLOC_NO_ADAPTER = 3,
+  /*
+   A valid request this build or adapter cannot do (f16 on the CPU or without SHADER_F16).
+   */
+  THERMALLOC_UNSUPPORTED = 4,
+  /*
+   The GPU failed, or an internal error.
+   */
+  THERMALLOC_RUNTIME = 5,
+} thermalloc_status;
+
+/*
  An engine: the weights loaded and the graph built once. Use it from one thread at a time.
  */
 typedef struct thermalloc_engine thermalloc_engine;
 
 /*
- Options of `thermalloc_engine_new`; a NULL pointer means every default.
+ Options of `thermalloc_engine_new`; a NULL pointer means every default. Set `struct_size`
+ to `sizeof(thermalloc_options)`: a library newer than the caller's header reads only the
+ fields that size covers and gives the rest their defaults.
  */
 typedef struct thermalloc_options {
+  /*
+   `sizeof(thermalloc_options)` as the caller's header has it.
+   */
+  uint32_t struct_size;
   /*
    "gpu" or "cpu"; NULL means "gpu".
    */
@@ -32,6 +65,10 @@ typedef struct thermalloc_options {
    0 means the default.
    */
   uint32_t max_batch;
+  /*
+   "f32" or "f16" (GPU storage); NULL means "f32". Added after the first version.
+   */
+  const char *precision;
 } thermalloc_options;
 
 #ifdef __cplusplus
@@ -39,16 +76,19 @@ extern "C" {
 #endif // __cplusplus
 
 /*
- Loads a weights file and builds its engine. NULL on failure; then *error (when error is not
- NULL) holds a message to free with `thermalloc_string_free`.
+ Loads a weights file and builds its engine into *engine. `THERMALLOC_OK`, or the failure's
+ status with *engine NULL and *error (when error is not NULL) a message to free with
+ `thermalloc_string_free`.
 
  # Safety
- `weights_path` is a NUL-terminated path; `options` is NULL or points to a valid
- `thermalloc_options`; `error` is NULL or a valid `char **`.
+ `weights_path` is a NUL-terminated path; `options` is NULL or points to a
+ `thermalloc_options` of `options->struct_size` bytes; `engine` is a valid
+ `thermalloc_engine **`; `error` is NULL or a valid `char **`.
  */
-struct thermalloc_engine *thermalloc_engine_new(const char *weights_path,
-                                                const struct thermalloc_options *options,
-                                                char **error);
+enum thermalloc_status thermalloc_engine_new(const char *weights_path,
+                                             const struct thermalloc_options *options,
+                                             struct thermalloc_engine **engine,
+                                             char **error);
 
 /*
  Frees an engine; NULL is a no-op.
@@ -60,19 +100,19 @@ void thermalloc_engine_free(struct thermalloc_engine *engine);
 
 /*
  n frames of height × width 16-bit pixels, row-major, contiguous; poses receives n × 7 floats
- (x, y, z, qw, qx, qy, qz). 0 on success; non-zero on failure, with *error set.
+ (x, y, z, qw, qx, qy, qz). `THERMALLOC_OK`, or the failure's status with *error set.
 
  # Safety
  `engine` came from `thermalloc_engine_new`; `pixels` holds n·height·width values; `poses`
  has room for n·7 floats; `error` is NULL or a valid `char **`.
  */
-int thermalloc_infer_u16(struct thermalloc_engine *engine,
-                         const uint16_t *pixels,
-                         size_t n,
-                         uint32_t height,
-                         uint32_t width,
-                         float *poses,
-                         char **error);
+enum thermalloc_status thermalloc_infer_u16(struct thermalloc_engine *engine,
+                                            const uint16_t *pixels,
+                                            size_t n,
+                                            uint32_t height,
+                                            uint32_t width,
+                                            float *poses,
+                                            char **error);
 
 /*
  As `thermalloc_infer_u16`, for 8-bit pixels.
@@ -80,13 +120,13 @@ int thermalloc_infer_u16(struct thermalloc_engine *engine,
  # Safety
  As `thermalloc_infer_u16`.
  */
-int thermalloc_infer_u8(struct thermalloc_engine *engine,
-                        const uint8_t *pixels,
-                        size_t n,
-                        uint32_t height,
-                        uint32_t width,
-                        float *poses,
-                        char **error);
+enum thermalloc_status thermalloc_infer_u8(struct thermalloc_engine *engine,
+                                           const uint8_t *pixels,
+                                           size_t n,
+                                           uint32_t height,
+                                           uint32_t width,
+                                           float *poses,
+                                           char **error);
 
 /*
  Frees a message; NULL is a no-op.

@@ -1,28 +1,89 @@
 //! The C ABI (`include/thermalloc.h`, generated from this file by cbindgen): an engine made from
 //! a weights file, frames of raw 8- or 16-bit pixels in, poses out. No panic crosses the
-//! boundary; every failure is a non-zero return (or NULL) with a message the caller frees.
+//! boundary; every failing call returns a `thermalloc_status` other than `THERMALLOC_OK` and a
+//! message the caller frees. `thermalloc_options` starts with its own size, so that it can grow
+//! without breaking callers compiled against an older header.
 #![allow(non_camel_case_types)]
 
-use crate::{Backend, Engine, EngineOptions, Frame, Pose};
-use std::ffi::{c_char, c_int, CStr, CString};
+use crate::error::Error;
+use crate::{Backend, Engine, EngineOptions, Frame, Pose, Precision};
+use std::ffi::{c_char, CStr, CString};
+use std::mem::{offset_of, size_of};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;
+
+/// What a call did: `THERMALLOC_OK`, or why it failed.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum thermalloc_status {
+    THERMALLOC_OK = 0,
+    /// A NULL or malformed argument, a bad weights file, frame or option.
+    THERMALLOC_INVALID_ARGUMENT = 1,
+    /// A file that is not there.
+    THERMALLOC_NOT_FOUND = 2,
+    /// No GPU adapter, or none matching `options.adapter`.
+    THERMALLOC_NO_ADAPTER = 3,
+    /// A valid request this build or adapter cannot do (f16 on the CPU or without SHADER_F16).
+    THERMALLOC_UNSUPPORTED = 4,
+    /// The GPU failed, or an internal error.
+    THERMALLOC_RUNTIME = 5,
+}
+
+use thermalloc_status::*;
+
+/// A failure: its code and message.
+type Failure = (thermalloc_status, String);
+
+fn invalid(message: impl Into<String>) -> Failure {
+    (THERMALLOC_INVALID_ARGUMENT, message.into())
+}
+
+impl From<Error> for Failure {
+    fn from(e: Error) -> Failure {
+        let status = match &e {
+            Error::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
+                THERMALLOC_NOT_FOUND
+            }
+            Error::Io { .. } | Error::Gpu(_) => THERMALLOC_RUNTIME,
+            Error::NoAdapter(_) => THERMALLOC_NO_ADAPTER,
+            Error::Unsupported(_) => THERMALLOC_UNSUPPORTED,
+            Error::WeightsFile { .. }
+            | Error::MissingTensor { .. }
+            | Error::ShapeMismatch { .. }
+            | Error::BadTensor { .. }
+            | Error::ConfigJson(_)
+            | Error::ConfigField { .. }
+            | Error::Frame { .. }
+            | Error::Invalid(_) => THERMALLOC_INVALID_ARGUMENT,
+        };
+        (status, e.to_string())
+    }
+}
 
 /// An engine: the weights loaded and the graph built once. Use it from one thread at a time.
 pub struct thermalloc_engine {
     engine: Engine,
 }
 
-/// Options of `thermalloc_engine_new`; a NULL pointer means every default.
+/// Options of `thermalloc_engine_new`; a NULL pointer means every default. Set `struct_size`
+/// to `sizeof(thermalloc_options)`: a library newer than the caller's header reads only the
+/// fields that size covers and gives the rest their defaults.
 #[repr(C)]
 pub struct thermalloc_options {
+    /// `sizeof(thermalloc_options)` as the caller's header has it.
+    pub struct_size: u32,
     /// "gpu" or "cpu"; NULL means "gpu".
     pub backend: *const c_char,
     /// A substring of the adapter name, or NULL.
     pub adapter: *const c_char,
     /// 0 means the default.
     pub max_batch: u32,
+    /// "f32" or "f16" (GPU storage); NULL means "f32". Added after the first version.
+    pub precision: *const c_char,
 }
+
+/// The size of the first `thermalloc_options`, which ended with `max_batch`.
+const OPTIONS_FIRST_SIZE: usize = offset_of!(thermalloc_options, max_batch) + size_of::<u32>();
 
 fn set_error(error: *mut *mut c_char, message: &str) {
     if error.is_null() {
@@ -35,72 +96,107 @@ fn set_error(error: *mut *mut c_char, message: &str) {
     unsafe { *error = c.into_raw() };
 }
 
-/// Runs `body`, turning an error or a panic into a message for `error`.
-fn guarded<T>(error: *mut *mut c_char, failed: T, body: impl FnOnce() -> Result<T, String>) -> T {
-    match catch_unwind(AssertUnwindSafe(body)) {
-        Ok(Ok(value)) => value,
-        Ok(Err(message)) => {
-            set_error(error, &message);
-            failed
-        }
+/// Runs `body`, turning an error or a panic into its status and a message for `error`.
+fn guarded(
+    error: *mut *mut c_char,
+    body: impl FnOnce() -> Result<(), Failure>,
+) -> thermalloc_status {
+    let (status, message) = match catch_unwind(AssertUnwindSafe(body)) {
+        Ok(Ok(())) => return THERMALLOC_OK,
+        Ok(Err(failure)) => failure,
         Err(panic) => {
             let what = panic
                 .downcast_ref::<&str>()
                 .map(|s| s.to_string())
                 .or_else(|| panic.downcast_ref::<String>().cloned())
                 .unwrap_or_else(|| "unknown panic".into());
-            set_error(error, &format!("thermalloc: internal error: {what}"));
-            failed
+            let message = format!("thermalloc: internal error: {what}");
+            (THERMALLOC_RUNTIME, message)
         }
-    }
+    };
+    set_error(error, &message);
+    status
 }
 
 /// A C string argument as UTF-8; NULL is `None`.
 ///
 /// # Safety
 /// `s` is NULL or a NUL-terminated string.
-unsafe fn text<'a>(s: *const c_char, what: &str) -> Result<Option<&'a str>, String> {
+unsafe fn text<'a>(s: *const c_char, what: &str) -> Result<Option<&'a str>, Failure> {
     if s.is_null() {
         return Ok(None);
     }
     CStr::from_ptr(s)
         .to_str()
         .map(Some)
-        .map_err(|_| format!("{what} is not UTF-8"))
+        .map_err(|_| invalid(format!("{what} is not UTF-8")))
 }
 
-/// Loads a weights file and builds its engine. NULL on failure; then *error (when error is not
-/// NULL) holds a message to free with `thermalloc_string_free`.
+/// The engine options a caller's struct gives, reading only the fields its size covers.
 ///
 /// # Safety
-/// `weights_path` is a NUL-terminated path; `options` is NULL or points to a valid
-/// `thermalloc_options`; `error` is NULL or a valid `char **`.
+/// `o` is NULL or points to `o->struct_size` readable bytes laid out as `thermalloc_options`.
+unsafe fn engine_options(o: *const thermalloc_options) -> Result<EngineOptions, Failure> {
+    let mut options = EngineOptions::default();
+    if o.is_null() {
+        return Ok(options);
+    }
+    let size = std::ptr::addr_of!((*o).struct_size).read() as usize;
+    let newest = size_of::<thermalloc_options>();
+    if size < OPTIONS_FIRST_SIZE || size > newest {
+        return Err(invalid(format!(
+            "options.struct_size is {size}; set it to sizeof(thermalloc_options) ({newest} in \
+             this library; from {OPTIONS_FIRST_SIZE} for older headers)"
+        )));
+    }
+    let backend = text(std::ptr::addr_of!((*o).backend).read(), "options.backend")?;
+    options.backend = match backend {
+        None => Backend::Gpu,
+        Some(b) => b.parse().map_err(invalid)?,
+    };
+    let adapter = text(std::ptr::addr_of!((*o).adapter).read(), "options.adapter")?;
+    options.adapter = adapter.map(str::to_string);
+    let max_batch = std::ptr::addr_of!((*o).max_batch).read();
+    if max_batch > 0 {
+        options.max_batch = max_batch as usize;
+    }
+    if size >= offset_of!(thermalloc_options, precision) + size_of::<*const c_char>() {
+        let precision = text(
+            std::ptr::addr_of!((*o).precision).read(),
+            "options.precision",
+        )?;
+        if let Some(p) = precision {
+            options.precision = p.parse::<Precision>().map_err(invalid)?;
+        }
+    }
+    Ok(options)
+}
+
+/// Loads a weights file and builds its engine into *engine. `THERMALLOC_OK`, or the failure's
+/// status with *engine NULL and *error (when error is not NULL) a message to free with
+/// `thermalloc_string_free`.
+///
+/// # Safety
+/// `weights_path` is a NUL-terminated path; `options` is NULL or points to a
+/// `thermalloc_options` of `options->struct_size` bytes; `engine` is a valid
+/// `thermalloc_engine **`; `error` is NULL or a valid `char **`.
 #[no_mangle]
 pub unsafe extern "C" fn thermalloc_engine_new(
     weights_path: *const c_char,
     options: *const thermalloc_options,
+    engine: *mut *mut thermalloc_engine,
     error: *mut *mut c_char,
-) -> *mut thermalloc_engine {
-    guarded(error, std::ptr::null_mut(), || {
-        let path = text(weights_path, "weights_path")?.ok_or("weights_path is NULL")?;
-        let mut o = EngineOptions::default();
-        if let Some(opts) = options.as_ref() {
-            o.backend = match text(opts.backend, "options.backend")? {
-                None | Some("gpu") => Backend::Gpu,
-                Some("cpu") => Backend::Cpu,
-                Some(other) => {
-                    return Err(format!(
-                        "options.backend is {other:?}; expected \"gpu\" or \"cpu\""
-                    ))
-                }
-            };
-            o.adapter = text(opts.adapter, "options.adapter")?.map(str::to_string);
-            if opts.max_batch > 0 {
-                o.max_batch = opts.max_batch as usize;
-            }
+) -> thermalloc_status {
+    guarded(error, || {
+        if engine.is_null() {
+            return Err(invalid("engine (the output pointer) is NULL"));
         }
-        let engine = Engine::new(Path::new(path), &o).map_err(|e| e.to_string())?;
-        Ok(Box::into_raw(Box::new(thermalloc_engine { engine })))
+        *engine = std::ptr::null_mut();
+        let path = text(weights_path, "weights_path")?.ok_or(invalid("weights_path is NULL"))?;
+        let o = engine_options(options)?;
+        let built = Engine::new(Path::new(path), &o)?;
+        *engine = Box::into_raw(Box::new(thermalloc_engine { engine: built }));
+        Ok(())
     })
 }
 
@@ -122,10 +218,10 @@ fn frames_of<T: Copy>(
     height: u32,
     width: u32,
     make: fn(&[T], usize, usize, usize) -> crate::Result<Frame>,
-) -> Result<Vec<Frame>, String> {
+) -> Result<Vec<Frame>, Failure> {
     let (h, w) = (height as usize, width as usize);
     (0..n)
-        .map(|i| make(&pixels[i * h * w..][..h * w], w, h, w).map_err(|e| e.to_string()))
+        .map(|i| Ok(make(&pixels[i * h * w..][..h * w], w, h, w)?))
         .collect()
 }
 
@@ -141,34 +237,34 @@ unsafe fn infer<T: Copy>(
     width: u32,
     poses: *mut f32,
     make: fn(&[T], usize, usize, usize) -> crate::Result<Frame>,
-) -> Result<c_int, String> {
-    let engine = engine.as_mut().ok_or("engine is NULL")?;
+) -> Result<(), Failure> {
+    let engine = engine.as_mut().ok_or(invalid("engine is NULL"))?;
     if pixels.is_null() {
-        return Err("pixels is NULL".into());
+        return Err(invalid("pixels is NULL"));
     }
     if poses.is_null() {
-        return Err("poses is NULL".into());
+        return Err(invalid("poses is NULL"));
     }
     if n == 0 || height == 0 || width == 0 {
-        return Err(format!(
+        return Err(invalid(format!(
             "{n} frames of {height}×{width} pixels: every size must be at least 1"
-        ));
+        )));
     }
     let count = n
         .checked_mul(height as usize * width as usize)
-        .ok_or("n × height × width overflows")?;
+        .ok_or(invalid("n × height × width overflows"))?;
     let pixels = std::slice::from_raw_parts(pixels, count);
     let frames = frames_of(pixels, n, height, width, make)?;
-    let got: Vec<Pose> = engine.engine.infer(&frames).map_err(|e| e.to_string())?;
+    let got: Vec<Pose> = engine.engine.infer(&frames)?;
     let out = std::slice::from_raw_parts_mut(poses, n * 7);
     for (chunk, pose) in out.chunks_exact_mut(7).zip(&got) {
         chunk.copy_from_slice(&pose.to_array());
     }
-    Ok(0)
+    Ok(())
 }
 
 /// n frames of height × width 16-bit pixels, row-major, contiguous; poses receives n × 7 floats
-/// (x, y, z, qw, qx, qy, qz). 0 on success; non-zero on failure, with *error set.
+/// (x, y, z, qw, qx, qy, qz). `THERMALLOC_OK`, or the failure's status with *error set.
 ///
 /// # Safety
 /// `engine` came from `thermalloc_engine_new`; `pixels` holds n·height·width values; `poses`
@@ -182,8 +278,8 @@ pub unsafe extern "C" fn thermalloc_infer_u16(
     width: u32,
     poses: *mut f32,
     error: *mut *mut c_char,
-) -> c_int {
-    guarded(error, 1, || {
+) -> thermalloc_status {
+    guarded(error, || {
         infer(
             engine,
             pixels,
@@ -209,8 +305,8 @@ pub unsafe extern "C" fn thermalloc_infer_u8(
     width: u32,
     poses: *mut f32,
     error: *mut *mut c_char,
-) -> c_int {
-    guarded(error, 1, || {
+) -> thermalloc_status {
+    guarded(error, || {
         infer(engine, pixels, n, height, width, poses, Frame::from_u8_rows)
     })
 }

@@ -15,12 +15,25 @@ pub use crate::gpu::OpTiming;
 pub use crate::gpu::Precision;
 
 /// What runs the model.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Backend {
     /// The wgpu engine, on the adapter picked.
     Gpu,
     /// The f64 CPU reference.
     Cpu,
+}
+
+impl std::str::FromStr for Backend {
+    type Err = String;
+
+    /// "gpu" or "cpu", as the command line, Python and the C ABI spell them.
+    fn from_str(s: &str) -> std::result::Result<Backend, String> {
+        match s {
+            "gpu" => Ok(Backend::Gpu),
+            "cpu" => Ok(Backend::Cpu),
+            other => Err(format!("backend {other:?}: expected \"gpu\" or \"cpu\"")),
+        }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -102,7 +115,7 @@ impl Engine {
     pub fn from_model(model: Model, options: &EngineOptions) -> Result<Engine> {
         let runner = match options.backend {
             Backend::Cpu if options.precision != Precision::F32 => {
-                return Err(Error::Invalid(format!(
+                return Err(Error::Unsupported(format!(
                     "precision {} is a GPU storage format; the CPU reference computes in f64 \
                      (use --precision f32 with --backend cpu)",
                     options.precision.name()

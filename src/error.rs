@@ -35,6 +35,9 @@ pub enum Error {
     Gpu(String),
     #[error("{0}")]
     Invalid(String),
+    /// A valid request this build or adapter cannot carry out.
+    #[error("{0}")]
+    Unsupported(String),
 }
 
 impl Error {

@@ -33,10 +33,13 @@ fn the_committed_header_is_up_to_date() {
     for declaration in [
         "typedef struct thermalloc_engine thermalloc_engine;",
         "typedef struct thermalloc_options {",
-        "struct thermalloc_engine *thermalloc_engine_new(const char *weights_path,",
+        "typedef enum thermalloc_status {",
+        "uint32_t struct_size;",
+        "const char *precision;",
+        "thermalloc_status thermalloc_engine_new(const char *weights_path,",
         "void thermalloc_engine_free(struct thermalloc_engine *engine);",
-        "int thermalloc_infer_u16(struct thermalloc_engine *engine,",
-        "int thermalloc_infer_u8(struct thermalloc_engine *engine,",
+        "thermalloc_status thermalloc_infer_u16(struct thermalloc_engine *engine,",
+        "thermalloc_status thermalloc_infer_u8(struct thermalloc_engine *engine,",
         "size_t n,",
         "void thermalloc_string_free(char *s);",
         "const char *thermalloc_version(void);",
@@ -63,17 +66,67 @@ fn weights() -> CString {
     CString::new(fixtures_dir().join("tiny.safetensors").to_str().unwrap()).unwrap()
 }
 
+/// The options of this header, every field given.
+fn options(backend: *const c_char, adapter: *const c_char) -> thermalloc_options {
+    thermalloc_options {
+        struct_size: std::mem::size_of::<thermalloc_options>() as u32,
+        backend,
+        adapter,
+        max_batch: 0,
+        precision: std::ptr::null(),
+    }
+}
+
+/// `thermalloc_engine_new`'s status and engine (NULL on failure, with the message taken).
+fn create(
+    weights: *const c_char,
+    options: *const thermalloc_options,
+) -> (thermalloc_status, *mut thermalloc_engine, Option<String>) {
+    let mut engine = std::ptr::dangling_mut();
+    let mut error = std::ptr::null_mut();
+    let status = unsafe { thermalloc_engine_new(weights, options, &mut engine, &mut error) };
+    if status == thermalloc_status::THERMALLOC_OK {
+        assert!(!engine.is_null() && error.is_null());
+        (status, engine, None)
+    } else {
+        assert!(engine.is_null(), "a failed call left *engine set");
+        (status, engine, Some(take(error)))
+    }
+}
+
 fn new_engine(backend: &str) -> *mut thermalloc_engine {
     let backend = CString::new(backend).unwrap();
-    let options = thermalloc_options {
-        backend: backend.as_ptr(),
-        adapter: std::ptr::null(),
-        max_batch: 0,
-    };
-    let mut error = std::ptr::null_mut();
-    let engine = unsafe { thermalloc_engine_new(weights().as_ptr(), &options, &mut error) };
-    assert!(!engine.is_null(), "{}", take(error));
+    let (status, engine, error) = create(
+        weights().as_ptr(),
+        &options(backend.as_ptr(), std::ptr::null()),
+    );
+    assert_eq!(status, thermalloc_status::THERMALLOC_OK, "{error:?}");
     engine
+}
+
+/// Poses of the fixture frames through the C ABI, every slot poisoned first.
+fn c_poses(engine: *mut thermalloc_engine, frames: &[thermalloc::Frame]) -> Vec<thermalloc::Pose> {
+    frames
+        .iter()
+        .map(|frame| {
+            let mut poses = [f32::NAN; 7];
+            let mut error = std::ptr::null_mut();
+            let (h, w) = (frame.height as u32, frame.width as u32);
+            let out = poses.as_mut_ptr();
+            let status = unsafe {
+                match &frame.pixels {
+                    Pixels::Eight(p) => {
+                        thermalloc_infer_u8(engine, p.as_ptr(), 1, h, w, out, &mut error)
+                    }
+                    Pixels::Sixteen(p) => {
+                        thermalloc_infer_u16(engine, p.as_ptr(), 1, h, w, out, &mut error)
+                    }
+                }
+            };
+            assert_eq!(status, thermalloc_status::THERMALLOC_OK, "{}", take(error));
+            thermalloc::Pose::from_array(poses)
+        })
+        .collect()
 }
 
 #[test]
@@ -86,79 +139,155 @@ fn poses_through_the_c_abi_equal_the_library_s() {
     .unwrap();
     let want = library.infer(&frames).unwrap();
     let engine = new_engine("gpu");
-    for (frame, want) in frames.iter().zip(&want) {
-        let mut poses = [f32::NAN; 7];
-        let mut error = std::ptr::null_mut();
-        let (h, w) = (frame.height as u32, frame.width as u32);
-        let rc = unsafe {
-            match &frame.pixels {
-                Pixels::Eight(p) => {
-                    thermalloc_infer_u8(engine, p.as_ptr(), 1, h, w, poses.as_mut_ptr(), &mut error)
-                }
-                Pixels::Sixteen(p) => thermalloc_infer_u16(
-                    engine,
-                    p.as_ptr(),
-                    1,
-                    h,
-                    w,
-                    poses.as_mut_ptr(),
-                    &mut error,
-                ),
-            }
-        };
-        assert_eq!(rc, 0, "{}", take(error));
-        // Both engines tune from the same cache; a budget cut short can leave them different
-        // picks, so the poses agree to the kernels' tolerance rather than bit for bit.
-        let got = thermalloc::Pose::from_array(poses);
-        assert_poses_close("C ABI against the library", &[got], &[*want], 1e-5);
-    }
+    // Both engines tune from the same cache; a budget cut short can leave them different
+    // picks, so the poses agree to the kernels' tolerance rather than bit for bit.
+    assert_poses_close(
+        "C ABI against the library",
+        &c_poses(engine, &frames),
+        &want,
+        1e-5,
+    );
     unsafe { thermalloc_engine_free(engine) };
     let version = unsafe { CStr::from_ptr(thermalloc_version()) };
     assert_eq!(version.to_str().unwrap(), env!("CARGO_PKG_VERSION"));
 }
 
+/// The options struct of the first versioned header, which ended with `max_batch`.
+#[repr(C)]
+struct OptionsBeforePrecision {
+    struct_size: u32,
+    backend: *const c_char,
+    adapter: *const c_char,
+    max_batch: u32,
+}
+
 #[test]
-fn every_error_path_returns_an_error_with_a_message() {
-    let mut error = std::ptr::null_mut();
-    // Engine creation: NULL path, a missing file, a bad backend, a bad adapter.
-    let engine = unsafe { thermalloc_engine_new(std::ptr::null(), std::ptr::null(), &mut error) };
-    assert!(engine.is_null());
-    assert!(take(error).contains("weights_path is NULL"));
-    let missing = CString::new("/no/such/file.safetensors").unwrap();
-    let engine = unsafe { thermalloc_engine_new(missing.as_ptr(), std::ptr::null(), &mut error) };
-    assert!(engine.is_null());
-    assert!(take(error).contains("/no/such/file.safetensors"));
-    let tpu = CString::new("tpu").unwrap();
-    let options = thermalloc_options {
-        backend: tpu.as_ptr(),
+fn options_grow_without_breaking_callers() {
+    let frames = fixture_frames();
+    let cpu = CString::new("cpu").unwrap();
+    let want = thermalloc::cpu::infer(
+        &thermalloc::Model::load(&fixtures_dir().join("tiny.safetensors")).unwrap(),
+        &frames,
+    );
+    // An older caller's smaller struct: its fields are read, the newer ones take defaults.
+    let old = OptionsBeforePrecision {
+        struct_size: std::mem::size_of::<OptionsBeforePrecision>() as u32,
+        backend: cpu.as_ptr(),
         adapter: std::ptr::null(),
-        max_batch: 0,
+        max_batch: 2,
     };
-    let engine = unsafe { thermalloc_engine_new(weights().as_ptr(), &options, &mut error) };
-    assert!(engine.is_null());
-    assert!(take(error).contains("\"tpu\""));
+    let old_ptr = (&old as *const OptionsBeforePrecision).cast::<thermalloc_options>();
+    let (status, engine, error) = create(weights().as_ptr(), old_ptr);
+    assert_eq!(status, thermalloc_status::THERMALLOC_OK, "{error:?}");
+    // The backend it asked for ran: the f64 reference's poses, not the GPU's.
+    assert_eq!(c_poses(engine, &frames), want);
+    unsafe { thermalloc_engine_free(engine) };
+    // Precision, in this header's struct: f16 on the GPU runs, and is not f32's answer.
+    let f16 = CString::new("f16").unwrap();
+    let mut half = options(std::ptr::null(), std::ptr::null());
+    half.precision = f16.as_ptr();
+    let (status, engine, error) = create(weights().as_ptr(), &half);
+    assert_eq!(status, thermalloc_status::THERMALLOC_OK, "{error:?}");
+    let (p, q) = pose_error(&c_poses(engine, &frames), &want);
+    assert!(
+        p.max(q) > 1e-6 && p.max(q) < 2e-2,
+        "f16 against f64: {p:.2e} {q:.2e}"
+    );
+    unsafe { thermalloc_engine_free(engine) };
+    // A size larger than this library knows, or smaller than the first version: refused.
+    for size in [std::mem::size_of::<thermalloc_options>() + 8, 8, 0] {
+        let mut o = options(std::ptr::null(), std::ptr::null());
+        o.struct_size = size as u32;
+        let (status, _, error) = create(weights().as_ptr(), &o);
+        assert_eq!(status, thermalloc_status::THERMALLOC_INVALID_ARGUMENT);
+        let error = error.unwrap();
+        assert!(error.contains(&format!("struct_size is {size}")), "{error}");
+    }
+}
+
+#[test]
+fn every_error_path_returns_its_status_and_a_message() {
+    use thermalloc_status::*;
+    let null: *const c_char = std::ptr::null();
+    let defaults: *const thermalloc_options = std::ptr::null();
+    let expect =
+        |(status, _, error): (thermalloc_status, *mut thermalloc_engine, Option<String>),
+         want: thermalloc_status,
+         words: &str| {
+            let error = error.expect("a message");
+            assert_eq!(status, want, "{error}");
+            assert!(error.contains(words), "{error}");
+        };
+    // Engine creation: NULL path, a missing file, a bad backend or precision, an unsupported
+    // precision, a bad adapter, a NULL output pointer.
+    expect(
+        create(null, defaults),
+        THERMALLOC_INVALID_ARGUMENT,
+        "weights_path is NULL",
+    );
+    let missing = CString::new("/no/such/file.safetensors").unwrap();
+    expect(
+        create(missing.as_ptr(), defaults),
+        THERMALLOC_NOT_FOUND,
+        "/no/such/file.safetensors",
+    );
+    let (tpu, cpu, f64_name, f16) = (
+        CString::new("tpu").unwrap(),
+        CString::new("cpu").unwrap(),
+        CString::new("f64").unwrap(),
+        CString::new("f16").unwrap(),
+    );
+    expect(
+        create(weights().as_ptr(), &options(tpu.as_ptr(), null)),
+        THERMALLOC_INVALID_ARGUMENT,
+        "\"tpu\"",
+    );
+    let mut o = options(null, null);
+    o.precision = f64_name.as_ptr();
+    expect(
+        create(weights().as_ptr(), &o),
+        THERMALLOC_INVALID_ARGUMENT,
+        "\"f64\"",
+    );
+    let mut o = options(cpu.as_ptr(), null);
+    o.precision = f16.as_ptr();
+    expect(
+        create(weights().as_ptr(), &o),
+        THERMALLOC_UNSUPPORTED,
+        "f16",
+    );
     let nowhere = CString::new("no-such-adapter-xyz").unwrap();
-    let options = thermalloc_options {
-        backend: std::ptr::null(),
-        adapter: nowhere.as_ptr(),
-        max_batch: 0,
+    expect(
+        create(weights().as_ptr(), &options(null, nowhere.as_ptr())),
+        THERMALLOC_NO_ADAPTER,
+        "no-such-adapter-xyz",
+    );
+    let mut error = std::ptr::null_mut();
+    let status = unsafe {
+        thermalloc_engine_new(
+            weights().as_ptr(),
+            defaults,
+            std::ptr::null_mut(),
+            &mut error,
+        )
     };
-    let engine = unsafe { thermalloc_engine_new(weights().as_ptr(), &options, &mut error) };
-    assert!(engine.is_null());
-    assert!(take(error).contains("no-such-adapter-xyz"));
-    // A NULL error pointer is allowed: the failure is still reported by the return value.
-    let engine =
-        unsafe { thermalloc_engine_new(std::ptr::null(), std::ptr::null(), std::ptr::null_mut()) };
+    assert_eq!(status, THERMALLOC_INVALID_ARGUMENT);
+    assert!(take(error).contains("engine (the output pointer) is NULL"));
+    // A NULL error pointer is allowed: the failure is still reported by the status.
+    let mut engine = std::ptr::null_mut();
+    let status =
+        unsafe { thermalloc_engine_new(null, defaults, &mut engine, std::ptr::null_mut()) };
+    assert_eq!(status, THERMALLOC_INVALID_ARGUMENT);
     assert!(engine.is_null());
 
     // Inference: NULL engine, NULL pixels, NULL poses, zero sizes.
     let engine = new_engine("cpu");
     let pixels = [100u8; 12 * 10];
-    let mut poses = [0f32; 7];
+    let mut poses = [f32::NAN; 7];
     let call = |engine, pixels: *const u8, n, h, w, poses: *mut f32| {
         let mut error = std::ptr::null_mut();
-        let rc = unsafe { thermalloc_infer_u8(engine, pixels, n, h, w, poses, &mut error) };
-        assert_ne!(rc, 0);
+        let status = unsafe { thermalloc_infer_u8(engine, pixels, n, h, w, poses, &mut error) };
+        assert_eq!(status, THERMALLOC_INVALID_ARGUMENT);
         take(error)
     };
     let p = pixels.as_ptr();
@@ -169,15 +298,32 @@ fn every_error_path_returns_an_error_with_a_message() {
     for (n, h, w) in [(0, 10, 12), (1, 0, 12), (1, 10, 0)] {
         assert!(call(engine, p, n, h, w, out).contains("at least 1"));
     }
+    assert!(
+        poses.iter().all(|v| v.is_nan()),
+        "a failed call wrote poses: {poses:?}"
+    );
     let mut error = std::ptr::null_mut();
-    let rc = unsafe { thermalloc_infer_u16(engine, std::ptr::null(), 1, 10, 12, out, &mut error) };
-    assert_ne!(rc, 0);
+    let status =
+        unsafe { thermalloc_infer_u16(engine, std::ptr::null(), 1, 10, 12, out, &mut error) };
+    assert_eq!(status, THERMALLOC_INVALID_ARGUMENT);
     assert!(take(error).contains("pixels is NULL"));
-    // The engine still works after the errors.
+    // The engine still works after the errors: every poisoned number written, a unit
+    // quaternion with w ≥ 0, and the library's pose for the same pixels.
     let mut error = std::ptr::null_mut();
-    let rc = unsafe { thermalloc_infer_u8(engine, p, 1, 10, 12, out, &mut error) };
-    assert_eq!(rc, 0);
-    assert!(poses[3] >= 0.0);
+    let status = unsafe { thermalloc_infer_u8(engine, p, 1, 10, 12, out, &mut error) };
+    assert_eq!(status, THERMALLOC_OK);
+    let got = thermalloc::Pose::from_array(poses);
+    assert!(poses.iter().all(|v| v.is_finite()), "{poses:?}");
+    assert!(
+        (got.rotation.length() - 1.0).abs() < 1e-5 && poses[3] >= 0.0,
+        "{poses:?}"
+    );
+    let frame = thermalloc::Frame::from_u8(12, 10, pixels.to_vec()).unwrap();
+    let want = thermalloc::cpu::infer(
+        &thermalloc::Model::load(&fixtures_dir().join("tiny.safetensors")).unwrap(),
+        &[frame],
+    );
+    assert_eq!(vec![got], want);
     unsafe {
         thermalloc_engine_free(engine);
         thermalloc_engine_free(std::ptr::null_mut());

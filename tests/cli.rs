@@ -44,7 +44,7 @@ fn infer_prints_one_row_per_frame_in_order_and_backends_agree() {
     assert!(
         names[1].ends_with("frames/frame_000_8bit.png") && names[4].ends_with("frame_003_8bit.png")
     );
-    for (g, c) in rows[0].iter().zip(&rows[1]) {
+    for (g, c) in pairs(&rows[0], &rows[1]) {
         for (a, b) in g.1.iter().zip(&c.1) {
             assert!(
                 (a - b).abs() <= 1e-4 * b.abs().max(1.0),
@@ -110,55 +110,104 @@ fn errors_name_the_problem_with_exit_codes() {
     }
 }
 
-#[test]
-fn bench_json_has_the_figures_and_a_profile_that_adds_up() {
-    let weights = fixtures_dir().join("tiny.safetensors");
+/// `bench --json` run as a subprocess, with the wall seconds the whole process took.
+fn bench_json(args: &[&str]) -> (serde_json::Value, f64) {
+    let started = std::time::Instant::now();
     let out = thermalloc()
-        .args(["bench", "--weights"])
-        .arg(&weights)
-        .args(["--batch", "2", "--frames", "4", "--profile", "--json"])
+        .args(["bench", "--json", "--weights"])
+        .arg(fixtures_dir().join("tiny.safetensors"))
+        .args(args)
         .output()
         .unwrap();
+    let wall = started.elapsed().as_secs_f64();
     assert_succeeded(&out);
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let num = |key: &str| {
-        v[key]
-            .as_f64()
-            .unwrap_or_else(|| panic!("{key} missing: {v}"))
-    };
+    (serde_json::from_slice(&out.stdout).unwrap(), wall)
+}
+
+fn num(v: &serde_json::Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} missing: {v}"))
+}
+
+/// The figures against clocks bench does not keep: the process's own wall time bounds the
+/// seconds it says it timed, and the GPU's timestamps (the profile) bound each frame from
+/// below, since a frame's wall time holds its GPU work.
+fn assert_timings_hold(v: &serde_json::Value, wall: f64, frames_each: usize) {
+    let profile = &v["profile"];
+    let gpu_ms_per_frame = num(profile, "gpu_ms_total") / num(profile, "batch");
+    assert_eq!(num(profile, "batch") as usize, frames_each);
+    let mut seconds = 0.0;
+    for mode in ["rotating_inputs", "same_inputs"] {
+        let t = &v[mode];
+        let batches = num(t, "batches") as usize;
+        assert_eq!(
+            num(t, "frames_timed") as usize,
+            batches * frames_each,
+            "{mode}: {t}"
+        );
+        let median = num(t, "ms_per_frame_median");
+        assert!(
+            median >= 0.5 * gpu_ms_per_frame,
+            "{mode}: {median} ms per frame, but the GPU alone takes {gpu_ms_per_frame} ms: {t}"
+        );
+        seconds += num(t, "seconds_timed");
+    }
+    assert!(seconds < wall, "{seconds} s timed in a {wall} s process");
+}
+
+#[test]
+fn bench_json_counts_what_it_ran_and_its_times_hold_against_other_clocks() {
+    let (v, wall) = bench_json(&["--batch", "2", "--frames", "4", "--profile"]);
     assert!(!v["adapter"].as_str().unwrap().is_empty());
     assert_eq!(v["precision"], "f32");
-    assert_eq!(v["dispatches"], profile_ops(&v));
     assert_eq!(
-        (num("batch"), num("height"), num("width")),
-        (2.0, 64.0, 96.0)
+        (
+            num(&v, "batch_requested"),
+            num(&v, "batch"),
+            num(&v, "frames_timed")
+        ),
+        (2.0, 2.0, 4.0)
     );
-    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs();
-    let (gflop, fps, median) = (
-        num("gflop_per_frame"),
-        num("frames_per_second"),
-        num("ms_per_frame_median"),
-    );
-    assert!(
-        gflop > 0.05 && gflop < 0.2,
-        "tiny is ~0.1 GFLOP per frame: {gflop}"
-    );
-    assert!(close(fps * median, 1e3) && close(num("gflops_per_second"), gflop * fps));
-    assert!(num("ms_per_frame_p90") >= median);
+    assert_eq!((num(&v, "height"), num(&v, "width")), (64.0, 96.0));
+    // tests/info.rs counts the tiny config's FLOPs by hand: 95,972,192.
+    assert_eq!(num(&v, "gflop_per_frame"), 95_972_192e-9);
+    assert_timings_hold(&v, wall, 2);
     assert_eq!(v["streamed"]["frames"], 4);
-    let profile = &v["profile"];
-    let ops = profile["ops"].as_array().unwrap();
-    let total = profile["gpu_ms_total"].as_f64().unwrap();
-    let op_ms: f64 = ops.iter().map(|o| o["ms"].as_f64().unwrap()).sum();
-    let family_ms: f64 = profile["families"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|f| f["ms"].as_f64().unwrap())
-        .sum();
-    assert!(total > 0.0 && (op_ms - total).abs() < 1e-6 * total);
-    assert!((family_ms - total).abs() < 1e-6 * total);
+    let ops = v["profile"]["ops"].as_array().unwrap();
     assert!(ops.iter().any(|o| o["op"] == "stem") && ops.iter().any(|o| o["op"] == "pose"));
+}
+
+/// A batch above what the adapter's limits allow runs as submissions of the engine's
+/// capacity: bench times and divides by those, and says so.
+#[test]
+fn a_capped_batch_is_timed_by_the_frames_each_call_ran() {
+    let info = thermalloc()
+        .args(["info", "--weights"])
+        .arg(fixtures_dir().join("tiny.safetensors"))
+        .output()
+        .unwrap();
+    assert_succeeded(&info);
+    let text = String::from_utf8(info.stdout).unwrap();
+    let allowed: usize = (text.lines())
+        .find_map(|l| l.split("largest batch the limits allow: ").nth(1))
+        .and_then(|rest| rest.split_whitespace().next()?.parse().ok())
+        .unwrap_or_else(|| panic!("no largest batch in\n{text}"));
+    let asked = 4096;
+    assert!(
+        allowed < asked,
+        "this adapter takes {allowed} frames: nothing is capped"
+    );
+    let (v, wall) = bench_json(&["--batch", "4096", "--frames", "1", "--profile"]);
+    assert_eq!(
+        (
+            num(&v, "batch_requested"),
+            num(&v, "batch"),
+            num(&v, "frames_timed")
+        ),
+        (asked as f64, allowed as f64, allowed as f64)
+    );
+    assert_timings_hold(&v, wall, allowed);
 }
 
 /// The profile's byte counts follow the precision: halved in f16 but for the f32 planes of
@@ -193,10 +242,6 @@ fn f16_profiles_count_half_the_bytes() {
     }
 }
 
-fn profile_ops(v: &serde_json::Value) -> usize {
-    v["profile"]["ops"].as_array().map_or(0, |o| o.len())
-}
-
 /// Without XDG_RUNTIME_DIR (a fresh container, CI) Mesa would print an `error:` line on every
 /// Vulkan start; the command line gives it a private folder, so a good run prints none.
 #[test]
@@ -212,4 +257,64 @@ fn a_run_without_a_runtime_dir_prints_no_error_line() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!stderr.contains("error"), "{stderr}");
     assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 2);
+}
+
+/// Every output file is written whole or not at all: a write cut off part-way (here by a file
+/// size limit, which holds for root too, unlike a read-only folder) leaves the file that was
+/// there untouched.
+#[test]
+fn outputs_cut_off_part_way_leave_the_old_file_whole() {
+    let dir = temp_dir("atomic-outputs");
+    let frame = fixtures_dir().join("frames/frame_002_16bit.png");
+    let weights = fixtures_dir().join("tiny.safetensors");
+    let preprocessed = dir.join("side.png");
+    let fixtures = dir.join("fixtures");
+    let synth = dir.join("synth");
+    std::fs::create_dir_all(fixtures.join("frames")).unwrap();
+    std::fs::create_dir_all(synth.join("frames")).unwrap();
+    let old = b"the previous output, 64 bytes long, which must survive the run.\n";
+    let targets = [
+        preprocessed.clone(),
+        fixtures.join("tiny.safetensors"),
+        synth.join("frames/000000.png"),
+    ];
+    for t in &targets {
+        std::fs::write(t, old).unwrap();
+    }
+    let runs: [Vec<std::ffi::OsString>; 3] = [
+        vec![
+            "preprocess".into(),
+            "--weights".into(),
+            weights.into(),
+            frame.into(),
+            "--out".into(),
+            preprocessed.into(),
+        ],
+        vec!["fixtures".into(), "--out".into(), fixtures.into()],
+        vec![
+            "synth".into(),
+            "--out".into(),
+            synth.into(),
+            "--frames".into(),
+            "1".into(),
+        ],
+    ];
+    for (args, target) in runs.iter().zip(&targets) {
+        // ulimit -f counts 512-byte blocks in sh: writes past 1 KiB fail (SIGXFSZ).
+        let out = std::process::Command::new("sh")
+            .arg("-c")
+            .arg("ulimit -f 2 && exec \"$0\" \"$@\"")
+            .arg(env!("CARGO_BIN_EXE_thermalloc"))
+            .args(args)
+            .env("THERMALLOC_TUNE", "off")
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{args:?} wrote past the size limit");
+        assert_eq!(
+            std::fs::read(target).unwrap(),
+            old,
+            "{args:?} left {} cut off",
+            target.display()
+        );
+    }
 }

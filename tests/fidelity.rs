@@ -91,7 +91,7 @@ const F16_BOUND: f64 = 5e-3;
 
 #[track_caller]
 fn assert_within(what: &str, got: &[[f64; 7]], want: &[[f64; 7]], c: &Config, bound: f64) {
-    let worst = worst_error(got, want, c);
+    let worst = rows_error(got, want, c.position_std);
     eprintln!(
         "{what}: position {:.2e} (of the std), quaternion {:.2e}",
         worst.0, worst.1
@@ -102,19 +102,4 @@ fn assert_within(what: &str, got: &[[f64; 7]], want: &[[f64; 7]], c: &Config, bo
         worst.0,
         worst.1
     );
-}
-
-/// Largest (position error / position_std, quaternion component error) of `got` against `want`.
-fn worst_error(got: &[[f64; 7]], want: &[[f64; 7]], c: &Config) -> (f64, f64) {
-    assert_eq!(got.len(), want.len());
-    let mut worst = (0.0f64, 0.0f64);
-    for (g, w) in got.iter().zip(want) {
-        for i in 0..3 {
-            worst.0 = worst.0.max((g[i] - w[i]).abs() / c.position_std[i] as f64);
-        }
-        for i in 3..7 {
-            worst.1 = worst.1.max((g[i] - w[i]).abs());
-        }
-    }
-    worst
 }

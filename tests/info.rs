@@ -55,6 +55,40 @@ fn flops_agree_with_hand_count_and_with_the_gpu_graph() {
     assert_eq!(flops_per_frame(&Config::default()) / 10_000_000, 583);
 }
 
+/// The backbone's count against a published figure, not against itself: torchvision lists
+/// EfficientNet-B0 at 0.39 GFLOPS (multiply-adds) at 224×224, its 1280→1000 classifier included.
+#[test]
+fn efficientnet_b0_costs_what_torchvision_publishes() {
+    use thermalloc::model::config::Bridge;
+    let b0 = Config {
+        input_height: 224,
+        input_width: 224,
+        bridge: Bridge::None,
+        head_hidden: 0,
+        ..Config::default()
+    };
+    // Bridge none without hidden layers: the backbone and heads of 1280·(3 + 4), which
+    // torchvision's classifier, 1280·1000, replaces.
+    let heads_to_classifier = (1280 * 1000 - 1280 * 7) as f64 * 1e-9;
+    let gmac = flops_per_frame(&b0) as f64 / 2e9 + heads_to_classifier;
+    assert!((gmac - 0.39).abs() < 0.005, "EfficientNet-B0: {gmac} GMAC");
+}
+
+/// The number of dispatches per batch at the contract's default config: every op unfused (the
+/// policy llvmpipe takes) and fused (a GPU's: pre-norms into GEMMs, SE reduce and expand as one).
+#[test]
+fn the_default_config_runs_152_dispatches_unfused_and_124_fused() {
+    use thermalloc::gpu::kernels::VariantPolicy;
+    let model = random_model(&Config::default(), 1);
+    let unfused = build_graph(&model, VariantPolicy::default()).graph;
+    let fused = VariantPolicy {
+        fuse: true,
+        ..Default::default()
+    };
+    let fused = build_graph(&model, fused).graph;
+    assert_eq!((unfused.ops.len(), fused.ops.len()), (152, 124));
+}
+
 #[test]
 fn info_prints_the_figures() {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_thermalloc"))

@@ -268,7 +268,7 @@ fn half_precision_files_widen_to_the_same_model() {
         let Some(Tokenizer::Pixels(embed)) = m.neck.transformer().map(|t| &t.tokenizer) else {
             panic!("a Shape-First model has embed");
         };
-        for (g, w) in embed.weight.iter().zip(&want) {
+        for (g, w) in common::pairs(&embed.weight, &want) {
             assert!(
                 (g - w).abs() <= tol * w.abs().max(1e-2),
                 "{dtype:?}: {g} vs {w}"

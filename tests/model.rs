@@ -124,11 +124,7 @@ fn preprocessing_matches_cpu_per_pixel() {
         let want = cpu::preprocess_batch(&frames, &config);
         let want: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
         // Absolute on the normalised scale (~±2.5): 1e-4 of 255 grey levels is 4e-7.
-        let worst = got
-            .iter()
-            .zip(&want)
-            .map(|(g, w)| (*g as f64 - w).abs())
-            .fold(0.0, f64::max);
+        let worst = common::worst(pairs(&got, &want).map(|(g, w)| (*g as f64 - w).abs()));
         assert!(worst < 2e-5, "{h}x{w} {config:?}: max abs error {worst:e}");
         eprintln!("preprocess {h}x{w}: max abs error {worst:.3e}");
         // The constant frame is defined (P = 0), not NaN.

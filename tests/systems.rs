@@ -243,10 +243,13 @@ fn infer_cli(
 #[test]
 fn every_kernel_choice_runs_each_system() {
     let dir = temp_dir("system-choices");
-    for (i, (name, config)) in systems().into_iter().enumerate() {
-        if !matches!(name, "resnet18" | "patch_first" | "pooled" | "atloc") {
-            continue;
-        }
+    let with_new_kernels = ["resnet18", "patch_first", "pooled", "atloc"];
+    let chosen: Vec<_> = (systems().into_iter().enumerate())
+        .filter(|(_, (name, _))| with_new_kernels.contains(name))
+        .collect();
+    let names: Vec<&str> = chosen.iter().map(|(_, (name, _))| *name).collect();
+    assert_eq!(names, with_new_kernels, "systems() lost one of them");
+    for (i, (name, config)) in chosen {
         let path = dir.join(format!("{i}.safetensors"));
         let model = random_model(&config, 400 + i as u64);
         save(
@@ -283,20 +286,8 @@ fn every_kernel_choice_runs_each_system() {
             let mut args = args;
             args.extend(["--backend", "gpu"]);
             let got = infer_cli(&path, &frames, &args, &env);
-            let worst = got
-                .iter()
-                .zip(&want)
-                .flat_map(|(g, w)| {
-                    (0..7).map(move |k| {
-                        let scale = if k < 3 {
-                            config.position_std[k] as f64
-                        } else {
-                            1.0
-                        };
-                        (g[k] - w[k]).abs() / scale
-                    })
-                })
-                .fold(0.0, f64::max);
+            let (position, rotation) = rows_error(&got, &want, config.position_std);
+            let worst = position.max(rotation);
             eprintln!("{name} {what}: {worst:.2e}");
             assert!(worst <= bound, "{name} {what}: {worst:.2e} > {bound:.0e}");
         }

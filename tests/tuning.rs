@@ -126,6 +126,34 @@ fn a_variant_that_disagrees_is_dropped() {
     assert_poses_close("a wrong variant dropped", &poses, &reference(), 1e-4);
 }
 
+/// A variant that writes only the first row of its grid must not pass on the values the
+/// candidate before it left in the shared scratch output.
+#[test]
+fn a_variant_that_writes_part_of_its_output_is_dropped() {
+    let dir = temp_dir("tune-partial");
+    let mut partial = tuning(TuneMode::Full, &dir);
+    partial.partial_variant = Some("gemm/vec4_narrow".into());
+    let (poses, report) = run(partial);
+    let dropped: Vec<&str> = (report.records.iter())
+        .filter(|r| r.family == "gemm")
+        .filter(|r| {
+            (r.times.iter()).any(|v| v.variant == "vec4_narrow" && !v.agrees && v.seconds.is_none())
+        })
+        .map(|r| r.op.as_str())
+        .collect();
+    // Ops of a shape measured before show that op's agreeing times, and a GEMM of one row of
+    // tiles is whole in its first row: the rest show the partial variant dropped.
+    assert!(dropped.len() >= 5, "dropped on {dropped:?} only");
+    for r in report
+        .records
+        .iter()
+        .filter(|r| dropped.contains(&r.op.as_str()))
+    {
+        assert_ne!(r.pick, "vec4_narrow", "{}", r.op);
+    }
+    assert_poses_close("a partial variant dropped", &poses, &reference(), 1e-4);
+}
+
 #[test]
 fn a_spent_budget_keeps_the_policy_and_a_later_build_goes_on() {
     let dir = temp_dir("tune-budget");
@@ -197,6 +225,23 @@ fn the_cache_round_trips_and_refuses_stale_and_corrupt_files() {
         .all(|r| r.source == PickSource::Measured));
     assert_poses_close("over a corrupt cache", &poses, &reference(), 1e-4);
     assert!(!TimingCache::load(&file, &id).entries.is_empty());
+    // Bytes that are not UTF-8 are as unreadable as bad JSON: ignored, with a warning.
+    std::fs::write(&file, [0xff, 0xfe, b'{', 0x80]).unwrap();
+    let out = thermalloc()
+        .env("THERMALLOC_CACHE_DIR", &dir)
+        .env("THERMALLOC_TUNE", "cached")
+        .env("THERMALLOC_TUNE_BUDGET", "0")
+        .args(["infer", "--weights"])
+        .arg(fixtures_dir().join("tiny.safetensors"))
+        .arg(fixtures_dir().join("frames/frame_000_8bit.png"))
+        .output()
+        .unwrap();
+    assert_succeeded(&out);
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        said.contains("unreadable (not UTF-8") && said.contains(&file.display().to_string()),
+        "{said}"
+    );
 }
 
 #[test]

@@ -26,3 +26,12 @@ for a, b in zip(c, rust):
     assert a == b, f"C {a} != thermalloc infer {b}"
 print(f"examples/c/infer.c: {len(c)} frames, the same poses as thermalloc infer")
 PY
+# A missing weights file is THERMALLOC_NOT_FOUND, which the example turns into exit code 3.
+set +e
+LD_LIBRARY_PATH=target/release "$out/infer" /no/such/weights.safetensors "${frames[0]}" 2>"$out/err"
+code=$?
+set -e
+if [ "$code" != 3 ] || ! grep -q "/no/such/weights.safetensors: .*(status 2)" "$out/err"; then
+    echo "examples/c/infer.c: a missing weights file gave exit $code: $(cat "$out/err")" >&2
+    exit 1
+fi

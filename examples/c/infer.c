@@ -94,11 +94,14 @@ int main(int argc, char **argv) {
         return 2;
     }
     char *error = NULL;
-    thermalloc_engine *engine = thermalloc_engine_new(argv[1], NULL, &error);
-    if (!engine) {
-        fprintf(stderr, "infer: %s\n", error);
+    /* struct_size first: a library newer than this header reads only the fields it covers. */
+    thermalloc_options options = {.struct_size = sizeof(thermalloc_options), .precision = "f32"};
+    thermalloc_engine *engine = NULL;
+    thermalloc_status created = thermalloc_engine_new(argv[1], &options, &engine, &error);
+    if (created != THERMALLOC_OK) {
+        fprintf(stderr, "infer: %s (status %d)\n", error, (int)created);
         thermalloc_string_free(error);
-        return 1;
+        return created == THERMALLOC_NOT_FOUND ? 3 : 1;
     }
     fprintf(stderr, "infer: thermalloc %s\n", thermalloc_version());
     printf("frame,x,y,z,qw,qx,qy,qz\n");
@@ -111,11 +114,12 @@ int main(int argc, char **argv) {
             break;
         }
         float pose[7];
-        int rc = f.bits == 16
-                     ? thermalloc_infer_u16(engine, f.pixels, 1, f.height, f.width, pose, &error)
-                     : thermalloc_infer_u8(engine, f.pixels, 1, f.height, f.width, pose, &error);
+        thermalloc_status rc =
+            f.bits == 16
+                ? thermalloc_infer_u16(engine, f.pixels, 1, f.height, f.width, pose, &error)
+                : thermalloc_infer_u8(engine, f.pixels, 1, f.height, f.width, pose, &error);
         free(f.pixels);
-        if (rc != 0) {
+        if (rc != THERMALLOC_OK) {
             fprintf(stderr, "infer: %s: %s\n", argv[i], error);
             thermalloc_string_free(error);
             status = 1;

@@ -7,7 +7,7 @@ use numpy::{IntoPyArray, PyArray2, PyReadonlyArrayDyn};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyList, PyString};
+use pyo3::types::{PySequence, PyString};
 use std::path::PathBuf;
 use std::sync::Mutex;
 use thermalloc::model::cost::{flops_per_frame, parameter_counts};
@@ -24,8 +24,8 @@ fn engine_error(e: thermalloc::Error) -> PyErr {
     ThermallocError::new_err(e.to_string())
 }
 
-const ACCEPTED: &str = "a numpy array (H, W) or (N, H, W) of uint8 or uint16, a list of such \
-                        arrays, or a list of PNG/TIFF paths";
+const ACCEPTED: &str = "a numpy array (H, W) or (N, H, W) of uint8 or uint16, a sequence of \
+                        such arrays, or a sequence of PNG/TIFF paths";
 
 /// A shape as numpy prints it: `(10,)`, `(2, 3)`.
 fn numpy_shape(shape: &[usize]) -> String {
@@ -134,15 +134,21 @@ fn input(frames: &Bound<'_, PyAny>) -> PyResult<Input> {
         return Ok(Input::Frames(out));
     }
     let type_name = || -> PyResult<String> { Ok(frames.get_type().name()?.to_string()) };
-    let Ok(list) = frames.cast::<PyList>() else {
+    // A str is a Sequence too (of characters): one path is refused, not read letter by letter.
+    let sequence = match is_path(frames) {
+        true => None,
+        false => frames.cast::<PySequence>().ok(),
+    };
+    let Some(sequence) = sequence else {
         return Err(PyTypeError::new_err(format!(
             "frames of type {}: expected {ACCEPTED}",
             type_name()?
         )));
     };
+    let list = sequence.to_list()?;
     if list.is_empty() {
         return Err(PyValueError::new_err(format!(
-            "an empty list of frames: expected {ACCEPTED}"
+            "an empty sequence of frames: expected {ACCEPTED}"
         )));
     }
     if is_path(&list.get_item(0)?) {
@@ -150,7 +156,7 @@ fn input(frames: &Bound<'_, PyAny>) -> PyResult<Input> {
             .iter()
             .map(|p| p.extract::<PathBuf>())
             .collect::<PyResult<Vec<_>>>()
-            .map_err(|_| PyTypeError::new_err("a list of paths holds something else"))?;
+            .map_err(|_| PyTypeError::new_err("a sequence of paths holds something else"))?;
         return Ok(Input::Paths(paths));
     }
     for (i, item) in list.iter().enumerate() {
@@ -240,24 +246,8 @@ impl Engine {
         max_batch: usize,
         precision: &str,
     ) -> PyResult<Engine> {
-        let precision = match precision {
-            "f32" => Precision::F32,
-            "f16" => Precision::F16,
-            other => {
-                return Err(PyValueError::new_err(format!(
-                    "precision {other:?}: expected \"f32\" or \"f16\""
-                )))
-            }
-        };
-        let backend = match backend {
-            "gpu" => Backend::Gpu,
-            "cpu" => Backend::Cpu,
-            other => {
-                return Err(PyValueError::new_err(format!(
-                    "backend {other:?}: expected \"gpu\" or \"cpu\""
-                )))
-            }
-        };
+        let precision: Precision = precision.parse().map_err(PyValueError::new_err)?;
+        let backend: Backend = backend.parse().map_err(PyValueError::new_err)?;
         if max_batch == 0 {
             return Err(PyValueError::new_err("max_batch 0: expected at least 1"));
         }

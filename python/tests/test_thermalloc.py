@@ -1,6 +1,7 @@
 """The Python package against the command line: the same poses for the bundled frames, every
 input form, every error path, and threads."""
 
+import collections.abc
 import os
 import pathlib
 import subprocess
@@ -61,6 +62,27 @@ def test_paths_give_the_cli_poses(engine, want):
     np.testing.assert_array_equal(engine.infer_files([str(p) for p in FRAMES]), want)
 
 
+class Frames(collections.abc.Sequence):
+    """A Sequence that is neither a list nor a tuple."""
+
+    def __init__(self, items):
+        self.items = items
+
+    def __len__(self):
+        return len(self.items)
+
+    def __getitem__(self, i):
+        return self.items[i]
+
+
+def test_any_sequence_of_paths_or_arrays_is_frames(engine, want):
+    np.testing.assert_array_equal(engine.infer(tuple(str(p) for p in FRAMES)), want)
+    np.testing.assert_array_equal(engine.infer(Frames(FRAMES)), want)
+    arrays = [pixels(p) for p in FRAMES]
+    np.testing.assert_array_equal(engine.infer(tuple(arrays)), want)
+    np.testing.assert_array_equal(engine.infer(Frames(arrays)), want)
+
+
 def test_arrays_give_the_cli_poses(engine, want):
     arrays = [pixels(p) for p in FRAMES]
     assert {a.dtype for a in arrays} == {np.dtype(np.uint8), np.dtype(np.uint16)}
@@ -103,7 +125,12 @@ def test_the_cpu_backend_agrees(want):
 
 
 def test_device_config_info_and_version(engine):
-    assert "llvmpipe" in engine.device or engine.device
+    # The adapter the command line's `info` opens: the same name, not merely a non-empty one.
+    info_text = subprocess.run(
+        [BIN, "info", "--weights", str(WEIGHTS)], check=True, capture_output=True, text=True
+    ).stdout
+    adapter = [l for l in info_text.splitlines() if l.startswith("adapter: ")]
+    assert adapter == [f"adapter: {engine.device}"], (adapter, engine.device)
     c = engine.config
     assert (c["input_height"], c["input_width"], c["dim"], c["depth"]) == (64, 96, 32, 2)
     assert c["contrast"] == pytest.approx(1.2)
@@ -123,10 +150,11 @@ def test_device_config_info_and_version(engine):
         (np.zeros(10, np.uint8), ValueError, ["(10,)", "(H, W) or (N, H, W)"]),
         (np.zeros((2, 2, 2, 2), np.uint16), ValueError, ["(2, 2, 2, 2)"]),
         (np.zeros((0, 5), np.uint8), ValueError, ["at least 1"]),
-        ([], ValueError, ["empty list"]),
+        ([], ValueError, ["empty sequence"]),
         ([np.zeros((4, 4), np.uint8), "x"], TypeError, ["frames[1]", "str"]),
-        (42, TypeError, ["int", "list of PNG/TIFF paths"]),
+        (42, TypeError, ["int", "sequence of PNG/TIFF paths"]),
         ({"a": 1}, TypeError, ["dict"]),
+        (str(WEIGHTS), TypeError, ["str", "sequence of PNG/TIFF paths"]),
     ],
 )
 def test_bad_frames_name_what_was_given(engine, frames, error, words):

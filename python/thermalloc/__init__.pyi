@@ -1,5 +1,5 @@
 import os
-from typing import Any, Dict, List, Optional, Sequence, Union
+from typing import Any, Dict, Optional, Sequence, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -28,7 +28,7 @@ class Engine:
     def infer(self, frames: Frames) -> npt.NDArray[np.float32]:
         """Poses of frames: (N, 7) float32, x, y, z, qw, qx, qy, qz."""
     def infer_files(
-        self, paths: List[Union[str, "os.PathLike[str]"]]
+        self, paths: Sequence[Union[str, "os.PathLike[str]"]]
     ) -> npt.NDArray[np.float32]:
         """Poses of PNG or TIFF files."""
     @property

@@ -181,7 +181,8 @@ impl Frame {
     }
 
     /// Writes the frame at its own bit depth, as TIFF where the path ends in `.tif` or
-    /// `.tiff`, else as PNG.
+    /// `.tiff`, else as PNG; encoded in memory and written atomically, so a failed write leaves
+    /// any earlier file at `path` as it was.
     pub fn save(&self, path: &Path) -> Result<()> {
         let format = if is_tiff(path) {
             image::ImageFormat::Tiff
@@ -189,19 +190,21 @@ impl Frame {
             image::ImageFormat::Png
         };
         let (w, h) = (self.width as u32, self.height as u32);
+        let mut bytes = std::io::Cursor::new(Vec::new());
         let result = match &self.pixels {
-            Pixels::Eight(p) => image::GrayImage::from_raw(w, h, p.clone())
-                .map(|i| i.save_with_format(path, format)),
+            Pixels::Eight(p) => {
+                image::GrayImage::from_raw(w, h, p.clone()).map(|i| i.write_to(&mut bytes, format))
+            }
             Pixels::Sixteen(p) => {
                 image::ImageBuffer::<image::Luma<u16>, _>::from_raw(w, h, p.clone())
-                    .map(|i| i.save_with_format(path, format))
+                    .map(|i| i.write_to(&mut bytes, format))
             }
         };
         match result {
-            Some(Ok(())) => Ok(()),
+            Some(Ok(())) => crate::data::files::write_atomically(path, bytes.get_ref()),
             Some(Err(e)) => Err(Error::Frame {
                 path: path.to_path_buf(),
-                msg: format!("cannot write {format:?}: {e}"),
+                msg: format!("cannot encode {format:?}: {e}"),
             }),
             None => unreachable!("Frame constructors check the pixel count"),
         }

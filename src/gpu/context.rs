@@ -242,7 +242,7 @@ impl GpuContext {
         if self.features.contains(precision.feature()) {
             Ok(())
         } else {
-            Err(Error::Invalid(format!(
+            Err(Error::Unsupported(format!(
                 "{} precision needs the adapter feature SHADER_F16, which {} lacks; use f32",
                 precision.name(),
                 self.adapter_name()
@@ -303,6 +303,13 @@ impl GpuContext {
 
     pub fn empty_storage(&self, label: &str, floats: usize) -> wgpu::Buffer {
         self.empty_bytes(label, floats * 4)
+    }
+
+    /// Fills a buffer with all-ones bytes: NaN in f32 and in f16, so that whatever a kernel
+    /// leaves unwritten fails a comparison.
+    pub fn poison(&self, buffer: &wgpu::Buffer) {
+        let nan = vec![0xffu8; buffer.size() as usize];
+        self.queue.write_buffer(buffer, 0, &nan);
     }
 
     /// An uninitialised storage buffer of at least `bytes` (whole 16-byte vec4s, at least one).

@@ -82,6 +82,20 @@ pub enum Grid {
 }
 
 impl Grid {
+    /// The first row of this grid's workgroups only (one frame, one row of tiles): a dispatch
+    /// that writes part of its output, for the tuner's test of a broken variant.
+    pub fn first_row(self) -> Grid {
+        match self {
+            Grid::Flat(n) => Grid::Flat(n.min(64)),
+            Grid::PerFrame { invocations, .. } => Grid::PerFrame {
+                invocations: invocations.min(64),
+                frames: 1,
+            },
+            Grid::WorkgroupPerFrame(_) => Grid::WorkgroupPerFrame(1),
+            Grid::Tiles { x, .. } => Grid::Tiles { x, y: 1 },
+        }
+    }
+
     /// Workgroup counts (x, y, z) with x and y ≤ 65535.
     pub fn workgroups(self) -> [u32; 3] {
         let fold = |invocations: u32, z: u32| {

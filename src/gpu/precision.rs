@@ -5,12 +5,25 @@
 
 use half::f16;
 
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub enum Precision {
     #[default]
     F32,
     /// Half the bytes moved; needs the adapter's `SHADER_F16`.
     F16,
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+
+    /// "f32" or "f16", as the command line, Python and the C ABI spell them.
+    fn from_str(s: &str) -> Result<Precision, String> {
+        match s {
+            "f32" => Ok(Precision::F32),
+            "f16" => Ok(Precision::F16),
+            other => Err(format!("precision {other:?}: expected \"f32\" or \"f16\"")),
+        }
+    }
 }
 
 impl Precision {

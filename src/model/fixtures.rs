@@ -421,10 +421,11 @@ pub fn save_raw<'a>(
         })
         .collect::<Result<_>>()?;
     let meta = config_json.map(|c| HashMap::from([(CONFIG_KEY.to_string(), c.to_string())]));
-    safetensors::serialize_to_file(views, meta, path).map_err(|e| Error::WeightsFile {
+    let bytes = safetensors::serialize(views, meta).map_err(|e| Error::WeightsFile {
         path: path.to_path_buf(),
-        msg: format!("cannot write: {e}"),
-    })
+        msg: format!("cannot serialise: {e}"),
+    })?;
+    crate::data::files::write_atomically(path, &bytes)
 }
 
 pub const TINY_SEED: u64 = 20261212;

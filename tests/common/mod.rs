@@ -27,22 +27,51 @@ pub fn poisoned(ctx: &GpuContext, floats: usize) -> wgpu::Buffer {
     ctx.storage("poisoned", &vec![f32::NAN; floats])
 }
 
+/// The largest of `errors`, a NaN counted as infinitely large (`f64::max` would drop it).
+pub fn worst(errors: impl IntoIterator<Item = f64>) -> f64 {
+    errors
+        .into_iter()
+        .map(|e| if e.is_nan() { f64::INFINITY } else { e })
+        .fold(0.0, f64::max)
+}
+
+/// The pairs of two lists of the same length; a shorter or longer output fails, where `zip`
+/// would compare only the common part.
+#[track_caller]
+pub fn pairs<'a, A, B>(
+    got: &'a [A],
+    want: &'a [B],
+) -> std::iter::Zip<std::slice::Iter<'a, A>, std::slice::Iter<'a, B>> {
+    assert_eq!(
+        got.len(),
+        want.len(),
+        "{} values where {} were expected",
+        got.len(),
+        want.len()
+    );
+    got.iter().zip(want)
+}
+
 /// Largest error of `got` against `want`, relative to max(|want|, RMS of want).
+#[track_caller]
 pub fn max_rel_error(got: &[f32], want: &[f64]) -> f64 {
-    assert_eq!(got.len(), want.len(), "lengths differ");
     let rms = (want.iter().map(|v| v * v).sum::<f64>() / want.len().max(1) as f64).sqrt();
     let floor = rms.max(1e-30);
-    got.iter()
-        .zip(want)
-        .map(|(&g, &w)| {
-            let e = (g as f64 - w).abs() / w.abs().max(floor);
-            if e.is_nan() {
-                f64::INFINITY
-            } else {
-                e
-            }
-        })
-        .fold(0.0, f64::max)
+    worst(pairs(got, want).map(|(&g, &w)| (g as f64 - w).abs() / w.abs().max(floor)))
+}
+
+/// Largest (position error / position_std, quaternion component error) of poses given as rows
+/// of 7 numbers (x, y, z, qw, qx, qy, qz).
+#[track_caller]
+pub fn rows_error(got: &[[f64; 7]], want: &[[f64; 7]], position_std: [f32; 3]) -> (f64, f64) {
+    let rows: Vec<_> = pairs(got, want).collect();
+    let position = rows
+        .iter()
+        .flat_map(|(g, w)| (0..3).map(move |i| (g[i] - w[i]).abs() / position_std[i] as f64));
+    let rotation = rows
+        .iter()
+        .flat_map(|(g, w)| (3..7).map(move |i| (g[i] - w[i]).abs()));
+    (worst(position), worst(rotation))
 }
 
 #[track_caller]
@@ -56,18 +85,14 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f64], tolerance: f64) {
 }
 
 /// Largest pose difference: position relative to max(1, |p|), quaternion absolute.
+#[track_caller]
 pub fn pose_error(got: &[thermalloc::Pose], want: &[thermalloc::Pose]) -> (f64, f64) {
-    assert_eq!(got.len(), want.len());
-    let mut worst = (0.0f64, 0.0f64);
-    for (g, w) in got.iter().zip(want) {
-        let scale = w.position.length().max(1.0) as f64;
-        worst.0 = worst
-            .0
-            .max((g.position - w.position).length() as f64 / scale);
-        let dq = (g.rotation - w.rotation).length() as f64;
-        worst.1 = worst.1.max(if dq.is_nan() { f64::INFINITY } else { dq });
-    }
-    worst
+    let poses: Vec<_> = pairs(got, want).collect();
+    let position = poses.iter().map(|(g, w)| {
+        (g.position - w.position).length() as f64 / w.position.length().max(1.0) as f64
+    });
+    let rotation = (poses.iter()).map(|(g, w)| (g.rotation - w.rotation).length() as f64);
+    (worst(position), worst(rotation))
 }
 
 #[track_caller]

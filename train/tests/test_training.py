@@ -2,6 +2,7 @@
 
 import math
 
+import pytest
 import torch
 
 from thermalloc_train import ThermalLoc, ThermalLocConfig, ThermalLocLoss, log_quaternion
@@ -69,7 +70,8 @@ def test_fit_writes_checkpoints_and_resumes(tmp_path):
               "--batch", "4", "--config", config]
     main(common + ["--epochs", "1"])
     assert os.path.exists(out + ".checkpoint.pt")
-    main(common + ["--epochs", "2", "--resume"])
+    # Resumed in mixed precision on an explicit device (bf16 autocast on the CPU).
+    main(common + ["--epochs", "2", "--resume", "--device", "cpu", "--amp"])
     model = load(out)
     # Positions are normalised by the training set: mean of x over 0..3 is 1.5.
     assert abs(model.cfg.position_mean[0] - 1.5) < 1e-6
@@ -106,3 +108,57 @@ def test_the_ablation_runs_end_to_end_on_the_synthetic_scene(tmp_path, thermallo
         assert r["median_rotation_deg"] > 0 and r["mean_position_m"] > 0, r
     md = (out / "ablation.md").read_text()
     assert md.startswith("| table | system |") and all(s in md for s in (r["system"] for r in table))
+
+
+def _small_systems():
+    from thermalloc_train.ablation import SYSTEMS
+
+    shared = dict(input_height=32, input_width=48, dim=16, depth=1, heads=2, dim_head=8, mlp_dim=16, head_hidden=8,
+                  feat_dim=16, patch_size=[1, 2])
+    return [(name, {**shared, **fields}) for _, name, fields in SYSTEMS]
+
+
+def test_every_system_runs_on_the_meta_device():
+    # Constants made on the CPU would meet the meta device's activations and raise a device
+    # mismatch: every tensor of forward and poses must follow the input's device.
+    from thermalloc_train import build
+
+    systems = _small_systems()
+    assert len(systems) > 5
+    for name, fields in systems:
+        model = build(ThermalLocConfig(**fields), dropout=0.0).to("meta").eval()
+        x = torch.empty(2, 3, 32, 48, device="meta")
+        pos, rot = model.poses(x)
+        assert pos.device.type == "meta" and tuple(pos.shape) == (2, 3), name
+        assert rot.device.type == "meta" and tuple(rot.shape) == (2, 4), name
+
+
+def test_load_takes_every_file_the_engine_takes(tmp_path, thermalloc_bin):
+    import subprocess
+
+    from safetensors.torch import save_file
+
+    from thermalloc_train import build, load
+    from thermalloc_train.model import CONFIG_KEY
+
+    cfg = ThermalLocConfig(input_height=64, input_width=96, dim=16, depth=1, heads=2, dim_head=8, mlp_dim=16,
+                           head_hidden=8)
+    model = build(cfg).eval()
+    # A torchvision classifier the engine ignores, and no num_batches_tracked.
+    state = {k: v for k, v in model.state_dict().items() if not k.endswith("num_batches_tracked")}
+    state["backbone.classifier.1.weight"] = torch.randn(1000, 1280)
+    path = str(tmp_path / "extra.safetensors")
+    save_file(state, path, metadata={CONFIG_KEY: cfg.to_json()})
+    info = subprocess.run([thermalloc_bin, "info", "--verbose", "--weights", path], capture_output=True, text=True)
+    assert info.returncode == 0 and "backbone.classifier.1.weight" in info.stdout, info.stderr
+    loaded = load(path)
+    assert loaded.unused_keys == ["backbone.classifier.1.weight"]
+    for k, v in model.state_dict().items():
+        assert torch.equal(loaded.state_dict()[k], v) or k.endswith("num_batches_tracked"), k
+    # A tensor the model needs is as missing for load as for the engine.
+    del state["fc_position.2.bias"]
+    save_file(state, path, metadata={CONFIG_KEY: cfg.to_json()})
+    info = subprocess.run([thermalloc_bin, "info", "--weights", path], capture_output=True, text=True)
+    assert info.returncode != 0 and "fc_position.2.bias" in info.stderr
+    with pytest.raises(KeyError, match="fc_position.2.bias"):
+        load(path)

@@ -1,17 +1,18 @@
 """`python -m thermalloc_train fit`: the paper's recipe (Adam, lr 5e-5, batch 8, dropout 0.1,
 the learnable-weight L1 loss from β = −3, γ = 0, positions normalised by the training set),
-with a checkpoint per epoch, resume, and the validation error table after each epoch."""
+with a checkpoint per epoch, resume, and the validation error table after each epoch; on a
+CUDA GPU when there is one (the paper trained on an RTX 3090), optionally in mixed precision."""
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import time
 
 import numpy as np
 import torch
+from torch.utils.data import DataLoader, TensorDataset
 
 from .config import ThermalLocConfig
 from .data import read_frame, read_sequence
@@ -29,16 +30,21 @@ def load_split(folders, cfg):
 
 
 def errors(model, x, pos, quat, batch=32):
-    """§5 per frame: position error (m), rotation error (°)."""
+    """§5 per frame: position error (m), rotation error (°), on the model's device."""
     model.eval()
+    device = next(model.parameters()).device
     p_err, r_err = [], []
     with torch.no_grad():
         for i in range(0, len(x), batch):
-            p, q = model.poses(x[i:i + batch])
-            p_err.append((p - pos[i:i + batch]).norm(dim=-1))
-            dot = (q * quat[i:i + batch]).sum(-1).abs().clamp(max=1.0)
+            p, q = model.poses(x[i:i + batch].to(device))
+            p_err.append((p.cpu() - pos[i:i + batch]).norm(dim=-1))
+            dot = (q.cpu() * quat[i:i + batch]).sum(-1).abs().clamp(max=1.0)
             r_err.append(2 * torch.rad2deg(torch.acos(dot)))
     return torch.cat(p_err).numpy(), torch.cat(r_err).numpy()
+
+
+def default_device() -> str:
+    return "cuda" if torch.cuda.is_available() else "cpu"
 
 
 def table(p_err, r_err) -> str:
@@ -61,6 +67,11 @@ def add_recipe(f, epochs: int):
     f.add_argument("--half", action="store_true", help="store the weights as f16")
     f.add_argument("--seed", type=int, default=0)
     f.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's choice)")
+    f.add_argument("--device", default=None,
+                   help="where to train: cuda, cuda:1, cpu, … (default: cuda when available, else cpu)")
+    f.add_argument("--amp", action="store_true",
+                   help="mixed precision (autocast; a gradient scaler on CUDA)")
+    f.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
 
 
 def main(argv=None):
@@ -92,31 +103,41 @@ def fit(a) -> dict:
     val_x, val_p, val_q = load_split([a.val], cfg)
     print(f"train: {len(train_x)} frames from {len(a.train)} sequences; val: {len(val_x)} frames", flush=True)
 
-    model = build(cfg, pretrained=a.pretrained, dropout=a.dropout)
-    loss_fn = ThermalLocLoss(a.beta, a.gamma, cfg.rotation)
+    device = torch.device(getattr(a, "device", None) or default_device())
+    amp = getattr(a, "amp", False)
+    model = build(cfg, pretrained=a.pretrained, dropout=a.dropout).to(device)
+    loss_fn = ThermalLocLoss(a.beta, a.gamma, cfg.rotation).to(device)
     opt = torch.optim.Adam(list(model.parameters()) + list(loss_fn.parameters()), lr=a.lr)
+    # f16 autocast needs the scaler against underflowing gradients; bf16 on the CPU does not.
+    scaler = torch.amp.GradScaler(device.type, enabled=amp and device.type == "cuda")
+    amp_dtype = torch.float16 if device.type == "cuda" else torch.bfloat16
     checkpoint = a.out + ".checkpoint.pt"
     start, began = 0, time.time()
     if getattr(a, "resume", False) and os.path.exists(checkpoint):
-        state = torch.load(checkpoint, weights_only=False)
+        state = torch.load(checkpoint, weights_only=False, map_location=device)
         model.load_state_dict(state["model"])
         loss_fn.load_state_dict(state["loss"])
         opt.load_state_dict(state["optimizer"])
         start = state["epoch"] + 1
         print(f"resumed after epoch {start}", flush=True)
-    mean, std = torch.tensor(cfg.position_mean), torch.tensor(cfg.position_std)
-    steps = math.ceil(len(train_x) / a.batch)
+    mean = torch.tensor(cfg.position_mean, device=device)
+    std = torch.tensor(cfg.position_std, device=device)
+    loader = DataLoader(TensorDataset(train_x, train_p, train_q), batch_size=a.batch, shuffle=True,
+                        num_workers=getattr(a, "workers", 0), pin_memory=device.type == "cuda")
+    steps = len(loader)
+    print(f"training on {device}{' with mixed precision' if amp else ''}", flush=True)
     for epoch in range(start, a.epochs):
         model.train()
         t0, total = time.time(), 0.0
-        order = torch.randperm(len(train_x))
-        for step in range(steps):
-            idx = order[step * a.batch:(step + 1) * a.batch]
-            pos, rot = model(train_x[idx])
-            loss = loss_fn(pos, rot, (train_p[idx] - mean) / std, train_q[idx])
+        for step, (x, p, q) in enumerate(loader):
+            x, p, q = (t.to(device, non_blocking=True) for t in (x, p, q))
+            with torch.autocast(device.type, dtype=amp_dtype, enabled=amp):
+                pos, rot = model(x)
+            loss = loss_fn(pos.float(), rot.float(), (p - mean) / std, q)
             opt.zero_grad()
-            loss.backward()
-            opt.step()
+            scaler.scale(loss).backward()
+            scaler.step(opt)
+            scaler.update()
             total += loss.item()
             if (step + 1) % max(1, steps // 4) == 0:
                 print(f"  epoch {epoch + 1} step {step + 1}/{steps} loss {total / (step + 1):.4f}", flush=True)

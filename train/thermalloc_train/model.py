@@ -85,8 +85,8 @@ class PoseModel(nn.Module):
     def poses(self, x: torch.Tensor):
         """Metric positions [B, 3] and unit quaternions (w, x, y, z) with w >= 0, per §3."""
         pos, rot = self(x)
-        std = torch.tensor(self.cfg.position_std, dtype=pos.dtype)
-        mean = torch.tensor(self.cfg.position_mean, dtype=pos.dtype)
+        std = pos.new_tensor(self.cfg.position_std)
+        mean = pos.new_tensor(self.cfg.position_mean)
         return pos * std + mean, finish_rotation(rot, self.cfg.rotation)
 
 
@@ -204,11 +204,11 @@ def finish_rotation(rot: torch.Tensor, kind: str) -> torch.Tensor:
         angle = rot.norm(dim=-1, keepdim=True)
         safe = torch.where(angle == 0, torch.ones_like(angle), angle)
         q = torch.cat([torch.cos(angle), torch.sin(angle) * rot / safe], dim=-1)
-        q = torch.where(angle == 0, torch.tensor([1.0, 0, 0, 0], dtype=rot.dtype).expand_as(q), q)
+        q = torch.where(angle == 0, rot.new_tensor([1.0, 0, 0, 0]).expand_as(q), q)
     else:
         q = rot
     length = q.norm(dim=-1, keepdim=True)
-    identity = torch.tensor([1.0, 0, 0, 0], dtype=q.dtype).expand_as(q)
+    identity = q.new_tensor([1.0, 0, 0, 0]).expand_as(q)
     unit = torch.where(length == 0, identity, q / torch.where(length == 0, torch.ones_like(length), length))
     sign = torch.where(unit[..., :1] < 0, -1.0, 1.0).to(q.dtype)
     return unit * sign
@@ -225,6 +225,9 @@ def save(model: PoseModel, path: str, dtype: torch.dtype = torch.float32) -> Non
 
 
 def load(path: str, dropout: float = 0.1) -> PoseModel:
+    """The module of a weights file, as strict as the engine (§1) and no stricter: a missing
+    tensor or a wrong shape is an error; keys the model does not use (a classifier) and a
+    missing `num_batches_tracked` are not. The unused keys are in `model.unused_keys`."""
     with safe_open(path, framework="pt") as f:
         meta = f.metadata() or {}
     cfg = ThermalLocConfig.from_json(meta.get(CONFIG_KEY, "{}"))
@@ -233,5 +236,11 @@ def load(path: str, dropout: float = 0.1) -> PoseModel:
     # MapNet's wrapper names every key `mapnet.…`.
     if cfg.baseline and any(k.startswith("mapnet.") for k in state):
         state = {k.removeprefix("mapnet."): v for k, v in state.items()}
-    model.load_state_dict(state, strict=True)
+    own = model.state_dict()
+    missing = [k for k in own if k not in state and not k.endswith("num_batches_tracked")]
+    if missing:
+        raise KeyError(f"{path}: missing tensor {missing[0]!r} (expected shape "
+                       f"{list(own[missing[0]].shape)}), and {len(missing) - 1} more")
+    model.load_state_dict({k: v for k, v in state.items() if k in own}, strict=False)
+    model.unused_keys = sorted(k for k in state if k not in own)
     return model

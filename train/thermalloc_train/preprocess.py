@@ -29,29 +29,31 @@ def reflect101(index: np.ndarray, n: int) -> np.ndarray:
     return i
 
 
-def sharpened(raw: np.ndarray, cfg: ThermalLocConfig) -> np.ndarray:
-    """Steps 1–3 in float64: the 8-bit scale, contrast/brightness, unsharp sharpening."""
-    p = raw.astype(np.float64)
+def sharpened(raw: np.ndarray, cfg: ThermalLocConfig, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    """Steps 1–3 in `dtype`: the 8-bit scale, contrast/brightness, unsharp sharpening."""
+    p = torch.from_numpy(raw.astype(np.float64)).to(dtype)  # 8- and 16-bit values are exact in f32
     if raw.dtype == np.uint16:
         if cfg.raw_range == "minmax":
             lo, hi = p.min(), p.max()
         else:
-            lo, hi = float(cfg.raw_range[0]), float(cfg.raw_range[1])
-        p = np.zeros_like(p) if hi == lo else np.clip(255.0 * (p - lo) / (hi - lo), 0, 255)
-    p = np.clip(cfg.contrast * p + cfg.brightness, 0, 255)
+            lo, hi = (torch.tensor(float(v), dtype=dtype) for v in cfg.raw_range)
+        p = torch.zeros_like(p) if hi == lo else torch.clamp(255.0 * (p - lo) / (hi - lo), 0, 255)
+    p = torch.clamp(cfg.contrast * p + cfg.brightness, 0, 255)
     if cfg.sharpen == 0:
         return p
-    taps = gaussian_taps(cfg.sigma)
+    taps = torch.from_numpy(gaussian_taps(cfg.sigma)).to(dtype)
     r = len(taps) // 2
     h, w = p.shape
-    rows = sum(t * p[:, reflect101(np.arange(w) + k - r, w)] for k, t in enumerate(taps))
-    g = sum(t * rows[reflect101(np.arange(h) + k - r, h), :] for k, t in enumerate(taps))
-    return np.clip(p + cfg.sharpen * (p - g), 0, 255)
+    columns = [torch.from_numpy(reflect101(np.arange(w) + k - r, w)) for k in range(len(taps))]
+    rows = [torch.from_numpy(reflect101(np.arange(h) + k - r, h)) for k in range(len(taps))]
+    blurred_rows = sum(t * p[:, i] for t, i in zip(taps, columns))
+    g = sum(t * blurred_rows[i, :] for t, i in zip(taps, rows))
+    return torch.clamp(p + cfg.sharpen * (p - g), 0, 255)
 
 
 def preprocess(raw: np.ndarray, cfg: ThermalLocConfig, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    """All of §4: the network input [3, input_height, input_width] of one frame."""
-    t = torch.from_numpy(sharpened(raw, cfg)).to(dtype)[None, None]
+    """All of §4 in `dtype`: the network input [3, input_height, input_width] of one frame."""
+    t = sharpened(raw, cfg, dtype)[None, None]
     if tuple(t.shape[-2:]) != (cfg.input_height, cfg.input_width):
         t = F.interpolate(t, size=(cfg.input_height, cfg.input_width), mode="bilinear", align_corners=False, antialias=False)
     x = t[0, 0] / 255.0

@@ -47,7 +47,8 @@ pub fn run(a: Args) -> Result<()> {
     Ok(())
 }
 
-/// Timing over batches: per-frame figures from each batch's wall time divided by its size.
+/// Timing over batches: per-frame figures from each call's wall time divided by the frames
+/// that call ran (its poses).
 #[derive(Clone, Debug, Serialize)]
 pub struct Timing {
     pub frames_per_second: f64,
@@ -55,6 +56,9 @@ pub struct Timing {
     pub ms_per_frame_p90: f64,
     pub gflops_per_second: f64,
     pub batches: usize,
+    /// Frames the timed calls ran, and the wall seconds they took in all.
+    pub frames_timed: usize,
+    pub seconds_timed: f64,
 }
 
 /// All timed frames passed to one `infer` call: each batch is uploaded while the one before
@@ -108,7 +112,12 @@ pub struct BenchReport {
     pub precision: String,
     /// Dispatches per batch (ops in the graph); 0 on the CPU.
     pub dispatches: usize,
+    /// `--batch`, and the frames per submission the engine runs: fewer where the adapter's
+    /// limits cap it. Every timed call runs `batch` frames.
+    pub batch_requested: usize,
     pub batch: usize,
+    /// Frames behind the headline figures (the rotating inputs' timed calls).
+    pub frames_timed: usize,
     pub height: usize,
     pub width: usize,
     pub gflop_per_frame: f64,
@@ -138,10 +147,20 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[i]
 }
 
-fn timing(batch_seconds: &[f64], batch: usize, gflop: f64) -> Timing {
-    let mut per_frame: Vec<f64> = batch_seconds
+/// One timed call: its wall seconds and the frames it ran.
+type Call = (f64, usize);
+
+/// Times `run`, which returns the poses of the frames it ran.
+fn time_call<T>(run: impl FnOnce() -> Result<Vec<T>>) -> Result<Call> {
+    let t = Instant::now();
+    let frames = run()?.len();
+    Ok((t.elapsed().as_secs_f64(), frames))
+}
+
+fn timing(calls: &[Call], gflop: f64) -> Timing {
+    let mut per_frame: Vec<f64> = calls
         .iter()
-        .map(|s| s * 1e3 / batch as f64)
+        .map(|&(s, frames)| s * 1e3 / frames as f64)
         .collect();
     per_frame.sort_by(f64::total_cmp);
     let median = median(&per_frame);
@@ -150,7 +169,9 @@ fn timing(batch_seconds: &[f64], batch: usize, gflop: f64) -> Timing {
         ms_per_frame_median: median,
         ms_per_frame_p90: percentile(&per_frame, 0.9),
         gflops_per_second: gflop * 1e3 / median,
-        batches: batch_seconds.len(),
+        batches: calls.len(),
+        frames_timed: calls.iter().map(|c| c.1).sum(),
+        seconds_timed: calls.iter().map(|c| c.0).sum(),
     }
 }
 
@@ -219,7 +240,10 @@ fn summarise(timings: &[OpTiming], batch: usize) -> Profile {
 fn measure(model: Model, a: &Args) -> Result<BenchReport> {
     let c = model.config.clone();
     let gflop = flops_per_frame(&c) as f64 * 1e-9;
-    let batch = a.engine.batch as usize;
+    let mut engine = Engine::from_model(model, &a.engine.options())?;
+    let gpu = engine.backend() == Backend::Gpu;
+    // Each timed call is one submission: the batch the engine runs, not the one asked for.
+    let batch = engine.capacity();
     let batches = (a.frames as usize).div_ceil(batch).max(1);
     // Twice a batch of distinct frames, so consecutive batches never repeat their inputs.
     let pool: Vec<Frame> = (0..2 * batch)
@@ -230,8 +254,6 @@ fn measure(model: Model, a: &Args) -> Result<BenchReport> {
             .map(|j| pool[(i * batch + j) % pool.len()].clone())
             .collect()
     };
-    let mut engine = Engine::from_model(model, &a.engine.options())?;
-    let gpu = engine.backend() == Backend::Gpu;
     let report_tuning = match engine.tuning_report() {
         Some(t) => (t.mode.name().to_string(), t.from_cache),
         None => ("off".to_string(), false),
@@ -250,20 +272,15 @@ fn measure(model: Model, a: &Args) -> Result<BenchReport> {
     let mut rotating = Vec::new();
     for i in 0..batches {
         let frames = batch_of(i + 1);
-        let t = Instant::now();
-        engine.infer(&frames)?;
-        rotating.push(t.elapsed().as_secs_f64());
+        rotating.push(time_call(|| engine.infer(&frames))?);
     }
-    let capacity = engine.capacity();
     let (mut same_inputs, mut streamed, mut profile, mut profile_note) = (None, None, None, None);
     if gpu {
         let mut same = Vec::new();
         for _ in 0..batches {
-            let t = Instant::now();
-            engine.rerun()?;
-            same.push(t.elapsed().as_secs_f64());
+            same.push(time_call(|| engine.rerun())?);
         }
-        same_inputs = Some(timing(&same, capacity, gflop));
+        same_inputs = Some(timing(&same, gflop));
         let stream: Vec<Frame> = (0..batches).flat_map(|i| batch_of(i + 1)).collect();
         let t = Instant::now();
         engine.infer(&stream)?;
@@ -276,18 +293,20 @@ fn measure(model: Model, a: &Args) -> Result<BenchReport> {
         });
         if a.profile {
             match engine.profile(&batch_of(0)) {
-                Ok(t) => profile = Some(summarise(&t, capacity)),
+                Ok(t) => profile = Some(summarise(&t, batch)),
                 Err(e) => profile_note = Some(e.to_string()),
             }
         }
     }
-    let t = timing(&rotating, capacity, gflop);
+    let t = timing(&rotating, gflop);
     Ok(BenchReport {
         adapter: engine.device_name(),
         backend: if gpu { "gpu" } else { "cpu" }.into(),
         precision: engine.precision().name().into(),
         dispatches: engine.variants().len(),
-        batch: capacity,
+        batch_requested: a.engine.batch as usize,
+        batch,
+        frames_timed: t.frames_timed,
         height: c.input_height,
         width: c.input_width,
         gflop_per_frame: gflop,
@@ -320,17 +339,24 @@ pub fn render(r: &BenchReport) -> String {
     for (family, variants) in &r.variants {
         writeln!(s, "  {family}: {}", variants.join(", ")).unwrap();
     }
+    let capped = match r.batch < r.batch_requested {
+        true => format!(
+            " (--batch {} capped by the adapter's limits)",
+            r.batch_requested
+        ),
+        false => String::new(),
+    };
     writeln!(
         s,
-        "input {}×{}, batch {}, {}, {} dispatches per batch, {:.3} GFLOP per frame (a multiply-add counted as 2)",
+        "input {}×{}, batch {}{capped}, {}, {} dispatches per batch, {:.3} GFLOP per frame (a multiply-add counted as 2)",
         r.height, r.width, r.batch, r.precision, r.dispatches, r.gflop_per_frame
     )
     .unwrap();
     let row = |s: &mut String, name: &str, t: &Timing| {
         writeln!(
             s,
-            "{name:<16} {:>9.2} frames/s  {:>9.2} ms/frame median  {:>9.2} p90  {:>7.2} GFLOP/s  ({} batches)",
-            t.frames_per_second, t.ms_per_frame_median, t.ms_per_frame_p90, t.gflops_per_second, t.batches
+            "{name:<16} {:>9.2} frames/s  {:>9.2} ms/frame median  {:>9.2} p90  {:>7.2} GFLOP/s  ({} batches, {} frames)",
+            t.frames_per_second, t.ms_per_frame_median, t.ms_per_frame_p90, t.gflops_per_second, t.batches, t.frames_timed
         )
         .unwrap();
     };

@@ -4,14 +4,15 @@ use thermalloc::{Backend, EngineOptions, Precision};
 
 #[derive(clap::Args)]
 pub struct EngineArgs {
-    #[arg(long, value_enum, default_value = "gpu")]
+    /// gpu (the wgpu engine) or cpu (the f64 reference).
+    #[arg(long, default_value = "gpu")]
     pub backend: Backend,
     /// Frames per GPU submission.
     #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=4096))]
     pub batch: u32,
     /// How the GPU stores activations and weights; accumulation is f32 in both. f16 needs the
-    /// adapter's SHADER_F16.
-    #[arg(long, value_enum, default_value = "f32")]
+    /// adapter's SHADER_F16. f32 or f16.
+    #[arg(long, default_value = "f32")]
     pub precision: Precision,
 }
 

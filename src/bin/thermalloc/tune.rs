@@ -14,8 +14,8 @@ pub struct Args {
     batch: u32,
     #[command(flatten)]
     size: InputSize,
-    /// The precision to tune for (picks are per precision).
-    #[arg(long, value_enum, default_value = "f32")]
+    /// The precision to tune for (picks are per precision): f32 or f16.
+    #[arg(long, default_value = "f32")]
     precision: Precision,
     /// Retune what the cache already holds (as THERMALLOC_TUNE=full).
     #[arg(long)]

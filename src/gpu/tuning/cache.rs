@@ -103,8 +103,22 @@ impl TimingCache {
             identity: Some(identity.clone()),
             entries: BTreeMap::new(),
         };
-        let Ok(text) = std::fs::read_to_string(file) else {
-            return empty();
+        let unreadable = |why: String| {
+            eprintln!(
+                "thermalloc: warning: the timing cache {} is unreadable ({why}): ignored, \
+                 and rewritten after tuning",
+                file.display()
+            );
+            empty()
+        };
+        let bytes = match std::fs::read(file) {
+            Ok(bytes) => bytes,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return empty(),
+            Err(e) => return unreadable(e.to_string()),
+        };
+        let text = match String::from_utf8(bytes) {
+            Ok(text) => text,
+            Err(e) => return unreadable(format!("not UTF-8: {e}")),
         };
         match serde_json::from_str::<TimingCache>(&text) {
             Ok(c) if c.identity.as_ref() == Some(identity) => c,
@@ -116,14 +130,7 @@ impl TimingCache {
                 );
                 empty()
             }
-            Err(e) => {
-                eprintln!(
-                    "thermalloc: warning: the timing cache {} is unreadable ({e}): ignored, \
-                     and rewritten after tuning",
-                    file.display()
-                );
-                empty()
-            }
+            Err(e) => unreadable(e.to_string()),
         }
     }
 

@@ -33,7 +33,7 @@ const TOLERANCE: f64 = 2e-5;
 /// In f16 two correct variants can round one output a unit of the last place apart (2⁻¹⁰).
 const F16_TOLERANCE: f64 = 2e-3;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TuneMode {
     /// The fixed policy from the adapter's properties; no timing, no cache.
@@ -58,7 +58,8 @@ impl TuneMode {
 #[derive(Clone, Debug, PartialEq)]
 pub struct TuningOptions {
     pub mode: TuneMode,
-    /// The most an engine build spends timing; None: no limit (`thermalloc tune`).
+    /// The most an engine build spends timing; None: no limit (`thermalloc tune`). It is
+    /// checked before each op's trial, so a build overruns it by at most one op's trial.
     pub budget: Option<Duration>,
     /// Where the timing cache and the pipeline cache live; None: [`cache::default_dir`].
     pub cache_dir: Option<PathBuf>,
@@ -68,6 +69,10 @@ pub struct TuningOptions {
     /// Test knob: this variant's output is corrupted before the check.
     #[doc(hidden)]
     pub wrong_variant: Option<String>,
+    /// Test knob: this variant is dispatched over the first row of its grid only, so it
+    /// writes part of its output.
+    #[doc(hidden)]
+    pub partial_variant: Option<String>,
 }
 
 impl Default for TuningOptions {
@@ -78,6 +83,7 @@ impl Default for TuningOptions {
             cache_dir: None,
             slow_variant: None,
             wrong_variant: None,
+            partial_variant: None,
         }
     }
 }
@@ -288,7 +294,13 @@ pub fn run_trial(
     let mut times = Vec::new();
     let mut best: Option<(usize, f64)> = None;
     for (i, (op, pipeline, bg)) in trial.candidates.iter().enumerate() {
-        let grid = op.grid(trial.batch);
+        let grid = match options.partial_variant.as_deref() == Some(name(op.as_ref()).as_str()) {
+            true => op.grid(trial.batch).first_row(),
+            false => op.grid(trial.batch),
+        };
+        // NaN in every element first: a candidate that leaves any of its output unwritten
+        // must not inherit the values of the one before it.
+        ctx.poison(trial.scratch);
         let time = |runs| -> Result<f64> {
             Ok(slowed(
                 op.as_ref(),
