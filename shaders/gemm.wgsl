@@ -39,6 +39,8 @@ override SHORTCUT: u32 = 0u;
 
 const TM: u32 = 4u;
 const TN: u32 = 4u;
+// Products summed apart before they join an accumulator (see `gemm`).
+const K_BLOCK: u32 = 16u;
 
 @group(0) @binding(7) var<storage, read> a4: array<real4>;
 @group(0) @binding(8) var<storage, read> w4: array<real4>;
@@ -180,10 +182,17 @@ fn gemm_vec4_narrow(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
     let norms = row_norms4(a_rows, k4);
     var acc0 = mat4x4<f32>();
     var acc1 = mat4x4<f32>();
-    for (var kk = 0u; kk < k4; kk++) {
-        let am = a_block(a_rows, g_rows, norms, kk);
-        acc0 += w_block(kk, c0, n4) * am;
-        acc1 += w_block(kk, c1, n4) * am;
+    // Blocks of K_BLOCK products summed apart, as in `gemm`.
+    for (var k0 = 0u; k0 < k4; k0 += K_BLOCK / 4u) {
+        var part0 = mat4x4<f32>();
+        var part1 = mat4x4<f32>();
+        for (var kk = k0; kk < min(k0 + K_BLOCK / 4u, k4); kk++) {
+            let am = a_block(a_rows, g_rows, norms, kk);
+            part0 += w_block(kk, c0, n4) * am;
+            part1 += w_block(kk, c1, n4) * am;
+        }
+        acc0 += part0;
+        acc1 += part1;
     }
     store_rows(r0, c0, n4, acc0);
     store_rows(r0, c0 + 1u, n4, acc1);
@@ -227,33 +236,68 @@ fn gemm_vec4_wide(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
     var hi6 = mat4x4<f32>();
     var lo7 = mat4x4<f32>();
     var hi7 = mat4x4<f32>();
-    for (var kk = 0u; kk < k4; kk++) {
-        let am_lo = a_block(a_lo, g_lo, n_lo, kk);
-        let am_hi = a_block(a_hi, g_hi, n_hi, kk);
-        let w0 = w_block(kk, c0, n4);
-        lo0 += w0 * am_lo;
-        hi0 += w0 * am_hi;
-        let w1 = w_block(kk, min(c0 + 1u, last), n4);
-        lo1 += w1 * am_lo;
-        hi1 += w1 * am_hi;
-        let w2 = w_block(kk, min(c0 + 2u, last), n4);
-        lo2 += w2 * am_lo;
-        hi2 += w2 * am_hi;
-        let w3 = w_block(kk, min(c0 + 3u, last), n4);
-        lo3 += w3 * am_lo;
-        hi3 += w3 * am_hi;
-        let w4 = w_block(kk, min(c0 + 4u, last), n4);
-        lo4 += w4 * am_lo;
-        hi4 += w4 * am_hi;
-        let w5 = w_block(kk, min(c0 + 5u, last), n4);
-        lo5 += w5 * am_lo;
-        hi5 += w5 * am_hi;
-        let w6 = w_block(kk, min(c0 + 6u, last), n4);
-        lo6 += w6 * am_lo;
-        hi6 += w6 * am_hi;
-        let w7 = w_block(kk, min(c0 + 7u, last), n4);
-        lo7 += w7 * am_lo;
-        hi7 += w7 * am_hi;
+    // Blocks of K_BLOCK products summed apart, as in `gemm`.
+    for (var k0 = 0u; k0 < k4; k0 += K_BLOCK / 4u) {
+        var plo0 = mat4x4<f32>();
+        var phi0 = mat4x4<f32>();
+        var plo1 = mat4x4<f32>();
+        var phi1 = mat4x4<f32>();
+        var plo2 = mat4x4<f32>();
+        var phi2 = mat4x4<f32>();
+        var plo3 = mat4x4<f32>();
+        var phi3 = mat4x4<f32>();
+        var plo4 = mat4x4<f32>();
+        var phi4 = mat4x4<f32>();
+        var plo5 = mat4x4<f32>();
+        var phi5 = mat4x4<f32>();
+        var plo6 = mat4x4<f32>();
+        var phi6 = mat4x4<f32>();
+        var plo7 = mat4x4<f32>();
+        var phi7 = mat4x4<f32>();
+        for (var kk = k0; kk < min(k0 + K_BLOCK / 4u, k4); kk++) {
+            let am_lo = a_block(a_lo, g_lo, n_lo, kk);
+            let am_hi = a_block(a_hi, g_hi, n_hi, kk);
+            let w0 = w_block(kk, c0, n4);
+            plo0 += w0 * am_lo;
+            phi0 += w0 * am_hi;
+            let w1 = w_block(kk, min(c0 + 1u, last), n4);
+            plo1 += w1 * am_lo;
+            phi1 += w1 * am_hi;
+            let w2 = w_block(kk, min(c0 + 2u, last), n4);
+            plo2 += w2 * am_lo;
+            phi2 += w2 * am_hi;
+            let w3 = w_block(kk, min(c0 + 3u, last), n4);
+            plo3 += w3 * am_lo;
+            phi3 += w3 * am_hi;
+            let w4 = w_block(kk, min(c0 + 4u, last), n4);
+            plo4 += w4 * am_lo;
+            phi4 += w4 * am_hi;
+            let w5 = w_block(kk, min(c0 + 5u, last), n4);
+            plo5 += w5 * am_lo;
+            phi5 += w5 * am_hi;
+            let w6 = w_block(kk, min(c0 + 6u, last), n4);
+            plo6 += w6 * am_lo;
+            phi6 += w6 * am_hi;
+            let w7 = w_block(kk, min(c0 + 7u, last), n4);
+            plo7 += w7 * am_lo;
+            phi7 += w7 * am_hi;
+        }
+        lo0 += plo0;
+        hi0 += phi0;
+        lo1 += plo1;
+        hi1 += phi1;
+        lo2 += plo2;
+        hi2 += phi2;
+        lo3 += plo3;
+        hi3 += phi3;
+        lo4 += plo4;
+        hi4 += phi4;
+        lo5 += plo5;
+        hi5 += phi5;
+        lo6 += plo6;
+        hi6 += phi6;
+        lo7 += plo7;
+        hi7 += phi7;
     }
     store_8x32(r0, c0, n4, lo0, hi0, lo1, hi1, lo2, hi2, lo3, hi3, lo4, hi4, lo5, hi5, lo6, hi6, lo7,
                hi7);
@@ -298,19 +342,27 @@ fn gemm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     }
     let cols = vec4<u32>(min(c0, p.n - 1u), min(c0 + 1u, p.n - 1u), min(c0 + 2u, p.n - 1u),
                          min(c0 + 3u, p.n - 1u));
+    // Sums of K_BLOCK products added to the total: rounding grows with K/K_BLOCK + K_BLOCK
+    // additions rather than K, as in the blocked sums of a CPU BLAS.
     var acc: array<vec4<f32>, 4>;
-    for (var kk = 0u; kk < p.k; kk++) {
-        let base = kk * p.n;
-        let wv = vec4<f32>(f32(w[base + cols.x]), f32(w[base + cols.y]), f32(w[base + cols.z]), f32(w[base + cols.w]));
+    for (var k0 = 0u; k0 < p.k; k0 += K_BLOCK) {
+        var part: array<vec4<f32>, 4>;
+        for (var kk = k0; kk < min(k0 + K_BLOCK, p.k); kk++) {
+            let base = kk * p.n;
+            let wv = vec4<f32>(f32(w[base + cols.x]), f32(w[base + cols.y]), f32(w[base + cols.z]), f32(w[base + cols.w]));
+            for (var i = 0u; i < TM; i++) {
+                var av = f32(a[rows[i] + kk]);
+                if (NORM != 0u) {
+                    av = (av - norms[i].x) * norms[i].y * f32(ln[kk]) + f32(ln[p.k + kk]);
+                }
+                if (p.gate_rows != 0u) {
+                    av *= f32(gate[gate_base[i] + kk]);
+                }
+                part[i] += av * wv;
+            }
+        }
         for (var i = 0u; i < TM; i++) {
-            var av = f32(a[rows[i] + kk]);
-            if (NORM != 0u) {
-                av = (av - norms[i].x) * norms[i].y * f32(ln[kk]) + f32(ln[p.k + kk]);
-            }
-            if (p.gate_rows != 0u) {
-                av *= f32(gate[gate_base[i] + kk]);
-            }
-            acc[i] += av * wv;
+            acc[i] += part[i];
         }
     }
     for (var i = 0u; i < TM; i++) {
@@ -401,14 +453,23 @@ fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
         }
         tile_w[wr * TILE_STRIDE + wq] = wv;
         workgroupBarrier();
+        // The tile's TILE_K (= K_BLOCK) products summed apart, as in `gemm`.
+        var part0 = vec4<f32>();
+        var part1 = vec4<f32>();
+        var part2 = vec4<f32>();
+        var part3 = vec4<f32>();
         for (var kk = 0u; kk < TILE_K; kk++) {
             let a = tile_a[kk * TILE_STRIDE + ty];
             let b = tile_w[kk * TILE_STRIDE + tx];
-            acc0 += a.x * b;
-            acc1 += a.y * b;
-            acc2 += a.z * b;
-            acc3 += a.w * b;
+            part0 += a.x * b;
+            part1 += a.y * b;
+            part2 += a.z * b;
+            part3 += a.w * b;
         }
+        acc0 += part0;
+        acc1 += part1;
+        acc2 += part2;
+        acc3 += part3;
         workgroupBarrier();
     }
     let r0 = m0 + ty * 4u;

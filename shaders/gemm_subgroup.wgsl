@@ -48,47 +48,82 @@ fn gemm_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
     var hi6 = mat4x4<f32>();
     var lo7 = mat4x4<f32>();
     var hi7 = mat4x4<f32>();
-    for (var kk = 0u; kk < k4; kk++) {
-        let base = kk * 4u * n4 + w_col;
-        let w0 = vec4<f32>(w4[base]);
-        let w1 = vec4<f32>(w4[base + n4]);
-        let w2 = vec4<f32>(w4[base + 2u * n4]);
-        let w3 = vec4<f32>(w4[base + 3u * n4]);
-        let am_lo = a_block(a_lo, g_lo, n_lo, kk);
-        let am_hi = a_block(a_hi, g_hi, n_hi, kk);
-        // Column block j is lane j's four vec4s (the broadcast lane must be a constant).
-        let b0 = mat4x4<f32>(subgroupBroadcast(w0, 0u), subgroupBroadcast(w1, 0u),
-                             subgroupBroadcast(w2, 0u), subgroupBroadcast(w3, 0u));
-        lo0 += b0 * am_lo;
-        hi0 += b0 * am_hi;
-        let b1 = mat4x4<f32>(subgroupBroadcast(w0, 1u), subgroupBroadcast(w1, 1u),
-                             subgroupBroadcast(w2, 1u), subgroupBroadcast(w3, 1u));
-        lo1 += b1 * am_lo;
-        hi1 += b1 * am_hi;
-        let b2 = mat4x4<f32>(subgroupBroadcast(w0, 2u), subgroupBroadcast(w1, 2u),
-                             subgroupBroadcast(w2, 2u), subgroupBroadcast(w3, 2u));
-        lo2 += b2 * am_lo;
-        hi2 += b2 * am_hi;
-        let b3 = mat4x4<f32>(subgroupBroadcast(w0, 3u), subgroupBroadcast(w1, 3u),
-                             subgroupBroadcast(w2, 3u), subgroupBroadcast(w3, 3u));
-        lo3 += b3 * am_lo;
-        hi3 += b3 * am_hi;
-        let b4 = mat4x4<f32>(subgroupBroadcast(w0, 4u), subgroupBroadcast(w1, 4u),
-                             subgroupBroadcast(w2, 4u), subgroupBroadcast(w3, 4u));
-        lo4 += b4 * am_lo;
-        hi4 += b4 * am_hi;
-        let b5 = mat4x4<f32>(subgroupBroadcast(w0, 5u), subgroupBroadcast(w1, 5u),
-                             subgroupBroadcast(w2, 5u), subgroupBroadcast(w3, 5u));
-        lo5 += b5 * am_lo;
-        hi5 += b5 * am_hi;
-        let b6 = mat4x4<f32>(subgroupBroadcast(w0, 6u), subgroupBroadcast(w1, 6u),
-                             subgroupBroadcast(w2, 6u), subgroupBroadcast(w3, 6u));
-        lo6 += b6 * am_lo;
-        hi6 += b6 * am_hi;
-        let b7 = mat4x4<f32>(subgroupBroadcast(w0, 7u), subgroupBroadcast(w1, 7u),
-                             subgroupBroadcast(w2, 7u), subgroupBroadcast(w3, 7u));
-        lo7 += b7 * am_lo;
-        hi7 += b7 * am_hi;
+    // Blocks of K_BLOCK products summed apart, as in gemm.wgsl's `gemm`.
+    for (var k0 = 0u; k0 < k4; k0 += K_BLOCK / 4u) {
+        var plo0 = mat4x4<f32>();
+        var phi0 = mat4x4<f32>();
+        var plo1 = mat4x4<f32>();
+        var phi1 = mat4x4<f32>();
+        var plo2 = mat4x4<f32>();
+        var phi2 = mat4x4<f32>();
+        var plo3 = mat4x4<f32>();
+        var phi3 = mat4x4<f32>();
+        var plo4 = mat4x4<f32>();
+        var phi4 = mat4x4<f32>();
+        var plo5 = mat4x4<f32>();
+        var phi5 = mat4x4<f32>();
+        var plo6 = mat4x4<f32>();
+        var phi6 = mat4x4<f32>();
+        var plo7 = mat4x4<f32>();
+        var phi7 = mat4x4<f32>();
+        for (var kk = k0; kk < min(k0 + K_BLOCK / 4u, k4); kk++) {
+            let base = kk * 4u * n4 + w_col;
+            let w0 = vec4<f32>(w4[base]);
+            let w1 = vec4<f32>(w4[base + n4]);
+            let w2 = vec4<f32>(w4[base + 2u * n4]);
+            let w3 = vec4<f32>(w4[base + 3u * n4]);
+            let am_lo = a_block(a_lo, g_lo, n_lo, kk);
+            let am_hi = a_block(a_hi, g_hi, n_hi, kk);
+            // Column block j is lane j's four vec4s (the broadcast lane must be a constant).
+            let b0 = mat4x4<f32>(subgroupBroadcast(w0, 0u), subgroupBroadcast(w1, 0u),
+                                 subgroupBroadcast(w2, 0u), subgroupBroadcast(w3, 0u));
+            plo0 += b0 * am_lo;
+            phi0 += b0 * am_hi;
+            let b1 = mat4x4<f32>(subgroupBroadcast(w0, 1u), subgroupBroadcast(w1, 1u),
+                                 subgroupBroadcast(w2, 1u), subgroupBroadcast(w3, 1u));
+            plo1 += b1 * am_lo;
+            phi1 += b1 * am_hi;
+            let b2 = mat4x4<f32>(subgroupBroadcast(w0, 2u), subgroupBroadcast(w1, 2u),
+                                 subgroupBroadcast(w2, 2u), subgroupBroadcast(w3, 2u));
+            plo2 += b2 * am_lo;
+            phi2 += b2 * am_hi;
+            let b3 = mat4x4<f32>(subgroupBroadcast(w0, 3u), subgroupBroadcast(w1, 3u),
+                                 subgroupBroadcast(w2, 3u), subgroupBroadcast(w3, 3u));
+            plo3 += b3 * am_lo;
+            phi3 += b3 * am_hi;
+            let b4 = mat4x4<f32>(subgroupBroadcast(w0, 4u), subgroupBroadcast(w1, 4u),
+                                 subgroupBroadcast(w2, 4u), subgroupBroadcast(w3, 4u));
+            plo4 += b4 * am_lo;
+            phi4 += b4 * am_hi;
+            let b5 = mat4x4<f32>(subgroupBroadcast(w0, 5u), subgroupBroadcast(w1, 5u),
+                                 subgroupBroadcast(w2, 5u), subgroupBroadcast(w3, 5u));
+            plo5 += b5 * am_lo;
+            phi5 += b5 * am_hi;
+            let b6 = mat4x4<f32>(subgroupBroadcast(w0, 6u), subgroupBroadcast(w1, 6u),
+                                 subgroupBroadcast(w2, 6u), subgroupBroadcast(w3, 6u));
+            plo6 += b6 * am_lo;
+            phi6 += b6 * am_hi;
+            let b7 = mat4x4<f32>(subgroupBroadcast(w0, 7u), subgroupBroadcast(w1, 7u),
+                                 subgroupBroadcast(w2, 7u), subgroupBroadcast(w3, 7u));
+            plo7 += b7 * am_lo;
+            phi7 += b7 * am_hi;
+        }
+        lo0 += plo0;
+        hi0 += phi0;
+        lo1 += plo1;
+        hi1 += phi1;
+        lo2 += plo2;
+        hi2 += phi2;
+        lo3 += plo3;
+        hi3 += phi3;
+        lo4 += plo4;
+        hi4 += phi4;
+        lo5 += plo5;
+        hi5 += phi5;
+        lo6 += plo6;
+        hi6 += phi6;
+        lo7 += plo7;
+        hi7 += phi7;
     }
     store_8x32(r0, c0, n4, lo0, hi0, lo1, hi1, lo2, hi2, lo3, hi3, lo4, hi4, lo5, hi5, lo6, hi6, lo7,
                hi7);

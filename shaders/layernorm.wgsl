@@ -17,17 +17,29 @@ struct LayerNormParams {
 
 @group(0) @binding(5) var<storage, read> residual: array<real>;
 
+// Numbers summed apart in blocks of this many before they join the row's sum: rounding grows
+// with dim/SUM_BLOCK + SUM_BLOCK additions rather than dim, as in a CPU library's blocked sums.
+const SUM_BLOCK: u32 = 16u;
+
 // The row's mean and 1/√(var + eps), two passes.
 fn row_stats(base: u32) -> vec2<f32> {
     var sum = 0.0;
-    for (var i = 0u; i < p.dim; i++) {
-        sum += f32(x[base + i]);
+    for (var i0 = 0u; i0 < p.dim; i0 += SUM_BLOCK) {
+        var part = 0.0;
+        for (var i = i0; i < min(i0 + SUM_BLOCK, p.dim); i++) {
+            part += f32(x[base + i]);
+        }
+        sum += part;
     }
     let mean = sum / f32(p.dim);
     var sq = 0.0;
-    for (var i = 0u; i < p.dim; i++) {
-        let d = f32(x[base + i]) - mean;
-        sq += d * d;
+    for (var i0 = 0u; i0 < p.dim; i0 += SUM_BLOCK) {
+        var part = 0.0;
+        for (var i = i0; i < min(i0 + SUM_BLOCK, p.dim); i++) {
+            let d = f32(x[base + i]) - mean;
+            part += d * d;
+        }
+        sq += part;
     }
     return vec2<f32>(mean, inverseSqrt(sq / f32(p.dim) + 1e-5));
 }

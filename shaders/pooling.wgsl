@@ -20,9 +20,14 @@ fn token_mean(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
     }
     let d = id % p.dim;
     let b = id / p.dim;
+    // Blocks of 16 tokens summed apart, so rounding grows with tokens/16 + 16 additions.
     var sum = 0.0;
-    for (var t = 0u; t < p.tokens; t++) {
-        sum += f32(x[(b * p.tokens + t) * p.dim + d]);
+    for (var t0 = 0u; t0 < p.tokens; t0 += 16u) {
+        var part = 0.0;
+        for (var t = t0; t < min(t0 + 16u, p.tokens); t++) {
+            part += f32(x[(b * p.tokens + t) * p.dim + d]);
+        }
+        sum += part;
     }
     out[id] = real(sum / f32(p.tokens));
 }

@@ -3,6 +3,7 @@ PyTorch (eval, float64) and in `thermalloc infer` on the GPU and the CPU backend
 
 import csv
 import io
+import json
 import subprocess
 
 import numpy as np
@@ -45,8 +46,8 @@ def randomise(model, generator):
             model.pos_embedding.mul_(0.5)
 
 
-def engine_poses(binary, weights, frames, backend):
-    out = subprocess.run([binary, "infer", "--weights", weights, "--backend", backend, *frames],
+def engine_poses(binary, weights, frames, backend, args=()):
+    out = subprocess.run([binary, "infer", "--weights", weights, "--backend", backend, *args, *frames],
                          check=True, capture_output=True, text=True).stdout
     rows = list(csv.reader(io.StringIO(out)))
     assert rows[0] == ["frame", "x", "y", "z", "qw", "qx", "qy", "qz"]
@@ -130,3 +131,56 @@ def test_a_mapnet_checkpoint_runs_with_its_prefix(tmp_path, thermalloc_bin):
     for backend in ["cpu", "gpu"]:
         got = engine_poses(thermalloc_bin, weights, frames, backend)
         assert np.max(np.abs(got - want) / np.maximum(1.0, np.abs(want))) < 5e-5, (backend, got, want)
+
+
+def _errors(got, want, cfg):
+    """Largest position error over position_std, and largest quaternion component error."""
+    std = np.array(cfg.position_std)
+    return np.max(np.abs(got[:, :3] - want[:, :3]) / std), np.max(np.abs(got[:, 3:] - want[:, 3:]))
+
+
+# How much further from float64 than PyTorch in the same precision the engine may be. Both sit a
+# few units of f32's last place from float64 here: the output's own rounding (what the f64
+# reference loses when printed as f32) is the floor under PyTorch's error.
+FIDELITY_FACTOR = 2.0
+
+
+@pytest.mark.parametrize("name,fields,sizes", [
+    # The issue's case: 64×96 with contrast, brightness and sharpening, frames of other sizes.
+    ("sharpened", {"input_height": 64, "input_width": 96, "contrast": 1.2, "brightness": -10.0, "sharpen": 1.0,
+                   "sigma": 1.0}, [(64, 96, False), (80, 120, True), (53, 77, True), (100, 150, True)]),
+    ("tiny", TINY, [(64, 96, True), (80, 120, False), (53, 77, True)]),
+])
+def test_engine_is_about_as_close_to_float64_as_pytorch(tmp_path, thermalloc_bin, name, fields, sizes, monkeypatch):
+    from thermalloc_train import load
+
+    monkeypatch.setenv("THERMALLOC_TUNE", "off")
+    weights = str(tmp_path / f"{name}.safetensors")
+    subprocess.run([thermalloc_bin, "fixtures", "--config", json.dumps(fields), "--name", name, "--out",
+                    str(tmp_path)], check=True, capture_output=True)
+    cfg = load(weights).cfg
+    rng = np.random.default_rng(7)
+    frames = [write_png(str(tmp_path / f"{name}{i}.png"), random_frame(rng, h, w, s)) for i, (h, w, s) in enumerate(sizes)]
+    raws = [read_frame(f) for f in frames]
+
+    def pytorch(dtype):
+        model = load(weights).to(dtype).eval()
+        with torch.no_grad():
+            pos, quat = model.poses(torch.stack([preprocess(r, cfg, dtype) for r in raws]))
+        return torch.cat([pos, quat], dim=1).double().numpy()
+
+    want = pytorch(torch.float64)
+    floor = _errors(engine_poses(thermalloc_bin, weights, frames, "cpu"), want, cfg)
+    torch_f32 = _errors(pytorch(torch.float32), want, cfg)
+    engine_f32 = _errors(engine_poses(thermalloc_bin, weights, frames, "gpu"), want, cfg)
+    print(f"{name} f32 (position/std, quaternion): engine {engine_f32[0]:.2e} {engine_f32[1]:.2e}, "
+          f"PyTorch {torch_f32[0]:.2e} {torch_f32[1]:.2e}, f32 output {floor[0]:.2e} {floor[1]:.2e}")
+    for what, e, t, f in zip(["position", "rotation"], engine_f32, torch_f32, floor):
+        assert e <= FIDELITY_FACTOR * max(t, f), f"f32 {what}: engine {e:.2e}, PyTorch {t:.2e}, f32 output {f:.2e}"
+    # f16 storage against PyTorch's .half(): the engine accumulates in f32, so it is closer.
+    torch_f16 = _errors(pytorch(torch.float16), want, cfg)
+    engine_f16 = _errors(engine_poses(thermalloc_bin, weights, frames, "gpu", ["--precision", "f16"]), want, cfg)
+    print(f"{name} f16: engine {engine_f16[0]:.2e} {engine_f16[1]:.2e}, "
+          f"PyTorch .half() {torch_f16[0]:.2e} {torch_f16[1]:.2e}")
+    for what, e, t in zip(["position", "rotation"], engine_f16, torch_f16):
+        assert e <= t, f"f16 {what}: engine {e:.2e}, PyTorch .half() {t:.2e}"
