@@ -82,11 +82,12 @@ fn dot16(a: mat4x4<f32>, b: mat4x4<f32>) -> f32 {
     return v.x + v.y + v.z + v.w;
 }
 
-fn store16(base: u32, m: mat4x4<f32>, scale: f32) {
-    out4[base] = real4(m[0] * scale);
-    out4[base + 1u] = real4(m[1] * scale);
-    out4[base + 2u] = real4(m[2] * scale);
-    out4[base + 3u] = real4(m[3] * scale);
+// Divided, not multiplied by a reciprocal: one rounding, as softmax's own division.
+fn store16(base: u32, m: mat4x4<f32>, sum: f32) {
+    out4[base] = real4(m[0] / sum);
+    out4[base + 1u] = real4(m[1] / sum);
+    out4[base + 2u] = real4(m[2] / sum);
+    out4[base + 3u] = real4(m[3] / sum);
 }
 
 // One head's 16·BLOCKS features as up to four 4×4 matrices (unused ones zero).
@@ -109,14 +110,14 @@ fn scaled_query(base: u32) -> Head {
     return h;
 }
 
-fn store_head(base: u32, o: Head, scale: f32) {
-    store16(base, o.m0, scale);
+fn store_head(base: u32, o: Head, sum: f32) {
+    store16(base, o.m0, sum);
     if (BLOCKS > 1u) {
-        store16(base + 4u, o.m1, scale);
+        store16(base + 4u, o.m1, sum);
     }
     if (BLOCKS > 2u) {
-        store16(base + 8u, o.m2, scale);
-        store16(base + 12u, o.m3, scale);
+        store16(base + 8u, o.m2, sum);
+        store16(base + 12u, o.m3, sum);
     }
 }
 
@@ -171,7 +172,7 @@ fn attention_vec4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
         }
     }
     let out_base = (b * p.tokens + i) * inner4 + head4;
-    store_head(out_base, Head(o0, o1, o2, o3), 1.0 / running_sum);
+    store_head(out_base, Head(o0, o1, o2, o3), running_sum);
 }
 
 // attention_tiled, for GPUs: one workgroup of 64 per (image, head, block of 64 queries), a query

@@ -91,5 +91,5 @@ fn attention_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgr
         return;
     }
     let out_base = (b * p.tokens + i) * inner4 + head4;
-    store_head(out_base, Head(o0, o1, o2, o3), 1.0 / running_sum);
+    store_head(out_base, Head(o0, o1, o2, o3), running_sum);
 }
