@@ -174,3 +174,28 @@ fn frames_from_strided_buffers_copy_their_rows() {
         "{narrow}"
     );
 }
+
+#[test]
+fn writers_of_one_file_in_one_process_never_take_each_other_s_temporary() {
+    // Two engines in one process save one timing cache: each write must land whole.
+    let dir = temp_dir("concurrent-writes");
+    let path = dir.join("shared.json");
+    let writers: Vec<_> = (0..8u8)
+        .map(|w| {
+            let path = path.clone();
+            std::thread::spawn(move || {
+                (0..40)
+                    .map(|_| thermalloc::data::files::write_atomically(&path, &[w; 4096]))
+                    .collect::<Result<Vec<_>, _>>()
+            })
+        })
+        .collect();
+    for writer in writers {
+        writer.join().unwrap().unwrap();
+    }
+    let last = std::fs::read(&path).unwrap();
+    assert_eq!(last.len(), 4096);
+    assert!(last.iter().all(|&b| b == last[0]), "a torn file");
+    let left: Vec<_> = std::fs::read_dir(&dir).unwrap().collect();
+    assert_eq!(left.len(), 1, "temporary files left behind: {left:?}");
+}

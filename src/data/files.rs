@@ -4,13 +4,18 @@
 use crate::error::{Error, Result};
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
+/// A name no other writer uses: the process id alone is shared by the threads of one process
+/// (two engines saving one timing cache renamed each other's file away).
 fn partial_name(path: &Path) -> PathBuf {
+    static WRITES: AtomicU64 = AtomicU64::new(0);
     let mut name = path
         .file_name()
         .map(|n| n.to_os_string())
         .unwrap_or_default();
-    name.push(format!(".partial-{}", std::process::id()));
+    let write = WRITES.fetch_add(1, Ordering::Relaxed);
+    name.push(format!(".partial-{}-{write}", std::process::id()));
     path.with_file_name(name)
 }
 
