@@ -1,6 +1,7 @@
 //! Camera poses and their math: the last step of §3 (position de-normalised, rotation made a
 //! unit quaternion on the w ≥ 0 hemisphere), and the accuracy metrics of §5 in [`metrics`].
 
+pub mod filter;
 pub mod metrics;
 
 use crate::model::config::{Config, Rotation};

@@ -40,6 +40,7 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
         &a.out,
         &EngineOptions::default(),
         DEFAULT_TOLERANCE_S,
+        None,
     )?;
     print!("{}", render_table(&report));
     println!(

@@ -2,11 +2,13 @@
 //! the top-down trajectory plot.
 
 use crate::engine_args::EngineArgs;
+use crate::filter_args::FilterArgs;
 use crate::plot::{plot_trajectories, PLOT_PANEL};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use thermalloc::data::dataset::{self, poses_csv, Sequence, DEFAULT_TOLERANCE_S};
 use thermalloc::data::files::write_atomically;
+use thermalloc::pose::filter::{filter_sequence, FilterOptions};
 use thermalloc::pose::metrics::{position_error, rotation_error_deg, Summary};
 use thermalloc::{Engine, EngineOptions, Error, Pose, Result};
 
@@ -21,6 +23,9 @@ pub struct Args {
     out: PathBuf,
     #[command(flatten)]
     engine: EngineArgs,
+    /// Errors of the filtered poses (predictions.csv holds them; per_frame.csv the engine's own).
+    #[command(flatten)]
+    filter: FilterArgs,
     /// STheReO: frames further than this from every pose are skipped (seconds).
     #[arg(long, default_value_t = DEFAULT_TOLERANCE_S)]
     tolerance: f64,
@@ -33,6 +38,7 @@ pub fn run(a: Args) -> Result<()> {
         &a.out,
         &a.engine.options(),
         a.tolerance,
+        Some(&a.filter),
     )?;
     print!("{}", render_table(&report));
     println!(
@@ -51,13 +57,18 @@ pub fn evaluate_into(
     out: &Path,
     options: &EngineOptions,
     tolerance: f64,
+    filter: Option<&FilterArgs>,
 ) -> Result<Report> {
     let sequences = datasets
         .iter()
         .map(|d| dataset::open(d, tolerance))
         .collect::<Result<Vec<_>>>()?;
     let mut engine = Engine::new(weights, options)?;
-    let report = evaluate(&mut engine, sequences)?;
+    let filter = match filter {
+        Some(f) => f.options(&engine.model().config)?,
+        None => None,
+    };
+    let report = evaluate(&mut engine, sequences, filter.as_ref())?;
     write_outputs(&report, out)?;
     Ok(report)
 }
@@ -66,6 +77,8 @@ pub fn evaluate_into(
 pub struct FrameResult {
     pub frame: String,
     pub predicted: Pose,
+    /// The engine's own pose, where `predicted` is filtered.
+    pub per_frame: Option<Pose>,
     pub truth: Pose,
     pub position_error: f64,
     pub rotation_error: f64,
@@ -80,14 +93,21 @@ pub struct SequenceResult {
 pub struct Report {
     pub device: String,
     pub frames_per_second: f64,
+    /// The pose filter's options, where the poses were filtered.
+    pub filter: Option<FilterOptions>,
     pub sequences: Vec<Summary>,
     pub average: Summary,
     #[serde(skip)]
     pub results: Vec<SequenceResult>,
 }
 
-/// Runs every sequence through the engine, with a progress bar.
-fn evaluate(engine: &mut Engine, sequences: Vec<Sequence>) -> Result<Report> {
+/// Runs every sequence through the engine, with a progress bar; each sequence filtered on its
+/// own where a filter is given.
+fn evaluate(
+    engine: &mut Engine,
+    sequences: Vec<Sequence>,
+    filter: Option<&FilterOptions>,
+) -> Result<Report> {
     let total: usize = sequences.iter().map(|s| s.samples.len()).sum();
     let bar = indicatif::ProgressBar::new(total as u64);
     bar.set_style(
@@ -108,12 +128,23 @@ fn evaluate(engine: &mut Engine, sequences: Vec<Sequence>) -> Result<Report> {
             frames_out.push(FrameResult {
                 frame: s.frame.display().to_string(),
                 predicted,
+                per_frame: None,
                 truth: s.truth,
                 position_error: position_error(predicted.position, s.truth.position),
                 rotation_error: rotation_error_deg(predicted.rotation, s.truth.rotation),
             });
             bar.inc(1);
         })?;
+        if let Some(options) = filter {
+            let measured = (frames_out.iter().enumerate()).map(|(i, f)| (i as u64, f.predicted));
+            let filtered = filter_sequence(options, measured)?;
+            for (f, filtered) in frames_out.iter_mut().zip(filtered) {
+                f.per_frame = Some(f.predicted);
+                f.predicted = filtered.pose;
+                f.position_error = position_error(f.predicted.position, f.truth.position);
+                f.rotation_error = rotation_error_deg(f.predicted.rotation, f.truth.rotation);
+            }
+        }
         let errors = |f: fn(&FrameResult) -> f64| frames_out.iter().map(f).collect::<Vec<_>>();
         let summary = Summary::of(
             &sequence.name,
@@ -132,6 +163,7 @@ fn evaluate(engine: &mut Engine, sequences: Vec<Sequence>) -> Result<Report> {
     Ok(Report {
         device: engine.device_name(),
         frames_per_second: total as f64 / seconds,
+        filter: filter.cloned(),
         average: Summary::average(&sequences),
         sequences,
         results,
@@ -187,6 +219,12 @@ pub fn write_outputs(report: &Report, out: &Path) -> Result<()> {
         }
     }
     write("errors.csv", errors.as_bytes())?;
+    let per_frame: Vec<(&str, Pose)> = (all.clone())
+        .filter_map(|f| Some((f.frame.as_str(), f.per_frame?)))
+        .collect();
+    if !per_frame.is_empty() {
+        write("per_frame.csv", poses_csv(per_frame).as_bytes())?;
+    }
     let json = serde_json::to_string_pretty(report).expect("serialisable");
     write("summary.json", json.as_bytes())?;
     let tmp = out.join(format!("trajectory.png.partial-{}.png", std::process::id()));

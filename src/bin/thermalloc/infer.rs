@@ -1,12 +1,14 @@
 //! `thermalloc infer`: the pose of each frame as CSV.
 
 use crate::engine_args::EngineArgs;
+use crate::filter_args::FilterArgs;
 use std::io::Write;
 use std::path::PathBuf;
 use thermalloc::data::dataset::poses_csv;
 use thermalloc::data::files::write_atomically;
 use thermalloc::data::frame::collect_frame_paths;
 use thermalloc::data::tum::{frame_timestamp, tum_trajectory};
+use thermalloc::pose::filter::filter_sequence;
 use thermalloc::Engine;
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -24,6 +26,8 @@ pub struct Args {
     weights: PathBuf,
     #[command(flatten)]
     engine: EngineArgs,
+    #[command(flatten)]
+    filter: FilterArgs,
     /// Write the CSV here instead of standard output (atomically: a temporary file renamed).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -40,6 +44,7 @@ pub struct Args {
 pub fn run(a: Args) -> thermalloc::Result<()> {
     let paths = collect_frame_paths(&a.frames)?;
     let mut engine = Engine::new(&a.weights, &a.engine.options())?;
+    let filter = a.filter.options(&engine.model().config)?;
     eprintln!(
         "thermalloc: {} frames on {}",
         paths.len(),
@@ -66,6 +71,16 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
             String::new()
         }
     );
+    if let Some(options) = &filter {
+        // Frames in order, a skipped one a gap in the indices.
+        let measured: Vec<(usize, _)> = (poses.iter().enumerate())
+            .filter_map(|(i, p)| Some((i, (*p)?)))
+            .collect();
+        let filtered = filter_sequence(options, measured.iter().map(|&(i, p)| (i as u64, p)))?;
+        for ((i, _), f) in measured.iter().zip(filtered) {
+            poses[*i] = Some(f.pose);
+        }
+    }
     let names: Vec<String> = match a.format {
         Format::Csv => paths.iter().map(|p| p.display().to_string()).collect(),
         Format::Tum => (0..paths.len())

@@ -4,6 +4,7 @@ mod bench;
 mod demo;
 mod engine_args;
 mod eval;
+mod filter_args;
 mod fixtures;
 mod infer;
 mod info;
