@@ -64,6 +64,13 @@ impl Default for EngineOptions {
     }
 }
 
+/// A batch handed to the engine whose poses are still to be read ([`Engine::collect`]).
+pub(crate) enum Submitted {
+    Gpu(crate::gpu::runtime::InFlight),
+    /// The CPU reference computes at submission.
+    Cpu(Vec<Pose>),
+}
+
 enum Runner {
     Gpu(Box<GpuEngine>),
     Cpu,
@@ -207,6 +214,32 @@ impl Engine {
         match &mut self.runner {
             Runner::Gpu(g) => g.infer(frames),
             Runner::Cpu => Ok(crate::cpu::infer(&self.model, frames)),
+        }
+    }
+
+    /// Starts the first frames of `frames` that fit one submission, and says how many it took;
+    /// their poses come from [`Engine::collect`]. On the GPU the call returns once the batch is
+    /// submitted, so the caller can decode the next while it runs; two may be outstanding.
+    pub(crate) fn submit(&mut self, frames: &[Frame]) -> Result<(Submitted, usize)> {
+        match &mut self.runner {
+            Runner::Gpu(g) => {
+                let (in_flight, taken) = g.submit_first(frames)?;
+                Ok((Submitted::Gpu(in_flight), taken))
+            }
+            Runner::Cpu => {
+                let taken = frames.len().min(self.max_batch);
+                let poses = crate::cpu::infer(&self.model, &frames[..taken]);
+                Ok((Submitted::Cpu(poses), taken))
+            }
+        }
+    }
+
+    /// The poses of a submitted batch, in order, once the device has them.
+    pub(crate) fn collect(&mut self, submitted: Submitted) -> Result<Vec<Pose>> {
+        match (&mut self.runner, submitted) {
+            (Runner::Gpu(g), Submitted::Gpu(in_flight)) => g.read_poses(in_flight),
+            (_, Submitted::Cpu(poses)) => Ok(poses),
+            (Runner::Cpu, Submitted::Gpu(_)) => unreachable!("a CPU engine submits no GPU batch"),
         }
     }
 

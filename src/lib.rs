@@ -14,6 +14,7 @@ pub mod error;
 pub mod gpu;
 pub mod model;
 pub mod pose;
+pub mod stream;
 
 pub use data::frame::Frame;
 pub use engine::{
@@ -28,3 +29,4 @@ pub const VERSION: &str = env!("CARGO_PKG_VERSION");
 pub use model::config::Config;
 pub use model::Model;
 pub use pose::Pose;
+pub use stream::{Feeder, Stream, StreamOptions, StreamPose, StreamStats};

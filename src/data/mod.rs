@@ -4,6 +4,7 @@
 pub mod dataset;
 pub mod files;
 pub mod frame;
+pub mod raw;
 pub mod synth;
 pub mod test_frames;
 pub mod tum;

@@ -250,6 +250,17 @@ impl GpuEngine {
         Ok(out)
     }
 
+    /// Uploads and submits the first frames of `frames` that fit one submission, and says how
+    /// many it took. Two may be outstanding (there are two readback buffers): read one with
+    /// `read_poses` before submitting a third.
+    pub(crate) fn submit_first(&mut self, frames: &[Frame]) -> Result<(InFlight, usize)> {
+        let Some(range) = self.batches(frames)?.into_iter().next() else {
+            return Err(Error::Invalid("a submission of no frames".into()));
+        };
+        self.upload(&frames[range.clone()])?;
+        Ok((self.submit(None), range.len()))
+    }
+
     /// The frames of each submission, in order.
     fn batches(&self, frames: &[Frame]) -> Result<Vec<Range<usize>>> {
         let limit = self.ctx.max_binding_bytes() as usize / 4;

@@ -32,23 +32,23 @@ pub struct FilterOptions {
 }
 
 /// The defaults, picked by a grid over these fractions and noises on two held-out synthetic
-/// passes (README, "The pose filter"): a per-frame position error of 0.3 `position_std`, a
-/// velocity that wanders by 0.5 % of it a frame; a relocalizer's wrong places last up to ten
-/// frames, so position coasts through 25 rejections, while a turn changes heading within a
-/// few frames, so rotation starts again after 5.
+/// passes (README, "The pose filter"). A relocalizer's error is about as large along every
+/// axis, however flat the training trajectory (z barely varies, its std is centimetres, its
+/// error is not), so position noises are isotropic, fractions of the RMS of `position_std`:
+/// a per-frame error of 0.3 of it, a velocity that wanders by 0.2 % of it a frame. Wrong places
+/// last up to ten frames, so position coasts through 15 rejections; a turn changes heading
+/// within a few frames, so rotation starts again after 5.
 const POSITION_NOISE_OF_STD: f64 = 0.3;
-const POSITION_PROCESS_OF_STD: f64 = 0.005;
-/// No axis is trusted below a millimetre (a flat trajectory has a std of zero in z).
+const POSITION_PROCESS_OF_STD: f64 = 0.002;
+/// No axis is trusted below a millimetre (weights whose position_std is zero).
 const SMALLEST_SIGMA_M: f64 = 1e-3;
 
 impl FilterOptions {
     /// The defaults for a model: position noises from its `position_std`.
     pub fn for_config(config: &Config) -> FilterOptions {
-        let of_std = |fraction: f64| {
-            config
-                .position_std
-                .map(|s| (fraction * s as f64).max(SMALLEST_SIGMA_M))
-        };
+        let squares: f64 = config.position_std.iter().map(|&s| (s as f64).powi(2)).sum();
+        let rms = (squares / 3.0).sqrt();
+        let of_std = |fraction: f64| [(fraction * rms).max(SMALLEST_SIGMA_M); 3];
         FilterOptions {
             position_noise: of_std(POSITION_NOISE_OF_STD),
             position_process: of_std(POSITION_PROCESS_OF_STD),
@@ -56,7 +56,7 @@ impl FilterOptions {
             rotation_process_deg: 2.0,
             position_gate: 16.0,
             rotation_gate: 9.0,
-            position_restart_after: 25,
+            position_restart_after: 15,
             rotation_restart_after: 5,
         }
     }

@@ -11,6 +11,7 @@ mod info;
 mod input_size;
 mod plot;
 mod preprocess;
+mod stream;
 mod synth;
 mod tune;
 
@@ -48,6 +49,9 @@ enum Command {
     /// Make a short synthetic sequence, run the bundled model on it, print the table and the
     /// throughput, and write the plot.
     Demo(demo::Args),
+    /// Poses of a live raw camera stream (gray16le or gray8 frames back to back, as ffmpeg or
+    /// GStreamer write them), one line per frame as each is computed.
+    Stream(stream::Args),
     /// Write the deterministic fixtures (tiny weights and frames) into a directory.
     Fixtures(fixtures::Args),
     /// Time every kernel variant of the model's graph on this adapter and fill the timing cache.
@@ -93,6 +97,7 @@ fn main() -> ExitCode {
         Command::Demo(a) => demo::run(a),
         Command::Fixtures(a) => fixtures::run(a),
         Command::Tune(a) => tune::run(a),
+        Command::Stream(a) => stream::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

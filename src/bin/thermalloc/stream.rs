@@ -1,0 +1,143 @@
+//! `thermalloc stream`: poses of a live raw camera stream (stdin, a file or a FIFO), one line
+//! per frame, flushed as each is computed.
+
+use crate::engine_args::EngineArgs;
+use crate::filter_args::FilterArgs;
+use std::io::{Read, Write};
+use std::path::PathBuf;
+use std::time::Instant;
+use thermalloc::data::raw::{PixelFormat, RawFrames};
+use thermalloc::{Engine, Error, Result, Stream, StreamOptions, StreamPose, StreamStats};
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Format {
+    /// `frame,x,y,z,qw,qx,qy,qz` with a header; frame is the frame's index.
+    Csv,
+    /// A TUM trajectory, `timestamp tx ty tz qx qy qz qw`, the frame's index as its timestamp.
+    Tum,
+    /// One JSON object a line, with `latency_ms` (capture to pose), `dropped_before` and `batch`.
+    Jsonl,
+}
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long)]
+    weights: PathBuf,
+    #[arg(long)]
+    width: usize,
+    #[arg(long)]
+    height: usize,
+    /// gray16le (16-bit counts, little-endian) or gray8.
+    #[arg(long, default_value = "gray16le")]
+    pix_fmt: PixelFormat,
+    /// A file or FIFO; `-` is standard input.
+    #[arg(long, default_value = "-")]
+    input: PathBuf,
+    #[arg(long, value_enum, default_value = "csv")]
+    format: Format,
+    #[command(flatten)]
+    engine: EngineArgs,
+    /// Frames per micro-batch at most (default: the engine's batch, as the adapter allows).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    max_batch: Option<u32>,
+    /// Behind the camera, skip the oldest waiting frames (counted) instead of posing them all.
+    #[arg(long)]
+    drop_when_behind: bool,
+    #[command(flatten)]
+    filter: FilterArgs,
+    /// At the end, print frames, drops, frames/s, latency p50/p90/p99 and the batch sizes.
+    #[arg(long)]
+    stats: bool,
+}
+
+fn line(format: Format, p: &StreamPose) -> String {
+    let [x, y, z, qw, qx, qy, qz] = p.pose.to_array();
+    match format {
+        Format::Csv => format!("{},{x},{y},{z},{qw},{qx},{qy},{qz}\n", p.frame),
+        Format::Tum => format!("{} {x} {y} {z} {qx} {qy} {qz} {qw}\n", p.frame),
+        Format::Jsonl => {
+            let o = serde_json::json!({
+                "frame": p.frame, "x": x, "y": y, "z": z,
+                "qw": qw, "qx": qx, "qy": qy, "qz": qz,
+                "latency_ms": p.latency.as_secs_f64() * 1e3,
+                "dropped_before": p.dropped_before,
+                "batch": p.batch,
+            });
+            format!("{o}\n")
+        }
+    }
+}
+
+/// The end-of-stream report `--stats` prints (and `bench --stream`).
+pub fn render_stats(stats: &StreamStats, device: &str) -> String {
+    let batches: Vec<String> = (stats.batches.iter())
+        .map(|(size, n)| format!("{n}×{size}"))
+        .collect();
+    format!(
+        "{} frames posed, {} dropped, {:.2} frames/s on {device}; latency p50 {:.1} ms, p90 \
+         {:.1} ms, p99 {:.1} ms; batches (count×size): {}",
+        stats.frames,
+        stats.dropped,
+        stats.frames_per_second(),
+        stats.latency_percentile_ms(50.0),
+        stats.latency_percentile_ms(90.0),
+        stats.latency_percentile_ms(99.0),
+        batches.join(" ")
+    )
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let (input, origin): (Box<dyn Read + Send>, String) = match a.input.to_str() {
+        Some("-") => (Box::new(std::io::stdin()), "standard input".into()),
+        _ => {
+            let f = std::fs::File::open(&a.input).map_err(|e| Error::io(&a.input, e))?;
+            (Box::new(f), a.input.display().to_string())
+        }
+    };
+    let frames = RawFrames::new(input, &origin, a.width, a.height, a.pix_fmt)?;
+    let engine = Engine::new(&a.weights, &a.engine.options())?;
+    let device = engine.device_name();
+    let options = StreamOptions {
+        max_batch: a.max_batch.map(|b| b as usize),
+        drop_when_behind: a.drop_when_behind,
+        filter: a.filter.options(&engine.model().config)?,
+    };
+    eprintln!(
+        "thermalloc: streaming {}×{} {} frames from {origin} on {device}",
+        a.width,
+        a.height,
+        a.pix_fmt.name()
+    );
+    let mut stream = Stream::new(engine, options)?;
+    let feeder = stream.feeder()?;
+    stream.close();
+    // The reader stamps each frame as its last byte arrives: latency is capture to pose.
+    let reader = std::thread::spawn(move || -> Result<()> {
+        for frame in frames {
+            let frame = frame?;
+            feeder.push_captured(frame, Instant::now())?;
+        }
+        Ok(())
+    });
+    let out_error = |e: std::io::Error| Error::Invalid(format!("standard output: {e}"));
+    let mut out = std::io::stdout().lock();
+    match a.format {
+        Format::Csv => writeln!(out, "frame,x,y,z,qw,qx,qy,qz").map_err(out_error)?,
+        Format::Tum => writeln!(out, "# timestamp tx ty tz qx qy qz qw").map_err(out_error)?,
+        Format::Jsonl => {}
+    }
+    out.flush().map_err(out_error)?;
+    while let Some(pose) = stream.pull() {
+        out.write_all(line(a.format, &pose?).as_bytes())
+            .and_then(|()| out.flush())
+            .map_err(out_error)?;
+    }
+    let read = reader
+        .join()
+        .map_err(|_| Error::Invalid("the stream's reader thread panicked".into()))?;
+    let (_, stats) = stream.finish()?;
+    if a.stats {
+        eprintln!("thermalloc: {}", render_stats(&stats, &device));
+    }
+    read
+}
