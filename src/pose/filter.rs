@@ -35,11 +35,12 @@ pub struct FilterOptions {
 /// passes (README, "The pose filter"). A relocalizer's error is about as large along every
 /// axis, however flat the training trajectory (z barely varies, its std is centimetres, its
 /// error is not), so position noises are isotropic, fractions of the RMS of `position_std`:
-/// a per-frame error of 0.3 of it, a velocity that wanders by 0.2 % of it a frame. Wrong places
+/// a per-frame error of 0.3 of it, a velocity that wanders by 0.8 % of it a frame (0.2 % did
+/// better on 400-frame passes but worse on a pass 2.7 times as fast per frame). Wrong places
 /// last up to ten frames, so position coasts through 15 rejections; a turn changes heading
 /// within a few frames, so rotation starts again after 5.
 const POSITION_NOISE_OF_STD: f64 = 0.3;
-const POSITION_PROCESS_OF_STD: f64 = 0.002;
+const POSITION_PROCESS_OF_STD: f64 = 0.008;
 /// No axis is trusted below a millimetre (weights whose position_std is zero).
 const SMALLEST_SIGMA_M: f64 = 1e-3;
 

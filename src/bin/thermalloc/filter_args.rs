@@ -15,7 +15,7 @@ pub struct FilterArgs {
     /// The filter's σ of a per-frame rotation, degrees (default 5).
     #[arg(long, value_name = "DEGREES", requires = "filter")]
     pub filter_rotation_noise: Option<f64>,
-    /// σ of the velocity's random walk, metres per frame per √frame (default 0.002 × the RMS of position_std).
+    /// σ of the velocity's random walk, metres per frame per √frame (default 0.008 × the RMS of position_std).
     #[arg(long, value_name = "METRES", requires = "filter")]
     pub filter_position_process: Option<f64>,
     /// σ of the angular velocity's random walk, degrees per frame per √frame (default 2).
