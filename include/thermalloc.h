@@ -36,12 +36,27 @@ typedef enum thermalloc_status {
    The GPU failed, or an internal error.
    */
   THERMALLOC_RUNTIME = 5,
+  /*
+   `thermalloc_stream_pull` without waiting: no pose is ready yet.
+   */
+  THERMALLOC_NOT_READY = 6,
+  /*
+   `thermalloc_stream_pull`: the stream is closed and every pose was pulled.
+   */
+  THERMALLOC_END = 7,
 } thermalloc_status;
 
 /*
  An engine: the weights loaded and the graph built once. Use it from one thread at a time.
  */
 typedef struct thermalloc_engine thermalloc_engine;
+
+/*
+ A live stream on an engine (`thermalloc_stream_open`): frames pushed as a camera gives
+ them, poses pulled in frame order as each is ready. Push from one thread and pull from
+ another, or both from one.
+ */
+typedef struct thermalloc_stream thermalloc_stream;
 
 /*
  Options of `thermalloc_engine_new`; a NULL pointer means every default. Set `struct_size`
@@ -70,6 +85,54 @@ typedef struct thermalloc_options {
    */
   const char *precision;
 } thermalloc_options;
+
+/*
+ Options of `thermalloc_stream_open`; NULL means every default.
+ */
+typedef struct thermalloc_stream_options {
+  /*
+   `sizeof(thermalloc_stream_options)` as the caller's header has it.
+   */
+  uint32_t struct_size;
+  /*
+   Frames per micro-batch at most; 0 means the engine's batch.
+   */
+  uint32_t max_batch;
+  /*
+   Non-zero: behind the camera, skip the oldest waiting frames instead of posing them all.
+   */
+  uint32_t drop_when_behind;
+  /*
+   Non-zero: filter the poses over time (the causal pose filter, the weights' defaults).
+   */
+  uint32_t filter;
+} thermalloc_stream_options;
+
+/*
+ One frame's pose from `thermalloc_stream_pull`.
+ */
+typedef struct thermalloc_stream_pose {
+  /*
+   The frame's index among the frames pushed, from 0.
+   */
+  uint64_t frame;
+  /*
+   x, y, z, qw, qx, qy, qz.
+   */
+  float pose[7];
+  /*
+   From the push to the pose being ready.
+   */
+  double latency_ms;
+  /*
+   Frames dropped since the pose before this one.
+   */
+  uint64_t dropped_before;
+  /*
+   The size of the batch it ran in.
+   */
+  uint32_t batch;
+} thermalloc_stream_pose;
 
 #ifdef __cplusplus
 extern "C" {
@@ -127,6 +190,79 @@ enum thermalloc_status thermalloc_infer_u8(struct thermalloc_engine *engine,
                                            uint32_t width,
                                            float *poses,
                                            char **error);
+
+/*
+ Starts a stream on `engine` into *stream; the engine serves only the stream until
+ `thermalloc_stream_free`.
+
+ # Safety
+ `engine` came from `thermalloc_engine_new` and outlives the stream; `options` is NULL or
+ points to `options->struct_size` bytes; `stream` is a valid `thermalloc_stream **`;
+ `error` is NULL or a valid `char **`.
+ */
+enum thermalloc_status thermalloc_stream_open(struct thermalloc_engine *engine,
+                                              const struct thermalloc_stream_options *options,
+                                              struct thermalloc_stream **stream,
+                                              char **error);
+
+/*
+ Pushes one frame of height × width 16-bit pixels (row-major, copied before the call
+ returns), captured now.
+
+ # Safety
+ `stream` came from `thermalloc_stream_open`; `pixels` holds height·width values; `error`
+ is NULL or a valid `char **`.
+ */
+enum thermalloc_status thermalloc_stream_push_u16(struct thermalloc_stream *stream,
+                                                  const uint16_t *pixels,
+                                                  uint32_t height,
+                                                  uint32_t width,
+                                                  char **error);
+
+/*
+ As `thermalloc_stream_push_u16`, for 8-bit pixels.
+
+ # Safety
+ As `thermalloc_stream_push_u16`.
+ */
+enum thermalloc_status thermalloc_stream_push_u8(struct thermalloc_stream *stream,
+                                                 const uint8_t *pixels,
+                                                 uint32_t height,
+                                                 uint32_t width,
+                                                 char **error);
+
+/*
+ No more frames: the ones waiting are posed, then `thermalloc_stream_pull` says
+ `THERMALLOC_END`.
+
+ # Safety
+ `stream` came from `thermalloc_stream_open`, and no other call on it runs meanwhile.
+ */
+void thermalloc_stream_close(struct thermalloc_stream *stream);
+
+/*
+ The next pose in frame order into *pose: with `wait` non-zero, waits for it; else
+ `THERMALLOC_NOT_READY` when none is ready. `THERMALLOC_END` once the stream is closed and
+ every pose was pulled; another status (with *error) when the engine failed.
+
+ # Safety
+ `stream` came from `thermalloc_stream_open`; `pose` is a valid pointer; `error` is NULL or
+ a valid `char **`.
+ */
+enum thermalloc_status thermalloc_stream_pull(struct thermalloc_stream *stream,
+                                              int32_t wait,
+                                              struct thermalloc_stream_pose *pose,
+                                              char **error);
+
+/*
+ Ends a stream (frames still waiting are posed and discarded) and gives its engine back;
+ NULL is a no-op.
+
+ # Safety
+ `stream` is NULL or came from `thermalloc_stream_open` and is not used again; its engine
+ was not freed.
+ */
+void thermalloc_stream_free(struct thermalloc_stream *stream);
 
 /*
  Frees a message; NULL is a no-op.

@@ -6,7 +6,9 @@
 #![allow(non_camel_case_types)]
 
 use crate::error::Error;
-use crate::{Backend, Engine, EngineOptions, Frame, Pose, Precision};
+use crate::pose::filter::FilterOptions;
+use crate::stream::Polled;
+use crate::{Backend, Engine, EngineOptions, Frame, Pose, Precision, Stream, StreamOptions};
 use std::ffi::{c_char, CStr, CString};
 use std::mem::{offset_of, size_of};
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -27,6 +29,10 @@ pub enum thermalloc_status {
     THERMALLOC_UNSUPPORTED = 4,
     /// The GPU failed, or an internal error.
     THERMALLOC_RUNTIME = 5,
+    /// `thermalloc_stream_pull` without waiting: no pose is ready yet.
+    THERMALLOC_NOT_READY = 6,
+    /// `thermalloc_stream_pull`: the stream is closed and every pose was pulled.
+    THERMALLOC_END = 7,
 }
 
 use thermalloc_status::*;
@@ -62,7 +68,12 @@ impl From<Error> for Failure {
 
 /// An engine: the weights loaded and the graph built once. Use it from one thread at a time.
 pub struct thermalloc_engine {
-    engine: Engine,
+    /// None while a stream owns it.
+    engine: Option<Engine>,
+}
+
+fn in_stream() -> Failure {
+    invalid("the engine is running a stream: free the stream first")
 }
 
 /// Options of `thermalloc_engine_new`; a NULL pointer means every default. Set `struct_size`
@@ -195,7 +206,9 @@ pub unsafe extern "C" fn thermalloc_engine_new(
         let path = text(weights_path, "weights_path")?.ok_or(invalid("weights_path is NULL"))?;
         let o = engine_options(options)?;
         let built = Engine::new(Path::new(path), &o)?;
-        *engine = Box::into_raw(Box::new(thermalloc_engine { engine: built }));
+        *engine = Box::into_raw(Box::new(thermalloc_engine {
+            engine: Some(built),
+        }));
         Ok(())
     })
 }
@@ -255,7 +268,11 @@ unsafe fn infer<T: Copy>(
         .ok_or(invalid("n × height × width overflows"))?;
     let pixels = std::slice::from_raw_parts(pixels, count);
     let frames = frames_of(pixels, n, height, width, make)?;
-    let got: Vec<Pose> = engine.engine.infer(&frames)?;
+    let got: Vec<Pose> = engine
+        .engine
+        .as_mut()
+        .ok_or_else(in_stream)?
+        .infer(&frames)?;
     let out = std::slice::from_raw_parts_mut(poses, n * 7);
     for (chunk, pose) in out.chunks_exact_mut(7).zip(&got) {
         chunk.copy_from_slice(&pose.to_array());
@@ -309,6 +326,236 @@ pub unsafe extern "C" fn thermalloc_infer_u8(
     guarded(error, || {
         infer(engine, pixels, n, height, width, poses, Frame::from_u8_rows)
     })
+}
+
+/// A live stream on an engine (`thermalloc_stream_open`): frames pushed as a camera gives
+/// them, poses pulled in frame order as each is ready. Push from one thread and pull from
+/// another, or both from one.
+pub struct thermalloc_stream {
+    stream: Stream,
+    /// The engine the stream borrows, given back by `thermalloc_stream_free`.
+    owner: *mut thermalloc_engine,
+}
+
+/// Options of `thermalloc_stream_open`; NULL means every default.
+#[repr(C)]
+pub struct thermalloc_stream_options {
+    /// `sizeof(thermalloc_stream_options)` as the caller's header has it.
+    pub struct_size: u32,
+    /// Frames per micro-batch at most; 0 means the engine's batch.
+    pub max_batch: u32,
+    /// Non-zero: behind the camera, skip the oldest waiting frames instead of posing them all.
+    pub drop_when_behind: u32,
+    /// Non-zero: filter the poses over time (the causal pose filter, the weights' defaults).
+    pub filter: u32,
+}
+
+/// One frame's pose from `thermalloc_stream_pull`.
+#[repr(C)]
+pub struct thermalloc_stream_pose {
+    /// The frame's index among the frames pushed, from 0.
+    pub frame: u64,
+    /// x, y, z, qw, qx, qy, qz.
+    pub pose: [f32; 7],
+    /// From the push to the pose being ready.
+    pub latency_ms: f64,
+    /// Frames dropped since the pose before this one.
+    pub dropped_before: u64,
+    /// The size of the batch it ran in.
+    pub batch: u32,
+}
+
+/// Starts a stream on `engine` into *stream; the engine serves only the stream until
+/// `thermalloc_stream_free`.
+///
+/// # Safety
+/// `engine` came from `thermalloc_engine_new` and outlives the stream; `options` is NULL or
+/// points to `options->struct_size` bytes; `stream` is a valid `thermalloc_stream **`;
+/// `error` is NULL or a valid `char **`.
+#[no_mangle]
+pub unsafe extern "C" fn thermalloc_stream_open(
+    engine: *mut thermalloc_engine,
+    options: *const thermalloc_stream_options,
+    stream: *mut *mut thermalloc_stream,
+    error: *mut *mut c_char,
+) -> thermalloc_status {
+    guarded(error, || {
+        if stream.is_null() {
+            return Err(invalid("stream (the output pointer) is NULL"));
+        }
+        *stream = std::ptr::null_mut();
+        let owner = engine;
+        let engine = engine.as_mut().ok_or(invalid("engine is NULL"))?;
+        let mut o = StreamOptions::default();
+        if !options.is_null() {
+            let size = std::ptr::addr_of!((*options).struct_size).read() as usize;
+            let newest = size_of::<thermalloc_stream_options>();
+            if size != newest {
+                return Err(invalid(format!(
+                    "options.struct_size is {size}; set it to sizeof(thermalloc_stream_options) \
+                     ({newest} in this library)"
+                )));
+            }
+            let options = &*options;
+            o.max_batch = (options.max_batch > 0).then_some(options.max_batch as usize);
+            o.drop_when_behind = options.drop_when_behind != 0;
+            if options.filter != 0 {
+                let config = &engine.engine.as_ref().ok_or_else(in_stream)?.model().config;
+                o.filter = Some(FilterOptions::for_config(config));
+            }
+        }
+        let taken = engine.engine.take().ok_or_else(in_stream)?;
+        let opened = Stream::new(taken, o)?;
+        *stream = Box::into_raw(Box::new(thermalloc_stream {
+            stream: opened,
+            owner,
+        }));
+        Ok(())
+    })
+}
+
+/// The shared body of the two push calls.
+///
+/// # Safety
+/// As `thermalloc_stream_push_u16`.
+unsafe fn push<T: Copy>(
+    stream: *mut thermalloc_stream,
+    pixels: *const T,
+    height: u32,
+    width: u32,
+    make: fn(&[T], usize, usize, usize) -> crate::Result<Frame>,
+) -> Result<(), Failure> {
+    let stream = stream.as_ref().ok_or(invalid("stream is NULL"))?;
+    if pixels.is_null() {
+        return Err(invalid("pixels is NULL"));
+    }
+    if height == 0 || width == 0 {
+        return Err(invalid(format!(
+            "a frame of {height}×{width} pixels: every size must be at least 1"
+        )));
+    }
+    let (h, w) = (height as usize, width as usize);
+    let frame = make(std::slice::from_raw_parts(pixels, h * w), w, h, w)?;
+    Ok(stream.stream.push(frame)?)
+}
+
+/// Pushes one frame of height × width 16-bit pixels (row-major, copied before the call
+/// returns), captured now.
+///
+/// # Safety
+/// `stream` came from `thermalloc_stream_open`; `pixels` holds height·width values; `error`
+/// is NULL or a valid `char **`.
+#[no_mangle]
+pub unsafe extern "C" fn thermalloc_stream_push_u16(
+    stream: *mut thermalloc_stream,
+    pixels: *const u16,
+    height: u32,
+    width: u32,
+    error: *mut *mut c_char,
+) -> thermalloc_status {
+    guarded(error, || {
+        push(stream, pixels, height, width, Frame::from_u16_rows)
+    })
+}
+
+/// As `thermalloc_stream_push_u16`, for 8-bit pixels.
+///
+/// # Safety
+/// As `thermalloc_stream_push_u16`.
+#[no_mangle]
+pub unsafe extern "C" fn thermalloc_stream_push_u8(
+    stream: *mut thermalloc_stream,
+    pixels: *const u8,
+    height: u32,
+    width: u32,
+    error: *mut *mut c_char,
+) -> thermalloc_status {
+    guarded(error, || {
+        push(stream, pixels, height, width, Frame::from_u8_rows)
+    })
+}
+
+/// No more frames: the ones waiting are posed, then `thermalloc_stream_pull` says
+/// `THERMALLOC_END`.
+///
+/// # Safety
+/// `stream` came from `thermalloc_stream_open`, and no other call on it runs meanwhile.
+#[no_mangle]
+pub unsafe extern "C" fn thermalloc_stream_close(stream: *mut thermalloc_stream) {
+    if let Some(s) = stream.as_mut() {
+        let _ = catch_unwind(AssertUnwindSafe(|| s.stream.close()));
+    }
+}
+
+/// The next pose in frame order into *pose: with `wait` non-zero, waits for it; else
+/// `THERMALLOC_NOT_READY` when none is ready. `THERMALLOC_END` once the stream is closed and
+/// every pose was pulled; another status (with *error) when the engine failed.
+///
+/// # Safety
+/// `stream` came from `thermalloc_stream_open`; `pose` is a valid pointer; `error` is NULL or
+/// a valid `char **`.
+#[no_mangle]
+pub unsafe extern "C" fn thermalloc_stream_pull(
+    stream: *mut thermalloc_stream,
+    wait: i32,
+    pose: *mut thermalloc_stream_pose,
+    error: *mut *mut c_char,
+) -> thermalloc_status {
+    let mut outcome = THERMALLOC_OK;
+    let status = guarded(error, || {
+        let s = stream.as_ref().ok_or(invalid("stream is NULL"))?;
+        let out = pose.as_mut().ok_or(invalid("pose is NULL"))?;
+        let pulled = match wait != 0 {
+            true => s.stream.pull(),
+            false => match s.stream.poll() {
+                Polled::Pose(p) => Some(p),
+                Polled::NotReady => {
+                    outcome = THERMALLOC_NOT_READY;
+                    return Ok(());
+                }
+                Polled::End => None,
+            },
+        };
+        let Some(pulled) = pulled else {
+            outcome = THERMALLOC_END;
+            return Ok(());
+        };
+        let p = pulled?;
+        *out = thermalloc_stream_pose {
+            frame: p.frame,
+            pose: p.pose.to_array(),
+            latency_ms: p.latency.as_secs_f64() * 1e3,
+            dropped_before: p.dropped_before,
+            batch: p.batch as u32,
+        };
+        Ok(())
+    });
+    match status {
+        THERMALLOC_OK => outcome,
+        failed => failed,
+    }
+}
+
+/// Ends a stream (frames still waiting are posed and discarded) and gives its engine back;
+/// NULL is a no-op.
+///
+/// # Safety
+/// `stream` is NULL or came from `thermalloc_stream_open` and is not used again; its engine
+/// was not freed.
+#[no_mangle]
+pub unsafe extern "C" fn thermalloc_stream_free(stream: *mut thermalloc_stream) {
+    if stream.is_null() {
+        return;
+    }
+    let _ = catch_unwind(AssertUnwindSafe(|| {
+        let s = Box::from_raw(stream);
+        let owner = s.owner;
+        if let Ok((engine, _)) = s.stream.finish() {
+            if let Some(owner) = owner.as_mut() {
+                owner.engine = Some(engine);
+            }
+        }
+    }));
 }
 
 /// Frees a message; NULL is a no-op.

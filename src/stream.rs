@@ -11,7 +11,7 @@ use crate::error::{Error, Result};
 use crate::pose::filter::{FilterOptions, PoseFilter};
 use crate::pose::Pose;
 use std::collections::{BTreeMap, VecDeque};
-use std::sync::mpsc;
+use std::sync::{mpsc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -114,9 +114,19 @@ impl Feeder {
     }
 }
 
+/// What [`Stream::poll`] found.
+#[derive(Debug)]
+pub enum Polled {
+    Pose(Result<StreamPose>),
+    NotReady,
+    /// The input ended and every pose was pulled.
+    End,
+}
+
 pub struct Stream {
     feeder: Option<Feeder>,
-    poses: mpsc::Receiver<Result<StreamPose>>,
+    /// Behind a mutex so a stream can be shared (`Sync`): one puller at a time.
+    poses: Mutex<mpsc::Receiver<Result<StreamPose>>>,
     worker: Option<JoinHandle<(Engine, StreamStats)>>,
 }
 
@@ -153,7 +163,7 @@ impl Stream {
             .map_err(|e| Error::Invalid(format!("cannot start the stream's thread: {e}")))?;
         Ok(Stream {
             feeder: Some(Feeder { input }),
-            poses,
+            poses: Mutex::new(poses),
             worker: Some(worker),
         })
     }
@@ -179,28 +189,44 @@ impl Stream {
         self.feeder = None;
     }
 
+    fn receiver(&self) -> std::sync::MutexGuard<'_, mpsc::Receiver<Result<StreamPose>>> {
+        self.poses.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
     /// The next pose in frame order, waiting for it; None once the input has ended and every
     /// pose was pulled. An error (the engine failed) ends the stream.
     pub fn pull(&self) -> Option<Result<StreamPose>> {
-        self.poses.recv().ok()
+        self.receiver().recv().ok()
     }
 
     /// The next pose if one is ready now.
     pub fn try_pull(&self) -> Option<Result<StreamPose>> {
-        self.poses.try_recv().ok()
+        self.receiver().try_recv().ok()
+    }
+
+    /// As [`Stream::try_pull`], telling apart a pose not ready yet from the end of the stream.
+    pub fn poll(&self) -> Polled {
+        match self.receiver().try_recv() {
+            Ok(pose) => Polled::Pose(pose),
+            Err(mpsc::TryRecvError::Empty) => Polled::NotReady,
+            Err(mpsc::TryRecvError::Disconnected) => Polled::End,
+        }
     }
 
     /// The next pose, waiting at most `timeout`.
     pub fn pull_timeout(&self, timeout: Duration) -> Option<Result<StreamPose>> {
-        self.poses.recv_timeout(timeout).ok()
+        self.receiver().recv_timeout(timeout).ok()
     }
 
     /// Closes the stream, poses what is still waiting (poses not pulled are discarded) and
     /// gives the engine back with what the stream did.
     pub fn finish(mut self) -> Result<(Engine, StreamStats)> {
         self.close();
-        let worker = self.worker.take().expect("a stream's worker is joined once");
-        while self.poses.recv().is_ok() {}
+        let worker = self
+            .worker
+            .take()
+            .expect("a stream's worker is joined once");
+        while self.pull().is_some() {}
         worker
             .join()
             .map_err(|_| Error::Gpu("the stream's worker thread panicked".into()))
@@ -211,7 +237,7 @@ impl Drop for Stream {
     fn drop(&mut self) {
         self.feeder = None;
         if let Some(worker) = self.worker.take() {
-            while self.poses.recv().is_ok() {}
+            while self.pull().is_some() {}
             let _ = worker.join();
         }
     }

@@ -330,3 +330,90 @@ fn every_error_path_returns_its_status_and_a_message() {
         thermalloc_string_free(std::ptr::null_mut());
     }
 }
+
+#[test]
+fn a_stream_through_the_c_abi_poses_each_pushed_frame_in_order() {
+    let frames = fixture_frames();
+    let engine = new_engine("gpu");
+    let want = c_poses(engine, &frames);
+    let mut stream = std::ptr::null_mut();
+    let mut error = std::ptr::null_mut();
+    let options = thermalloc_stream_options {
+        struct_size: std::mem::size_of::<thermalloc_stream_options>() as u32,
+        max_batch: 2,
+        drop_when_behind: 0,
+        filter: 0,
+    };
+    let status = unsafe { thermalloc_stream_open(engine, &options, &mut stream, &mut error) };
+    assert_eq!(status, thermalloc_status::THERMALLOC_OK, "{}", take(error));
+    // The engine is the stream's meanwhile.
+    let mut out = [0f32; 7];
+    let busy = unsafe {
+        thermalloc_infer_u8(
+            engine,
+            [0u8; 4].as_ptr(),
+            1,
+            2,
+            2,
+            out.as_mut_ptr(),
+            &mut error,
+        )
+    };
+    assert_eq!(busy, thermalloc_status::THERMALLOC_INVALID_ARGUMENT);
+    assert!(take(error).contains("running a stream"));
+    let mut pose = thermalloc_stream_pose {
+        frame: u64::MAX,
+        pose: [f32::NAN; 7],
+        latency_ms: f64::NAN,
+        dropped_before: u64::MAX,
+        batch: 0,
+    };
+    let mut pulled = Vec::new();
+    for f in frames.iter().cycle().take(2 * frames.len()) {
+        let (h, w) = (f.height as u32, f.width as u32);
+        let status = unsafe {
+            match &f.pixels {
+                Pixels::Eight(p) => thermalloc_stream_push_u8(stream, p.as_ptr(), h, w, &mut error),
+                Pixels::Sixteen(p) => {
+                    thermalloc_stream_push_u16(stream, p.as_ptr(), h, w, &mut error)
+                }
+            }
+        };
+        assert_eq!(status, thermalloc_status::THERMALLOC_OK, "{}", take(error));
+        // Without waiting: a pose, or not ready yet.
+        match unsafe { thermalloc_stream_pull(stream, 0, &mut pose, &mut error) } {
+            thermalloc_status::THERMALLOC_OK => pulled.push((pose.frame, pose.pose)),
+            thermalloc_status::THERMALLOC_NOT_READY => {}
+            other => panic!("{other:?}: {}", take(error)),
+        }
+    }
+    unsafe { thermalloc_stream_close(stream) };
+    loop {
+        match unsafe { thermalloc_stream_pull(stream, 1, &mut pose, &mut error) } {
+            thermalloc_status::THERMALLOC_OK => {
+                assert!(pose.latency_ms > 0.0 && (1..=2).contains(&pose.batch));
+                assert_eq!(pose.dropped_before, 0);
+                pulled.push((pose.frame, pose.pose));
+            }
+            thermalloc_status::THERMALLOC_END => break,
+            other => panic!("{other:?}: {}", take(error)),
+        }
+    }
+    let indices: Vec<u64> = pulled.iter().map(|p| p.0).collect();
+    assert_eq!(indices, (0..2 * frames.len() as u64).collect::<Vec<_>>());
+    let got: Vec<thermalloc::Pose> = pulled
+        .iter()
+        .map(|p| thermalloc::Pose::from_array(p.1))
+        .collect();
+    let want: Vec<thermalloc::Pose> = want.iter().cycle().take(got.len()).copied().collect();
+    assert_poses_close("C stream against C infer", &got, &want, 1e-5);
+    // Freed, the stream gives the engine back.
+    unsafe { thermalloc_stream_free(stream) };
+    assert_poses_close(
+        "after the stream",
+        &c_poses(engine, &frames),
+        &want[..frames.len()],
+        1e-5,
+    );
+    unsafe { thermalloc_engine_free(engine) };
+}

@@ -22,7 +22,13 @@ fn tiny() -> PathBuf {
 fn synth(dir: &Path, frames: usize) -> Vec<PathBuf> {
     let out = thermalloc()
         .args(["synth", "--frames", &frames.to_string(), "--pass", "2"])
-        .args(["--width", &W.to_string(), "--height", &H.to_string(), "--out"])
+        .args([
+            "--width",
+            &W.to_string(),
+            "--height",
+            &H.to_string(),
+            "--out",
+        ])
         .arg(dir)
         .output()
         .unwrap();
@@ -213,7 +219,9 @@ fn a_stream_slower_than_the_engine_gets_each_pose_before_the_next_frames() {
         let start = Instant::now();
         sent.send(start).unwrap();
         for (i, frame) in raw.iter().enumerate() {
-            std::thread::sleep((start + period * i as u32).saturating_duration_since(Instant::now()));
+            std::thread::sleep(
+                (start + period * i as u32).saturating_duration_since(Instant::now()),
+            );
             stdin.write_all(frame).unwrap();
             stdin.flush().unwrap();
         }
@@ -228,7 +236,11 @@ fn a_stream_slower_than_the_engine_gets_each_pose_before_the_next_frames() {
         // Written as soon as computed: before frame i + 2 was even sent, and fast.
         if i + 2 < 10 {
             let next_sent = start + period * (i as u32 + 2);
-            assert!(*arrived < next_sent, "pose {i} came after frame {} was sent", i + 2);
+            assert!(
+                *arrived < next_sent,
+                "pose {i} came after frame {} was sent",
+                i + 2
+            );
         }
         assert!(l["latency_ms"].as_f64().unwrap() < 2.0 * period.as_secs_f64() * 1e3);
     }
@@ -240,7 +252,14 @@ fn a_stream_faster_than_the_engine_drops_when_asked_and_reports_it() {
     let dir = temp_dir("stream-fast");
     let raw = raw_frames(&synth(&dir, 8));
     let frames = 200;
-    let args = ["--format", "jsonl", "--stats", "--drop-when-behind", "--max-batch", "2"];
+    let args = [
+        "--format",
+        "jsonl",
+        "--stats",
+        "--drop-when-behind",
+        "--max-batch",
+        "2",
+    ];
     let (lines, stderr, code) = run_stream(&args, move |stdin| {
         for i in 0..frames {
             stdin.write_all(&raw[i % raw.len()]).unwrap();
@@ -250,9 +269,19 @@ fn a_stream_faster_than_the_engine_drops_when_asked_and_reports_it() {
     let lines: Vec<serde_json::Value> = (lines.iter())
         .map(|(_, l)| serde_json::from_str(l).unwrap())
         .collect();
-    let dropped: u64 = lines.iter().map(|l| l["dropped_before"].as_u64().unwrap()).sum();
-    assert!(dropped > 0, "200 frames at once, 2 a batch: some must be dropped");
-    assert_eq!(lines.len() as u64 + dropped, frames as u64, "every frame posed or dropped");
+    let dropped: u64 = lines
+        .iter()
+        .map(|l| l["dropped_before"].as_u64().unwrap())
+        .sum();
+    assert!(
+        dropped > 0,
+        "200 frames at once, 2 a batch: some must be dropped"
+    );
+    assert_eq!(
+        lines.len() as u64 + dropped,
+        frames as u64,
+        "every frame posed or dropped"
+    );
     // In order, each index after the frames dropped before it.
     let mut next = 0;
     for l in &lines {
@@ -298,7 +327,12 @@ fn a_wrong_width_is_named_at_the_end_of_the_stream() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    child.stdin.take().unwrap().write_all(&raw.concat()).unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(&raw.concat())
+        .unwrap();
     let out = child.wait_with_output().unwrap();
     assert_eq!(out.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -359,7 +393,9 @@ fn the_library_stream_poses_every_frame_in_order_as_infer_does() {
 fn eval_filter_lowers_the_mean_position_error_on_a_synthetic_pass() {
     let dir = temp_dir("eval-filter");
     let out = thermalloc()
-        .args(["synth", "--frames", "150", "--pass", "2", "--seed", "7", "--out"])
+        .args([
+            "synth", "--frames", "150", "--pass", "2", "--seed", "7", "--out",
+        ])
         .arg(dir.join("pass2"))
         .output()
         .unwrap();
@@ -389,8 +425,14 @@ fn eval_filter_lowers_the_mean_position_error_on_a_synthetic_pass() {
     // Measured: 13.9 m → 10.2 m mean position, 8.8° → 9.5° median rotation. A 150-frame pass
     // moves 2.7 times as far a frame as the README's 400-frame one (where the median rotation
     // improves, 9.2° → 8.4°): the rotation is allowed that much worse here, no more.
-    assert!(mean < 0.8 * raw_mean, "mean position {mean} m against {raw_mean} m");
-    assert!(rotation <= 1.1 * raw_rotation, "median rotation {rotation}° against {raw_rotation}°");
+    assert!(
+        mean < 0.8 * raw_mean,
+        "mean position {mean} m against {raw_mean} m"
+    );
+    assert!(
+        rotation <= 1.1 * raw_rotation,
+        "median rotation {rotation}° against {raw_rotation}°"
+    );
     // The engine's own poses are kept beside the filtered ones, and equal the unfiltered run.
     let per_frame = std::fs::read_to_string(filtered_dir.join("per_frame.csv")).unwrap();
     let raw = std::fs::read_to_string(raw_dir.join("predictions.csv")).unwrap();

@@ -3,15 +3,18 @@
 //! (N, 7) float32 array in the CSV's order. The GIL is released while the engine works.
 
 use numpy::ndarray::{Array2, ArrayViewD};
-use numpy::{IntoPyArray, PyArray2, PyReadonlyArrayDyn};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArrayDyn};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PySequence, PyString};
+use pyo3::types::{PyIterator, PySequence, PyString};
 use std::path::PathBuf;
 use std::sync::Mutex;
 use thermalloc::model::cost::{flops_per_frame, parameter_counts};
-use thermalloc::{memory_figures, Backend, EngineOptions, Frame, Pose, Precision};
+use thermalloc::pose::filter::{filter_sequence, FilterOptions};
+use thermalloc::{
+    memory_figures, Backend, EngineOptions, Frame, Pose, Precision, Stream, StreamOptions,
+};
 
 create_exception!(
     thermalloc,
@@ -180,26 +183,177 @@ fn poses_array<'py>(py: Python<'py>, poses: &[Pose]) -> Bound<'py, PyArray2<f32>
 /// `thermalloc.Engine(weights, backend="gpu", adapter=None, max_batch=8)`.
 #[pyclass(frozen)]
 struct Engine {
-    engine: Mutex<thermalloc::Engine>,
+    /// None while a stream owns it.
+    engine: Mutex<Option<thermalloc::Engine>>,
     device: String,
     config: String,
 }
 
+fn streaming() -> PyErr {
+    ThermallocError::new_err(
+        "the engine is running a stream: exhaust or close the stream first".to_string(),
+    )
+}
+
 impl Engine {
-    fn run(&self, py: Python<'_>, input: Input) -> PyResult<Vec<Pose>> {
+    /// Runs `f` on the engine, with the GIL released.
+    fn with<R: Send>(
+        &self,
+        py: Python<'_>,
+        f: impl FnOnce(&mut thermalloc::Engine) -> thermalloc::Result<R> + Send,
+    ) -> PyResult<R> {
         py.detach(|| {
-            let mut engine = self.engine.lock().unwrap_or_else(|p| p.into_inner());
-            match input {
-                Input::Frames(frames) => engine.infer(&frames),
+            let mut slot = self.engine.lock().unwrap_or_else(|p| p.into_inner());
+            slot.as_mut().map(|e| f(e).map_err(engine_error))
+        })
+        .unwrap_or_else(|| Err(streaming()))
+    }
+
+    fn run(&self, py: Python<'_>, input: Input, filter: bool) -> PyResult<Vec<Pose>> {
+        self.with(py, |engine| {
+            let poses = match input {
+                Input::Frames(frames) => engine.infer(&frames)?,
                 Input::Paths(paths) => {
                     let mut poses = Vec::with_capacity(paths.len());
-                    engine
-                        .infer_files(&paths, None, |_, pose| poses.push(pose))
-                        .map(|()| poses)
+                    engine.infer_files(&paths, None, |_, pose| poses.push(pose))?;
+                    poses
+                }
+            };
+            if !filter {
+                return Ok(poses);
+            }
+            let options = FilterOptions::for_config(&engine.model().config);
+            let frames = (0..).zip(poses);
+            Ok(filter_sequence(&options, frames)?.iter().map(|f| f.pose).collect())
+        })
+    }
+}
+
+/// Frames of one item of a stream's iterable: an array (H, W) or (N, H, W), or a path.
+fn stream_item(item: &Bound<'_, PyAny>) -> PyResult<Vec<Frame>> {
+    let mut out = Vec::new();
+    if push_array(item, &mut out)? {
+        return Ok(out);
+    }
+    if is_path(item) {
+        let path: PathBuf = item.extract()?;
+        return Ok(vec![Frame::load(&path).map_err(engine_error)?]);
+    }
+    Err(PyTypeError::new_err(format!(
+        "a stream item of type {}: expected a numpy array (H, W) or (N, H, W) of uint8 or \
+         uint16, or a PNG/TIFF path",
+        item.get_type().name()?
+    )))
+}
+
+/// The poses of `Engine.stream(frames)`, `(index, pose)` as each is ready; the engine is the
+/// stream's until it is exhausted or closed.
+#[pyclass]
+struct PoseStream {
+    owner: Py<Engine>,
+    stream: Option<Stream>,
+    frames: Py<PyIterator>,
+    exhausted: bool,
+    /// Frames pushed whose poses are not yet yielded, and how many may be: frames are taken
+    /// from the iterable only while fewer wait.
+    outstanding: usize,
+    limit: usize,
+}
+
+impl PoseStream {
+    /// Ends the stream and gives the engine back.
+    fn end(&mut self) -> PyResult<()> {
+        if let Some(stream) = self.stream.take() {
+            let (engine, _) = stream.finish().map_err(engine_error)?;
+            let mut slot = (self.owner.get().engine.lock()).unwrap_or_else(|p| p.into_inner());
+            *slot = Some(engine);
+        }
+        Ok(())
+    }
+
+    fn yielded<'py>(
+        &mut self,
+        py: Python<'py>,
+        pulled: thermalloc::Result<thermalloc::StreamPose>,
+    ) -> PyResult<Option<(u64, Bound<'py, PyArray1<f32>>)>> {
+        self.outstanding -= 1;
+        match pulled {
+            Ok(p) => Ok(Some((p.frame, p.pose.to_array().to_vec().into_pyarray(py)))),
+            Err(e) => {
+                // The stream stopped on the engine's failure: end it, give the engine back.
+                let _ = self.end();
+                Err(engine_error(e))
+            }
+        }
+    }
+}
+
+#[pymethods]
+impl PoseStream {
+    fn __iter__(slf: PyRef<'_, Self>) -> PyRef<'_, Self> {
+        slf
+    }
+
+    fn __next__<'py>(
+        &mut self,
+        py: Python<'py>,
+    ) -> PyResult<Option<(u64, Bound<'py, PyArray1<f32>>)>> {
+        loop {
+            let Some(stream) = self.stream.as_mut() else {
+                return Ok(None);
+            };
+            if let Some(pulled) = stream.try_pull() {
+                return self.yielded(py, pulled);
+            }
+            if !self.exhausted && self.outstanding < self.limit {
+                let mut frames = self.frames.bind(py).clone();
+                match frames.next() {
+                    Some(item) => {
+                        for frame in stream_item(&item?)? {
+                            stream.push(frame).map_err(engine_error)?;
+                            self.outstanding += 1;
+                        }
+                    }
+                    None => {
+                        self.exhausted = true;
+                        stream.close();
+                    }
+                }
+                continue;
+            }
+            // Wait for the next pose with the GIL released.
+            let stream = self.stream.take().expect("checked above");
+            let (stream, pulled) = py.detach(move || {
+                let pulled = stream.pull();
+                (stream, pulled)
+            });
+            self.stream = Some(stream);
+            match pulled {
+                Some(pulled) => return self.yielded(py, pulled),
+                None => {
+                    self.end()?;
+                    return Ok(None);
                 }
             }
-        })
-        .map_err(engine_error)
+        }
+    }
+
+    /// Stops taking frames, drops the poses not yet yielded and gives the engine back.
+    fn close(&mut self, py: Python<'_>) -> PyResult<()> {
+        let stream = self.stream.take();
+        let finished = py.detach(move || stream.map(Stream::finish));
+        if let Some(finished) = finished {
+            let (engine, _) = finished.map_err(engine_error)?;
+            let mut slot = (self.owner.get().engine.lock()).unwrap_or_else(|p| p.into_inner());
+            *slot = Some(engine);
+        }
+        Ok(())
+    }
+}
+
+impl Drop for PoseStream {
+    fn drop(&mut self) {
+        let _ = self.end();
     }
 }
 
@@ -264,32 +418,69 @@ impl Engine {
         Ok(Engine {
             device: engine.device_name(),
             config: engine.model().config.to_json(),
-            engine: Mutex::new(engine),
+            engine: Mutex::new(Some(engine)),
         })
     }
 
-    /// Poses of frames: (N, 7) float32, x, y, z, qw, qx, qy, qz.
+    /// Poses of frames: (N, 7) float32, x, y, z, qw, qx, qy, qz; with `filter`, smoothed over
+    /// the frames in order by the causal pose filter.
+    #[pyo3(signature = (frames, filter = false))]
     fn infer<'py>(
         &self,
         py: Python<'py>,
         frames: &Bound<'py, PyAny>,
+        filter: bool,
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let poses = self.run(py, input(frames)?)?;
+        let poses = self.run(py, input(frames)?, filter)?;
         Ok(poses_array(py, &poses))
     }
 
+    /// `(index, pose)` for each frame of an iterable (a camera generator), in order, as each
+    /// pose is ready: frames that come while a batch runs are batched together.
+    #[pyo3(signature = (frames, max_batch = None, drop_when_behind = false, filter = false))]
+    fn stream(
+        slf: &Bound<'_, Self>,
+        frames: &Bound<'_, PyAny>,
+        max_batch: Option<usize>,
+        drop_when_behind: bool,
+        filter: bool,
+    ) -> PyResult<PoseStream> {
+        let frames = frames.try_iter()?.unbind();
+        let engine = (slf.get().engine.lock().unwrap_or_else(|p| p.into_inner()))
+            .take()
+            .ok_or_else(streaming)?;
+        let filter = filter.then(|| FilterOptions::for_config(&engine.model().config));
+        let batch = max_batch.unwrap_or(engine.capacity()).min(engine.capacity());
+        let options = StreamOptions {
+            max_batch,
+            drop_when_behind,
+            filter,
+        };
+        let stream = Stream::new(engine, options).map_err(engine_error)?;
+        Ok(PoseStream {
+            owner: slf.clone().unbind(),
+            stream: Some(stream),
+            frames,
+            exhausted: false,
+            outstanding: 0,
+            limit: 2 * batch.max(1),
+        })
+    }
+
     /// Poses of PNG or TIFF files, decoded `max_batch` at a time.
+    #[pyo3(signature = (paths, filter = false))]
     fn infer_files<'py>(
         &self,
         py: Python<'py>,
         paths: Vec<PathBuf>,
+        filter: bool,
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
         if paths.is_empty() {
             return Err(PyValueError::new_err(
                 "an empty list of paths: expected at least one PNG or TIFF path",
             ));
         }
-        let poses = self.run(py, Input::Paths(paths))?;
+        let poses = self.run(py, Input::Paths(paths), filter)?;
         Ok(poses_array(py, &poses))
     }
 
@@ -307,7 +498,7 @@ impl Engine {
 
     /// What `thermalloc info` reports: naming, config, tokens, parameters, FLOPs, memory.
     fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        let info = py.detach(|| info_json(&self.engine.lock().unwrap_or_else(|p| p.into_inner())));
+        let info = self.with(py, |engine| Ok(info_json(engine)))?;
         py.import("json")?.call_method1("loads", (info,))
     }
 }
@@ -315,6 +506,7 @@ impl Engine {
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Engine>()?;
+    m.add_class::<PoseStream>()?;
     m.add("ThermallocError", m.py().get_type::<ThermallocError>())?;
     m.add("__version__", thermalloc::VERSION)?;
     Ok(())

@@ -227,3 +227,46 @@ def test_threads_with_their_own_engines_and_one_shared_engine(want):
     assert len(results) == 5
     for got in results.values():
         np.testing.assert_array_equal(got, want)
+
+
+def test_a_stream_yields_each_frame_s_pose_in_order_as_the_cli_does(engine, want):
+    arrays = [pixels(p) for p in FRAMES]
+
+    def camera():
+        for a in arrays * 3:
+            yield a
+
+    got = list(engine.stream(camera(), max_batch=3))
+    assert [i for i, _ in got] == list(range(3 * len(FRAMES)))
+    poses = np.stack([p for _, p in got])
+    assert poses.dtype == np.float32 and poses.shape == (3 * len(FRAMES), 7)
+    np.testing.assert_allclose(poses, np.concatenate([want] * 3), rtol=1e-5, atol=1e-6)
+    # The exhausted stream gave the engine back.
+    np.testing.assert_array_equal(engine.infer([str(p) for p in FRAMES]), want)
+
+
+def test_the_engine_is_the_stream_s_until_it_ends(engine, want):
+    stream = engine.stream(iter([pixels(FRAMES[0]), str(FRAMES[1])]))
+    with pytest.raises(thermalloc.ThermallocError, match="running a stream"):
+        engine.infer(pixels(FRAMES[0]))
+    assert [i for i, _ in stream] == [0, 1]
+    np.testing.assert_array_equal(engine.infer([str(FRAMES[0])]), want[:1])
+    bad = engine.stream(iter([pixels(FRAMES[0]), 42]))
+    with pytest.raises(TypeError, match="stream item of type int"):
+        list(bad)
+    bad.close()
+    np.testing.assert_array_equal(engine.infer([str(FRAMES[0])]), want[:1])
+
+
+def test_filtered_poses_equal_the_cli_s(engine):
+    out = subprocess.run(
+        [BIN, "infer", "--filter", "--weights", str(WEIGHTS), *map(str, FRAMES)],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    cli = np.array([[float(v) for v in l.split(",")[1:]] for l in out.splitlines()[1:]])
+    got = engine.infer([str(p) for p in FRAMES], filter=True)
+    np.testing.assert_allclose(got, cli, rtol=1e-6, atol=1e-6)
+    # The filter changed something: the frames are of unrelated scenes.
+    assert not np.allclose(got, engine.infer([str(p) for p in FRAMES]))

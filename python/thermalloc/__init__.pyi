@@ -1,5 +1,5 @@
 import os
-from typing import Any, Dict, Optional, Sequence, Union
+from typing import Any, Dict, Iterable, Iterator, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -25,12 +25,27 @@ class Engine:
         max_batch: int = 8,
         precision: str = "f32",
     ) -> None: ...
-    def infer(self, frames: Frames) -> npt.NDArray[np.float32]:
-        """Poses of frames: (N, 7) float32, x, y, z, qw, qx, qy, qz."""
+    def infer(self, frames: Frames, filter: bool = False) -> npt.NDArray[np.float32]:
+        """Poses of frames: (N, 7) float32, x, y, z, qw, qx, qy, qz; `filter` smooths them
+        over the frames in order (the causal pose filter)."""
     def infer_files(
-        self, paths: Sequence[Union[str, "os.PathLike[str]"]]
+        self, paths: Sequence[Union[str, "os.PathLike[str]"]], filter: bool = False
     ) -> npt.NDArray[np.float32]:
         """Poses of PNG or TIFF files."""
+    def stream(
+        self,
+        frames: Iterable[Any],
+        max_batch: Optional[int] = None,
+        drop_when_behind: bool = False,
+        filter: bool = False,
+    ) -> "PoseStream":
+        """(index, pose) for each frame of an iterable (arrays or paths), in order, as each
+        pose is ready; the engine is the stream's until it is exhausted or closed."""
+
+class PoseStream(Iterator[Tuple[int, npt.NDArray[np.float32]]]):
+    def __next__(self) -> Tuple[int, npt.NDArray[np.float32]]: ...
+    def close(self) -> None:
+        """Stops taking frames and gives the engine back."""
     @property
     def device(self) -> str:
         """The adapter's name, or the CPU reference."""

@@ -131,7 +131,10 @@ impl<R: Read> Iterator for RawFrames<R> {
             Ok(got) => got,
             Err(e) => {
                 self.done = true;
-                let msg = format!("{}: reading at byte offset {}: {e}", self.origin, self.offset);
+                let msg = format!(
+                    "{}: reading at byte offset {}: {e}",
+                    self.origin, self.offset
+                );
                 return Some(Err(Error::Invalid(msg)));
             }
         };

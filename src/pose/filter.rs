@@ -47,7 +47,11 @@ const SMALLEST_SIGMA_M: f64 = 1e-3;
 impl FilterOptions {
     /// The defaults for a model: position noises from its `position_std`.
     pub fn for_config(config: &Config) -> FilterOptions {
-        let squares: f64 = config.position_std.iter().map(|&s| (s as f64).powi(2)).sum();
+        let squares: f64 = config
+            .position_std
+            .iter()
+            .map(|&s| (s as f64).powi(2))
+            .sum();
         let rms = (squares / 3.0).sqrt();
         let of_std = |fraction: f64| [(fraction * rms).max(SMALLEST_SIGMA_M); 3];
         FilterOptions {

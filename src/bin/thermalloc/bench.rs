@@ -5,11 +5,12 @@ use crate::input_size::InputSize;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::time::Instant;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 use thermalloc::data::test_frames::synthetic_frame;
 use thermalloc::model::cost::flops_per_frame;
 use thermalloc::pose::metrics::median;
-use thermalloc::{Backend, Engine, Frame, Model, OpTiming, Result};
+use thermalloc::{Backend, Engine, Frame, Model, OpTiming, Result, Stream, StreamOptions};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -28,6 +29,14 @@ pub struct Args {
     /// The figures as one JSON object on standard output.
     #[arg(long)]
     json: bool,
+    /// Feed `--frames` synthetic frames through the live-stream path instead (micro-batches,
+    /// drops when behind a paced feed) and report frames/s, drops and latency.
+    #[arg(long)]
+    stream: bool,
+    /// With --stream: frames per second to feed, like a camera (frames the engine cannot keep
+    /// up with are dropped); without it, as fast as the engine takes them.
+    #[arg(long, requires = "stream")]
+    fps: Option<f64>,
 }
 
 /// GPU batches run before timing.
@@ -35,6 +44,17 @@ const WARMUP_BATCHES: usize = 2;
 
 pub fn run(a: Args) -> Result<()> {
     let model = a.size.load(&a.weights)?;
+    if a.stream {
+        let report = measure_stream(model, &a)?;
+        match a.json {
+            true => println!(
+                "{}",
+                serde_json::to_string_pretty(&report).expect("serialisable")
+            ),
+            false => print!("{}", render_stream(&report)),
+        }
+        return Ok(());
+    }
     let report = measure(model, &a)?;
     if a.json {
         println!(
@@ -139,6 +159,131 @@ pub struct BenchReport {
     pub profile: Option<Profile>,
     /// Why there is no profile, where one was asked for and none could be taken.
     pub profile_note: Option<String>,
+}
+
+/// What `bench --stream` measured.
+#[derive(Clone, Debug, Serialize)]
+pub struct StreamBench {
+    pub adapter: String,
+    pub precision: String,
+    pub height: usize,
+    pub width: usize,
+    pub gflop_per_frame: f64,
+    /// Frames per second offered; None: as fast as the engine took them.
+    pub fps_offered: Option<f64>,
+    pub frames_offered: usize,
+    pub frames_posed: u64,
+    pub dropped: u64,
+    pub frames_per_second: f64,
+    pub gflops_per_second: f64,
+    pub latency_ms_p50: f64,
+    pub latency_ms_p90: f64,
+    pub latency_ms_p99: f64,
+    /// Batches run, by size.
+    pub batches: BTreeMap<usize, u64>,
+}
+
+/// Synthetic frames through a [`Stream`]: paced at `--fps` with drops when behind, or flat out
+/// with at most two batches waiting.
+fn measure_stream(model: Model, a: &Args) -> Result<StreamBench> {
+    let c = model.config.clone();
+    let gflop = flops_per_frame(&c) as f64 * 1e-9;
+    let mut engine = Engine::from_model(model, &a.engine.options())?;
+    let batch = engine.capacity();
+    let pool: Vec<Frame> = (0..2 * batch)
+        .map(|i| synthetic_frame(c.input_width, c.input_height, true, 1000 + i as u64))
+        .collect();
+    // Warm-up: every batch size a stream may run is prepared once.
+    for size in 1..=batch {
+        engine.infer(&pool[..size])?;
+    }
+    let adapter = engine.device_name();
+    let precision = engine.precision().name().to_string();
+    let options = StreamOptions {
+        max_batch: None,
+        drop_when_behind: a.fps.is_some(),
+        filter: None,
+    };
+    let mut stream = Stream::new(engine, options)?;
+    let feeder = stream.feeder()?;
+    stream.close();
+    let offered = a.frames as usize;
+    let posed = std::sync::Arc::new(AtomicU64::new(0));
+    let fps = a.fps;
+    let seen = posed.clone();
+    let pusher = std::thread::spawn(move || -> Result<()> {
+        let start = Instant::now();
+        for i in 0..offered {
+            match fps {
+                Some(r) => {
+                    let due = start + Duration::from_secs_f64(i as f64 / r);
+                    std::thread::sleep(due.saturating_duration_since(Instant::now()));
+                }
+                // Flat out: at most two batches wait, so latency is the engine's own.
+                None => {
+                    while i as u64 >= seen.load(Ordering::Acquire) + 2 * batch as u64 {
+                        std::thread::sleep(Duration::from_micros(200));
+                    }
+                }
+            }
+            feeder.push(pool[i % pool.len()].clone())?;
+        }
+        Ok(())
+    });
+    while let Some(p) = stream.pull() {
+        p?;
+        posed.fetch_add(1, Ordering::Release);
+    }
+    pusher
+        .join()
+        .map_err(|_| thermalloc::Error::Invalid("the feeding thread panicked".into()))??;
+    let (_, stats) = stream.finish()?;
+    Ok(StreamBench {
+        adapter,
+        precision,
+        height: c.input_height,
+        width: c.input_width,
+        gflop_per_frame: gflop,
+        fps_offered: fps,
+        frames_offered: offered,
+        frames_posed: stats.frames,
+        dropped: stats.dropped,
+        frames_per_second: stats.frames_per_second(),
+        gflops_per_second: stats.frames_per_second() * gflop,
+        latency_ms_p50: stats.latency_percentile_ms(50.0),
+        latency_ms_p90: stats.latency_percentile_ms(90.0),
+        latency_ms_p99: stats.latency_percentile_ms(99.0),
+        batches: stats.batches,
+    })
+}
+
+pub fn render_stream(r: &StreamBench) -> String {
+    let offered = match r.fps_offered {
+        Some(f) => format!("{f} frames/s offered, dropping when behind"),
+        None => "flat out (at most two batches waiting)".to_string(),
+    };
+    let batches: Vec<String> = (r.batches.iter())
+        .map(|(size, n)| format!("{n}×{size}"))
+        .collect();
+    format!(
+        "adapter: {}\nstream of {} frames {}×{}, {}, {offered}, {:.3} GFLOP per frame\n\
+         {} posed, {} dropped: {:.2} frames/s, {:.2} GFLOP/s; latency p50 {:.1} ms, p90 {:.1} \
+         ms, p99 {:.1} ms; batches (count×size): {}\n",
+        r.adapter,
+        r.frames_offered,
+        r.height,
+        r.width,
+        r.precision,
+        r.gflop_per_frame,
+        r.frames_posed,
+        r.dropped,
+        r.frames_per_second,
+        r.gflops_per_second,
+        r.latency_ms_p50,
+        r.latency_ms_p90,
+        r.latency_ms_p99,
+        batches.join(" ")
+    )
 }
 
 /// The nearest-rank percentile of sorted values.
