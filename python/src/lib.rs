@@ -224,7 +224,10 @@ impl Engine {
             }
             let options = FilterOptions::for_config(&engine.model().config);
             let frames = (0..).zip(poses);
-            Ok(filter_sequence(&options, frames)?.iter().map(|f| f.pose).collect())
+            Ok(filter_sequence(&options, frames)?
+                .iter()
+                .map(|f| f.pose)
+                .collect())
         })
     }
 }
@@ -450,7 +453,9 @@ impl Engine {
             .take()
             .ok_or_else(streaming)?;
         let filter = filter.then(|| FilterOptions::for_config(&engine.model().config));
-        let batch = max_batch.unwrap_or(engine.capacity()).min(engine.capacity());
+        let batch = max_batch
+            .unwrap_or(engine.capacity())
+            .min(engine.capacity());
         let options = StreamOptions {
             max_batch,
             drop_when_behind,

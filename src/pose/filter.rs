@@ -397,7 +397,7 @@ mod tests {
         let mut f = PoseFilter::new(options()).unwrap();
         assert_eq!(f.predict(0), None);
         for i in 0..30 {
-            f.update(i, &pose(2.0 * i as f64, -1.0 * i as f64, 3.0 * i as f64));
+            f.update(i, &pose(2.0 * i as f64, -(i as f64), 3.0 * i as f64));
         }
         // The exact line is learnt: the prediction 5 frames ahead is where the camera will be.
         let ahead = f.predict(34).unwrap();
