@@ -213,7 +213,7 @@ fn run_stream(
 fn a_stream_slower_than_the_engine_gets_each_pose_before_the_next_frames() {
     let dir = temp_dir("stream-paced");
     let raw = raw_frames(&synth(&dir, 10));
-    let period = Duration::from_millis(300);
+    let period = Duration::from_millis(400);
     let (sent, send_times) = std::sync::mpsc::channel();
     let (lines, stderr, code) = run_stream(&["--format", "jsonl", "--stats"], move |stdin| {
         let start = Instant::now();

@@ -115,7 +115,15 @@ impl Frame {
     }
 
     /// Decodes a single-channel 8- or 16-bit PNG or TIFF.
+    /// Decodes a frame file: PNG or TIFF, or a FLIR `.fff`; `rec.seq#3` is frame 3 of a FLIR
+    /// recording (as [`collect_frame_paths`] names them).
     pub fn load(path: &Path) -> Result<Frame> {
+        if let Some((file, index)) = crate::data::flir::split_frame_path(path) {
+            return crate::data::flir::load_frame(&file, index);
+        }
+        if crate::data::flir::is_flir_file(path) {
+            return crate::data::flir::load_single(path);
+        }
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
         Frame::decode(&bytes, path)
     }
@@ -216,17 +224,29 @@ fn is_tiff(path: &Path) -> bool {
         .is_some_and(|x| x.eq_ignore_ascii_case("tif") || x.eq_ignore_ascii_case("tiff"))
 }
 
-/// Whether a path names a frame file: `.png`, `.tif` or `.tiff`.
+/// Whether a path names a frame file: `.png`, `.tif` or `.tiff`, or a FLIR `.fff` or `.seq`.
 pub fn is_frame_file(path: &Path) -> bool {
     is_tiff(path)
+        || crate::data::flir::is_flir_file(path)
         || path
             .extension()
             .is_some_and(|x| x.eq_ignore_ascii_case("png"))
 }
 
-/// The frame files a list of frame paths and directories names, directories expanded in name
-/// order.
+/// The frames a list of frame paths and directories names, directories expanded in name
+/// order, and FLIR recordings into their frames in order (`rec.seq#0`, `rec.seq#1`, …).
 pub fn collect_frame_paths(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for path in collect_files(inputs)? {
+        match crate::data::flir::is_flir_file(&path) && path.is_file() {
+            true => out.extend(crate::data::flir::frame_paths(&path)?),
+            false => out.push(path),
+        }
+    }
+    Ok(out)
+}
+
+fn collect_files(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for input in inputs {
         if input.is_dir() {
@@ -239,7 +259,7 @@ pub fn collect_frame_paths(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
             if found.is_empty() {
                 return Err(Error::Frame {
                     path: input.clone(),
-                    msg: "directory holds no .png or .tiff frames".into(),
+                    msg: "directory holds no .png, .tiff, .fff or .seq frames".into(),
                 });
             }
             out.extend(found);

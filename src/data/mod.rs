@@ -3,6 +3,7 @@
 
 pub mod dataset;
 pub mod files;
+pub mod flir;
 pub mod frame;
 pub mod raw;
 pub mod synth;

@@ -7,6 +7,7 @@ use std::io::{Read, Write};
 use std::path::PathBuf;
 use std::time::Instant;
 use thermalloc::data::raw::{PixelFormat, RawFrames};
+use thermalloc::data::test_frames::synthetic_frame;
 use thermalloc::{Engine, Error, Result, Stream, StreamOptions, StreamPose, StreamStats};
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -95,7 +96,11 @@ pub fn run(a: Args) -> Result<()> {
         }
     };
     let frames = RawFrames::new(input, &origin, a.width, a.height, a.pix_fmt)?;
-    let engine = Engine::new(&a.weights, &a.engine.options())?;
+    let mut engine = Engine::new(&a.weights, &a.engine.options())?;
+    // One frame of the stream's size first, so the camera's first frame does not pay for the
+    // first submission (llvmpipe: 0.46 s against 0.05 s for the tiny model).
+    let sixteen_bit = a.pix_fmt == PixelFormat::Gray16le;
+    engine.infer(&[synthetic_frame(a.width, a.height, sixteen_bit, 0)])?;
     let device = engine.device_name();
     let options = StreamOptions {
         max_batch: a.max_batch.map(|b| b as usize),
