@@ -33,7 +33,14 @@ fn put32(out: &mut Vec<u8>, v: u32, order: Order) {
 /// One FFF frame: a header in `header` byte order, a directory of a camera-info record and the
 /// raw-data record (its 32-byte header in `raw_header` order, pixels in `pixels` order), in the
 /// directory after a palette-like record, as cameras lay them out.
-fn fff(width: u16, height: u16, counts: &[u16], header: Order, raw_header: Order, pixels: Order) -> Vec<u8> {
+fn fff(
+    width: u16,
+    height: u16,
+    counts: &[u16],
+    header: Order,
+    raw_header: Order,
+    pixels: Order,
+) -> Vec<u8> {
     let records = 3u32;
     let directory = 64u32;
     let info_offset = directory + 32 * records;
@@ -110,7 +117,11 @@ fn fff_frames_in_every_byte_order_give_their_counts() {
     for (i, (name, header, raw, pixels)) in cases.into_iter().enumerate() {
         let (w, h) = (37 + i as u16, 29);
         let want = counts(w, h, i as u64);
-        let path = write(&dir, &format!("{name}.fff"), &fff(w, h, &want, header, raw, pixels));
+        let path = write(
+            &dir,
+            &format!("{name}.fff"),
+            &fff(w, h, &want, header, raw, pixels),
+        );
         let got = sixteen(&Frame::load(&path).unwrap());
         assert_eq!(got, (w as usize, h as usize, want), "{name}");
     }
@@ -129,13 +140,25 @@ fn a_seq_is_its_frames_in_order_and_a_cut_one_names_its_offset() {
     let want_names: Vec<String> = (0..3).map(|i| format!("{}#{i}", whole.display())).collect();
     assert_eq!(names, want_names);
     for (path, want) in paths.iter().zip(&frames) {
-        assert_eq!(sixteen(&Frame::load(path).unwrap()).2, *want, "{}", path.display());
+        assert_eq!(
+            sixteen(&Frame::load(path).unwrap()).2,
+            *want,
+            "{}",
+            path.display()
+        );
     }
     // The file alone is refused: it holds three frames.
     let e = Frame::load(&whole).unwrap_err().to_string();
-    assert!(e.contains("a recording of 3 frames") && e.contains("rec.seq#INDEX"), "{e}");
+    assert!(
+        e.contains("a recording of 3 frames") && e.contains("rec.seq#INDEX"),
+        "{e}"
+    );
     let e = Frame::load(&PathBuf::from(format!("{}#3", whole.display()))).unwrap_err();
-    assert!(e.to_string().contains("no frame 3: the recording has 3 frames"), "{e}");
+    assert!(
+        e.to_string()
+            .contains("no frame 3: the recording has 3 frames"),
+        "{e}"
+    );
     // Cut inside the third frame's pixels: two whole frames, then the error at its offset.
     let mut cut = bytes.concat();
     let third = bytes[0].len() + bytes[1].len();
@@ -145,7 +168,10 @@ fn a_seq_is_its_frames_in_order_and_a_cut_one_names_its_offset() {
     assert_eq!(paths.len(), 3);
     assert_eq!(sixteen(&Frame::load(&paths[1]).unwrap()).2, frames[1]);
     let e = Frame::load(&paths[2]).unwrap_err().to_string();
-    assert!(e.contains(&format!("a truncated FFF frame at byte offset {third}")), "{e}");
+    assert!(
+        e.contains(&format!("a truncated FFF frame at byte offset {third}")),
+        "{e}"
+    );
     assert!(e.contains("cut.seq"), "{e}");
 }
 
@@ -163,7 +189,10 @@ fn infer_takes_every_frame_of_a_recording_and_keeps_going_past_a_cut() {
     let pngs: Vec<PathBuf> = (frames.iter().enumerate())
         .map(|(i, c)| {
             let path = dir.join(format!("frame{i}.png"));
-            Frame::from_u16(96, 64, c.clone()).unwrap().save(&path).unwrap();
+            Frame::from_u16(96, 64, c.clone())
+                .unwrap()
+                .save(&path)
+                .unwrap();
             path
         })
         .collect();
@@ -180,7 +209,10 @@ fn infer_takes_every_frame_of_a_recording_and_keeps_going_past_a_cut() {
     assert_eq!(stopped.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&stopped.stderr);
     let offset = bytes[0].len() + bytes[1].len();
-    assert!(stderr.contains(&format!("byte offset {offset}")), "{stderr}");
+    assert!(
+        stderr.contains(&format!("byte offset {offset}")),
+        "{stderr}"
+    );
     let kept = infer(&[&seq], &["--keep-going"]);
     assert_succeeded(&kept);
     let png_out = infer(&[&pngs[0], &pngs[1]], &[]);
@@ -188,5 +220,8 @@ fn infer_takes_every_frame_of_a_recording_and_keeps_going_past_a_cut() {
     let got = parse_poses(&String::from_utf8(kept.stdout).unwrap());
     let want = parse_poses(&String::from_utf8(png_out.stdout).unwrap());
     assert_eq!(got.len(), 2, "the two whole frames");
-    assert_eq!(got, want, "a recording's frames pose as PNGs of their counts");
+    assert_eq!(
+        got, want,
+        "a recording's frames pose as PNGs of their counts"
+    );
 }

@@ -10,6 +10,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyIterator, PySequence, PyString};
 use std::path::PathBuf;
 use std::sync::Mutex;
+use thermalloc::data::frame::collect_frame_paths;
 use thermalloc::model::cost::{flops_per_frame, parameter_counts};
 use thermalloc::pose::filter::{filter_sequence, FilterOptions};
 use thermalloc::{
@@ -214,6 +215,8 @@ impl Engine {
             let poses = match input {
                 Input::Frames(frames) => engine.infer(&frames)?,
                 Input::Paths(paths) => {
+                    // Folders and FLIR recordings expand into their frames, as on the CLI.
+                    let paths = collect_frame_paths(&paths)?;
                     let mut poses = Vec::with_capacity(paths.len());
                     engine.infer_files(&paths, None, |_, pose| poses.push(pose))?;
                     poses
@@ -472,7 +475,8 @@ impl Engine {
         })
     }
 
-    /// Poses of PNG or TIFF files, decoded `max_batch` at a time.
+    /// Poses of PNG or TIFF files, folders of them, and every frame of FLIR `.fff`/`.seq`
+    /// recordings, decoded `max_batch` at a time.
     #[pyo3(signature = (paths, filter = false))]
     fn infer_files<'py>(
         &self,

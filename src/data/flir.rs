@@ -22,7 +22,10 @@ const RAW_DATA: u16 = 1;
 
 /// Whether a path is a FLIR recording, by its extension.
 pub fn is_flir_file(path: &Path) -> bool {
-    let ext = path.extension().and_then(|e| e.to_str()).map(str::to_lowercase);
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_lowercase);
     matches!(ext.as_deref(), Some("fff" | "seq"))
 }
 
@@ -307,7 +310,10 @@ pub fn load_frame(file: &Path, index: usize) -> Result<Frame> {
     let Some(range) = ranges.get(index) else {
         return Err(frame_error(
             file,
-            format!("no frame {index}: the recording has {} frames", ranges.len()),
+            format!(
+                "no frame {index}: the recording has {} frames",
+                ranges.len()
+            ),
         ));
     };
     let mut f = std::fs::File::open(file).map_err(|e| Error::io(file, e))?;

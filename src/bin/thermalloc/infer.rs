@@ -36,7 +36,8 @@ pub struct Args {
     keep_going: bool,
     #[arg(long, value_enum, default_value = "csv")]
     format: Format,
-    /// PNG or TIFF frames, or directories of them (taken in name order).
+    /// PNG or TIFF frames, FLIR .fff or .seq recordings (every frame, in order), or directories
+    /// of them (taken in name order).
     #[arg(required = true)]
     frames: Vec<PathBuf>,
 }
