@@ -147,6 +147,35 @@ fn ffmpeg_rawvideo_piped_into_stream_gives_infer_s_poses_in_order() {
 }
 
 #[test]
+fn a_filtered_stream_gives_infer_s_filtered_poses() {
+    // The filter sees each frame as it comes, so live and offline agree.
+    let dir = temp_dir("stream-filter");
+    let frames = synth(&dir, 12);
+    let out = thermalloc()
+        .args(["infer", "--filter", "--weights"])
+        .arg(tiny())
+        .args(&frames)
+        .output()
+        .unwrap();
+    assert_succeeded(&out);
+    let want: Vec<[f64; 7]> = (csv_rows(&String::from_utf8(out.stdout).unwrap()).into_iter())
+        .map(|r| r.1)
+        .collect();
+    let mut ffmpeg = ffmpeg_rawvideo(&dir.join("frames/%06d.png"), "gray16le");
+    let out = stream_command(&["--filter", "--max-batch", "4"])
+        .stdin(ffmpeg.stdout.take().unwrap())
+        .output()
+        .unwrap();
+    assert!(ffmpeg.wait().unwrap().success());
+    assert_succeeded(&out);
+    let rows = csv_rows(&String::from_utf8(out.stdout).unwrap());
+    let got: Vec<[f64; 7]> = rows.into_iter().map(|r| r.1).collect();
+    assert_rows_close(&got, &want);
+    let unfiltered = infer_csv(&tiny(), &frames);
+    assert_ne!(got, unfiltered, "the filter changed the poses");
+}
+
+#[test]
 fn eight_bit_frames_stream_as_gray8() {
     let png = fixtures_dir().join("frames/frame_000_8bit.png");
     let want = infer_csv(&tiny(), std::slice::from_ref(&png));

@@ -118,6 +118,9 @@ impl Frame {
     /// Decodes a frame file: PNG or TIFF, or a FLIR `.fff`; `rec.seq#3` is frame 3 of a FLIR
     /// recording (as [`collect_frame_paths`] names them).
     pub fn load(path: &Path) -> Result<Frame> {
+        if crate::data::bag::split_frame_path(path).is_some() {
+            return crate::data::bag::load_frame(path);
+        }
         if let Some((file, index)) = crate::data::flir::split_frame_path(path) {
             return crate::data::flir::load_frame(&file, index);
         }
@@ -234,13 +237,24 @@ pub fn is_frame_file(path: &Path) -> bool {
 }
 
 /// The frames a list of frame paths and directories names, directories expanded in name
-/// order, and FLIR recordings into their frames in order (`rec.seq#0`, `rec.seq#1`, …).
+/// order, FLIR recordings and bags into their frames in order (`rec.seq#0`, `run.mcap#0`, …).
 pub fn collect_frame_paths(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    collect_frame_paths_on(inputs, None)
+}
+
+/// As [`collect_frame_paths`], a bag's frames from `image_topic` (else its only image topic).
+pub fn collect_frame_paths_on(
+    inputs: &[PathBuf],
+    image_topic: Option<&str>,
+) -> Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for path in collect_files(inputs)? {
-        match crate::data::flir::is_flir_file(&path) && path.is_file() {
-            true => out.extend(crate::data::flir::frame_paths(&path)?),
-            false => out.push(path),
+        if crate::data::bag::is_bag(&path) {
+            out.extend(crate::data::bag::frame_paths(&path, image_topic)?);
+        } else if crate::data::flir::is_flir_file(&path) && path.is_file() {
+            out.extend(crate::data::flir::frame_paths(&path)?);
+        } else {
+            out.push(path);
         }
     }
     Ok(out)
@@ -249,7 +263,7 @@ pub fn collect_frame_paths(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
 fn collect_files(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for input in inputs {
-        if input.is_dir() {
+        if input.is_dir() && !crate::data::bag::is_bag(input) {
             let mut found: Vec<PathBuf> = std::fs::read_dir(input)
                 .map_err(|e| Error::io(input, e))?
                 .filter_map(|e| e.ok().map(|e| e.path()))

@@ -41,6 +41,7 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
         &EngineOptions::default(),
         DEFAULT_TOLERANCE_S,
         None,
+        &Default::default(),
     )?;
     print!("{}", render_table(&report));
     println!(

@@ -6,6 +6,7 @@ use crate::filter_args::FilterArgs;
 use crate::plot::{plot_trajectories, PLOT_PANEL};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
+use thermalloc::data::bag;
 use thermalloc::data::dataset::{self, poses_csv, Sequence, DEFAULT_TOLERANCE_S};
 use thermalloc::data::files::write_atomically;
 use thermalloc::pose::filter::{filter_sequence, FilterOptions};
@@ -26,9 +27,23 @@ pub struct Args {
     /// Errors of the filtered poses (predictions.csv holds them; per_frame.csv the engine's own).
     #[command(flatten)]
     filter: FilterArgs,
-    /// STheReO: frames further than this from every pose are skipped (seconds).
+    /// STheReO and bags: frames further than this from every pose are skipped (seconds).
     #[arg(long, default_value_t = DEFAULT_TOLERANCE_S)]
     tolerance: f64,
+    #[command(flatten)]
+    topics: BagTopics,
+}
+
+/// Which topics of a bag `--dataset` holds frames and ground truth.
+#[derive(clap::Args, Default)]
+pub struct BagTopics {
+    /// A bag's image topic (default: its only sensor_msgs/Image or CompressedImage topic).
+    #[arg(long)]
+    image_topic: Option<String>,
+    /// A bag's ground truth: PoseStamped, PoseWithCovarianceStamped or Odometry (default: the
+    /// only such topic), matched to each frame by header stamp within --tolerance.
+    #[arg(long)]
+    pose_topic: Option<String>,
 }
 
 pub fn run(a: Args) -> Result<()> {
@@ -39,6 +54,7 @@ pub fn run(a: Args) -> Result<()> {
         &a.engine.options(),
         a.tolerance,
         Some(&a.filter),
+        &a.topics,
     )?;
     print!("{}", render_table(&report));
     println!(
@@ -58,11 +74,18 @@ pub fn evaluate_into(
     options: &EngineOptions,
     tolerance: f64,
     filter: Option<&FilterArgs>,
+    topics: &BagTopics,
 ) -> Result<Report> {
-    let sequences = datasets
-        .iter()
-        .map(|d| dataset::open(d, tolerance))
-        .collect::<Result<Vec<_>>>()?;
+    let open = |d: &PathBuf| match bag::is_bag(d) {
+        true => bag::sequence(
+            d,
+            topics.image_topic.as_deref(),
+            topics.pose_topic.as_deref(),
+            tolerance,
+        ),
+        false => dataset::open(d, tolerance),
+    };
+    let sequences = datasets.iter().map(open).collect::<Result<Vec<_>>>()?;
     let mut engine = Engine::new(weights, options)?;
     let filter = match filter {
         Some(f) => f.options(&engine.model().config)?,

@@ -4,9 +4,10 @@ use crate::engine_args::EngineArgs;
 use crate::filter_args::FilterArgs;
 use std::io::Write;
 use std::path::PathBuf;
+use thermalloc::data::bag::{poses_mcap, Stamp};
 use thermalloc::data::dataset::poses_csv;
 use thermalloc::data::files::write_atomically;
-use thermalloc::data::frame::collect_frame_paths;
+use thermalloc::data::frame::collect_frame_paths_on;
 use thermalloc::data::tum::{frame_timestamp, tum_trajectory};
 use thermalloc::pose::filter::filter_sequence;
 use thermalloc::Engine;
@@ -28,9 +29,19 @@ pub struct Args {
     engine: EngineArgs,
     #[command(flatten)]
     filter: FilterArgs,
-    /// Write the CSV here instead of standard output (atomically: a temporary file renamed).
+    /// Write the CSV here instead of standard output (atomically: a temporary file renamed); a
+    /// path ending in .mcap gets a ROS 2 MCAP of geometry_msgs/PoseStamped instead.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// A bag's image topic (default: its only sensor_msgs/Image or CompressedImage topic).
+    #[arg(long)]
+    image_topic: Option<String>,
+    /// With --out FILE.mcap: the poses' topic.
+    #[arg(long, default_value = "/thermalloc/pose")]
+    pose_out_topic: String,
+    /// With --out FILE.mcap: the poses' frame_id.
+    #[arg(long, default_value = "map")]
+    frame_id: String,
     /// Report a frame that cannot be read and go on without it, instead of stopping.
     #[arg(long)]
     keep_going: bool,
@@ -43,7 +54,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> thermalloc::Result<()> {
-    let paths = collect_frame_paths(&a.frames)?;
+    let paths = collect_frame_paths_on(&a.frames, a.image_topic.as_deref())?;
     let mut engine = Engine::new(&a.weights, &a.engine.options())?;
     let filter = a.filter.options(&engine.model().config)?;
     eprintln!(
@@ -82,6 +93,14 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
             poses[*i] = Some(f.pose);
         }
     }
+    let to_mcap = (a.out.as_ref()).is_some_and(|p| p.extension().is_some_and(|e| e == "mcap"));
+    if to_mcap {
+        let rows: Vec<(Stamp, thermalloc::Pose)> = (paths.iter().enumerate())
+            .filter_map(|(i, p)| Some((stamp_of(p, i), poses[i]?)))
+            .collect();
+        let bytes = poses_mcap(&rows, &a.pose_out_topic, &a.frame_id)?;
+        return write_atomically(a.out.as_ref().expect("checked"), &bytes);
+    }
     let names: Vec<String> = match a.format {
         Format::Csv => paths.iter().map(|p| p.display().to_string()).collect(),
         Format::Tum => (0..paths.len())
@@ -104,5 +123,19 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
         None => std::io::stdout()
             .write_all(text.as_bytes())
             .map_err(|e| thermalloc::Error::Invalid(format!("standard output: {e}"))),
+    }
+}
+
+/// A frame's stamp: a bag frame's header stamp, else the time its name gives, else its index
+/// in seconds.
+fn stamp_of(path: &std::path::Path, index: usize) -> Stamp {
+    if let Some(stamp) = thermalloc::data::bag::stamp(path) {
+        return stamp;
+    }
+    let seconds = frame_timestamp(path).unwrap_or(index as f64);
+    let sec = seconds.floor();
+    Stamp {
+        sec: sec as i32,
+        nanosec: ((seconds - sec) * 1e9).round().min(999_999_999.0) as u32,
     }
 }
