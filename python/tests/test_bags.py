@@ -195,6 +195,18 @@ def test_eval_on_a_bag_gives_eval_on_its_poses_csv_folder(sequence, tmp_path):
         got = json.loads((out / "summary.json").read_text())["average"]
         for key in ["frames", "median_position_m", "median_rotation_deg", "mean_position_m", "mean_rotation_deg"]:
             assert got[key] == pytest.approx(want[key], rel=1e-6), (what, key)
+    # With --filter, the bag's run also writes the ground truth, the engine's poses and the
+    # filtered ones as topics of poses.mcap.
+    out = tmp_path / "filtered"
+    run("eval", "--weights", WEIGHTS, "--dataset", cases["mcap PoseStamped"], "--out", out, "--filter")
+    with AnyReader([out / "poses.mcap"], default_typestore=ROS2) as reader:
+        by_topic = {}
+        for c, _, raw in reader.messages():
+            by_topic.setdefault(c.topic, []).append(reader.deserialize(raw, c.msgtype))
+    assert sorted(by_topic) == ["/thermalloc/ground_truth", "/thermalloc/pose", "/thermalloc/pose_filtered"]
+    assert all(len(m) == len(frames) for m in by_topic.values())
+    truth = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for m in by_topic["/thermalloc/ground_truth"]])
+    np.testing.assert_allclose(truth, poses[:, :3], rtol=1e-6)
 
 
 def test_infer_out_mcap_reads_back_as_posestamped(sequence, tmp_path):

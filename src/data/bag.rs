@@ -757,9 +757,9 @@ fn pose_stamped_cdr(stamp: Stamp, frame_id: &str, pose: &Pose) -> Vec<u8> {
     out
 }
 
-/// Poses as an MCAP (profile `ros2`) of `geometry_msgs/msg/PoseStamped` on `topic`, each with
-/// its stamp (also its log time) and `frame_id`.
-pub fn poses_mcap(rows: &[(Stamp, Pose)], topic: &str, frame_id: &str) -> Result<Vec<u8>> {
+/// Poses as an MCAP (profile `ros2`) of `geometry_msgs/msg/PoseStamped`, a topic each, each
+/// pose with its stamp (also its log time) and `frame_id`.
+pub fn poses_mcap(topics: &[(&str, Vec<(Stamp, Pose)>)], frame_id: &str) -> Result<Vec<u8>> {
     let failed = |e: mcap::McapError| Error::Invalid(format!("writing the MCAP: {e}"));
     let mut bytes = std::io::Cursor::new(Vec::new());
     {
@@ -774,19 +774,21 @@ pub fn poses_mcap(rows: &[(Stamp, Pose)], topic: &str, frame_id: &str) -> Result
                 POSE_STAMPED_SCHEMA.as_bytes(),
             )
             .map_err(failed)?;
-        let channel = w
-            .add_channel(schema, topic, "cdr", &BTreeMap::new())
-            .map_err(failed)?;
-        for (i, (stamp, pose)) in rows.iter().enumerate() {
-            let time = stamp.nanoseconds().max(0) as u64;
-            let header = mcap::records::MessageHeader {
-                channel_id: channel,
-                sequence: i as u32,
-                log_time: time,
-                publish_time: time,
-            };
-            w.write_to_known_channel(&header, &pose_stamped_cdr(*stamp, frame_id, pose))
+        for (topic, rows) in topics {
+            let channel = w
+                .add_channel(schema, topic, "cdr", &BTreeMap::new())
                 .map_err(failed)?;
+            for (i, (stamp, pose)) in rows.iter().enumerate() {
+                let time = stamp.nanoseconds().max(0) as u64;
+                let header = mcap::records::MessageHeader {
+                    channel_id: channel,
+                    sequence: i as u32,
+                    log_time: time,
+                    publish_time: time,
+                };
+                w.write_to_known_channel(&header, &pose_stamped_cdr(*stamp, frame_id, pose))
+                    .map_err(failed)?;
+            }
         }
         w.finish().map_err(failed)?;
     }

@@ -223,7 +223,8 @@ pub fn render_table(report: &Report) -> String {
     s
 }
 
-/// predictions.csv, errors.csv, summary.json and trajectory.png in `out`, each written whole.
+/// predictions.csv, errors.csv, summary.json and trajectory.png in `out` (and poses.mcap for a
+/// bag), each written whole.
 pub fn write_outputs(report: &Report, out: &Path) -> Result<()> {
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let write = |name: &str, bytes: &[u8]| write_atomically(&out.join(name), bytes);
@@ -250,6 +251,32 @@ pub fn write_outputs(report: &Report, out: &Path) -> Result<()> {
     }
     let json = serde_json::to_string_pretty(report).expect("serialisable");
     write("summary.json", json.as_bytes())?;
+    // Bags: the poses as a bag beside them, for Foxglove or RViz.
+    let bag_frames: Vec<&FrameResult> = all
+        .clone()
+        .filter(|f| bag::stamp(Path::new(&f.frame)).is_some())
+        .collect();
+    if !bag_frames.is_empty() {
+        let rows = |pose: fn(&FrameResult) -> Option<Pose>| -> Vec<(bag::Stamp, Pose)> {
+            (bag_frames.iter())
+                .filter_map(|f| Some((bag::stamp(Path::new(&f.frame))?, pose(f)?)))
+                .collect()
+        };
+        let mut topics = vec![
+            ("/thermalloc/ground_truth", rows(|f| Some(f.truth))),
+            (
+                "/thermalloc/pose",
+                rows(|f| Some(f.per_frame.unwrap_or(f.predicted))),
+            ),
+        ];
+        if report.filter.is_some() {
+            topics.push((
+                "/thermalloc/pose_filtered",
+                rows(|f| f.per_frame.map(|_| f.predicted)),
+            ));
+        }
+        write("poses.mcap", &bag::poses_mcap(&topics, "map")?)?;
+    }
     let tmp = out.join(format!("trajectory.png.partial-{}.png", std::process::id()));
     plot_trajectories(report, &tmp, PLOT_PANEL)?;
     std::fs::rename(&tmp, out.join("trajectory.png")).map_err(|e| Error::io(out, e))

@@ -98,7 +98,7 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
         let rows: Vec<(Stamp, thermalloc::Pose)> = (paths.iter().enumerate())
             .filter_map(|(i, p)| Some((stamp_of(p, i), poses[i]?)))
             .collect();
-        let bytes = poses_mcap(&rows, &a.pose_out_topic, &a.frame_id)?;
+        let bytes = poses_mcap(&[(a.pose_out_topic.as_str(), rows)], &a.frame_id)?;
         return write_atomically(a.out.as_ref().expect("checked"), &bytes);
     }
     let names: Vec<String> = match a.format {
