@@ -53,6 +53,19 @@ fn ffmpeg_rawvideo(pattern: &Path, pix_fmt: &str) -> Child {
         .expect("ffmpeg is needed by the stream tests: `bash .ci/setup` installs it")
 }
 
+/// The CSV poses `command` (a `thermalloc stream`) writes for what ffmpeg makes of `input`.
+fn streamed(mut command: Command, input: &Path, pix_fmt: &str) -> Vec<[f64; 7]> {
+    let mut ffmpeg = ffmpeg_rawvideo(input, pix_fmt);
+    let out = command
+        .stdin(ffmpeg.stdout.take().unwrap())
+        .output()
+        .unwrap();
+    assert!(ffmpeg.wait().unwrap().success());
+    assert_succeeded(&out);
+    let rows = csv_rows(&String::from_utf8(out.stdout).unwrap());
+    rows.into_iter().map(|r| r.1).collect()
+}
+
 fn csv_rows(text: &str) -> Vec<(String, [f64; 7])> {
     let mut lines = text.lines();
     assert_eq!(lines.next(), Some("frame,x,y,z,qw,qx,qy,qz"), "{text}");
@@ -161,15 +174,8 @@ fn a_filtered_stream_gives_infer_s_filtered_poses() {
     let want: Vec<[f64; 7]> = (csv_rows(&String::from_utf8(out.stdout).unwrap()).into_iter())
         .map(|r| r.1)
         .collect();
-    let mut ffmpeg = ffmpeg_rawvideo(&dir.join("frames/%06d.png"), "gray16le");
-    let out = stream_command(&["--filter", "--max-batch", "4"])
-        .stdin(ffmpeg.stdout.take().unwrap())
-        .output()
-        .unwrap();
-    assert!(ffmpeg.wait().unwrap().success());
-    assert_succeeded(&out);
-    let rows = csv_rows(&String::from_utf8(out.stdout).unwrap());
-    let got: Vec<[f64; 7]> = rows.into_iter().map(|r| r.1).collect();
+    let command = stream_command(&["--filter", "--max-batch", "4"]);
+    let got = streamed(command, &dir.join("frames/%06d.png"), "gray16le");
     assert_rows_close(&got, &want);
     let unfiltered = infer_csv(&tiny(), &frames);
     assert_ne!(got, unfiltered, "the filter changed the poses");
@@ -179,19 +185,16 @@ fn a_filtered_stream_gives_infer_s_filtered_poses() {
 fn eight_bit_frames_stream_as_gray8() {
     let png = fixtures_dir().join("frames/frame_000_8bit.png");
     let want = infer_csv(&tiny(), std::slice::from_ref(&png));
-    let mut ffmpeg = ffmpeg_rawvideo(&png, "gray");
-    let out = thermalloc()
-        .args(["stream", "--weights"])
-        .arg(tiny())
-        .args(["--width", "96", "--height", "64", "--pix-fmt", "gray8"])
-        .stdin(ffmpeg.stdout.take().unwrap())
-        .output()
-        .unwrap();
-    assert!(ffmpeg.wait().unwrap().success());
-    assert_succeeded(&out);
-    let rows = csv_rows(&String::from_utf8(out.stdout).unwrap());
-    let got: Vec<[f64; 7]> = rows.into_iter().map(|r| r.1).collect();
-    assert_rows_close(&got, &want);
+    let mut command = thermalloc();
+    command.args(["stream", "--weights"]).arg(tiny()).args([
+        "--width",
+        "96",
+        "--height",
+        "64",
+        "--pix-fmt",
+        "gray8",
+    ]);
+    assert_rows_close(&streamed(command, &png, "gray"), &want);
 }
 
 /// The raw bytes of PNG frames, as ffmpeg would stream them.

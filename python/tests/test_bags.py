@@ -123,24 +123,23 @@ def odometry(store, i, p):
     )
 
 
-def write_ros2(path, storage, topics):
-    """topics: {name: (msgtype, [message, ...])}, message i stamped stamp(i)."""
-    with Writer2(path, version=9, storage_plugin=storage) as w:
+def write_topics(writer, store, serialize, topics):
+    """topics: {name: (msgtype, [message, ...])}, message i logged at stamp(i)."""
+    with writer as w:
         for name, (msgtype, messages) in topics.items():
-            conn = w.add_connection(name, msgtype, typestore=ROS2)
+            conn = w.add_connection(name, msgtype, typestore=store)
             for i, m in enumerate(messages):
                 sec, nanosec = stamp(i)
-                w.write(conn, sec * 10**9 + nanosec, ROS2.serialize_cdr(m, msgtype))
+                w.write(conn, sec * 10**9 + nanosec, serialize(m, msgtype))
+
+
+def write_ros2(path, storage, topics):
+    write_topics(Writer2(path, version=9, storage_plugin=storage), ROS2, ROS2.serialize_cdr, topics)
     return path
 
 
 def write_ros1(path, topics):
-    with Writer1(path) as w:
-        for name, (msgtype, messages) in topics.items():
-            conn = w.add_connection(name, msgtype, typestore=ROS1)
-            for i, m in enumerate(messages):
-                sec, nanosec = stamp(i)
-                w.write(conn, sec * 10**9 + nanosec, ROS1.serialize_ros1(m, msgtype))
+    write_topics(Writer1(path), ROS1, ROS1.serialize_ros1, topics)
     return path
 
 
