@@ -272,3 +272,23 @@ def test_a_cut_bag_poses_the_frames_before_the_cut_with_keep_going(sequence, tmp
         names, got = csv_poses(kept.stdout)
         assert 1 <= len(got) < len(frames), (what, names)
         np.testing.assert_array_equal(got, want[: len(got)], err_msg=what)
+
+
+def test_a_bag_replayed_through_stream_gives_infer_s_poses(sequence, tmp_path):
+    _, _, frames, _, _ = sequence
+    bag = write_ros2(tmp_path / "replay", StoragePlugin.MCAP, {
+        "/thermal/image": (IMAGE, [image(ROS2, i, f, "mono16") for i, f in enumerate(frames)])})
+    _, want = csv_poses(run("infer", "--weights", WEIGHTS, bag).stdout)
+    mcap = tmp_path / "streamed.mcap"
+    out = run("stream", "--weights", WEIGHTS, "--input", bag, "--max-batch", "2", "--out", mcap)
+    names, got = csv_poses(out.stdout)
+    assert names == [str(i) for i in range(len(frames))]
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    # The stream's poses as a bag too, each with its frame's header stamp.
+    with AnyReader([mcap], default_typestore=ROS2) as reader:
+        msgs = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()]
+    assert [(m.header.stamp.sec, m.header.stamp.nanosec) for m in msgs] == [stamp(i) for i in range(len(frames))]
+    xs = np.array([m.pose.position.x for m in msgs])
+    np.testing.assert_allclose(xs, got[:, 0], rtol=1e-6)
+    err = run("stream", "--weights", WEIGHTS, check=False).stderr
+    assert "a raw stream needs --width and --height" in err, err

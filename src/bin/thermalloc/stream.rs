@@ -6,9 +6,12 @@ use crate::filter_args::FilterArgs;
 use std::io::{Read, Write};
 use std::path::PathBuf;
 use std::time::Instant;
+use thermalloc::data::files::write_atomically;
+use thermalloc::data::frame::collect_frame_paths_on;
 use thermalloc::data::raw::{PixelFormat, RawFrames};
 use thermalloc::data::test_frames::synthetic_frame;
-use thermalloc::{Engine, Error, Result, Stream, StreamOptions, StreamPose, StreamStats};
+use thermalloc::data::{bag, flir};
+use thermalloc::{Engine, Error, Frame, Result, Stream, StreamOptions, StreamPose, StreamStats};
 
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum Format {
@@ -24,16 +27,22 @@ enum Format {
 pub struct Args {
     #[arg(long)]
     weights: PathBuf,
+    /// A raw stream's frame width (a bag or recording gives its own).
     #[arg(long)]
-    width: usize,
+    width: Option<usize>,
+    /// A raw stream's frame height.
     #[arg(long)]
-    height: usize,
+    height: Option<usize>,
     /// gray16le (16-bit counts, little-endian) or gray8.
     #[arg(long, default_value = "gray16le")]
     pix_fmt: PixelFormat,
-    /// A file or FIFO; `-` is standard input.
+    /// A raw stream from a file or FIFO (`-`: standard input), or a ROS bag or FLIR recording
+    /// replayed frame by frame.
     #[arg(long, default_value = "-")]
     input: PathBuf,
+    /// A bag's image topic (default: its only image topic).
+    #[arg(long)]
+    image_topic: Option<String>,
     #[arg(long, value_enum, default_value = "csv")]
     format: Format,
     #[command(flatten)]
@@ -49,6 +58,16 @@ pub struct Args {
     /// At the end, print frames, drops, frames/s, latency p50/p90/p99 and the batch sizes.
     #[arg(long)]
     stats: bool,
+    /// Also write the poses, at the end, as a ROS 2 MCAP of geometry_msgs/PoseStamped (each
+    /// stamped with a bag frame's header stamp, else its capture time).
+    #[arg(long, value_name = "FILE.mcap")]
+    out: Option<PathBuf>,
+    /// With --out: the poses' topic.
+    #[arg(long, default_value = "/thermalloc/pose")]
+    pose_out_topic: String,
+    /// With --out: the poses' frame_id.
+    #[arg(long, default_value = "map")]
+    frame_id: String,
 }
 
 fn line(format: Format, p: &StreamPose) -> String {
@@ -87,7 +106,33 @@ pub fn render_stats(stats: &StreamStats, device: &str) -> String {
     )
 }
 
-pub fn run(a: Args) -> Result<()> {
+/// The frames to stream, a description of them, one frame of their size to warm up on, and a
+/// bag's header stamps.
+type Source = (
+    Box<dyn Iterator<Item = Result<Frame>> + Send>,
+    String,
+    Frame,
+    Vec<Option<bag::Stamp>>,
+);
+
+/// A bag or FLIR recording, replayed frame by frame; else a raw stream.
+fn source(a: &Args) -> Result<Source> {
+    if bag::is_bag(&a.input) || flir::is_flir_file(&a.input) {
+        let paths =
+            collect_frame_paths_on(std::slice::from_ref(&a.input), a.image_topic.as_deref())?;
+        let first = paths.iter().find_map(|p| Frame::load(p).ok());
+        let first = first
+            .ok_or_else(|| Error::Invalid(format!("{}: no readable frame", a.input.display())))?;
+        let what = format!("the frames of {}", a.input.display());
+        let stamps = paths.iter().map(|p| bag::stamp(p)).collect();
+        let frames = paths.into_iter().map(|p| Frame::load(&p));
+        return Ok((Box::new(frames), what, first, stamps));
+    }
+    let (Some(width), Some(height)) = (a.width, a.height) else {
+        return Err(Error::Invalid(
+            "a raw stream needs --width and --height (its frames' size)".into(),
+        ));
+    };
     let (input, origin): (Box<dyn Read + Send>, String) = match a.input.to_str() {
         Some("-") => (Box::new(std::io::stdin()), "standard input".into()),
         _ => {
@@ -95,24 +140,38 @@ pub fn run(a: Args) -> Result<()> {
             (Box::new(f), a.input.display().to_string())
         }
     };
-    let frames = RawFrames::new(input, &origin, a.width, a.height, a.pix_fmt)?;
+    let frames = RawFrames::new(input, &origin, width, height, a.pix_fmt)?;
+    let what = format!("{width}×{height} {} frames from {origin}", a.pix_fmt.name());
+    let sixteen_bit = a.pix_fmt == PixelFormat::Gray16le;
+    let warm_up = synthetic_frame(width, height, sixteen_bit, 0);
+    Ok((Box::new(frames), what, warm_up, Vec::new()))
+}
+
+/// The wall-clock time a frame was captured, from its latency now.
+fn captured_at(latency: std::time::Duration) -> bag::Stamp {
+    let now = std::time::SystemTime::now();
+    let t = (now.checked_sub(latency).unwrap_or(now))
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default();
+    bag::Stamp {
+        sec: t.as_secs() as i32,
+        nanosec: t.subsec_nanos(),
+    }
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let (frames, what, warm_up, stamps) = source(&a)?;
     let mut engine = Engine::new(&a.weights, &a.engine.options())?;
     // One frame of the stream's size first, so the camera's first frame does not pay for the
-    // first submission (llvmpipe: 0.46 s against 0.05 s for the tiny model).
-    let sixteen_bit = a.pix_fmt == PixelFormat::Gray16le;
-    engine.infer(&[synthetic_frame(a.width, a.height, sixteen_bit, 0)])?;
+    // first submission (llvmpipe: 0.46 s against 0.17 s after, the tiny model).
+    engine.infer(&[warm_up])?;
     let device = engine.device_name();
     let options = StreamOptions {
         max_batch: a.max_batch.map(|b| b as usize),
         drop_when_behind: a.drop_when_behind,
         filter: a.filter.options(&engine.model().config)?,
     };
-    eprintln!(
-        "thermalloc: streaming {}×{} {} frames from {origin} on {device}",
-        a.width,
-        a.height,
-        a.pix_fmt.name()
-    );
+    eprintln!("thermalloc: streaming {what} on {device}");
     let mut stream = Stream::new(engine, options)?;
     let feeder = stream.feeder()?;
     stream.close();
@@ -132,10 +191,23 @@ pub fn run(a: Args) -> Result<()> {
         Format::Jsonl => {}
     }
     out.flush().map_err(out_error)?;
+    let mut posed = Vec::new();
     while let Some(pose) = stream.pull() {
-        out.write_all(line(a.format, &pose?).as_bytes())
+        let pose = pose?;
+        out.write_all(line(a.format, &pose).as_bytes())
             .and_then(|()| out.flush())
             .map_err(out_error)?;
+        if a.out.is_some() {
+            let stamp = match stamps.get(pose.frame as usize) {
+                Some(Some(stamp)) => *stamp,
+                _ => captured_at(pose.latency),
+            };
+            posed.push((stamp, pose.pose));
+        }
+    }
+    if let Some(path) = &a.out {
+        let bytes = bag::poses_mcap(&[(a.pose_out_topic.as_str(), posed)], &a.frame_id)?;
+        write_atomically(path, &bytes)?;
     }
     let read = reader
         .join()
