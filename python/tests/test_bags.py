@@ -146,13 +146,18 @@ def write_ros1(path, topics):
 IMAGE = "sensor_msgs/msg/Image"
 
 
+def mono16_bag(path, frames):
+    """A ROS 2 MCAP bag of mono16 frames on /thermal/image."""
+    images = [image(ROS2, i, f, "mono16") for i, f in enumerate(frames)]
+    return write_ros2(path, StoragePlugin.MCAP, {"/thermal/image": (IMAGE, images)})
+
+
 def test_bags_of_every_storage_pose_as_their_frames_as_png(sequence, tmp_path):
     d, pngs, frames, _, eight = sequence
     _, want16 = csv_poses(run("infer", "--weights", WEIGHTS, *pngs).stdout)
     _, want8 = csv_poses(run("infer", "--weights", WEIGHTS, *[p for _, p in eight]).stdout)
     bags = {
-        "mcap mono16": (write_ros2(tmp_path / "mcap", StoragePlugin.MCAP, {
-            "/thermal/image": (IMAGE, [image(ROS2, i, f, "mono16") for i, f in enumerate(frames)])}), want16),
+        "mcap mono16": (mono16_bag(tmp_path / "mcap", frames), want16),
         "sqlite3 mono8": (write_ros2(tmp_path / "sqlite", StoragePlugin.SQLITE3, {
             "/thermal/image": (IMAGE, [image(ROS2, i, e, "mono8") for i, (e, _) in enumerate(eight)])}), want8),
         "ros1 16UC1 big-endian, padded step": (write_ros1(tmp_path / "run.bag", {
@@ -210,8 +215,7 @@ def test_eval_on_a_bag_gives_eval_on_its_poses_csv_folder(sequence, tmp_path):
 
 def test_infer_out_mcap_reads_back_as_posestamped(sequence, tmp_path):
     _, _, frames, _, _ = sequence
-    bag = write_ros2(tmp_path / "in", StoragePlugin.MCAP, {
-        "/thermal/image": (IMAGE, [image(ROS2, i, f, "mono16") for i, f in enumerate(frames)])})
+    bag = mono16_bag(tmp_path / "in", frames)
     _, want = csv_poses(run("infer", "--weights", WEIGHTS, bag).stdout)
     out = tmp_path / "poses.mcap"
     run("infer", "--weights", WEIGHTS, bag, "--out", out, "--frame-id", "odom")
@@ -251,8 +255,7 @@ def test_a_cut_bag_poses_the_frames_before_the_cut_with_keep_going(sequence, tmp
     _, pngs, frames, _, _ = sequence
     _, want = csv_poses(run("infer", "--weights", WEIGHTS, *pngs).stdout)
     for what, bag in {
-        "mcap": write_ros2(tmp_path / "m", StoragePlugin.MCAP, {
-            "/thermal/image": (IMAGE, [image(ROS2, i, f, "mono16") for i, f in enumerate(frames)])}),
+        "mcap": mono16_bag(tmp_path / "m", frames),
         "ros1": write_ros1(tmp_path / "r.bag", {
             "/thermal/image": (IMAGE, [image(ROS1, i, f, "mono16") for i, f in enumerate(frames)])}),
     }.items():
@@ -276,8 +279,7 @@ def test_a_cut_bag_poses_the_frames_before_the_cut_with_keep_going(sequence, tmp
 
 def test_a_bag_replayed_through_stream_gives_infer_s_poses(sequence, tmp_path):
     _, _, frames, _, _ = sequence
-    bag = write_ros2(tmp_path / "replay", StoragePlugin.MCAP, {
-        "/thermal/image": (IMAGE, [image(ROS2, i, f, "mono16") for i, f in enumerate(frames)])})
+    bag = mono16_bag(tmp_path / "replay", frames)
     _, want = csv_poses(run("infer", "--weights", WEIGHTS, bag).stdout)
     mcap = tmp_path / "streamed.mcap"
     out = run("stream", "--weights", WEIGHTS, "--input", bag, "--max-batch", "2", "--out", mcap)
