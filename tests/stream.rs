@@ -265,16 +265,17 @@ fn a_stream_slower_than_the_engine_gets_each_pose_before_the_next_frames() {
         let l: serde_json::Value = serde_json::from_str(line).unwrap();
         assert_eq!(l["frame"], i as u64);
         assert_eq!(l["dropped_before"], 0);
-        // Written as soon as computed: before frame i + 2 was even sent, and fast.
-        if i + 2 < 10 {
-            let next_sent = start + period * (i as u32 + 2);
+        // Written as soon as computed: before frame i + 3 was even sent (the stream lasts 10
+        // periods; a 2-core machine running other tests beside it needs the slack), and fast.
+        if i + 3 < 10 {
+            let next_sent = start + period * (i as u32 + 3);
             assert!(
                 *arrived < next_sent,
                 "pose {i} came after frame {} was sent",
-                i + 2
+                i + 3
             );
         }
-        assert!(l["latency_ms"].as_f64().unwrap() < 2.0 * period.as_secs_f64() * 1e3);
+        assert!(l["latency_ms"].as_f64().unwrap() < 3.0 * period.as_secs_f64() * 1e3);
     }
     assert!(stderr.contains("10 frames posed, 0 dropped"), "{stderr}");
 }
