@@ -7,7 +7,7 @@
 //! the record's subtype the pixels' (1 big-endian, 2 little-endian, 3 PNG): cameras mix them.
 //! A frame of a sequence ends at the end of its last record.
 
-use crate::data::frame::Frame;
+use crate::data::frame::{indexed_path, split_indexed_path, Frame};
 use crate::error::{Error, Result};
 use std::collections::HashMap;
 use std::io::{Read, Seek, SeekFrom};
@@ -251,13 +251,7 @@ pub fn frame_ranges(path: &Path) -> Result<Vec<std::ops::Range<u64>>> {
 /// so that loading one reads only it.
 pub fn frame_paths(path: &Path) -> Result<Vec<PathBuf>> {
     let ranges = frame_ranges(path)?;
-    let names = (0..ranges.len())
-        .map(|i| {
-            let mut name = path.as_os_str().to_os_string();
-            name.push(format!("#{i}"));
-            PathBuf::from(name)
-        })
-        .collect();
+    let names = (0..ranges.len()).map(|i| indexed_path(path, i)).collect();
     RANGES
         .lock()
         .unwrap_or_else(|p| p.into_inner())
@@ -271,11 +265,7 @@ static RANGES: Mutex<Option<HashMap<PathBuf, Vec<std::ops::Range<u64>>>>> = Mute
 
 /// `rec.seq#3` as (rec.seq, 3), where the path names a FLIR frame.
 pub fn split_frame_path(path: &Path) -> Option<(PathBuf, usize)> {
-    let text = path.to_str()?;
-    let (file, index) = text.rsplit_once('#')?;
-    let file = Path::new(file);
-    (is_flir_file(file) && !path.exists()).then_some(())?;
-    Some((file.to_path_buf(), index.parse().ok()?))
+    split_indexed_path(path, is_flir_file)
 }
 
 /// The one frame of a FLIR file named without `#index`: an error for a recording of several.
@@ -297,23 +287,22 @@ pub fn load_single(file: &Path) -> Result<Frame> {
 
 /// Frame `index` of a FLIR recording.
 pub fn load_frame(file: &Path, index: usize) -> Result<Frame> {
-    let known = RANGES
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
+    // This frame's range and the frame count only: a frame's load is not a copy of them all.
+    let known = (RANGES.lock().unwrap_or_else(|p| p.into_inner()))
         .get_or_insert_with(HashMap::new)
         .get(file)
-        .cloned();
-    let ranges = match known {
-        Some(r) => r,
-        None => frame_ranges(file)?,
+        .map(|ranges| (ranges.get(index).cloned(), ranges.len()));
+    let (range, count) = match known {
+        Some(known) => known,
+        None => {
+            let ranges = frame_ranges(file)?;
+            (ranges.get(index).cloned(), ranges.len())
+        }
     };
-    let Some(range) = ranges.get(index) else {
+    let Some(range) = range else {
         return Err(frame_error(
             file,
-            format!(
-                "no frame {index}: the recording has {} frames",
-                ranges.len()
-            ),
+            format!("no frame {index}: the recording has {count} frames"),
         ));
     };
     let mut f = std::fs::File::open(file).map_err(|e| Error::io(file, e))?;

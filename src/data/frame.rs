@@ -236,6 +236,25 @@ pub fn is_frame_file(path: &Path) -> bool {
             .is_some_and(|x| x.eq_ignore_ascii_case("png"))
 }
 
+/// Frame `i` of a container file (a FLIR recording, a bag): `rec.seq#3`.
+pub(crate) fn indexed_path(container: &Path, i: usize) -> PathBuf {
+    let mut name = container.as_os_str().to_os_string();
+    name.push(format!("#{i}"));
+    PathBuf::from(name)
+}
+
+/// `rec.seq#3` as (rec.seq, 3), where the part before `#` is a container `is_container` takes
+/// and the whole is not a file of its own.
+pub(crate) fn split_indexed_path(
+    path: &Path,
+    is_container: fn(&Path) -> bool,
+) -> Option<(PathBuf, usize)> {
+    let (file, index) = path.to_str()?.rsplit_once('#')?;
+    let file = Path::new(file);
+    (is_container(file) && !path.exists()).then_some(())?;
+    Some((file.to_path_buf(), index.parse().ok()?))
+}
+
 /// The frames a list of frame paths and directories names, directories expanded in name
 /// order, FLIR recordings and bags into their frames in order (`rec.seq#0`, `run.mcap#0`, …).
 pub fn collect_frame_paths(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {

@@ -12,13 +12,13 @@ mod write;
 
 pub use write::poses_mcap;
 
-use crate::data::frame::Frame;
+use crate::data::frame::{indexed_path, split_indexed_path, Frame};
 use crate::error::{Error, Result};
 use messages::{decode_compressed, decode_image, decode_pose};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
-use storage::read_contents;
+use storage::{read_contents, Contents};
 
 const IMAGE: &str = "sensor_msgs/Image";
 const COMPRESSED: &str = "sensor_msgs/CompressedImage";
@@ -128,16 +128,16 @@ fn pick_topic(
     }
 }
 
-/// The frames of a bag's image topic (the only one, unless `topic` names it), read once.
-pub fn frames(path: &Path, topic: Option<&str>) -> Result<Arc<BagFrames>> {
+/// A bag's frames on `topic`, if read before.
+fn cached(path: &Path, topic: Option<&str>) -> Option<Arc<BagFrames>> {
     let key = (path.to_path_buf(), topic.map(str::to_string));
-    if let Some(known) = (BAGS.lock().unwrap_or_else(|p| p.into_inner()))
-        .get_or_insert_with(HashMap::new)
-        .get(&key)
-    {
-        return Ok(known.clone());
-    }
-    let contents = read_contents(path)?;
+    let bags = BAGS.lock().unwrap_or_else(|p| p.into_inner());
+    bags.as_ref()?.get(&key).cloned()
+}
+
+/// Decodes the frames of a bag's image topic from what was read of it, and keeps them.
+fn decode_frames(path: &Path, contents: &Contents, topic: Option<&str>) -> Result<Arc<BagFrames>> {
+    let key = (path.to_path_buf(), topic.map(str::to_string));
     let topic = pick_topic(
         path,
         &contents.types,
@@ -154,8 +154,11 @@ pub fn frames(path: &Path, topic: Option<&str>) -> Result<Arc<BagFrames>> {
             _ => decode_compressed(&m.data, contents.wire, path),
         })
         .collect();
-    if let Some(cut) = contents.cut {
+    if let Some(cut) = &contents.cut {
         frames.push(Err(cut.to_string()));
+    }
+    if frames.is_empty() {
+        return Err(bag_error(path, format!("no message on {topic}")));
     }
     let frames = Arc::new(BagFrames { topic, frames });
     (BAGS.lock().unwrap_or_else(|p| p.into_inner()))
@@ -164,27 +167,25 @@ pub fn frames(path: &Path, topic: Option<&str>) -> Result<Arc<BagFrames>> {
     Ok(frames)
 }
 
+/// The frames of a bag's image topic (the only one, unless `topic` names it), read once.
+pub fn frames(path: &Path, topic: Option<&str>) -> Result<Arc<BagFrames>> {
+    match cached(path, topic) {
+        Some(frames) => Ok(frames),
+        None => decode_frames(path, &read_contents(path)?, topic),
+    }
+}
+
 /// A bag's frames as paths, `bag.mcap#0`, `bag.mcap#1`, … in log order.
 pub fn frame_paths(path: &Path, topic: Option<&str>) -> Result<Vec<PathBuf>> {
     let frames = frames(path, topic)?;
-    if frames.frames.is_empty() {
-        return Err(bag_error(path, format!("no message on {}", frames.topic)));
-    }
-    Ok((0..frames.frames.len()).map(|i| indexed(path, i)).collect())
-}
-
-fn indexed(path: &Path, i: usize) -> PathBuf {
-    let mut name = path.as_os_str().to_os_string();
-    name.push(format!("#{i}"));
-    PathBuf::from(name)
+    Ok((0..frames.frames.len())
+        .map(|i| indexed_path(path, i))
+        .collect())
 }
 
 /// `bag.mcap#3` as (bag.mcap, 3), where the path names a bag's frame.
 pub fn split_frame_path(path: &Path) -> Option<(PathBuf, usize)> {
-    let (file, index) = path.to_str()?.rsplit_once('#')?;
-    let file = Path::new(file);
-    (is_bag(file) && !path.exists()).then_some(())?;
-    Some((file.to_path_buf(), index.parse().ok()?))
+    split_indexed_path(path, is_bag)
 }
 
 /// The cached entry of a frame path from [`frame_paths`].
@@ -258,10 +259,13 @@ pub fn sequence(
         return Err(bag_error(path, format!("no message on {topic}")));
     }
     poses.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let frames = frame_paths(path, image_topic)?;
-    let timed = frames
-        .into_iter()
-        .filter_map(|f| Some((stamp(&f)?.seconds(), f)));
+    // The bag is read once for its poses and its frames.
+    let frames = match cached(path, image_topic) {
+        Some(frames) => frames,
+        None => decode_frames(path, &contents, image_topic)?,
+    };
+    let timed = (frames.frames.iter().enumerate())
+        .filter_map(|(i, f)| Some((f.as_ref().ok()?.0.seconds(), indexed_path(path, i))));
     let (samples, unmatched) = crate::data::dataset::match_nearest(&poses, timed, tolerance_s);
     if samples.is_empty() {
         return Err(bag_error(
