@@ -74,7 +74,8 @@ fn time(c: &mut Criterion, ctx: &GpuContext, cache: &PipelineCache, case: Case) 
 }
 
 fn kernels(c: &mut Criterion) {
-    let ctx = GpuContext::new(None).expect("a GPU adapter (apt-get install mesa-vulkan-drivers)");
+    let ctx =
+        GpuContext::new(None, None).expect("a GPU adapter (apt-get install mesa-vulkan-drivers)");
     let cache = PipelineCache::default();
     let policy = VariantPolicy::for_adapter(&ctx).unwrap();
     let buf = |n: usize| ctx.storage("bench", &vec![0.1f32; n]);

@@ -3,6 +3,7 @@
 
 use crate::data::frame::Frame;
 use crate::error::{Error, Result};
+pub use crate::gpu::context::AdapterListing;
 use crate::gpu::{GpuContext, GpuEngine};
 use crate::model::config::Config;
 use crate::model::Model;
@@ -44,6 +45,9 @@ pub struct EngineOptions {
     pub max_batch: usize,
     /// A substring of the adapter name; else `THERMALLOC_ADAPTER`, else the fastest adapter.
     pub adapter: Option<String>,
+    /// The adapter at this position of [`list_adapters`] (one GPU of several, as a Ray actor
+    /// is given); not with `adapter`.
+    pub adapter_index: Option<usize>,
     /// How the GPU engine tunes its kernel variants; None: `THERMALLOC_TUNE` and
     /// `THERMALLOC_TUNE_BUDGET`, else the cache with a 10 s budget.
     pub tuning: Option<TuningOptions>,
@@ -58,6 +62,7 @@ impl Default for EngineOptions {
             backend: Backend::Gpu,
             max_batch: 8,
             adapter: None,
+            adapter_index: None,
             tuning: None,
             precision: Precision::F32,
         }
@@ -92,11 +97,16 @@ pub struct AdapterReport {
 /// Opens the adapter an engine would take (a substring of its name, else
 /// `THERMALLOC_ADAPTER`, else the fastest), to report it.
 pub fn probe_adapter(adapter: Option<&str>) -> Result<AdapterReport> {
-    let ctx = GpuContext::new(adapter)?;
+    let ctx = GpuContext::new(adapter, None)?;
     Ok(AdapterReport {
         name: ctx.adapter_name(),
         limits: ctx.limits.clone(),
     })
+}
+
+/// Every adapter of this machine, numbered as [`EngineOptions::adapter_index`] counts them.
+pub fn list_adapters() -> Vec<AdapterListing> {
+    crate::gpu::context::list_adapters()
 }
 
 /// GPU memory the model needs per frame in `precision`, from its planned graph; no device is
@@ -134,7 +144,7 @@ impl Engine {
                     Some(t) => t.clone(),
                     None => TuningOptions::from_env()?,
                 };
-                let ctx = GpuContext::new(options.adapter.as_deref())?;
+                let ctx = GpuContext::new(options.adapter.as_deref(), options.adapter_index)?;
                 let engine = GpuEngine::build(
                     ctx,
                     &model,

@@ -18,9 +18,9 @@ pub mod stream;
 
 pub use data::frame::Frame;
 pub use engine::{
-    memory_figures, probe_adapter, sharpened_8bit, AdapterReport, Backend, Engine, EngineOptions,
-    MemoryFigures, OpTiming, PickSource, Precision, TuneMode, TuneRecord, TuneReport,
-    TuningOptions,
+    list_adapters, memory_figures, probe_adapter, sharpened_8bit, AdapterListing, AdapterReport,
+    Backend, Engine, EngineOptions, MemoryFigures, OpTiming, PickSource, Precision, TuneMode,
+    TuneRecord, TuneReport, TuningOptions,
 };
 pub use error::{Error, Result};
 

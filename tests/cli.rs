@@ -1,6 +1,6 @@
 //! The `thermalloc` program: CSV output, exit codes, errors that name the problem.
 
-mod common;
+use crate::common;
 
 use common::*;
 

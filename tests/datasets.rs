@@ -1,6 +1,6 @@
 //! Datasets in both layouts (a poses.csv folder, STheReO), and the synthetic sequences of `synth`.
 
-mod common;
+use crate::common;
 
 use common::*;
 use std::path::{Path, PathBuf};

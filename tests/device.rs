@@ -1,7 +1,7 @@
 //! The device side: limits too small for an input or a batch, a lost device, an adapter that
 //! is not there, and one engine shared by threads behind a lock.
 
-mod common;
+use crate::common;
 
 use common::*;
 use thermalloc::data::test_frames::synthetic_frame;
@@ -102,7 +102,7 @@ fn batches_past_the_binding_limit_are_split_and_a_frame_past_it_is_refused() {
 
 #[test]
 fn an_adapter_that_is_not_there_is_named_with_what_is() {
-    let msg = thermalloc::gpu::GpuContext::new(Some("no-such-adapter-xyz"))
+    let msg = thermalloc::gpu::GpuContext::new(Some("no-such-adapter-xyz"), None)
         .err()
         .unwrap()
         .to_string();
@@ -110,6 +110,33 @@ fn an_adapter_that_is_not_there_is_named_with_what_is() {
         msg.contains("no-such-adapter-xyz") && msg.contains("llvmpipe"),
         "{msg}"
     );
+}
+
+#[test]
+fn an_adapter_index_opens_the_adapter_listed_there_and_no_other() {
+    use thermalloc::gpu::GpuContext;
+    let listed = thermalloc::list_adapters();
+    assert!(!listed.is_empty(), "lavapipe is listed");
+    for (i, a) in listed.iter().enumerate() {
+        assert_eq!(a.index, i);
+        let ctx = GpuContext::new(None, Some(i)).expect("a listed adapter opens");
+        assert!(
+            ctx.adapter_name().starts_with(&a.name),
+            "{} against {a:?}",
+            ctx.adapter_name()
+        );
+    }
+    let past = listed.len();
+    let msg = GpuContext::new(None, Some(past)).err().unwrap().to_string();
+    assert!(
+        msg.contains(&format!("adapter index {past}")) && msg.contains(&listed[0].name),
+        "{msg}"
+    );
+    let msg = GpuContext::new(Some("llvmpipe"), Some(0))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(msg.contains("both an adapter name"), "{msg}");
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! `eval` end to end (its table reproduced from its per-frame errors, the plot), the bundled
 //! model on the held-out pass, and the `preprocess` and `demo` commands.
 
-mod common;
+use crate::common;
 
 use common::*;
 use std::path::Path;

@@ -3,7 +3,7 @@
 //! and the tuned engine, within 5e-5 (position relative to position_std, quaternion components
 //! absolute); and f16 storage against f32 within 5e-3.
 
-mod common;
+use crate::common;
 
 use common::*;
 use thermalloc::data::test_frames::synthetic_frame;

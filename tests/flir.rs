@@ -3,7 +3,7 @@
 //! recordings in flirpy's source distribution are checked against flirpy by `.ci/run`
 //! (`python/tests/test_flir.py`).
 
-mod common;
+use crate::common;
 
 use common::*;
 use std::path::{Path, PathBuf};

@@ -1,7 +1,7 @@
 //! Bad frames get a clear error naming what was expected, never a panic; `infer` stops at one
 //! or, with --keep-going, skips it; a constant frame still has a defined pose.
 
-mod common;
+use crate::common;
 
 use common::*;
 use thermalloc::data::frame::MAX_FRAME_SIDE;

@@ -1,6 +1,6 @@
 //! `thermalloc info`: its figures against hand-computed values for the tiny config.
 
-mod common;
+use crate::common;
 
 use common::*;
 use thermalloc::gpu::lowering::build_graph;
@@ -105,6 +105,7 @@ fn info_prints_the_figures() {
         "FLOPs per frame: 95972192",
         "largest batch the limits allow:",
         "unused keys (0):",
+        "adapters, by the index `adapter_index` takes:\n  0: llvmpipe",
     ] {
         assert!(text.contains(line), "missing {line:?} in\n{text}");
     }

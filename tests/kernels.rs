@@ -1,7 +1,7 @@
 //! Every GPU kernel against the CPU reference on fresh random inputs at several shapes (odd sizes
 //! and sizes that are not multiples of the tile or workgroup included), output buffers poisoned.
 
-mod common;
+use crate::common;
 
 use common::*;
 use thermalloc::cpu::ops::{self, Pad2, Tensor4};

@@ -1,7 +1,7 @@
 //! Loading per §1: strict keys and shapes, config validation, dtypes, unused keys; each bad
 //! input gives its own clear error naming what is wrong.
 
-mod common;
+use crate::common;
 
 use safetensors::Dtype;
 use std::path::PathBuf;

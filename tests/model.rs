@@ -1,7 +1,7 @@
 //! The whole model, GPU against the CPU reference: preprocessing per pixel, the backbone's
 //! features, the poses, batches against single frames, and batches split to fit.
 
-mod common;
+use crate::common;
 
 use common::*;
 use thermalloc::cpu;

@@ -3,7 +3,7 @@
 //! of the same frame run alone. CI runs a reduced form; the full run is
 //! `THERMALLOC_SOAK_FRAMES=10000 cargo test --release --test soak -- --nocapture`.
 
-mod common;
+use crate::common;
 
 use common::fixtures_dir;
 use thermalloc::data::test_frames::synthetic_frame;

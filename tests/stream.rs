@@ -1,7 +1,7 @@
 //! Live streams: ffmpeg's rawvideo piped into `thermalloc stream`, pacing, drops, truncation,
 //! the library's `Stream`, and `eval --filter` on a synthetic pass.
 
-mod common;
+use crate::common;
 
 use common::*;
 use std::io::{BufRead, Read, Write};

@@ -4,7 +4,7 @@
 //! shortcut before the ReLU), max-pool, Patch-First's gather, AtLoc's attention and the
 //! LayerNorm that adds a per-image table.
 
-mod common;
+use crate::common;
 
 use common::*;
 use thermalloc::cpu::ops::{self, Pad2, Tensor4};

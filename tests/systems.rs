@@ -3,7 +3,7 @@
 //! bridges, PoseNet (with and without MapNet's `mapnet.` prefix) and AtLoc — and the errors
 //! §6 asks for name their field.
 
-mod common;
+use crate::common;
 
 use common::*;
 use thermalloc::data::test_frames::synthetic_frame;

@@ -2,7 +2,7 @@
 //! variant loses, a wrong one is dropped, the cache round-trips and refuses stale or corrupt
 //! files, and the poses are the reference's whatever the tuning.
 
-mod common;
+use crate::common;
 
 use common::*;
 use std::path::{Path, PathBuf};

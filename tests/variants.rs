@@ -3,7 +3,7 @@
 //! one full-width head without `to_out`, a 2-D `pos_embedding`, f16 and bf16 tensors, and
 //! transformers of depth 1 and 3.
 
-mod common;
+use crate::common;
 
 use common::*;
 use safetensors::Dtype;

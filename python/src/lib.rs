@@ -2,12 +2,14 @@
 //! (uint8 or uint16, (H, W) or (N, H, W), any strides) or as file paths; poses go back as a
 //! (N, 7) float32 array in the CSV's order. The GIL is released while the engine works.
 
-use numpy::ndarray::{Array2, ArrayViewD};
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArrayDyn};
+mod frames;
+
+use frames::{input, is_path, numpy_shape, poses_array, push_array, Input};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray2};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyIterator, PySequence, PyString};
+use pyo3::types::{PyDict, PyIterator};
 use std::path::PathBuf;
 use std::sync::Mutex;
 use thermalloc::data::frame::collect_frame_paths;
@@ -28,165 +30,13 @@ fn engine_error(e: thermalloc::Error) -> PyErr {
     ThermallocError::new_err(e.to_string())
 }
 
-const ACCEPTED: &str = "a numpy array (H, W) or (N, H, W) of uint8 or uint16, a sequence of \
-                        such arrays, or a sequence of PNG/TIFF paths";
-
-/// A shape as numpy prints it: `(10,)`, `(2, 3)`.
-fn numpy_shape(shape: &[usize]) -> String {
-    match shape {
-        [one] => format!("({one},)"),
-        _ => format!(
-            "({})",
-            shape
-                .iter()
-                .map(usize::to_string)
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
-    }
-}
-
-/// How a frame is made from pixels of one type: from a borrowed contiguous block (copied into
-/// the frame), or from pixels already copied out of a strided array (moved in).
-struct Makers<T> {
-    rows: fn(&[T], usize, usize, usize) -> thermalloc::Result<Frame>,
-    owned: fn(usize, usize, Vec<T>) -> thermalloc::Result<Frame>,
-}
-
-/// The frames of one array: (H, W) is one frame, (N, H, W) is N.
-fn frames_of_array<T: Copy>(
-    a: ArrayViewD<'_, T>,
-    make: Makers<T>,
-    out: &mut Vec<Frame>,
-) -> PyResult<()> {
-    let shape = a.shape().to_vec();
-    let shown = numpy_shape(&shape);
-    let (n, h, w) = match shape[..] {
-        [h, w] => (1, h, w),
-        [n, h, w] => (n, h, w),
-        _ => {
-            return Err(PyValueError::new_err(format!(
-                "frames of shape {shown}: expected (H, W) or (N, H, W)"
-            )))
-        }
-    };
-    if n == 0 || h == 0 || w == 0 {
-        return Err(PyValueError::new_err(format!(
-            "frames of shape {shown}: every size must be at least 1"
-        )));
-    }
-    // A C-contiguous array is read in place; any other layout is gathered frame by frame, so
-    // every pixel is copied once either way.
-    match a.as_slice() {
-        Some(pixels) => {
-            for i in 0..n {
-                let frame = (make.rows)(&pixels[i * h * w..][..h * w], w, h, w);
-                out.push(frame.map_err(engine_error)?);
-            }
-        }
-        None => {
-            let mut pixels = a.iter().copied();
-            for _ in 0..n {
-                let frame = (make.owned)(w, h, pixels.by_ref().take(h * w).collect());
-                out.push(frame.map_err(engine_error)?);
-            }
-        }
-    }
-    Ok(())
-}
-
-/// Appends the frames of one numpy array, or says why it is not one we take.
-fn push_array(obj: &Bound<'_, PyAny>, out: &mut Vec<Frame>) -> PyResult<bool> {
-    if let Ok(a) = obj.extract::<PyReadonlyArrayDyn<'_, u16>>() {
-        let make = Makers {
-            rows: Frame::from_u16_rows,
-            owned: Frame::from_u16,
-        };
-        frames_of_array(a.as_array(), make, out)?;
-        return Ok(true);
-    }
-    if let Ok(a) = obj.extract::<PyReadonlyArrayDyn<'_, u8>>() {
-        let make = Makers {
-            rows: Frame::from_u8_rows,
-            owned: Frame::from_u8,
-        };
-        frames_of_array(a.as_array(), make, out)?;
-        return Ok(true);
-    }
-    if let Ok(dtype) = obj.getattr("dtype") {
-        return Err(PyTypeError::new_err(format!(
-            "frames of dtype {}: expected uint8 or uint16",
-            dtype.str()?
-        )));
-    }
-    Ok(false)
-}
-
-fn is_path(obj: &Bound<'_, PyAny>) -> bool {
-    obj.is_instance_of::<PyString>() || obj.hasattr("__fspath__").unwrap_or(false)
-}
-
-/// What a call to `infer` was given.
-enum Input {
-    Frames(Vec<Frame>),
-    Paths(Vec<PathBuf>),
-}
-
-fn input(frames: &Bound<'_, PyAny>) -> PyResult<Input> {
-    let mut out = Vec::new();
-    if push_array(frames, &mut out)? {
-        return Ok(Input::Frames(out));
-    }
-    let type_name = || -> PyResult<String> { Ok(frames.get_type().name()?.to_string()) };
-    // A str is a Sequence too (of characters): one path is refused, not read letter by letter.
-    let sequence = match is_path(frames) {
-        true => None,
-        false => frames.cast::<PySequence>().ok(),
-    };
-    let Some(sequence) = sequence else {
-        return Err(PyTypeError::new_err(format!(
-            "frames of type {}: expected {ACCEPTED}",
-            type_name()?
-        )));
-    };
-    let list = sequence.to_list()?;
-    if list.is_empty() {
-        return Err(PyValueError::new_err(format!(
-            "an empty sequence of frames: expected {ACCEPTED}"
-        )));
-    }
-    if is_path(&list.get_item(0)?) {
-        let paths = list
-            .iter()
-            .map(|p| p.extract::<PathBuf>())
-            .collect::<PyResult<Vec<_>>>()
-            .map_err(|_| PyTypeError::new_err("a sequence of paths holds something else"))?;
-        return Ok(Input::Paths(paths));
-    }
-    for (i, item) in list.iter().enumerate() {
-        if !push_array(&item, &mut out)? {
-            return Err(PyTypeError::new_err(format!(
-                "frames[{i}] of type {}: expected {ACCEPTED}",
-                item.get_type().name()?
-            )));
-        }
-    }
-    Ok(Input::Frames(out))
-}
-
-fn poses_array<'py>(py: Python<'py>, poses: &[Pose]) -> Bound<'py, PyArray2<f32>> {
-    let flat: Vec<f32> = poses.iter().flat_map(|p| p.to_array()).collect();
-    Array2::from_shape_vec((poses.len(), 7), flat)
-        .expect("7 numbers a pose")
-        .into_pyarray(py)
-}
-
 /// `thermalloc.Engine(weights, backend="gpu", adapter=None, max_batch=8)`.
 #[pyclass(frozen)]
 struct Engine {
     /// None while a stream owns it.
     engine: Mutex<Option<thermalloc::Engine>>,
     device: String,
+    capacity: usize,
     config: String,
 }
 
@@ -232,6 +82,12 @@ impl Engine {
                 .map(|f| f.pose)
                 .collect())
         })
+    }
+}
+
+impl Engine {
+    fn model_config(&self) -> PyResult<thermalloc::Config> {
+        thermalloc::Config::from_json(&self.config).map_err(engine_error)
     }
 }
 
@@ -397,7 +253,10 @@ fn info_json(engine: &thermalloc::Engine) -> String {
 #[pymethods]
 impl Engine {
     #[new]
-    #[pyo3(signature = (weights, backend = "gpu", adapter = None, max_batch = 8, precision = "f32"))]
+    #[pyo3(signature = (
+        weights, backend = "gpu", adapter = None, max_batch = 8, precision = "f32",
+        adapter_index = None
+    ))]
     fn new(
         py: Python<'_>,
         weights: PathBuf,
@@ -405,6 +264,7 @@ impl Engine {
         adapter: Option<String>,
         max_batch: usize,
         precision: &str,
+        adapter_index: Option<usize>,
     ) -> PyResult<Engine> {
         let precision: Precision = precision.parse().map_err(PyValueError::new_err)?;
         let backend: Backend = backend.parse().map_err(PyValueError::new_err)?;
@@ -415,6 +275,7 @@ impl Engine {
             backend,
             max_batch,
             adapter,
+            adapter_index,
             tuning: None,
             precision,
         };
@@ -423,6 +284,7 @@ impl Engine {
             .map_err(engine_error)?;
         Ok(Engine {
             device: engine.device_name(),
+            capacity: engine.capacity(),
             config: engine.model().config.to_json(),
             engine: Mutex::new(Some(engine)),
         })
@@ -499,6 +361,58 @@ impl Engine {
         &self.device
     }
 
+    /// Frames per submission: `max_batch`, or fewer where the adapter's limits say so.
+    #[getter]
+    fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Poses (N, 7) smoothed by the causal pose filter, in order; `frames` (N integers,
+    /// increasing) are their frame numbers where frames are missing between them.
+    #[pyo3(signature = (poses, frames = None))]
+    fn filter<'py>(
+        &self,
+        py: Python<'py>,
+        poses: PyReadonlyArray2<'py, f32>,
+        frames: Option<Vec<u64>>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let poses = poses.as_array();
+        if poses.ncols() != 7 {
+            return Err(PyValueError::new_err(format!(
+                "poses of shape {}: expected (N, 7), x, y, z, qw, qx, qy, qz",
+                numpy_shape(poses.shape())
+            )));
+        }
+        let frames = frames.unwrap_or_else(|| (0..poses.nrows() as u64).collect());
+        if frames.len() != poses.nrows() {
+            return Err(PyValueError::new_err(format!(
+                "{} frame numbers for {} poses",
+                frames.len(),
+                poses.nrows()
+            )));
+        }
+        if let Some(w) = frames.windows(2).position(|w| w[1] <= w[0]) {
+            return Err(PyValueError::new_err(format!(
+                "frames[{}] = {} follows {}: frame numbers must increase",
+                w + 1,
+                frames[w + 1],
+                frames[w]
+            )));
+        }
+        let poses: Vec<Pose> = poses
+            .rows()
+            .into_iter()
+            .map(|r| Pose::from_array(std::array::from_fn(|i| r[i])))
+            .collect();
+        let options = FilterOptions::for_config(&self.model_config()?);
+        let filtered = filter_sequence(&options, frames.into_iter().zip(poses))
+            .map_err(engine_error)?
+            .iter()
+            .map(|f| f.pose)
+            .collect::<Vec<_>>();
+        Ok(poses_array(py, &filtered))
+    }
+
     /// §2 of the contract, resolved (the file's fields and the defaults).
     #[getter]
     fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
@@ -512,9 +426,30 @@ impl Engine {
     }
 }
 
+/// `thermalloc.adapters()`: this machine's adapters, in the order `adapter_index` counts them.
+#[pyfunction]
+fn adapters(py: Python<'_>) -> PyResult<Vec<Bound<'_, PyDict>>> {
+    let listed = py.detach(thermalloc::list_adapters);
+    listed
+        .into_iter()
+        .map(|a| {
+            let d = PyDict::new(py);
+            d.set_item("index", a.index)?;
+            d.set_item("name", a.name)?;
+            d.set_item("backend", a.backend)?;
+            d.set_item("device_type", a.device_type)?;
+            Ok(d)
+        })
+        .collect()
+}
+
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Engine>()?;
+    m.add_function(wrap_pyfunction!(frames::decode, m)?)?;
+    m.add_function(wrap_pyfunction!(frames::load, m)?)?;
+    m.add_function(wrap_pyfunction!(frames::frame_paths, m)?)?;
+    m.add_function(wrap_pyfunction!(adapters, m)?)?;
     m.add_class::<PoseStream>()?;
     m.add("ThermallocError", m.py().get_type::<ThermallocError>())?;
     m.add("__version__", thermalloc::VERSION)?;

@@ -270,3 +270,41 @@ def test_filtered_poses_equal_the_cli_s(engine):
     np.testing.assert_allclose(got, cli, rtol=1e-6, atol=1e-6)
     # The filter changed something: the frames are of unrelated scenes.
     assert not np.allclose(got, engine.infer([str(p) for p in FRAMES]))
+    # The filter over poses already computed is the same filter.
+    np.testing.assert_array_equal(engine.filter(engine.infer([str(p) for p in FRAMES])), got)
+
+
+def test_the_filter_of_given_poses_checks_them(engine):
+    poses = engine.infer([str(p) for p in FRAMES])
+    # A gap in the frame numbers is a longer prediction: not the same as no gap.
+    assert not np.allclose(engine.filter(poses, [0, 1, 2, 30]), engine.filter(poses))
+    with pytest.raises(ValueError, match=r"shape \(4, 6\)"):
+        engine.filter(np.ascontiguousarray(poses[:, :6]))
+    with pytest.raises(ValueError, match="3 frame numbers for 4 poses"):
+        engine.filter(poses, [0, 1, 2])
+    with pytest.raises(ValueError, match=r"frames\[2\] = 1 follows 1"):
+        engine.filter(poses, [0, 1, 1, 2])
+
+
+def test_decode_and_load_give_the_file_s_pixels():
+    for path in FRAMES:
+        want = pixels(path)
+        for got in (thermalloc.load(str(path)), thermalloc.decode(path.read_bytes())):
+            assert got.dtype == want.dtype and got.shape == want.shape
+            np.testing.assert_array_equal(got, want)
+    with pytest.raises(thermalloc.ThermallocError, match="camera-7.*cannot decode"):
+        thermalloc.decode(b"\x89PNG\r\n\x1a\n truncated", name="camera-7")
+    assert thermalloc.frame_paths([str(FIXTURES / "frames")]) == [str(p) for p in FRAMES]
+
+
+def test_an_adapter_index_opens_the_listed_adapter():
+    listed = thermalloc.adapters()
+    assert [a["index"] for a in listed] == list(range(len(listed)))
+    assert any(a["device_type"] == "Cpu" and "llvmpipe" in a["name"] for a in listed), listed
+    for a in listed:
+        engine = thermalloc.Engine(str(WEIGHTS), adapter_index=a["index"])
+        assert engine.device.startswith(a["name"]) and engine.capacity == 8
+    with pytest.raises(thermalloc.ThermallocError, match=f"adapter index {len(listed)} is past"):
+        thermalloc.Engine(str(WEIGHTS), adapter_index=len(listed))
+    with pytest.raises(thermalloc.ThermallocError, match="both an adapter name"):
+        thermalloc.Engine(str(WEIGHTS), adapter="llvmpipe", adapter_index=0)

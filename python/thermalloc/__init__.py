@@ -10,8 +10,29 @@
 list of PNG/TIFF paths. 8-bit values are on the 8-bit scale as they are; 16-bit values (raw
 counts) go through the weights file's ``raw_range`` (§4 of the model contract). The GIL is
 released while the engine works; one engine shared by threads runs their calls one at a time.
+
+Beyond one machine (the ``ray`` extra): ``thermalloc.ray.relocalize`` poses an archive on Ray
+Data, ``thermalloc.serve.app`` serves many cameras on Ray Serve with dynamic batching.
 """
 
-from ._native import Engine, PoseStream, ThermallocError, __version__
+from ._native import (
+    Engine,
+    PoseStream,
+    ThermallocError,
+    __version__,
+    adapters,
+    decode,
+    frame_paths,
+    load,
+)
 
-__all__ = ["Engine", "PoseStream", "ThermallocError", "__version__"]
+__all__ = [
+    "Engine",
+    "PoseStream",
+    "ThermallocError",
+    "__version__",
+    "adapters",
+    "decode",
+    "frame_paths",
+    "load",
+]

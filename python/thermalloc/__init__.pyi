@@ -1,5 +1,5 @@
 import os
-from typing import Any, Dict, Iterable, Iterator, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -24,7 +24,17 @@ class Engine:
         adapter: Optional[str] = None,
         max_batch: int = 8,
         precision: str = "f32",
-    ) -> None: ...
+        adapter_index: Optional[int] = None,
+    ) -> None:
+        """`adapter_index`: the adapter at that position of `adapters()` (not with `adapter`)."""
+    @property
+    def capacity(self) -> int:
+        """Frames per submission: `max_batch`, or fewer where the adapter's limits say so."""
+    def filter(
+        self, poses: npt.NDArray[np.float32], frames: Optional[Sequence[int]] = None
+    ) -> npt.NDArray[np.float32]:
+        """Poses (N, 7) smoothed by the causal pose filter in order; `frames`, increasing, are
+        their frame numbers where frames are missing between them."""
     def infer(self, frames: Frames, filter: bool = False) -> npt.NDArray[np.float32]:
         """Poses of frames: (N, 7) float32, x, y, z, qw, qx, qy, qz; `filter` smooths them
         over the frames in order (the causal pose filter)."""
@@ -41,6 +51,22 @@ class Engine:
     ) -> "PoseStream":
         """(index, pose) for each frame of an iterable (arrays or paths), in order, as each
         pose is ready; the engine is the stream's until it is exhausted or closed."""
+
+def decode(
+    data: bytes, name: str = "<bytes>"
+) -> Union[npt.NDArray[np.uint8], npt.NDArray[np.uint16]]:
+    """The pixels of PNG or TIFF bytes, (H, W); `name` names them in errors."""
+
+def load(
+    path: Union[str, "os.PathLike[str]"],
+) -> Union[npt.NDArray[np.uint8], npt.NDArray[np.uint16]]:
+    """The pixels of a frame file (PNG, TIFF, FLIR `.fff`, `rec.seq#i`, `run.mcap#i`), (H, W)."""
+
+def frame_paths(inputs: Sequence[Union[str, "os.PathLike[str]"]]) -> List[str]:
+    """The frames paths and folders name, expanded as the command line expands them."""
+
+def adapters() -> List[Dict[str, Any]]:
+    """This machine's adapters (index, name, backend, device_type), as `adapter_index` counts."""
 
 class PoseStream(Iterator[Tuple[int, npt.NDArray[np.float32]]]):
     def __next__(self) -> Tuple[int, npt.NDArray[np.float32]]: ...

@@ -58,52 +58,91 @@ fn backends() -> wgpu::Backends {
     wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12
 }
 
-/// Every adapter on this machine, as "name (backend, type)".
-pub fn list_adapters() -> Vec<String> {
-    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
-    pollster::block_on(instance.enumerate_adapters(backends()))
+/// An adapter of this machine, as [`list_adapters`] numbers them.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct AdapterListing {
+    /// Its position in wgpu's enumeration: what `adapter_index` selects.
+    pub index: usize,
+    pub name: String,
+    /// "Vulkan", "Metal" or "Dx12".
+    pub backend: String,
+    /// "DiscreteGpu", "IntegratedGpu", "VirtualGpu", "Cpu" or "Other".
+    pub device_type: String,
+}
+
+/// The instance every adapter is enumerated and opened through, so that `list_adapters`'
+/// numbering is the one `GpuContext::new` takes.
+fn instance() -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.backends = backends();
+    wgpu::Instance::new(desc)
+}
+
+/// Every adapter on this machine, in the order `adapter_index` counts them.
+pub fn list_adapters() -> Vec<AdapterListing> {
+    pollster::block_on(instance().enumerate_adapters(backends()))
         .iter()
-        .map(|a| {
+        .enumerate()
+        .map(|(index, a)| {
             let i = a.get_info();
-            format!("{} ({:?}, {:?})", i.name, i.backend, i.device_type)
+            AdapterListing {
+                index,
+                name: i.name,
+                backend: format!("{:?}", i.backend),
+                device_type: format!("{:?}", i.device_type),
+            }
         })
         .collect()
 }
 
 impl GpuContext {
-    /// Opens the adapter named by `wanted` (a substring), else `THERMALLOC_ADAPTER`, else the
-    /// highest-performance one.
-    pub fn new(wanted: Option<&str>) -> Result<GpuContext> {
-        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
-        desc.backends = backends();
-        let instance = wgpu::Instance::new(desc);
-        let wanted = wanted
-            .map(str::to_string)
-            .or_else(|| std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty()));
-        let adapter = match &wanted {
-            Some(name) => {
-                let all = pollster::block_on(instance.enumerate_adapters(backends()));
-                let names: Vec<String> = all.iter().map(|a| a.get_info().name).collect();
-                all.into_iter()
-                    .find(|a| {
-                        a.get_info()
-                            .name
-                            .to_lowercase()
-                            .contains(&name.to_lowercase())
-                    })
-                    .ok_or_else(|| {
-                        Error::NoAdapter(if names.is_empty() {
-                            NO_ADAPTER_HELP.to_string()
-                        } else {
-                            format!("no adapter matches {ADAPTER_ENV}={name:?}; found {names:?}")
-                        })
-                    })?
+    /// Opens the adapter named by `wanted` (a substring), or the `index`-th of
+    /// [`list_adapters`], else `THERMALLOC_ADAPTER`, else the highest-performance one.
+    pub fn new(wanted: Option<&str>, index: Option<usize>) -> Result<GpuContext> {
+        let instance = instance();
+        let wanted = wanted.map(str::to_string).or_else(|| match index {
+            Some(_) => None,
+            None => std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty()),
+        });
+        let adapter = match (&wanted, index) {
+            (Some(name), Some(i)) => {
+                return Err(Error::Invalid(format!(
+                    "both an adapter name ({name:?}) and an adapter index ({i}) given: give one"
+                )))
             }
-            None => pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
-                power_preference: wgpu::PowerPreference::HighPerformance,
-                ..Default::default()
-            }))
-            .map_err(|_| Error::NoAdapter(NO_ADAPTER_HELP.to_string()))?,
+            (None, None) => {
+                pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+                    power_preference: wgpu::PowerPreference::HighPerformance,
+                    ..Default::default()
+                }))
+                .map_err(|_| Error::NoAdapter(NO_ADAPTER_HELP.to_string()))?
+            }
+            (name, index) => {
+                let mut all = pollster::block_on(instance.enumerate_adapters(backends()));
+                let names: Vec<String> = all.iter().map(|a| a.get_info().name).collect();
+                let (found, missing) = match (name, index) {
+                    (Some(name), _) => {
+                        let wanted = name.to_lowercase();
+                        let at = names
+                            .iter()
+                            .position(|n| n.to_lowercase().contains(&wanted));
+                        (at, format!("no adapter matches {ADAPTER_ENV}={name:?}"))
+                    }
+                    (None, i) => {
+                        let i = i.expect("matched above");
+                        let past =
+                            format!("adapter index {i} is past the {} adapters", names.len());
+                        ((i < all.len()).then_some(i), past)
+                    }
+                };
+                match found {
+                    Some(at) => all.swap_remove(at),
+                    None if names.is_empty() => {
+                        return Err(Error::NoAdapter(NO_ADAPTER_HELP.to_string()))
+                    }
+                    None => return Err(Error::NoAdapter(format!("{missing}; found {names:?}"))),
+                }
+            }
         };
         let info = adapter.get_info();
         let limits = adapter.limits();

@@ -7,7 +7,7 @@ use thermalloc::gpu::GpuContext;
 
 /// Mesa's lavapipe in CI; any adapter elsewhere.
 pub fn gpu() -> GpuContext {
-    GpuContext::new(None).expect("a GPU adapter (apt-get install mesa-vulkan-drivers)")
+    GpuContext::new(None, None).expect("a GPU adapter (apt-get install mesa-vulkan-drivers)")
 }
 
 pub fn rng(seed: u64) -> Pcg64 {

@@ -6,8 +6,8 @@ use thermalloc::model::config::{FIELDS, SYSTEM_FIELDS};
 use thermalloc::model::cost::{flops_per_frame, parameter_counts};
 use thermalloc::model::weights::TensorStore;
 use thermalloc::{
-    memory_figures, probe_adapter, AdapterReport, Engine, EngineOptions, Model, PickSource,
-    Precision, TuningOptions,
+    list_adapters, memory_figures, probe_adapter, AdapterReport, Engine, EngineOptions, Model,
+    PickSource, Precision, TuningOptions,
 };
 
 #[derive(clap::Args)]
@@ -26,6 +26,16 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
     let adapter = probe_adapter(None).map_err(|e| e.to_string());
     let has_adapter = adapter.is_ok();
     print!("{}", report(&a.weights, size, adapter, a.verbose)?);
+    let listed = list_adapters();
+    if !listed.is_empty() {
+        println!("adapters, by the index `adapter_index` takes:");
+        for l in listed {
+            println!(
+                "  {}: {} ({}, {})",
+                l.index, l.name, l.backend, l.device_type
+            );
+        }
+    }
     if has_adapter {
         print!("{}", variants(a.size.load(&a.weights)?)?);
     }

@@ -19,6 +19,14 @@ pub(super) struct Contents {
     pub cut: Option<Error>,
 }
 
+impl Contents {
+    /// Records that reading `file` stopped early (`what`, then the count of messages kept).
+    fn stop(&mut self, file: &Path, what: &str, e: impl std::fmt::Display) {
+        let msg = format!("{what} after {} messages: {e}", self.messages.len());
+        self.cut = Some(bag_error(file, msg));
+    }
+}
+
 /// ROS 2 spells types `pkg/msg/Name`, ROS 1 `pkg/Name`.
 fn plain_type(t: &str) -> String {
     t.replace("/msg/", "/")
@@ -77,11 +85,7 @@ fn read_mcap(file: &Path, all: &mut Contents) -> Result<()> {
             Ok(m) => m,
             Err(e) => {
                 // A truncated or unreadable chunk: the messages before it are kept.
-                let msg = format!(
-                    "reading the MCAP stopped after {} messages: {e}",
-                    all.messages.len()
-                );
-                all.cut = Some(bag_error(file, msg));
+                all.stop(file, "reading the MCAP stopped", e);
                 return Ok(());
             }
         };
@@ -203,11 +207,7 @@ fn read_ros1(file: &Path, all: &mut Contents) -> Result<()> {
             Ok(ChunkRecord::Chunk(chunk)) => chunk,
             Ok(ChunkRecord::IndexData(_)) => continue,
             Err(e) => {
-                let msg = format!(
-                    "reading the bag stopped after {} messages: {e}",
-                    all.messages.len()
-                );
-                all.cut = Some(bag_error(file, msg));
+                all.stop(file, "reading the bag stopped", e);
                 return Ok(());
             }
         };
@@ -226,11 +226,7 @@ fn read_ros1(file: &Path, all: &mut Contents) -> Result<()> {
                     }
                 }
                 Err(e) => {
-                    let msg = format!(
-                        "a chunk of the bag is cut short after {} messages: {e}",
-                        all.messages.len()
-                    );
-                    all.cut = Some(bag_error(file, msg));
+                    all.stop(file, "a chunk of the bag is cut short", e);
                     return Ok(());
                 }
             }

@@ -1,0 +1,215 @@
+//! Frames in: numpy arrays, sequences of them, paths, and encoded PNG/TIFF bytes; poses out.
+
+use crate::engine_error;
+use numpy::ndarray::{Array2, ArrayViewD};
+use numpy::{IntoPyArray, PyArray2, PyReadonlyArrayDyn};
+use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PySequence, PyString};
+use std::path::{Path, PathBuf};
+use thermalloc::data::frame::{collect_frame_paths, Pixels};
+use thermalloc::{Frame, Pose};
+
+const ACCEPTED: &str = "a numpy array (H, W) or (N, H, W) of uint8 or uint16, a sequence of \
+                        such arrays, or a sequence of PNG/TIFF paths";
+
+/// A shape as numpy prints it: `(10,)`, `(2, 3)`.
+pub(crate) fn numpy_shape(shape: &[usize]) -> String {
+    match shape {
+        [one] => format!("({one},)"),
+        _ => format!(
+            "({})",
+            shape
+                .iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
+/// How a frame is made from pixels of one type: from a borrowed contiguous block (copied into
+/// the frame), or from pixels already copied out of a strided array (moved in).
+struct Makers<T> {
+    rows: fn(&[T], usize, usize, usize) -> thermalloc::Result<Frame>,
+    owned: fn(usize, usize, Vec<T>) -> thermalloc::Result<Frame>,
+}
+
+/// The frames of one array: (H, W) is one frame, (N, H, W) is N.
+fn frames_of_array<T: Copy>(
+    a: ArrayViewD<'_, T>,
+    make: Makers<T>,
+    out: &mut Vec<Frame>,
+) -> PyResult<()> {
+    let shape = a.shape().to_vec();
+    let shown = numpy_shape(&shape);
+    let (n, h, w) = match shape[..] {
+        [h, w] => (1, h, w),
+        [n, h, w] => (n, h, w),
+        _ => {
+            return Err(PyValueError::new_err(format!(
+                "frames of shape {shown}: expected (H, W) or (N, H, W)"
+            )))
+        }
+    };
+    if n == 0 || h == 0 || w == 0 {
+        return Err(PyValueError::new_err(format!(
+            "frames of shape {shown}: every size must be at least 1"
+        )));
+    }
+    // A C-contiguous array is read in place; any other layout is gathered frame by frame, so
+    // every pixel is copied once either way.
+    match a.as_slice() {
+        Some(pixels) => {
+            for i in 0..n {
+                let frame = (make.rows)(&pixels[i * h * w..][..h * w], w, h, w);
+                out.push(frame.map_err(engine_error)?);
+            }
+        }
+        None => {
+            let mut pixels = a.iter().copied();
+            for _ in 0..n {
+                let frame = (make.owned)(w, h, pixels.by_ref().take(h * w).collect());
+                out.push(frame.map_err(engine_error)?);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Appends the frames of one numpy array, or says why it is not one we take.
+pub(crate) fn push_array(obj: &Bound<'_, PyAny>, out: &mut Vec<Frame>) -> PyResult<bool> {
+    if let Ok(a) = obj.extract::<PyReadonlyArrayDyn<'_, u16>>() {
+        let make = Makers {
+            rows: Frame::from_u16_rows,
+            owned: Frame::from_u16,
+        };
+        frames_of_array(a.as_array(), make, out)?;
+        return Ok(true);
+    }
+    if let Ok(a) = obj.extract::<PyReadonlyArrayDyn<'_, u8>>() {
+        let make = Makers {
+            rows: Frame::from_u8_rows,
+            owned: Frame::from_u8,
+        };
+        frames_of_array(a.as_array(), make, out)?;
+        return Ok(true);
+    }
+    if let Ok(dtype) = obj.getattr("dtype") {
+        return Err(PyTypeError::new_err(format!(
+            "frames of dtype {}: expected uint8 or uint16",
+            dtype.str()?
+        )));
+    }
+    Ok(false)
+}
+
+pub(crate) fn is_path(obj: &Bound<'_, PyAny>) -> bool {
+    obj.is_instance_of::<PyString>() || obj.hasattr("__fspath__").unwrap_or(false)
+}
+
+/// What a call to `infer` was given.
+pub(crate) enum Input {
+    Frames(Vec<Frame>),
+    Paths(Vec<PathBuf>),
+}
+
+pub(crate) fn input(frames: &Bound<'_, PyAny>) -> PyResult<Input> {
+    let mut out = Vec::new();
+    if push_array(frames, &mut out)? {
+        return Ok(Input::Frames(out));
+    }
+    let type_name = || -> PyResult<String> { Ok(frames.get_type().name()?.to_string()) };
+    // A str is a Sequence too (of characters): one path is refused, not read letter by letter.
+    let sequence = match is_path(frames) {
+        true => None,
+        false => frames.cast::<PySequence>().ok(),
+    };
+    let Some(sequence) = sequence else {
+        return Err(PyTypeError::new_err(format!(
+            "frames of type {}: expected {ACCEPTED}",
+            type_name()?
+        )));
+    };
+    let list = sequence.to_list()?;
+    if list.is_empty() {
+        return Err(PyValueError::new_err(format!(
+            "an empty sequence of frames: expected {ACCEPTED}"
+        )));
+    }
+    if is_path(&list.get_item(0)?) {
+        let paths = list
+            .iter()
+            .map(|p| p.extract::<PathBuf>())
+            .collect::<PyResult<Vec<_>>>()
+            .map_err(|_| PyTypeError::new_err("a sequence of paths holds something else"))?;
+        return Ok(Input::Paths(paths));
+    }
+    for (i, item) in list.iter().enumerate() {
+        if !push_array(&item, &mut out)? {
+            return Err(PyTypeError::new_err(format!(
+                "frames[{i}] of type {}: expected {ACCEPTED}",
+                item.get_type().name()?
+            )));
+        }
+    }
+    Ok(Input::Frames(out))
+}
+
+pub(crate) fn poses_array<'py>(py: Python<'py>, poses: &[Pose]) -> Bound<'py, PyArray2<f32>> {
+    let flat: Vec<f32> = poses.iter().flat_map(|p| p.to_array()).collect();
+    Array2::from_shape_vec((poses.len(), 7), flat)
+        .expect("7 numbers a pose")
+        .into_pyarray(py)
+}
+
+/// A frame's pixels as numpy: (H, W) uint8 or uint16.
+fn frame_array<'py>(py: Python<'py>, frame: Frame) -> Bound<'py, PyAny> {
+    let shape = (frame.height, frame.width);
+    match frame.pixels {
+        Pixels::Eight(p) => Array2::from_shape_vec(shape, p)
+            .expect("checked size")
+            .into_pyarray(py)
+            .into_any(),
+        Pixels::Sixteen(p) => Array2::from_shape_vec(shape, p)
+            .expect("checked size")
+            .into_pyarray(py)
+            .into_any(),
+    }
+}
+
+/// `thermalloc.decode(data, name="<bytes>")`: the pixels of PNG or TIFF bytes, (H, W) uint8 or
+/// uint16; `name` names them in errors.
+#[pyfunction]
+#[pyo3(signature = (data, name = "<bytes>"))]
+pub(crate) fn decode<'py>(py: Python<'py>, data: &[u8], name: &str) -> PyResult<Bound<'py, PyAny>> {
+    let frame = py
+        .detach(|| Frame::decode(data, Path::new(name)))
+        .map_err(engine_error)?;
+    Ok(frame_array(py, frame))
+}
+
+/// `thermalloc.load(path)`: the pixels of a frame file (PNG, TIFF, FLIR `.fff`, `rec.seq#i`,
+/// `run.mcap#i`), (H, W) uint8 or uint16.
+#[pyfunction]
+pub(crate) fn load(py: Python<'_>, path: PathBuf) -> PyResult<Bound<'_, PyAny>> {
+    let frame = py.detach(|| Frame::load(&path)).map_err(engine_error)?;
+    Ok(frame_array(py, frame))
+}
+
+/// `thermalloc.frame_paths(inputs)`: the frames that paths and folders name, as the CLI
+/// expands them (folders in name order, recordings and bags into `FILE#i`).
+#[pyfunction]
+pub(crate) fn frame_paths(py: Python<'_>, inputs: Vec<PathBuf>) -> PyResult<Vec<String>> {
+    let paths = py
+        .detach(|| collect_frame_paths(&inputs))
+        .map_err(engine_error)?;
+    paths
+        .into_iter()
+        .map(|p| {
+            p.into_os_string()
+                .into_string()
+                .map_err(|p| PyValueError::new_err(format!("frame path {p:?} is not UTF-8")))
+        })
+        .collect()
+}

@@ -1,0 +1,363 @@
+"""Ray Data and Ray Serve on one local cluster (2 CPUs, lavapipe): every frame of a synthetic
+sequence exactly once with `thermalloc infer`'s poses, corrupt frames as error rows, an actor
+killed mid-job, and the service's batching, routes and refusals."""
+
+import base64
+import concurrent.futures
+import csv
+import http.client
+import json
+import os
+import pathlib
+import queue
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import numpy as np
+import pytest
+
+# Both sides take the fixed variant policy (see test_thermalloc.py); Ray's workers inherit it.
+os.environ["THERMALLOC_TUNE"] = "off"
+
+import ray  # noqa: E402
+from ray import serve  # noqa: E402
+
+import thermalloc  # noqa: E402
+import thermalloc.ray as tray  # noqa: E402
+import thermalloc.serve as tserve  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+WEIGHTS = ROOT / "weights-fixtures" / "tiny.safetensors"
+BIN = os.environ.get("THERMALLOC_BIN", str(ROOT / "target" / "release" / "thermalloc"))
+TOKEN = "s3cret-token"
+# Batches differ between Ray's actors and the command line; a pose does not depend on its batch
+# beyond f32 rounding (the stream test allows the same).
+CLOSE = dict(rtol=1e-5, atol=1e-6)
+
+
+def cli_poses(paths):
+    """`thermalloc infer`'s pose of each frame, by frame path."""
+    out = subprocess.run(
+        [BIN, "infer", "--weights", str(WEIGHTS), *map(str, paths)],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.splitlines()
+    assert out[0] == "frame,x,y,z,qw,qx,qy,qz"
+    rows = [line.split(",") for line in out[1:]]
+    assert len(rows) == len(paths)
+    return {r[0]: np.array([float(v) for v in r[1:]], dtype=np.float32) for r in rows}
+
+
+@pytest.fixture(scope="module")
+def sequence(tmp_path_factory):
+    """A synthetic sequence of 24 16-bit frames and the command line's poses of them."""
+    out = tmp_path_factory.mktemp("synth")
+    subprocess.run(
+        [BIN, "synth", "--out", str(out), "--frames", "24", "--width", "80", "--height", "60"],
+        check=True,
+        capture_output=True,
+    )
+    paths = sorted((out / "frames").glob("*.png"))
+    assert len(paths) == 24
+    return paths, cli_poses(paths)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """One local Ray cluster for the module, in its own short temporary folder (Ray's sockets
+    live there), not joined to any other."""
+    os.environ.pop("RAY_ADDRESS", None)
+    temp = tempfile.mkdtemp(prefix="ray-", dir="/tmp")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _temp_dir=temp)
+    yield ray.get_runtime_context().gcs_address
+    serve.shutdown()
+    ray.shutdown()
+    shutil.rmtree(temp, ignore_errors=True)
+
+
+def table(ds):
+    """The dataset's rows by frame, checking that no frame comes twice."""
+    rows = ds.take_all()
+    frames = [r["frame"] for r in rows]
+    assert len(frames) == len(set(frames)), "a frame came out twice"
+    assert all(set(r) == {"frame", *tray.POSE_COLUMNS, "error"} for r in rows)
+    return {r["frame"]: r for r in rows}
+
+
+def pose_of(row):
+    return np.array([row[c] for c in tray.POSE_COLUMNS], dtype=np.float32)
+
+
+def assert_poses(rows, want):
+    assert sorted(rows) == sorted(want)
+    for frame, row in rows.items():
+        assert row["error"] is None, f"{frame}: {row['error']}"
+        np.testing.assert_allclose(pose_of(row), want[frame], **CLOSE, err_msg=frame)
+
+
+def relocalize(inputs, **kw):
+    return tray.relocalize(inputs, WEIGHTS, actors=2, cpus_per_actor=0.5, batch_size=4, **kw)
+
+
+def test_every_frame_once_with_the_cli_s_poses(cluster, sequence):
+    paths, want = sequence
+    assert_poses(table(relocalize([str(p) for p in paths])), want)
+    # A folder and a glob name the same frames.
+    assert_poses(table(relocalize(str(paths[0].parent))), want)
+    assert_poses(table(relocalize(str(paths[0].parent / "*.png"))), want)
+
+
+def test_a_dataset_of_bytes_is_decoded_in_the_actors(cluster, sequence):
+    paths, want = sequence
+    ds = ray.data.read_binary_files([str(p) for p in paths], include_paths=True)
+    rows = table(relocalize(ds))
+    # read_binary_files names a file without the leading slash of its path.
+    assert_poses({"/" + f.lstrip("/"): r for f, r in rows.items()}, want)
+
+
+def test_a_corrupt_frame_is_an_error_row_and_the_rest_are_posed(cluster, sequence, tmp_path):
+    paths, want = sequence
+    copies = []
+    for p in paths[:9]:
+        copies.append(tmp_path / p.name)
+        shutil.copy(p, copies[-1])
+    copies[4].write_bytes(b"\x89PNG\r\n\x1a\n not a png at all")
+    rows = table(relocalize([str(p) for p in copies]))
+    assert sorted(rows) == sorted(map(str, copies))
+    bad = rows.pop(str(copies[4]))
+    assert "cannot decode" in bad["error"] and copies[4].name in bad["error"], bad["error"]
+    assert np.isnan(pose_of(bad)).all()
+    assert_poses(rows, {str(c): want[str(p)] for c, p in zip(copies, paths[:9]) if c != copies[4]})
+
+
+def relocalizer_actors():
+    return [
+        a
+        for a in ray._private.state.actors().values()
+        if "Relocalizer" in a["ActorClassName"] and a["State"] == "ALIVE"
+    ]
+
+
+def test_an_actor_killed_mid_job_is_restarted_and_no_frame_is_lost(cluster, sequence):
+    paths, want = sequence
+
+    def slowly(row):
+        time.sleep(0.15)
+        return row
+
+    # A slow source keeps the job running long enough to kill an actor while it works.
+    ds = ray.data.from_items([{"path": str(p)} for p in paths]).map(slowly)
+    rows, killed = {}, None
+    for row in relocalize(ds).iter_rows():
+        assert row["frame"] not in rows, "a frame came out twice"
+        rows[row["frame"]] = row
+        if killed is None:
+            alive = relocalizer_actors()
+            assert alive, "no Relocalizer actor is alive while the job runs"
+            killed = alive[0]["ActorID"]
+            handle = ray.actor.ActorHandle._deserialization_helper(
+                ray._private.worker.global_worker.core_worker.serialize_actor_handle(
+                    ray.ActorID.from_hex(killed)
+                )[0],
+                weak_ref=True,
+            )
+            ray.kill(handle, no_restart=False)
+    assert killed is not None and len(rows) == len(paths)
+    restarts = ray._private.state.actors()[killed]["NumRestarts"]
+    assert restarts >= 1, "the killed actor was not restarted"
+    assert_poses(rows, want)
+
+
+def test_the_filter_smooths_in_frame_order(cluster, sequence):
+    paths, _ = sequence
+    rows = table(relocalize([str(p) for p in paths], filter=True))
+    engine = thermalloc.Engine(str(WEIGHTS), backend="cpu")
+    raw = engine.infer([str(p) for p in paths])
+    want = engine.filter(raw)
+    got = np.stack([pose_of(rows[str(p)]) for p in paths])
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+    assert not np.allclose(got, raw, rtol=1e-4, atol=1e-4)
+
+
+def test_the_relocalize_command_writes_every_pose(cluster, sequence, tmp_path):
+    paths, want = sequence
+    out = tmp_path / "poses"
+    run = subprocess.run(
+        [sys.executable, "-m", "thermalloc.ray", "relocalize", "--weights", str(WEIGHTS),
+         "--input", str(paths[0].parent / "*.png"), "--output", str(out), "--format", "csv",
+         "--actors", "1", "--cpus-per-actor", "0.5", "--address", cluster],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    assert "24 frames (0 failed)" in run.stderr
+    rows = [row for f in sorted(out.glob("*.csv")) for row in csv.DictReader(f.open())]
+    assert sorted(r["frame"] for r in rows) == sorted(want)
+    for row in rows:
+        assert row["error"] == "", row
+        pose = np.array([row[c] for c in tray.POSE_COLUMNS], dtype=np.float32)
+        np.testing.assert_allclose(pose, want[row["frame"]], **CLOSE)
+
+
+def test_bad_inputs_are_refused_with_what_is_wrong(cluster, tmp_path):
+    with pytest.raises(thermalloc.ThermallocError, match="matches no files"):
+        tray.relocalize(str(tmp_path / "*.png"), WEIGHTS)
+    with pytest.raises(thermalloc.ThermallocError, match="no such file"):
+        tray.relocalize(str(tmp_path), tmp_path / "missing.safetensors")
+    with pytest.raises(thermalloc.ThermallocError, match="`bytes` column"):
+        tray.relocalize(ray.data.from_items([{"image": 1}]), WEIGHTS)
+    with pytest.raises(thermalloc.ThermallocError, match="needs a `frame` or `path`"):
+        tray.relocalize(ray.data.from_items([{"bytes": b"x"}]), WEIGHTS)
+
+
+def test_ray_gpu_ids_map_to_gpu_adapters_in_order():
+    adapters = [
+        {"index": 0, "name": "llvmpipe", "backend": "Vulkan", "device_type": "Cpu"},
+        {"index": 1, "name": "NVIDIA H100", "backend": "Vulkan", "device_type": "DiscreteGpu"},
+        {"index": 2, "name": "NVIDIA H100", "backend": "Vulkan", "device_type": "DiscreteGpu"},
+    ]
+    assert tray.adapter_for_gpu(0, adapters) == 1
+    assert tray.adapter_for_gpu(1, adapters) == 2
+    with pytest.raises(thermalloc.ThermallocError, match="Ray assigned GPU 2.*2 GPU adapters"):
+        tray.adapter_for_gpu(2, adapters)
+
+
+# --- Ray Serve ---
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def service(cluster):
+    port = free_port()
+    serve.start(http_options={"host": "127.0.0.1", "port": port})
+    app = tserve.app(
+        WEIGHTS, max_batch=8, batch_wait_ms=100, token=TOKEN, max_body_bytes=1 << 20,
+        cpus_per_replica=0.5,
+    )  # fmt: skip
+    serve.run(app, name="thermalloc", route_prefix="/")
+    yield port
+    serve.shutdown()
+
+
+def request(port, method, path, body=b"", headers=None, token=TOKEN):
+    headers = dict(headers or {})
+    if token:
+        headers["Authorization"] = f"Bearer {token}"
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=120)
+    conn.request(method, path, body=body, headers=headers)
+    r = conn.getresponse()
+    data = r.read()
+    conn.close()
+    return r.status, json.loads(data) if data else None
+
+
+def served_pose(answer):
+    return np.array([answer[c] for c in tray.POSE_COLUMNS], dtype=np.float32)
+
+
+def test_sixteen_concurrent_requests_are_batched_with_the_cli_s_poses(service, sequence):
+    paths, want = sequence
+    with concurrent.futures.ThreadPoolExecutor(16) as pool:
+        answers = list(
+            pool.map(lambda p: request(service, "POST", "/pose", p.read_bytes()), paths[:16])
+        )
+    for p, (status, answer) in zip(paths, answers):
+        assert status == 200, answer
+        np.testing.assert_allclose(served_pose(answer), want[str(p)], **CLOSE)
+    batches = [a["batch"] for _, a in answers]
+    assert max(batches) > 1 and max(batches) <= 8, batches
+
+
+def test_raw_pixels_multipart_and_json_lists_give_the_same_poses(service, sequence):
+    paths, want = sequence
+    pixels = thermalloc.load(str(paths[0]))
+    h, w = pixels.shape
+    status, answer = request(
+        service, "POST", f"/pose?width={w}&height={h}&dtype=uint16", pixels.astype("<u2").tobytes()
+    )
+    assert status == 200, answer
+    np.testing.assert_allclose(served_pose(answer), want[str(paths[0])], **CLOSE)
+
+    boundary = "thermalloc-boundary"
+    parts = b"".join(
+        f'--{boundary}\r\nContent-Disposition: form-data; name="frame"; filename="{p.name}"\r\n'
+        f"Content-Type: image/png\r\n\r\n".encode() + p.read_bytes() + b"\r\n"
+        for p in paths[:3]
+    )
+    body = parts + f"--{boundary}--\r\n".encode()
+    headers = {"Content-Type": f"multipart/form-data; boundary={boundary}"}
+    status, answer = request(service, "POST", "/poses", body, headers)
+    assert status == 200 and len(answer) == 3, answer
+    for p, a in zip(paths, answer):
+        np.testing.assert_allclose(served_pose(a), want[str(p)], **CLOSE)
+
+    items = [base64.b64encode(paths[1].read_bytes()).decode()]
+    items.append({"data": base64.b64encode(pixels.astype("<u2").tobytes()).decode(),
+                  "width": w, "height": h, "dtype": "uint16"})  # fmt: skip
+    status, answer = request(service, "POST", "/poses", json.dumps(items).encode())
+    assert status == 200 and len(answer) == 2, answer
+    np.testing.assert_allclose(served_pose(answer[0]), want[str(paths[1])], **CLOSE)
+    np.testing.assert_allclose(served_pose(answer[1]), want[str(paths[0])], **CLOSE)
+
+
+def test_bad_input_401_and_413_are_answered_before_any_engine_work(service, sequence):
+    paths, _ = sequence
+    png = paths[0].read_bytes()
+    status, answer = request(service, "POST", "/pose", b"\x89PNG\r\n\x1a\n truncated")
+    assert status == 400 and "cannot decode as PNG or TIFF" in answer["error"], answer
+    status, answer = request(service, "POST", "/pose?width=7&height=3&dtype=uint16", b"\0" * 40)
+    assert status == 400 and "40 bytes of raw pixels" in answer["error"], answer
+    status, answer = request(service, "POST", "/pose?width=7&height=3&dtype=int32", b"\0" * 84)
+    assert status == 400 and "expected uint16 or uint8" in answer["error"], answer
+    status, answer = request(service, "POST", "/poses", b"[1, 2]")
+    assert status == 400 and "frames[0]" in answer["error"], answer
+    assert request(service, "POST", "/pose", png, token=None)[0] == 401
+    assert request(service, "POST", "/pose", png, token="wrong")[0] == 401
+    status, answer = request(service, "POST", "/pose", b"\0" * (2 << 20))
+    assert status == 413 and "limit" in answer["error"], answer
+    assert request(service, "GET", "/pose")[0] == 405
+    assert request(service, "POST", "/nowhere", png)[0] == 404
+    status, answer = request(service, "GET", "/healthz", token=None)
+    assert status == 200 and answer["status"] == "ok" and answer["batch"] == 8, answer
+
+
+def test_the_serve_command_serves_until_stopped(cluster, sequence):
+    paths, want = sequence
+    serve.shutdown()  # the command starts its own Serve on the module's cluster
+    port = free_port()
+    env = dict(os.environ, THERMALLOC_TEST_TOKEN=TOKEN)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "thermalloc.serve", "--weights", str(WEIGHTS), "--port", str(port),
+         "--token-env", "THERMALLOC_TEST_TOKEN", "--cpus-per-replica", "0.5",
+         "--address", cluster],
+        env=env, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    lines = queue.Queue()
+
+    def pump():  # drains the pipe too, so Ray's logs never block the service
+        for line in proc.stderr:
+            lines.put(line)
+
+    threading.Thread(target=pump, daemon=True).start()
+    try:
+        line, deadline = "", time.monotonic() + 240
+        while "serving on" not in line:
+            line = lines.get(timeout=max(0.1, deadline - time.monotonic()))
+        assert f"serving on http://127.0.0.1:{port}" in line
+        status, answer = request(port, "POST", "/pose", paths[5].read_bytes())
+        assert status == 200, answer
+        np.testing.assert_allclose(served_pose(answer), want[str(paths[5])], **CLOSE)
+        assert request(port, "POST", "/pose", paths[5].read_bytes(), token=None)[0] == 401
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=60) == 0

@@ -1,0 +1,249 @@
+"""Many cameras served by Ray Serve, with dynamic batching of concurrent requests.
+
+    from ray import serve
+    import thermalloc.serve
+    serve.run(thermalloc.serve.app("model.safetensors", replicas=2), route_prefix="/")
+
+Routes: ``POST /pose`` (a PNG or TIFF body, or raw pixels with ``?width=&height=&dtype=uint16|
+uint8``) answers ``{"x": …, "qw": …, …, "batch": n}``, n the frames its engine call posed;
+``POST /poses`` takes a multipart body (a PNG/TIFF a part) or a JSON list (base64 PNG/TIFF
+strings, or ``{"data": base64, "width":, "height":, "dtype":}`` raw) and answers a list;
+``GET /healthz``. Concurrent requests are batched by ``@serve.batch`` up to the engine's
+capacity. Bad input answers 400 with the engine's message, a body over ``max_body_bytes`` 413,
+and with a token set a request without ``Authorization: Bearer <token>`` 401, unread.
+Needs the ``ray`` extra: ``pip install "thermalloc[ray]"``.
+"""
+
+import asyncio
+import base64
+import binascii
+import hmac
+import json
+import os
+from email import policy
+from email.parser import BytesParser
+from typing import Optional, Union
+
+import numpy as np
+from ray import serve
+from starlette.requests import Request
+from starlette.responses import JSONResponse
+
+import thermalloc
+
+POSE_FIELDS = ("x", "y", "z", "qw", "qx", "qy", "qz")
+DEFAULT_MAX_BODY = 64 << 20
+RAW_DTYPES = {"uint16": np.dtype("<u2"), "uint8": np.dtype("u1")}
+
+
+class BadRequest(Exception):
+    """A request answered with its status and message."""
+
+    def __init__(self, status: int, message: str):
+        super().__init__(message)
+        self.status = status
+
+
+def raw_frame(body: bytes, width, height, dtype) -> np.ndarray:
+    """Raw row-major pixels as a frame, or why they are not one."""
+    if dtype not in RAW_DTYPES:
+        raise BadRequest(400, f"dtype {dtype!r}: expected uint16 or uint8")
+    try:
+        w, h = int(width), int(height)
+    except (TypeError, ValueError):
+        raise BadRequest(400, f"width {width!r} and height {height!r}: expected integers")
+    if w < 1 or h < 1:
+        raise BadRequest(400, f"a {w}×{h} frame has no pixels")
+    kind = RAW_DTYPES[dtype]
+    if len(body) != w * h * kind.itemsize:
+        raise BadRequest(
+            400,
+            f"{len(body)} bytes of raw pixels: a {w}×{h} {dtype} frame is "
+            f"{w * h * kind.itemsize} bytes",
+        )
+    return np.frombuffer(body, dtype=kind).reshape(h, w).astype(kind.newbyteorder("="))
+
+
+def encoded_frame(data: bytes, name: str) -> np.ndarray:
+    """A PNG or TIFF's pixels, or a 400 with the engine's message."""
+    try:
+        return thermalloc.decode(data, name=name)
+    except (thermalloc.ThermallocError, ValueError, TypeError) as e:
+        raise BadRequest(400, str(e))
+
+
+def json_frames(body: bytes) -> list:
+    """The frames of a JSON list: base64 PNG/TIFF strings or raw ``{"data", "width", ...}``."""
+    try:
+        items = json.loads(body)
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise BadRequest(400, f"the body is not JSON: {e}")
+    if not isinstance(items, list) or not items:
+        raise BadRequest(400, "expected a non-empty JSON list of frames")
+    frames = []
+    for i, item in enumerate(items):
+        raw = item.get("data") if isinstance(item, dict) else item
+        if not isinstance(raw, str):
+            raise BadRequest(400, f"frames[{i}]: expected a base64 string or an object with data")
+        try:
+            data = base64.b64decode(raw, validate=True)
+        except (binascii.Error, ValueError) as e:
+            raise BadRequest(400, f"frames[{i}]: not base64: {e}")
+        if isinstance(item, dict):
+            frames.append(raw_frame(data, item.get("width"), item.get("height"), item.get("dtype")))
+        else:
+            frames.append(encoded_frame(data, f"frames[{i}]"))
+    return frames
+
+
+def multipart_frames(content_type: str, body: bytes) -> list:
+    """The frames of a multipart body, a PNG or TIFF file a part."""
+    head = f"Content-Type: {content_type}\r\nMIME-Version: 1.0\r\n\r\n".encode()
+    message = BytesParser(policy=policy.HTTP).parsebytes(head + body)
+    if not message.is_multipart():
+        raise BadRequest(400, "a multipart body without parts (check the boundary)")
+    frames = []
+    for i, part in enumerate(message.iter_parts()):
+        data = part.get_payload(decode=True) or b""
+        frames.append(encoded_frame(data, part.get_filename() or f"part {i}"))
+    if not frames:
+        raise BadRequest(400, "a multipart body without parts")
+    return frames
+
+
+def pose_json(pose, batch: int) -> dict:
+    out = {name: float(v) for name, v in zip(POSE_FIELDS, pose)}
+    out["batch"] = batch
+    return out
+
+
+@serve.deployment
+class PoseServer:
+    """One engine a replica; concurrent requests batched up to its capacity."""
+
+    def __init__(
+        self,
+        weights: str,
+        engine: dict,
+        max_batch: Optional[int],
+        batch_wait_s: float,
+        token: Optional[str],
+        max_body_bytes: int,
+    ):
+        import ray
+
+        from thermalloc.ray import adapter_for_gpu
+
+        gpu_ids = ray.get_gpu_ids()
+        if gpu_ids and engine.get("adapter") is None:
+            engine = {**engine, "adapter_index": adapter_for_gpu(int(gpu_ids[0]), thermalloc.adapters())}
+        self.engine = thermalloc.Engine(weights, **engine)
+        self.token = token
+        self.max_body_bytes = max_body_bytes
+        self.pose_batch.set_max_batch_size(max_batch or self.engine.capacity)
+        self.pose_batch.set_batch_wait_timeout_s(batch_wait_s)
+
+    @serve.batch(max_batch_size=8, batch_wait_timeout_s=0.01)
+    async def pose_batch(self, frames: list) -> list:
+        # The engine releases the GIL: the event loop takes requests while it works.
+        poses = await asyncio.to_thread(self.engine.infer, frames)
+        return [pose_json(p, len(frames)) for p in poses]
+
+    def _authorized(self, request: Request) -> bool:
+        if self.token is None:
+            return True
+        given = request.headers.get("authorization", "")
+        return hmac.compare_digest(given.encode(), f"Bearer {self.token}".encode())
+
+    async def _body(self, request: Request) -> bytes:
+        """The body, refused with 413 as soon as it is known to exceed the limit."""
+        declared = request.headers.get("content-length")
+        if declared is not None and declared.isdigit() and int(declared) > self.max_body_bytes:
+            raise BadRequest(413, f"a body of {declared} bytes: the limit is {self.max_body_bytes}")
+        chunks, size = [], 0
+        async for chunk in request.stream():
+            size += len(chunk)
+            if size > self.max_body_bytes:
+                raise BadRequest(413, f"a body over the limit of {self.max_body_bytes} bytes")
+            chunks.append(chunk)
+        return b"".join(chunks)
+
+    async def _frames(self, route: str, request: Request) -> list:
+        body = await self._body(request)
+        if not body:
+            raise BadRequest(400, "an empty body: expected a frame")
+        q = request.query_params
+        if route == "/pose":
+            if "width" in q or "height" in q or "dtype" in q:
+                return [raw_frame(body, q.get("width"), q.get("height"), q.get("dtype", "uint16"))]
+            return [encoded_frame(body, "the body")]
+        content_type = request.headers.get("content-type", "")
+        if content_type.startswith("multipart/"):
+            return multipart_frames(content_type, body)
+        return json_frames(body)
+
+    async def __call__(self, request: Request):
+        route = "/" + request.url.path.strip("/")
+        try:
+            if route == "/healthz" and request.method == "GET":
+                return JSONResponse(
+                    {"status": "ok", "device": self.engine.device, "batch": self.engine.capacity}
+                )
+            if route not in ("/pose", "/poses"):
+                raise BadRequest(404, f"no route {route}: POST /pose, POST /poses, GET /healthz")
+            if request.method != "POST":
+                raise BadRequest(405, f"{request.method} {route}: expected POST")
+            if not self._authorized(request):
+                raise BadRequest(401, "expected Authorization: Bearer <token>")
+            frames = await self._frames(route, request)
+        except BadRequest as e:
+            return JSONResponse({"error": str(e)}, status_code=e.status)
+        try:
+            poses = await asyncio.gather(*(self.pose_batch(f) for f in frames))
+        except (thermalloc.ThermallocError, ValueError, TypeError) as e:
+            return JSONResponse({"error": str(e)}, status_code=400)
+        return JSONResponse(poses[0] if route == "/pose" else poses)
+
+
+def app(
+    weights: Union[str, "os.PathLike[str]"],
+    *,
+    replicas: int = 1,
+    max_batch: Optional[int] = None,
+    batch_wait_ms: float = 10.0,
+    token: Optional[str] = None,
+    max_body_bytes: int = DEFAULT_MAX_BODY,
+    backend: str = "gpu",
+    adapter: Optional[str] = None,
+    precision: str = "f32",
+    cpus_per_replica: float = 1.0,
+    gpus_per_replica: float = 0,
+):
+    """The Serve application: ``replicas`` engines, each batching up to ``max_batch`` requests
+    (default: its capacity) waiting at most ``batch_wait_ms`` for a batch to fill."""
+    weights = os.fspath(weights)
+    if not os.path.isfile(weights):
+        raise thermalloc.ThermallocError(f"weights file {weights}: no such file")
+    if replicas < 1 or (max_batch is not None and max_batch < 1) or batch_wait_ms < 0:
+        raise ValueError("replicas and max_batch must be at least 1, batch_wait_ms at least 0")
+    engine = {"backend": backend, "adapter": adapter, "precision": precision}
+    if max_batch is not None:
+        engine["max_batch"] = max_batch
+    # Requests queue in the replica, where the batcher sees them, not in the proxy: two
+    # batches' worth may wait (Serve's default of 5 would cap every batch at 5).
+    batch = max_batch or 8
+    return PoseServer.options(
+        num_replicas=replicas,
+        max_ongoing_requests=2 * batch,
+        ray_actor_options={"num_cpus": cpus_per_replica, "num_gpus": gpus_per_replica},
+    ).bind(
+        weights=os.path.abspath(weights),
+        engine=engine,
+        max_batch=max_batch,
+        batch_wait_s=batch_wait_ms / 1e3,
+        token=token,
+        max_body_bytes=max_body_bytes,
+    )
+
+
+__all__ = ["app", "PoseServer", "raw_frame", "json_frames", "multipart_frames"]

@@ -1,0 +1,83 @@
+"""``python -m thermalloc.serve --weights W``: the pose service on a local Ray (or the cluster at
+``--address``), until interrupted."""
+
+import argparse
+import os
+import signal
+import sys
+import time
+
+import thermalloc
+
+
+def parse(argv):
+    p = argparse.ArgumentParser(prog="python -m thermalloc.serve", description=__doc__)
+    p.add_argument("--weights", required=True)
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--replicas", type=int, default=1)
+    p.add_argument("--max-batch", type=int, help="requests per engine call (default: its capacity)")
+    p.add_argument("--batch-wait-ms", type=float, default=10.0)
+    p.add_argument("--token-env", help="the environment variable holding the bearer token")
+    p.add_argument("--max-body-mb", type=float, default=64.0)
+    p.add_argument("--backend", choices=("gpu", "cpu"), default="gpu")
+    p.add_argument("--precision", choices=("f32", "f16"), default="f32")
+    p.add_argument("--cpus-per-replica", type=float, default=1.0)
+    p.add_argument("--gpus-per-replica", type=float, default=0)
+    p.add_argument("--address", help="an existing Ray cluster (default: a local one)")
+    return p.parse_args(argv)
+
+
+def stop(signum, frame):
+    raise KeyboardInterrupt
+
+
+def main(argv=None):
+    a = parse(sys.argv[1:] if argv is None else argv)
+    import ray
+    from ray import serve
+
+    import thermalloc.serve as tserve
+
+    token = None
+    if a.token_env:
+        token = os.environ.get(a.token_env)
+        if not token:
+            print(f"thermalloc.serve: error: ${a.token_env} is empty or unset", file=sys.stderr)
+            return 2
+    try:
+        app = tserve.app(
+            a.weights,
+            replicas=a.replicas,
+            max_batch=a.max_batch,
+            batch_wait_ms=a.batch_wait_ms,
+            token=token,
+            max_body_bytes=int(a.max_body_mb * (1 << 20)),
+            backend=a.backend,
+            precision=a.precision,
+            cpus_per_replica=a.cpus_per_replica,
+            gpus_per_replica=a.gpus_per_replica,
+        )
+    except (thermalloc.ThermallocError, ValueError) as e:
+        print(f"thermalloc.serve: error: {e}", file=sys.stderr)
+        return 2
+    ray.init(address=a.address or "local", log_to_driver=False)
+    # A service stopped by its supervisor (SIGTERM) shuts Serve and Ray down as Ctrl-C does;
+    # set after ray.init, whose own handler aborts the process.
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        serve.start(http_options={"host": a.host, "port": a.port})
+        serve.run(app, name="thermalloc", route_prefix="/")
+        print(f"thermalloc.serve: serving on http://{a.host}:{a.port}", file=sys.stderr, flush=True)
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        serve.shutdown()
+        ray.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,27 @@
+//! The integration tests, one crate: one build and one link instead of one per file, and the
+//! fixtures each part builds (`common`) built once per process. A module per part; run one
+//! with `cargo test --test suite kernels::`.
+
+mod common;
+
+mod capi;
+mod cli;
+mod datasets;
+mod device;
+mod eval;
+mod fidelity;
+mod flir;
+mod frames;
+mod fuzz;
+mod info;
+mod kernels;
+mod layout;
+mod loader;
+mod model;
+mod shaders;
+mod soak;
+mod stream;
+mod system_kernels;
+mod systems;
+mod tuning;
+mod variants;
