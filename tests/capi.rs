@@ -28,7 +28,7 @@ fn the_committed_header_is_up_to_date() {
     let committed = std::fs::read_to_string(&path).unwrap_or_default();
     assert!(
         committed == generated,
-        "include/thermalloc.h is out of date: THERMALLOC_WRITE_HEADER=1 cargo test --test suite capi::"
+        "include/thermalloc.h is out of date: THERMALLOC_WRITE_HEADER=1 cargo test --release --test suite capi::"
     );
     for declaration in [
         "typedef struct thermalloc_engine thermalloc_engine;",
