@@ -93,7 +93,10 @@ fn errors_name_the_problem_with_exit_codes() {
     assert_eq!(out.status.code(), Some(2));
     // An unknown forced variant lists the valid ones.
     for (var, names) in [
-        ("THERMALLOC_GEMM", "scalar, vec4, subgroup, tiled"),
+        (
+            "THERMALLOC_GEMM",
+            "scalar, vec4_narrow, vec4_wide, subgroup, tiled",
+        ),
         ("THERMALLOC_DEPTHWISE", "scalar, vec4, tiled"),
         ("THERMALLOC_ATTENTION", "scalar, vec4, subgroup, tiled"),
     ] {

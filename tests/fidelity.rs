@@ -1,12 +1,13 @@
 //! The f32 GPU path against the f64 reference at the contract's default config (270×480, the
-//! full transformer), where error has the most room to grow: every GEMM variant forced in turn,
-//! and the tuned engine, within 5e-5 (position relative to position_std, quaternion components
+//! full transformer), where error has the most room to grow: every GEMM variant of the table
+//! forced in turn, the other families' variants and the tuned engine, within 5e-5 (position relative to position_std, quaternion components
 //! absolute); and f16 storage against f32 within 5e-3.
 
 use crate::common;
 
 use common::*;
 use thermalloc::data::test_frames::synthetic_frame;
+use thermalloc::gpu::kernels::gemm::GEMM_KERNELS;
 use thermalloc::model::fixtures::{random_model, save, state_dict};
 use thermalloc::model::Naming;
 use thermalloc::Config;
@@ -52,38 +53,44 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
         parse_poses(&String::from_utf8(out.stdout).unwrap())
     };
     let want = infer(&[], "cpu", "f32");
-    let off = [("THERMALLOC_TUNE", "off")];
+    let off = ("THERMALLOC_TUNE", "off");
+    // Every GEMM variant of the table the adapter can run, then the other families' choices.
+    let has8 = gpu().has_subgroups_of(8);
+    let mut runs: Vec<(String, Vec<(&str, &str)>)> = (GEMM_KERNELS.iter())
+        .filter(|k| k.variant.runs_with(has8))
+        .map(|k| {
+            (
+                format!("{} GEMM", k.name),
+                vec![off, ("THERMALLOC_GEMM", k.name)],
+            )
+        })
+        .collect();
     for (what, env) in [
-        ("scalar GEMM", vec![off[0], ("THERMALLOC_GEMM", "scalar")]),
-        ("vec4 GEMM", vec![off[0], ("THERMALLOC_GEMM", "vec4")]),
-        (
-            "subgroup GEMM",
-            vec![off[0], ("THERMALLOC_GEMM", "subgroup")],
-        ),
-        ("tiled GEMM", vec![off[0], ("THERMALLOC_GEMM", "tiled")]),
         (
             "tiled depthwise",
-            vec![off[0], ("THERMALLOC_DEPTHWISE", "tiled")],
+            vec![off, ("THERMALLOC_DEPTHWISE", "tiled")],
         ),
         (
             "vec4 attention",
-            vec![off[0], ("THERMALLOC_ATTENTION", "vec4")],
+            vec![off, ("THERMALLOC_ATTENTION", "vec4")],
         ),
         (
             "tiled attention",
-            vec![off[0], ("THERMALLOC_ATTENTION", "tiled")],
+            vec![off, ("THERMALLOC_ATTENTION", "tiled")],
         ),
         // Every GPU choice at once: tiled GEMM, depthwise, attention and SE mean.
-        ("GPU policy", vec![off[0], ("THERMALLOC_POLICY", "gpu")]),
+        ("GPU policy", vec![off, ("THERMALLOC_POLICY", "gpu")]),
         ("tuned", vec![("THERMALLOC_TUNE", "full")]),
     ] {
+        runs.push((what.to_string(), env));
+    }
+    for (what, env) in runs {
         let got = infer(&env, "gpu", "f32");
-        assert_within(what, &got, &want, &c, BOUND);
+        assert_within(&what, &got, &want, &c, BOUND);
     }
     // f16 storage (f32 accumulation) against f32, on the adapter's f16 kernels.
-    let off = [("THERMALLOC_TUNE", "off")];
-    let f32_poses = infer(&off, "gpu", "f32");
-    let f16_poses = infer(&off, "gpu", "f16");
+    let f32_poses = infer(&[off], "gpu", "f32");
+    let f16_poses = infer(&[off], "gpu", "f16");
     assert_within("f16 against f32", &f16_poses, &f32_poses, &c, F16_BOUND);
 }
 

@@ -77,10 +77,8 @@ fn check_gemm_variants(
     tolerance: f64,
     what: &str,
 ) {
-    for variant in GemmVariant::ALL {
-        if !variant.fits(op.p.n, op.p.k)
-            || (variant == GemmVariant::Subgroup && !s.ctx.has_subgroups_of(8))
-        {
+    for variant in GemmVariant::all() {
+        if !variant.fits(op.p.n, op.p.k) || !variant.runs_with(s.ctx.has_subgroups_of(8)) {
             continue;
         }
         let op = GemmOp {

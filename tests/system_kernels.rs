@@ -164,10 +164,8 @@ fn conv_matches_conv2d_bn_residual_and_activation() {
                 true => Residual::Shortcut,
                 false => Residual::None,
             };
-            for variant in GemmVariant::ALL {
-                if !variant.fits(gemm.n, gemm.k)
-                    || (variant == GemmVariant::Subgroup && !ctx.has_subgroups_of(8))
-                {
+            for variant in GemmVariant::all() {
+                if !variant.fits(gemm.n, gemm.k) || !variant.runs_with(ctx.has_subgroups_of(8)) {
                     continue;
                 }
                 let op = GemmOp {

@@ -54,22 +54,127 @@ pub enum Residual {
     Shortcut,
 }
 
-/// Which GEMM kernel an op runs, chosen from its shape.
+/// Which GEMM kernel an op runs: a row of [`GEMM_KERNELS`], where everything else about it is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum GemmVariant {
-    /// Any shape: a 4×4 tile of scalar loads.
     Scalar,
-    /// k and n multiples of 4, n/4 not a multiple of 4: 4 rows × 8 columns per invocation.
     Vec4Narrow,
-    /// k and n/4 multiples of 4: 8 rows × 32 columns per invocation.
     Vec4Wide,
-    /// k and n multiples of 4, subgroups of ≥ 8 lanes: 8 rows × 32 columns, weights loaded
-    /// once per subgroup and broadcast.
     Subgroup,
-    /// k and n multiples of 4, for GPUs: 64 × 64 blocks through workgroup memory, 256
-    /// invocations of 4 × 4 outputs each.
     Tiled,
 }
+
+/// How a variant's invocations cover the [m, n] output.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Cover {
+    /// 4 × 4 scalar outputs per invocation, flat.
+    Scalar,
+    /// `rows` rows × `column_vec4s` vec4 columns per invocation, `workgroup` invocations
+    /// stacked along the rows.
+    Rows {
+        rows: u32,
+        column_vec4s: u32,
+        workgroup: u32,
+    },
+    /// 64 × 64 blocks through workgroup memory, 256 invocations of 4 × 4 outputs each.
+    Blocks,
+}
+
+/// One GEMM variant: what the engine, the environment (`THERMALLOC_GEMM`), the tuner, the
+/// profiles, the timing cache and the tests know of it. A new variant is a WGSL entry point
+/// and a row here (and a case of [`GemmVariant`] naming the row).
+pub struct GemmKernel {
+    pub variant: GemmVariant,
+    /// Its one name, everywhere.
+    pub name: &'static str,
+    pub summary: &'static str,
+    shader: &'static Shader,
+    entry: &'static str,
+    bindings: &'static [(u32, Access)],
+    cover: Cover,
+    /// Needs k and n multiples of 4.
+    pub vec4: bool,
+    /// Needs subgroups of at least 8 lanes.
+    pub subgroups: bool,
+    /// Worth timing on a CPU adapter: the workgroup-memory kernel is an order of magnitude
+    /// slower on llvmpipe and would only cost tuning time there (it still runs correctly).
+    pub tuned_on_cpu: bool,
+}
+
+pub static GEMM_KERNELS: [GemmKernel; 5] = [
+    GemmKernel {
+        variant: GemmVariant::Scalar,
+        name: "scalar",
+        summary: "any shape: a 4×4 tile of scalar loads",
+        shader: &SHADER,
+        entry: "gemm",
+        bindings: SCALAR_BINDINGS,
+        cover: Cover::Scalar,
+        vec4: false,
+        subgroups: false,
+        tuned_on_cpu: true,
+    },
+    GemmKernel {
+        variant: GemmVariant::Vec4Narrow,
+        name: "vec4_narrow",
+        summary: "4 rows × 8 columns per invocation (n/4 not a multiple of 4)",
+        shader: &SHADER,
+        entry: "gemm_vec4_narrow",
+        bindings: VEC4_BINDINGS,
+        cover: Cover::Rows {
+            rows: 4,
+            column_vec4s: 2,
+            workgroup: 64,
+        },
+        vec4: true,
+        subgroups: false,
+        tuned_on_cpu: true,
+    },
+    GemmKernel {
+        variant: GemmVariant::Vec4Wide,
+        name: "vec4_wide",
+        summary: "8 rows × 32 columns per invocation",
+        shader: &SHADER,
+        entry: "gemm_vec4_wide",
+        bindings: VEC4_BINDINGS,
+        cover: Cover::Rows {
+            rows: 8,
+            column_vec4s: 8,
+            workgroup: 64,
+        },
+        vec4: true,
+        subgroups: false,
+        tuned_on_cpu: true,
+    },
+    GemmKernel {
+        variant: GemmVariant::Subgroup,
+        name: "subgroup",
+        summary: "8 rows × 32 columns, weights loaded once per subgroup and broadcast",
+        shader: &SUBGROUP_SHADER,
+        entry: "gemm_subgroup",
+        bindings: VEC4_BINDINGS,
+        cover: Cover::Rows {
+            rows: 8,
+            column_vec4s: 8,
+            workgroup: 8,
+        },
+        vec4: true,
+        subgroups: true,
+        tuned_on_cpu: true,
+    },
+    GemmKernel {
+        variant: GemmVariant::Tiled,
+        name: "tiled",
+        summary: "for GPUs: 64 × 64 blocks through workgroup memory",
+        shader: &SHADER,
+        entry: "gemm_tiled",
+        bindings: VEC4_BINDINGS,
+        cover: Cover::Blocks,
+        vec4: true,
+        subgroups: false,
+        tuned_on_cpu: false,
+    },
+];
 
 /// Buffers of every variant: a [m, k], w [k, n], bias [n], gate, residual, ln [2, k],
 /// out [m, n].
@@ -93,13 +198,14 @@ const VEC4_BINDINGS: &[(u32, Access)] = &[
 ];
 
 impl GemmVariant {
-    pub const ALL: [GemmVariant; 5] = [
-        GemmVariant::Scalar,
-        GemmVariant::Vec4Narrow,
-        GemmVariant::Vec4Wide,
-        GemmVariant::Subgroup,
-        GemmVariant::Tiled,
-    ];
+    /// Every variant, in table order (the portable reference first).
+    pub fn all() -> impl Iterator<Item = GemmVariant> {
+        GEMM_KERNELS.iter().map(|k| k.variant)
+    }
+
+    pub fn kernel(self) -> &'static GemmKernel {
+        &GEMM_KERNELS[self as usize]
+    }
 
     /// The variant for an n×k weight: the fastest the shape and the policy allow.
     pub fn choose(n: usize, k: usize, policy: VariantPolicy) -> GemmVariant {
@@ -118,48 +224,16 @@ impl GemmVariant {
 
     /// Whether this variant can run an n×k weight.
     pub fn fits(self, n: u32, k: u32) -> bool {
-        self == GemmVariant::Scalar || (n.is_multiple_of(4) && k.is_multiple_of(4))
+        !self.kernel().vec4 || (n.is_multiple_of(4) && k.is_multiple_of(4))
+    }
+
+    /// Whether an adapter with (or without) subgroups of 8 lanes can run it.
+    pub fn runs_with(self, subgroups_of_8: bool) -> bool {
+        subgroups_of_8 || !self.kernel().subgroups
     }
 
     pub fn name(self) -> &'static str {
-        match self {
-            GemmVariant::Scalar => "scalar",
-            GemmVariant::Vec4Narrow => "vec4_narrow",
-            GemmVariant::Vec4Wide => "vec4_wide",
-            GemmVariant::Subgroup => "subgroup",
-            GemmVariant::Tiled => "tiled",
-        }
-    }
-
-    fn entry(self) -> (&'static Shader, &'static str, &'static [(u32, Access)]) {
-        match self {
-            GemmVariant::Scalar => (&SHADER, "gemm", SCALAR_BINDINGS),
-            GemmVariant::Vec4Narrow => (&SHADER, "gemm_vec4_narrow", VEC4_BINDINGS),
-            GemmVariant::Vec4Wide => (&SHADER, "gemm_vec4_wide", VEC4_BINDINGS),
-            GemmVariant::Subgroup => (&SUBGROUP_SHADER, "gemm_subgroup", VEC4_BINDINGS),
-            GemmVariant::Tiled => (&SHADER, "gemm_tiled", VEC4_BINDINGS),
-        }
-    }
-
-    fn column_vec4s(self) -> u32 {
-        match self {
-            GemmVariant::Vec4Wide | GemmVariant::Subgroup => 8,
-            _ => 2,
-        }
-    }
-
-    fn workgroup_size(self) -> u32 {
-        match self {
-            GemmVariant::Subgroup => 8,
-            _ => 64,
-        }
-    }
-
-    fn rows_per_invocation(self) -> u32 {
-        match self {
-            GemmVariant::Subgroup | GemmVariant::Vec4Wide => 8,
-            _ => 4,
-        }
+        self.kernel().name
     }
 }
 
@@ -201,16 +275,16 @@ impl KernelOp for GemmOp {
     }
 
     fn pipeline(&self) -> PipelineSpec {
-        let (shader, entry, bindings) = self.variant.entry();
+        let kernel = self.variant.kernel();
         PipelineSpec {
-            shader,
-            entry,
+            shader: kernel.shader,
+            entry: kernel.entry,
             constants: vec![
                 self.act.constant(),
                 ("NORM", self.norm as u32),
                 ("SHORTCUT", (self.residual == Residual::Shortcut) as u32),
             ],
-            bindings,
+            bindings: kernel.bindings,
         }
     }
 
@@ -220,16 +294,19 @@ impl KernelOp for GemmOp {
 
     fn grid(&self, batch: Batch) -> Grid {
         let p = self.params(batch);
-        let v = self.variant;
-        match v {
-            GemmVariant::Scalar => Grid::Flat(p.m.div_ceil(4) * p.n.div_ceil(4)),
-            GemmVariant::Tiled => Grid::Tiles {
+        match self.variant.kernel().cover {
+            Cover::Scalar => Grid::Flat(p.m.div_ceil(4) * p.n.div_ceil(4)),
+            Cover::Blocks => Grid::Tiles {
                 x: (p.n / 4).div_ceil(16),
                 y: p.m.div_ceil(64),
             },
-            _ => Grid::Tiles {
-                x: (p.n / 4).div_ceil(v.column_vec4s()),
-                y: p.m.div_ceil(v.rows_per_invocation() * v.workgroup_size()),
+            Cover::Rows {
+                rows,
+                column_vec4s,
+                workgroup,
+            } => Grid::Tiles {
+                x: (p.n / 4).div_ceil(column_vec4s),
+                y: p.m.div_ceil(rows * workgroup),
             },
         }
     }
@@ -255,14 +332,9 @@ impl KernelOp for GemmOp {
     }
 
     fn candidates(&self, adapter: Adapter) -> Vec<Box<dyn KernelOp>> {
-        let runs = |v: &GemmVariant| match v {
-            GemmVariant::Subgroup => adapter.subgroups,
-            GemmVariant::Tiled => adapter.gpu,
-            _ => true,
-        };
-        let fitting: Vec<GemmVariant> = GemmVariant::ALL
-            .into_iter()
-            .filter(|v| v.fits(self.p.n, self.p.k) && runs(v))
+        let worth = |v: &GemmVariant| adapter.gpu || v.kernel().tuned_on_cpu;
+        let fitting: Vec<GemmVariant> = GemmVariant::all()
+            .filter(|v| v.fits(self.p.n, self.p.k) && v.runs_with(adapter.subgroups) && worth(v))
             .collect();
         if fitting.len() < 2 {
             return Vec::new();
@@ -280,15 +352,14 @@ impl KernelOp for GemmOp {
 }
 
 pub fn catalogue() -> Vec<Interface> {
-    GemmVariant::ALL
-        .iter()
-        .map(|v| Interface {
+    GemmVariant::all()
+        .map(|variant| Interface {
             spec: GemmOp {
                 p: GemmParams::default(),
                 act: Act::None,
                 residual: Residual::None,
                 norm: false,
-                variant: *v,
+                variant,
             }
             .pipeline(),
             params: ParamsLayout::of::<GemmParams>(),
@@ -315,6 +386,15 @@ mod tests {
         let cpu = VariantPolicy::new(Cpu, false, None);
         assert_eq!(GemmVariant::choose(80, 480, cpu), GemmVariant::Vec4Wide);
         assert_eq!(GemmVariant::choose(24, 480, cpu), GemmVariant::Vec4Narrow);
+    }
+
+    #[test]
+    fn each_row_of_the_table_is_its_variant_s_with_a_name_of_its_own() {
+        for (i, kernel) in GEMM_KERNELS.iter().enumerate() {
+            assert_eq!(kernel.variant as usize, i, "{}", kernel.name);
+            let same = GEMM_KERNELS.iter().filter(|k| k.name == kernel.name);
+            assert_eq!(same.count(), 1, "{}", kernel.name);
+        }
     }
 
     #[test]

@@ -1,7 +1,8 @@
 //! The kernel families, one per file, each the Rust side of `shaders/X.wgsl`: its params
 //! struct, its ops ([`KernelOp`]: pipeline, uniform bytes, grid, FLOPs, bytes moved), the weight
 //! layout it wants and its variants. A new variant is a new entry point in the family's WGSL
-//! file and a new case in its Rust file, listed in that file's `catalogue`.
+//! file and a new case in its Rust file, listed in that file's `catalogue` (GEMM: a row of
+//! `gemm::GEMM_KERNELS`, which everything else iterates).
 
 pub mod atloc;
 pub mod attention;
@@ -184,8 +185,9 @@ impl Act {
     }
 }
 
-/// The environment variable that forces one GEMM variant (`scalar`, `vec4`, `subgroup`,
-/// `tiled`) wherever the shape allows it.
+/// The environment variable that forces one GEMM variant (a name of [`gemm::GEMM_KERNELS`]:
+/// `scalar`, `vec4_narrow`, `vec4_wide`, `subgroup`, `tiled`) wherever the shape allows it
+/// (`vec4_wide` falls back to `vec4_narrow` where n/4 is not a multiple of 4).
 pub const GEMM_VARIANT_ENV: &str = "THERMALLOC_GEMM";
 /// The same for depthwise (`scalar`, `vec4`, `tiled`).
 pub const DEPTHWISE_VARIANT_ENV: &str = "THERMALLOC_DEPTHWISE";
@@ -256,17 +258,17 @@ impl VariantPolicy {
     pub fn for_adapter(ctx: &GpuContext) -> crate::Result<VariantPolicy> {
         use attention::AttentionVariant as A;
         use depthwise::DepthwiseVariant as D;
-        use gemm::GemmVariant as G;
         let has8 = ctx.has_subgroups_of(8);
         let unsupported: &[&str] = if has8 { &[] } else { &["subgroup"] };
         let adapter = ctx.adapter_name();
-        let gemm_names = [
-            ("scalar", G::Scalar),
-            ("vec4", G::Vec4Wide),
-            ("subgroup", G::Subgroup),
-            ("tiled", G::Tiled),
-        ];
-        let forced_gemm = forced(GEMM_VARIANT_ENV, &gemm_names, unsupported, &adapter)?;
+        let gemm_names: Vec<_> = (gemm::GEMM_KERNELS.iter())
+            .map(|k| (k.name, k.variant))
+            .collect();
+        let gemm_unsupported: Vec<&str> = (gemm::GEMM_KERNELS.iter())
+            .filter(|k| !k.variant.runs_with(has8))
+            .map(|k| k.name)
+            .collect();
+        let forced_gemm = forced(GEMM_VARIANT_ENV, &gemm_names, &gemm_unsupported, &adapter)?;
         let depthwise_names = [
             ("scalar", D::Scalar),
             ("vec4", D::Vec4),
