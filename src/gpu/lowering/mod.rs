@@ -1,22 +1,20 @@
 //! Lowering: the graph of a [`Model`] (ThermalLoc and §6's systems), made once and without a
 //! device — BN folded, weights in the layouts their kernels want, NHWC activations (so 1×1 convs
 //! are GEMMs and the Shape-First bridge is a view), each op's variant picked by the adapter's
-//! policy.
+//! policy. Here the builder and its shared pieces (GEMMs, 1×1 convs, preprocessing, the
+//! heads); each backbone and the transformer in a file of its own.
 
+mod efficientnet;
 mod resnet;
 mod transformer;
 
 use crate::gpu::graph::{Arg, Graph, IoBuffer, TensorId};
-use crate::gpu::kernels::depthwise::{DepthwiseOp, DepthwiseParams, DepthwiseVariant};
 use crate::gpu::kernels::gemm::{GemmOp, GemmParams, GemmVariant, Residual};
 use crate::gpu::kernels::pose::{PoseOp, PoseParams};
 use crate::gpu::kernels::preprocess::{PreOp, PreParams, PreStage};
-use crate::gpu::kernels::squeeze_excite::{SeOp, SeParams, SeStage, MAX_EXCITE_SQUEEZE};
-use crate::gpu::kernels::stem::{StemOp, StemParams};
 use crate::gpu::kernels::{Act, VariantPolicy};
-use crate::model::arch::{axis_pad, STEM_OUT};
 use crate::model::config::Rotation;
-use crate::model::{Backbone, ConvBn, EfficientNet, Linear, Model, Neck};
+use crate::model::{Backbone, ConvBn, Linear, Model, Neck};
 
 /// BN folded into the conv before it: (scaled weight, bias), weight still [out, …].
 pub fn fold_bn(cb: &ConvBn, eps: f32) -> (Vec<f32>, Vec<f32>) {
@@ -287,153 +285,6 @@ impl<'m> Builder<'m> {
             vec![io(Frames), io(Pre), Arg::Tensor(input.id)],
         );
         input
-    }
-
-    fn stem(&mut self, net: &EfficientNet, x: Act4) -> Act4 {
-        let c = &self.model.config;
-        let (v, h) = (
-            axis_pad(c.padding, x.h, 3, 2),
-            axis_pad(c.padding, x.w, 3, 2),
-        );
-        let (w, b) = fold_bn(&net.stem, c.bn_eps);
-        let out = self.act("stem", v.out, h.out, STEM_OUT);
-        let p = StemParams {
-            batch: 0,
-            height: x.h as u32,
-            width: x.w as u32,
-            out_height: v.out as u32,
-            out_width: h.out as u32,
-            stride: 2,
-            pad_top: v.before as u32,
-            pad_left: h.before as u32,
-        };
-        let w = self.weight("stem.weight", StemOp::layout_weight(&w));
-        let b = self.weight("stem.bias", b);
-        self.graph.push(
-            "stem",
-            StemOp { p, act: Act::Silu },
-            vec![Arg::Tensor(x.id), w, b, Arg::Tensor(out.id)],
-        );
-        out
-    }
-
-    fn mbconv(&mut self, net: &EfficientNet, i: usize, x: Act4) -> Act4 {
-        let blk = &net.blocks[i];
-        let s = &blk.spec;
-        let c = &self.model.config;
-        let name = format!("block{i}");
-        let e = match &blk.expand {
-            Some(cb) => self.conv1x1(&format!("{name}.expand"), x, cb, Act::Silu, None, None),
-            None => x,
-        };
-        let (v, h) = (
-            axis_pad(c.padding, e.h, s.kernel, s.stride),
-            axis_pad(c.padding, e.w, s.kernel, s.stride),
-        );
-        let d = self.act(&format!("{name}.depthwise"), v.out, h.out, s.expanded);
-        let (w, b) = fold_bn(&blk.depthwise, c.bn_eps);
-        let p = DepthwiseParams {
-            batch: 0,
-            height: e.h as u32,
-            width: e.w as u32,
-            channels: s.expanded as u32,
-            out_height: v.out as u32,
-            out_width: h.out as u32,
-            kernel: s.kernel as u32,
-            stride: s.stride as u32,
-            pad_top: v.before as u32,
-            pad_left: h.before as u32,
-            ..Default::default()
-        };
-        let w = self.weight(
-            &format!("{name}.depthwise.weight"),
-            DepthwiseOp::layout_weight(&w, s.expanded, s.kernel),
-        );
-        let b = self.weight(&format!("{name}.depthwise.bias"), b);
-        self.graph.push(
-            format!("{name}.depthwise"),
-            DepthwiseOp {
-                p,
-                act: Act::Silu,
-                variant: DepthwiseVariant::choose(&p, self.policy),
-            },
-            vec![Arg::Tensor(e.id), w, b, Arg::Tensor(d.id)],
-        );
-
-        let se = SeParams {
-            batch: 0,
-            pixels: (d.h * d.w) as u32,
-            channels: s.expanded as u32,
-            squeeze: s.squeeze as u32,
-        };
-        let pooled = self.graph.tensor(format!("{name}.se.pooled"), s.expanded);
-        let gate = self.graph.tensor(format!("{name}.se.gate"), s.expanded);
-        // SE layers keep PyTorch's [out, in] layout: their kernels index it so.
-        let mut weights = |layer: &str, l: &Linear| {
-            let label = format!("{name}.se.{layer}");
-            let w = self.weight(&format!("{label}.weight"), l.weight.clone());
-            let bias = l.bias.clone().unwrap_or_default();
-            (w, self.weight(&format!("{label}.bias"), bias))
-        };
-        let (w1, b1) = weights("reduce", &blk.se_reduce);
-        let (w2, b2) = weights("expand", &blk.se_expand);
-        let g = &mut self.graph;
-        g.push(
-            format!("{name}.se.mean"),
-            SeOp {
-                p: se,
-                stage: match self.policy.workgroup_tiles {
-                    true => SeStage::MeanTiled,
-                    false => SeStage::Mean,
-                },
-            },
-            vec![Arg::Tensor(d.id), Arg::Tensor(pooled)],
-        );
-        if self.policy.fuse && se.squeeze <= MAX_EXCITE_SQUEEZE {
-            g.push(
-                format!("{name}.se.excite"),
-                SeOp {
-                    p: se,
-                    stage: SeStage::Excite,
-                },
-                vec![Arg::Tensor(pooled), w1, b1, w2, b2, Arg::Tensor(gate)],
-            );
-        } else {
-            let hidden = g.tensor(format!("{name}.se.hidden"), s.squeeze);
-            g.push(
-                format!("{name}.se.reduce"),
-                SeOp {
-                    p: se,
-                    stage: SeStage::Reduce,
-                },
-                vec![Arg::Tensor(pooled), w1, b1, Arg::Tensor(hidden)],
-            );
-            g.push(
-                format!("{name}.se.expand"),
-                SeOp {
-                    p: se,
-                    stage: SeStage::Expand,
-                },
-                vec![Arg::Tensor(hidden), w2, b2, Arg::Tensor(gate)],
-            );
-        }
-        let residual = s.has_residual().then_some(x);
-        self.conv1x1(
-            &format!("{name}.project"),
-            d,
-            &blk.project,
-            Act::None,
-            Some(gate),
-            residual,
-        )
-    }
-
-    fn efficientnet(&mut self, net: &EfficientNet, input: Act4) -> Act4 {
-        let mut x = self.stem(net, input);
-        for i in 0..net.blocks.len() {
-            x = self.mbconv(net, i, x);
-        }
-        self.conv1x1("head", x, &net.head, Act::Silu, None, None)
     }
 
     fn build(mut self) -> (Graph, Vec<(String, Vec<f32>)>, TensorId) {
