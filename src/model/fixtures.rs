@@ -5,6 +5,7 @@ use crate::data::test_frames::{synthetic_frame, FIXTURE_FRAMES};
 use crate::error::{Error, Result};
 use crate::model::arch::{self, HEAD_OUT, STEM_OUT};
 use crate::model::config::{Architecture, BackboneKind, Bridge, Config};
+use crate::model::keys;
 use crate::model::resnet::{self, BasicBlock, ResNet};
 use crate::model::weights::CONFIG_KEY;
 use crate::model::{
@@ -287,12 +288,14 @@ pub fn state_dict(m: &Model, naming: Naming) -> Vec<Entry> {
         Neck::Transformer(t) => push_transformer(&mut out, c, t),
         Neck::Mean => {}
         Neck::Baseline(b) => {
-            push_linear(&mut out, "feature_extractor.fc", &b.fc, false);
+            push_linear(&mut out, keys::FEATURE_FC, &b.fc, false);
             if let Some(a) = &b.attention {
-                for (name, l) in [("g", &a.g), ("theta", &a.theta), ("phi", &a.phi)] {
-                    push_linear(&mut out, &format!("att.{name}"), l, false);
+                for (key, l) in keys::ATLOC_ATTENTION
+                    .into_iter()
+                    .zip([&a.g, &a.theta, &a.phi, &a.w])
+                {
+                    push_linear(&mut out, key, l, false);
                 }
-                push_linear(&mut out, "att.W", &a.w, false);
             }
         }
     }
@@ -301,8 +304,9 @@ pub fn state_dict(m: &Model, naming: Naming) -> Vec<Entry> {
         match layers.as_slice() {
             [one] => push_linear(&mut out, name, one, false),
             [first, last] => {
-                push_linear(&mut out, &format!("{name}.0"), first, false);
-                push_linear(&mut out, &format!("{name}.2"), last, false);
+                let [first_key, last_key] = keys::head_layers(name);
+                push_linear(&mut out, &first_key, first, false);
+                push_linear(&mut out, &last_key, last, false);
             }
             _ => unreachable!("a pose head has one or two Linears"),
         }
@@ -329,35 +333,36 @@ fn push_efficientnet(out: &mut Vec<Entry>, e: &EfficientNet, naming: Naming) {
 
 fn push_transformer(out: &mut Vec<Entry>, c: &Config, t: &Transformer) {
     match &t.tokenizer {
-        Tokenizer::Pixels(l) | Tokenizer::Pooled(l) => push_linear(out, "embed", l, false),
+        Tokenizer::Pixels(l) | Tokenizer::Pooled(l) => push_linear(out, keys::EMBED, l, false),
         Tokenizer::Patches {
             norm_in,
             linear,
             norm_out,
         } => {
-            push_layer_norm(out, "to_patch_embedding.1", norm_in);
-            push_linear(out, "to_patch_embedding.2", linear, false);
-            push_layer_norm(out, "to_patch_embedding.3", norm_out);
+            let [norm_in_key, embed_key, norm_out_key] = keys::PATCH_EMBEDDING;
+            push_layer_norm(out, norm_in_key, norm_in);
+            push_linear(out, embed_key, linear, false);
+            push_layer_norm(out, norm_out_key, norm_out);
         }
     }
     let n = t.pos_embedding.len() / c.dim;
     out.push((
-        "pos_embedding".into(),
+        keys::POS_EMBEDDING.into(),
         vec![1, n, c.dim],
         t.pos_embedding.clone(),
     ));
     for (i, l) in t.layers.iter().enumerate() {
-        let p = format!("transformer.layers.{i}");
-        push_layer_norm(out, &format!("{p}.0.norm"), &l.attn_norm);
-        push_linear(out, &format!("{p}.0.to_qkv"), &l.to_qkv, false);
+        let k = keys::LayerKeys::of(i);
+        push_layer_norm(out, &k.attn_norm, &l.attn_norm);
+        push_linear(out, &k.to_qkv, &l.to_qkv, false);
         if let Some(o) = &l.to_out {
-            push_linear(out, &format!("{p}.0.to_out.0"), o, false);
+            push_linear(out, &k.to_out, o, false);
         }
-        push_layer_norm(out, &format!("{p}.1.net.0"), &l.ff_norm);
-        push_linear(out, &format!("{p}.1.net.1"), &l.ff1, false);
-        push_linear(out, &format!("{p}.1.net.4"), &l.ff2, false);
+        push_layer_norm(out, &k.ff_norm, &l.ff_norm);
+        push_linear(out, &k.ff1, &l.ff1, false);
+        push_linear(out, &k.ff2, &l.ff2, false);
     }
-    push_layer_norm(out, "transformer.norm", &t.final_norm);
+    push_layer_norm(out, keys::FINAL_NORM, &t.final_norm);
 }
 
 /// Writes f32 tensors to safetensors, with the config as `thermalloc.config` when given.

@@ -6,6 +6,7 @@ pub mod arch;
 pub mod config;
 pub mod cost;
 pub mod fixtures;
+pub mod keys;
 pub mod naming;
 pub mod neck;
 pub mod preprocess;
@@ -263,9 +264,10 @@ fn pose_head(
     if c.head_hidden == 0 || c.architecture.is_baseline() {
         Ok(vec![linear(store, name, outputs, inp, true)?])
     } else {
+        let [first, last] = keys::head_layers(name);
         Ok(vec![
-            linear(store, &format!("{name}.0"), c.head_hidden, inp, true)?,
-            linear(store, &format!("{name}.2"), outputs, c.head_hidden, true)?,
+            linear(store, &first, c.head_hidden, inp, true)?,
+            linear(store, &last, outputs, c.head_hidden, true)?,
         ])
     }
 }

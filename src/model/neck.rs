@@ -3,6 +3,7 @@
 //! feature Linear and attention.
 
 use super::config::{Bridge, Config};
+use super::keys;
 use super::weights::TensorStore;
 use super::{input_size_for_tokens, layer_norm, linear, LayerNorm, Linear, TransformerLayer};
 use crate::error::{Error, Result};
@@ -69,13 +70,14 @@ pub(crate) fn load(store: &mut TensorStore, c: &Config, grid: (usize, usize)) ->
     let channels = c.backbone.out_channels();
     if c.architecture.is_baseline() {
         let d = c.feat_dim;
-        let fc = linear(store, "feature_extractor.fc", d, channels, true)?;
+        let fc = linear(store, keys::FEATURE_FC, d, channels, true)?;
+        let [g, theta, phi, w] = keys::ATLOC_ATTENTION;
         let attention = match c.architecture {
             super::config::Architecture::AtLoc => Some(AtLocAttention {
-                g: linear(store, "att.g", d / 8, d, true)?,
-                theta: linear(store, "att.theta", d / 8, d, true)?,
-                phi: linear(store, "att.phi", d / 8, d, true)?,
-                w: linear(store, "att.W", d, d / 8, true)?,
+                g: linear(store, g, d / 8, d, true)?,
+                theta: linear(store, theta, d / 8, d, true)?,
+                phi: linear(store, phi, d / 8, d, true)?,
+                w: linear(store, w, d, d / 8, true)?,
             }),
             _ => None,
         };
@@ -83,14 +85,15 @@ pub(crate) fn load(store: &mut TensorStore, c: &Config, grid: (usize, usize)) ->
     }
     let tokenizer = match c.bridge {
         Bridge::None => return Ok(Neck::Mean),
-        Bridge::ShapeFirst => Tokenizer::Pixels(linear(store, "embed", c.dim, channels, true)?),
-        Bridge::Pooled => Tokenizer::Pooled(linear(store, "embed", c.dim, channels, true)?),
+        Bridge::ShapeFirst => Tokenizer::Pixels(linear(store, keys::EMBED, c.dim, channels, true)?),
+        Bridge::Pooled => Tokenizer::Pooled(linear(store, keys::EMBED, c.dim, channels, true)?),
         Bridge::PatchFirst => {
             let width = c.patch_size[0] * c.patch_size[1] * channels;
+            let [norm_in, embed, norm_out] = keys::PATCH_EMBEDDING;
             Tokenizer::Patches {
-                norm_in: layer_norm(store, "to_patch_embedding.1", width)?,
-                linear: linear(store, "to_patch_embedding.2", c.dim, width, true)?,
-                norm_out: layer_norm(store, "to_patch_embedding.3", c.dim)?,
+                norm_in: layer_norm(store, norm_in, width)?,
+                linear: linear(store, embed, c.dim, width, true)?,
+                norm_out: layer_norm(store, norm_out, c.dim)?,
             }
         }
     };
@@ -98,31 +101,25 @@ pub(crate) fn load(store: &mut TensorStore, c: &Config, grid: (usize, usize)) ->
     let inner = c.inner();
     let mut layers = Vec::new();
     for i in 0..c.depth {
-        let p = format!("transformer.layers.{i}");
+        let k = keys::LayerKeys::of(i);
         layers.push(TransformerLayer {
-            attn_norm: layer_norm(store, &format!("{p}.0.norm"), c.dim)?,
-            to_qkv: linear(store, &format!("{p}.0.to_qkv"), 3 * inner, c.dim, false)?,
+            attn_norm: layer_norm(store, &k.attn_norm, c.dim)?,
+            to_qkv: linear(store, &k.to_qkv, 3 * inner, c.dim, false)?,
             to_out: if c.has_to_out() {
-                Some(linear(
-                    store,
-                    &format!("{p}.0.to_out.0"),
-                    c.dim,
-                    inner,
-                    true,
-                )?)
+                Some(linear(store, &k.to_out, c.dim, inner, true)?)
             } else {
                 None
             },
-            ff_norm: layer_norm(store, &format!("{p}.1.net.0"), c.dim)?,
-            ff1: linear(store, &format!("{p}.1.net.1"), c.mlp_dim, c.dim, true)?,
-            ff2: linear(store, &format!("{p}.1.net.4"), c.dim, c.mlp_dim, true)?,
+            ff_norm: layer_norm(store, &k.ff_norm, c.dim)?,
+            ff1: linear(store, &k.ff1, c.mlp_dim, c.dim, true)?,
+            ff2: linear(store, &k.ff2, c.dim, c.mlp_dim, true)?,
         });
     }
     Ok(Neck::Transformer(Transformer {
         tokenizer,
         pos_embedding,
         layers,
-        final_norm: layer_norm(store, "transformer.norm", c.dim)?,
+        final_norm: layer_norm(store, keys::FINAL_NORM, c.dim)?,
     }))
 }
 
@@ -130,7 +127,7 @@ pub(crate) fn load(store: &mut TensorStore, c: &Config, grid: (usize, usize)) ->
 /// saying which input size it fits.
 fn pos_embedding(store: &mut TensorStore, c: &Config, grid: (usize, usize)) -> Result<Vec<f32>> {
     let n = c.tokens_for(c.input_height, c.input_width);
-    let pos = store.take_any("pos_embedding", &[1, n, c.dim])?;
+    let pos = store.take_any(keys::POS_EMBEDDING, &[1, n, c.dim])?;
     if pos.shape == [1, n, c.dim] || pos.shape == [n, c.dim] {
         return Ok(pos.data);
     }
