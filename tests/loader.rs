@@ -42,7 +42,7 @@ fn error_text(r: Result<Model, Error>) -> String {
 fn a_good_file_loads_with_its_config() {
     let m = load("good.safetensors", &tiny_dict(), Some(&tiny_json())).unwrap();
     assert_eq!(m.config, tiny_config());
-    assert_eq!(m.grid, (2, 3));
+    assert_eq!(m.feature_size, (2, 3));
     assert_eq!(m.naming(), Some(Naming::Torchvision));
     assert!(m.unused_keys.is_empty());
 }
@@ -265,7 +265,7 @@ fn half_precision_files_widen_to_the_same_model() {
         let m = Model::load(&path).unwrap();
         let want: Vec<f32> = t.iter().find(|e| e.0 == "embed.weight").unwrap().2.clone();
         let tol = if dtype == Dtype::F16 { 1e-3 } else { 8e-3 };
-        let Some(Tokenizer::Pixels(embed)) = m.neck.transformer().map(|t| &t.tokenizer) else {
+        let Some(Tokenizer::ShapeFirst(embed)) = m.neck.transformer().map(|t| &t.tokenizer) else {
             panic!("a Shape-First model has embed");
         };
         for (g, w) in common::pairs(&embed.weight, &want) {

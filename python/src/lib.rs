@@ -229,7 +229,7 @@ fn info_json(engine: &thermalloc::Engine) -> String {
         "backbone_naming": m.naming_name(),
         "config": config,
         "tokens": m.tokens(),
-        "grid": [m.grid.0, m.grid.1],
+        "grid": [m.feature_size.0, m.feature_size.1],
         "parameters": {
             "backbone": p.backbone,
             "bridge": p.bridge,

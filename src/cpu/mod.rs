@@ -140,8 +140,8 @@ pub fn transformer(m: &Model, t: &Transformer, f: &Tensor4) -> Vec<f64> {
     let c = &m.config;
     let mut x = match &t.tokenizer {
         Tokenizer::Pooled(embed) => ops::linear(&ops::mean_hw(f), embed),
-        Tokenizer::Pixels(embed) => ops::linear(&pixel_tokens(f), embed),
-        Tokenizer::Patches {
+        Tokenizer::ShapeFirst(embed) => ops::linear(&pixel_tokens(f), embed),
+        Tokenizer::PatchFirst {
             norm_in,
             linear,
             norm_out,
@@ -195,7 +195,7 @@ pub fn baseline(b: &Baseline, f: &Tensor4) -> Vec<f64> {
 pub fn neck(m: &Model, f: &Tensor4) -> Vec<f64> {
     match &m.neck {
         Neck::Transformer(t) => transformer(m, t, f),
-        Neck::Mean => ops::mean_hw(f),
+        Neck::NoBridge => ops::mean_hw(f),
         Neck::Baseline(b) => baseline(b, f),
     }
 }

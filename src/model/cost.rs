@@ -67,8 +67,8 @@ pub fn parameter_counts(m: &Model) -> ParameterCounts {
     let (bridge, transformer) = match &m.neck {
         Neck::Transformer(t) => {
             let tokenizer = match &t.tokenizer {
-                Tokenizer::Pixels(l) | Tokenizer::Pooled(l) => linear(l),
-                Tokenizer::Patches {
+                Tokenizer::ShapeFirst(l) | Tokenizer::Pooled(l) => linear(l),
+                Tokenizer::PatchFirst {
                     norm_in,
                     linear: l,
                     norm_out,
@@ -91,7 +91,7 @@ pub fn parameter_counts(m: &Model) -> ParameterCounts {
                 layers + layer_norm(&t.final_norm),
             )
         }
-        Neck::Mean => (0, 0),
+        Neck::NoBridge => (0, 0),
         Neck::Baseline(b) => {
             let att = b.attention.as_ref().map_or(0, |a| {
                 linear(&a.g) + linear(&a.theta) + linear(&a.phi) + linear(&a.w)

@@ -102,7 +102,7 @@ pub fn random_model(config: &Config, seed: u64) -> Model {
         BackboneKind::EfficientNetB0 => Backbone::EfficientNet(random_efficientnet(&mut r)),
         kind => Backbone::ResNet(random_resnet(&mut r, kind)),
     };
-    let grid = arch::feature_size(c, c.input_height, c.input_width);
+    let feature_size = arch::feature_size(c, c.input_height, c.input_width);
     let channels = c.backbone.out_channels();
     let neck = if c.architecture.is_baseline() {
         let d = c.feat_dim;
@@ -132,14 +132,14 @@ pub fn random_model(config: &Config, seed: u64) -> Model {
         let tokenizer = match c.bridge {
             Bridge::PatchFirst => {
                 let width = c.patch_size[0] * c.patch_size[1] * channels;
-                Tokenizer::Patches {
+                Tokenizer::PatchFirst {
                     norm_in: r.layer_norm(width),
                     linear: r.linear(c.dim, width, true),
                     norm_out: r.layer_norm(c.dim),
                 }
             }
             Bridge::Pooled => Tokenizer::Pooled(r.linear(c.dim, channels, true)),
-            _ => Tokenizer::Pixels(r.linear(c.dim, channels, true)),
+            _ => Tokenizer::ShapeFirst(r.linear(c.dim, channels, true)),
         };
         let n = c.tokens_for(c.input_height, c.input_width);
         let pos_embedding = r.symmetric(n * c.dim, 0.5);
@@ -150,7 +150,7 @@ pub fn random_model(config: &Config, seed: u64) -> Model {
             final_norm: r.layer_norm(c.dim),
         })
     } else {
-        Neck::Mean
+        Neck::NoBridge
     };
     let inp = c.head_input();
     let head_layers = |r: &mut Init, outputs: usize| {
@@ -166,7 +166,7 @@ pub fn random_model(config: &Config, seed: u64) -> Model {
     Model {
         config: c.clone(),
         backbone,
-        grid,
+        feature_size,
         neck,
         fc_position: head_layers(&mut r, 3),
         fc_rotation: head_layers(&mut r, c.rotation.outputs()),
@@ -286,7 +286,7 @@ pub fn state_dict(m: &Model, naming: Naming) -> Vec<Entry> {
     }
     match &m.neck {
         Neck::Transformer(t) => push_transformer(&mut out, c, t),
-        Neck::Mean => {}
+        Neck::NoBridge => {}
         Neck::Baseline(b) => {
             push_linear(&mut out, keys::FEATURE_FC, &b.fc, false);
             if let Some(a) = &b.attention {
@@ -333,8 +333,8 @@ fn push_efficientnet(out: &mut Vec<Entry>, e: &EfficientNet, naming: Naming) {
 
 fn push_transformer(out: &mut Vec<Entry>, c: &Config, t: &Transformer) {
     match &t.tokenizer {
-        Tokenizer::Pixels(l) | Tokenizer::Pooled(l) => push_linear(out, keys::EMBED, l, false),
-        Tokenizer::Patches {
+        Tokenizer::ShapeFirst(l) | Tokenizer::Pooled(l) => push_linear(out, keys::EMBED, l, false),
+        Tokenizer::PatchFirst {
             norm_in,
             linear,
             norm_out,

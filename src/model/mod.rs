@@ -96,8 +96,8 @@ pub enum Backbone {
 pub struct Model {
     pub config: Config,
     pub backbone: Backbone,
-    /// Feature-map size (h, w) for the config's input size.
-    pub grid: (usize, usize),
+    /// The backbone's feature-map size (h, w) at the config's input size.
+    pub feature_size: (usize, usize),
     /// What lies between the backbone and the pose heads.
     pub neck: Neck,
     /// One Linear, or Linear → GELU → Linear (`fc_xyz` and `fc_wpqr` for PoseNet and AtLoc).
@@ -170,7 +170,7 @@ impl Model {
                 crate::model::config::MAX_INPUT_SIDE
             )));
         }
-        m.grid = arch::feature_size(&m.config, height, width);
+        m.feature_size = arch::feature_size(&m.config, height, width);
         let positions = m.tokens() * m.config.dim;
         if let Neck::Transformer(t) = &mut m.neck {
             t.pos_embedding = vec![0.0; positions];
@@ -295,8 +295,8 @@ impl Model {
             BackboneKind::EfficientNetB0 => Backbone::EfficientNet(efficientnet(store)?),
             kind => Backbone::ResNet(resnet::load(store, root, kind)?),
         };
-        let grid = arch::feature_size(c, c.input_height, c.input_width);
-        let neck = neck::load(store, c, grid)?;
+        let feature_size = arch::feature_size(c, c.input_height, c.input_width);
+        let neck = neck::load(store, c, feature_size)?;
         let [pos_name, rot_name] = c.architecture.head_names();
         let fc_position = pose_head(store, pos_name, c, 3)?;
         let fc_rotation = pose_head(store, rot_name, c, c.rotation.outputs())?;
@@ -304,7 +304,7 @@ impl Model {
         Ok(Model {
             config,
             backbone,
-            grid,
+            feature_size,
             neck,
             fc_position,
             fc_rotation,

@@ -11,11 +11,11 @@ use crate::error::{Error, Result};
 #[derive(Clone, Debug)]
 pub enum Tokenizer {
     /// Shape-First: `embed` on every pixel, token y·w + x.
-    Pixels(Linear),
+    ShapeFirst(Linear),
     /// Pooled (ViNT-like): `embed` on the mean over h×w, one token.
     Pooled(Linear),
-    /// patch_first: `to_patch_embedding.{1,2,3}`, LayerNorm → Linear → LayerNorm.
-    Patches {
+    /// Patch-First: `to_patch_embedding.{1,2,3}`, LayerNorm → Linear → LayerNorm.
+    PatchFirst {
         norm_in: LayerNorm,
         linear: Linear,
         norm_out: LayerNorm,
@@ -51,8 +51,8 @@ pub struct Baseline {
 #[derive(Clone, Debug)]
 pub enum Neck {
     Transformer(Transformer),
-    /// bridge "none": the mean over h×w straight to the heads.
-    Mean,
+    /// Bridge "none": no tokens; the heads take the mean over h×w.
+    NoBridge,
     Baseline(Baseline),
 }
 
@@ -65,8 +65,12 @@ impl Neck {
     }
 }
 
-/// Reads the neck the config names, the feature map being `grid`.
-pub(crate) fn load(store: &mut TensorStore, c: &Config, grid: (usize, usize)) -> Result<Neck> {
+/// Reads the neck the config names, the backbone's feature map being `feature_size`.
+pub(crate) fn load(
+    store: &mut TensorStore,
+    c: &Config,
+    feature_size: (usize, usize),
+) -> Result<Neck> {
     let channels = c.backbone.out_channels();
     if c.architecture.is_baseline() {
         let d = c.feat_dim;
@@ -84,20 +88,22 @@ pub(crate) fn load(store: &mut TensorStore, c: &Config, grid: (usize, usize)) ->
         return Ok(Neck::Baseline(Baseline { fc, attention }));
     }
     let tokenizer = match c.bridge {
-        Bridge::None => return Ok(Neck::Mean),
-        Bridge::ShapeFirst => Tokenizer::Pixels(linear(store, keys::EMBED, c.dim, channels, true)?),
+        Bridge::None => return Ok(Neck::NoBridge),
+        Bridge::ShapeFirst => {
+            Tokenizer::ShapeFirst(linear(store, keys::EMBED, c.dim, channels, true)?)
+        }
         Bridge::Pooled => Tokenizer::Pooled(linear(store, keys::EMBED, c.dim, channels, true)?),
         Bridge::PatchFirst => {
             let width = c.patch_size[0] * c.patch_size[1] * channels;
             let [norm_in, embed, norm_out] = keys::PATCH_EMBEDDING;
-            Tokenizer::Patches {
+            Tokenizer::PatchFirst {
                 norm_in: layer_norm(store, norm_in, width)?,
                 linear: linear(store, embed, c.dim, width, true)?,
                 norm_out: layer_norm(store, norm_out, c.dim)?,
             }
         }
     };
-    let pos_embedding = pos_embedding(store, c, grid)?;
+    let pos_embedding = pos_embedding(store, c, feature_size)?;
     let inner = c.inner();
     let mut layers = Vec::new();
     for i in 0..c.depth {
@@ -125,7 +131,11 @@ pub(crate) fn load(store: &mut TensorStore, c: &Config, grid: (usize, usize)) ->
 
 /// `pos_embedding` [1, N, dim] or [N, dim]; a file made for another token count is refused,
 /// saying which input size it fits.
-fn pos_embedding(store: &mut TensorStore, c: &Config, grid: (usize, usize)) -> Result<Vec<f32>> {
+fn pos_embedding(
+    store: &mut TensorStore,
+    c: &Config,
+    feature_size: (usize, usize),
+) -> Result<Vec<f32>> {
     let n = c.tokens_for(c.input_height, c.input_width);
     let pos = store.take_any(keys::POS_EMBEDDING, &[1, n, c.dim])?;
     if pos.shape == [1, n, c.dim] || pos.shape == [n, c.dim] {
@@ -148,7 +158,7 @@ fn pos_embedding(store: &mut TensorStore, c: &Config, grid: (usize, usize)) -> R
     Err(Error::ShapeMismatch {
         key: format!(
             "pos_embedding (input {}×{} gives a {}×{} feature map, N = {n}{fits})",
-            c.input_height, c.input_width, grid.0, grid.1
+            c.input_height, c.input_width, feature_size.0, feature_size.1
         ),
         expected: vec![1, n, c.dim],
         found: pos.shape,

@@ -152,7 +152,7 @@ fn report(
     writeln!(
         s,
         "tokens: {tokens} ({}×{} grid at {}×{} input)",
-        m.grid.0, m.grid.1, c.input_height, c.input_width
+        m.feature_size.0, m.feature_size.1, c.input_height, c.input_width
     )
     .unwrap();
     if m.tokens() != file_model.tokens() {

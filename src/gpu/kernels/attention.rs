@@ -2,7 +2,7 @@
 //! to_qkv output, online softmax, no N×N matrix.
 
 use super::{
-    bytes, f32_bytes, params, Adapter, Batch, Interface, KernelOp, ParamsLayout, VariantPolicy,
+    bytes, f32_bytes, params, Batch, Capabilities, Interface, KernelOp, ParamsLayout, VariantPolicy,
 };
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
@@ -176,16 +176,16 @@ impl KernelOp for AttentionOp {
         f32_bytes(rows * 4 * (p.heads * p.dim_head) as u64)
     }
 
-    fn candidates(&self, adapter: Adapter) -> Vec<Box<dyn KernelOp>> {
+    fn candidates(&self, caps: Capabilities) -> Vec<Box<dyn KernelOp>> {
         if !FAST_DIM_HEADS.contains(&self.p.dim_head) {
             return Vec::new();
         }
         let mut variants = vec![AttentionVariant::Scalar, AttentionVariant::Vec4];
-        if adapter.subgroups {
+        if caps.subgroups {
             variants.push(AttentionVariant::Subgroup);
         }
         // The workgroup tiles only where they can win (GPUs), as for the GEMM.
-        if adapter.gpu {
+        if caps.gpu {
             variants.push(AttentionVariant::Tiled);
         }
         variants

@@ -1,7 +1,9 @@
 //! `shaders/conv.wgsl`: dense k×k conv as an implicit GEMM, any stride and padding, the folded
 //! BN, the residual add and the pipeline's activation fused (the ResNet backbones of §6).
 
-use super::{bytes, f32_bytes, params, Act, Adapter, Batch, Interface, KernelOp, ParamsLayout};
+use super::{
+    bytes, f32_bytes, params, Act, Batch, Capabilities, Interface, KernelOp, ParamsLayout,
+};
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
@@ -159,7 +161,7 @@ impl KernelOp for ConvOp {
         f32_bytes(input + output * (1 + p.has_residual as u64) + weights)
     }
 
-    fn candidates(&self, _adapter: Adapter) -> Vec<Box<dyn KernelOp>> {
+    fn candidates(&self, _caps: Capabilities) -> Vec<Box<dyn KernelOp>> {
         ConvVariant::ALL
             .into_iter()
             .filter(|v| v.fits(&self.p))
@@ -240,7 +242,7 @@ impl KernelOp for Im2colOp {
     }
 
     /// Both vec4 forms write the same columns; which is faster is the adapter's to say.
-    fn candidates(&self, _adapter: Adapter) -> Vec<Box<dyn KernelOp>> {
+    fn candidates(&self, _caps: Capabilities) -> Vec<Box<dyn KernelOp>> {
         if !self.p.in_ch.is_multiple_of(4) {
             return Vec::new();
         }

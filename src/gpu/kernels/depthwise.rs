@@ -2,7 +2,8 @@
 //! activation fused.
 
 use super::{
-    bytes, f32_bytes, params, Act, Adapter, Batch, Interface, KernelOp, ParamsLayout, VariantPolicy,
+    bytes, f32_bytes, params, Act, Batch, Capabilities, Interface, KernelOp, ParamsLayout,
+    VariantPolicy,
 };
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
@@ -192,14 +193,14 @@ impl KernelOp for DepthwiseOp {
         f32_bytes(input + output + (p.kernel * p.kernel) as u64 * c + c)
     }
 
-    fn candidates(&self, adapter: Adapter) -> Vec<Box<dyn KernelOp>> {
+    fn candidates(&self, caps: Capabilities) -> Vec<Box<dyn KernelOp>> {
         if !DepthwiseVariant::Vec4.fits(&self.p) {
             return Vec::new();
         }
         // The workgroup tiles only where they can win (GPUs), as for the GEMM.
         DepthwiseVariant::ALL
             .into_iter()
-            .filter(|v| adapter.gpu || *v != DepthwiseVariant::Tiled)
+            .filter(|v| caps.gpu || *v != DepthwiseVariant::Tiled)
             .filter(|v| v.fits(&self.p))
             .map(|variant| -> Box<dyn KernelOp> {
                 Box::new(DepthwiseOp {

@@ -2,7 +2,8 @@
 //! activation, SE gate and residual fused.
 
 use super::{
-    bytes, f32_bytes, params, Act, Adapter, Batch, Interface, KernelOp, ParamsLayout, VariantPolicy,
+    bytes, f32_bytes, params, Act, Batch, Capabilities, Interface, KernelOp, ParamsLayout,
+    VariantPolicy,
 };
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
@@ -331,10 +332,10 @@ impl KernelOp for GemmOp {
         f32_bytes(m * k + k * n + p.has_bias as u64 * n + gate + residual + m * n)
     }
 
-    fn candidates(&self, adapter: Adapter) -> Vec<Box<dyn KernelOp>> {
-        let worth = |v: &GemmVariant| adapter.gpu || v.kernel().tuned_on_cpu;
+    fn candidates(&self, caps: Capabilities) -> Vec<Box<dyn KernelOp>> {
+        let worth = |v: &GemmVariant| caps.gpu || v.kernel().tuned_on_cpu;
         let fitting: Vec<GemmVariant> = GemmVariant::all()
-            .filter(|v| v.fits(self.p.n, self.p.k) && v.runs_with(adapter.subgroups) && worth(v))
+            .filter(|v| v.fits(self.p.n, self.p.k) && v.runs_with(caps.subgroups) && worth(v))
             .collect();
         if fitting.len() < 2 {
             return Vec::new();

@@ -58,14 +58,14 @@ pub trait KernelOp: std::fmt::Debug + Send + Sync {
     fn bytes(&self, batch: Batch) -> u64;
     /// The same op in each variant that can run it, the family's portable reference first, for
     /// the tuner; empty where there is nothing to choose.
-    fn candidates(&self, _adapter: Adapter) -> Vec<Box<dyn KernelOp>> {
+    fn candidates(&self, _caps: Capabilities) -> Vec<Box<dyn KernelOp>> {
         Vec::new()
     }
 }
 
-/// What the tuner needs to know of an adapter to list an op's candidates.
+/// An adapter's capabilities, as far as the tuner needs them to list an op's candidates.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Adapter {
+pub struct Capabilities {
     /// Subgroups of at least 8 lanes.
     pub subgroups: bool,
     /// A GPU rather than a CPU rasteriser: the workgroup-memory variants are candidates only
@@ -73,9 +73,9 @@ pub struct Adapter {
     pub gpu: bool,
 }
 
-impl Adapter {
-    pub fn of(ctx: &GpuContext) -> Adapter {
-        Adapter {
+impl Capabilities {
+    pub fn of(ctx: &GpuContext) -> Capabilities {
+        Capabilities {
             subgroups: ctx.has_subgroups_of(8),
             gpu: ctx.info.device_type != wgpu::DeviceType::Cpu,
         }

@@ -2,7 +2,7 @@
 //! (expand and project 1×1 convs as GEMMs, depthwise, squeeze-excite with its gate fused into
 //! the project GEMM) and the head conv.
 
-use super::{fold_bn, Act4, Builder};
+use super::{fold_bn, Builder, FeatureMap};
 use crate::gpu::graph::Arg;
 use crate::gpu::kernels::depthwise::{DepthwiseOp, DepthwiseParams, DepthwiseVariant};
 use crate::gpu::kernels::squeeze_excite::{SeOp, SeParams, SeStage, MAX_EXCITE_SQUEEZE};
@@ -12,7 +12,7 @@ use crate::model::arch::{axis_pad, STEM_OUT};
 use crate::model::{EfficientNet, Linear};
 
 impl Builder<'_> {
-    fn stem(&mut self, net: &EfficientNet, x: Act4) -> Act4 {
+    fn stem(&mut self, net: &EfficientNet, x: FeatureMap) -> FeatureMap {
         let c = &self.model.config;
         let (v, h) = (
             axis_pad(c.padding, x.h, 3, 2),
@@ -40,7 +40,7 @@ impl Builder<'_> {
         out
     }
 
-    fn mbconv(&mut self, net: &EfficientNet, i: usize, x: Act4) -> Act4 {
+    fn mbconv(&mut self, net: &EfficientNet, i: usize, x: FeatureMap) -> FeatureMap {
         let blk = &net.blocks[i];
         let s = &blk.spec;
         let c = &self.model.config;
@@ -151,7 +151,7 @@ impl Builder<'_> {
         )
     }
 
-    pub(super) fn efficientnet(&mut self, net: &EfficientNet, input: Act4) -> Act4 {
+    pub(super) fn efficientnet(&mut self, net: &EfficientNet, input: FeatureMap) -> FeatureMap {
         let mut x = self.stem(net, input);
         for i in 0..net.blocks.len() {
             x = self.mbconv(net, i, x);

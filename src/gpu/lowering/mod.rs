@@ -62,7 +62,7 @@ enum Prologue {
 
 /// A planned activation with its NHWC extent per image.
 #[derive(Clone, Copy)]
-struct Act4 {
+struct FeatureMap {
     id: TensorId,
     h: usize,
     w: usize,
@@ -75,8 +75,8 @@ impl<'m> Builder<'m> {
         Arg::Weight(self.weights.len() - 1)
     }
 
-    fn act(&mut self, label: &str, h: usize, w: usize, c: usize) -> Act4 {
-        Act4 {
+    fn act(&mut self, label: &str, h: usize, w: usize, c: usize) -> FeatureMap {
+        FeatureMap {
             id: self.graph.tensor(label, h * w * c),
             h,
             w,
@@ -221,12 +221,12 @@ impl<'m> Builder<'m> {
     fn conv1x1(
         &mut self,
         label: &str,
-        x: Act4,
+        x: FeatureMap,
         cb: &ConvBn,
         act: Act,
         gate: Option<TensorId>,
-        residual: Option<Act4>,
-    ) -> Act4 {
+        residual: Option<FeatureMap>,
+    ) -> FeatureMap {
         let (w, b) = fold_bn(cb, self.model.config.bn_eps);
         let out = self.act(label, x.h, x.w, cb.out_ch);
         let res = match residual {
@@ -249,7 +249,7 @@ impl<'m> Builder<'m> {
         out
     }
 
-    fn preprocess(&mut self) -> Act4 {
+    fn preprocess(&mut self) -> FeatureMap {
         let c = &self.model.config;
         let p = PreParams::of(c);
         let op = |stage| PreOp { p, stage };
@@ -297,14 +297,14 @@ impl<'m> Builder<'m> {
         debug_assert_eq!(
             (features.h, features.w, features.c),
             (
-                model.grid.0,
-                model.grid.1,
+                model.feature_size.0,
+                model.feature_size.1,
                 model.config.backbone.out_channels()
             )
         );
         let pooled = match &model.neck {
             Neck::Transformer(t) => self.transformer(t, features),
-            Neck::Mean => self.mean("pooled", features),
+            Neck::NoBridge => self.mean("pooled", features),
             Neck::Baseline(b) => self.baseline(b, features),
         };
         let pos = self.pose_head("fc_position", pooled, &model.fc_position);

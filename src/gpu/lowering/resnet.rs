@@ -1,7 +1,7 @@
 //! The lowering of §6's ResNet backbones (convs with BN, ReLU and the shortcut fused, the
 //! stem's max-pool) and of PoseNet's and AtLoc's feature head.
 
-use super::{fold_bn, Act4, Builder, Prologue};
+use super::{fold_bn, Builder, FeatureMap, Prologue};
 use crate::gpu::graph::{Arg, TensorId};
 use crate::gpu::kernels::atloc::{AtLocOp, AtLocParams};
 use crate::gpu::kernels::conv::{ConvOp, ConvParams, ConvVariant, Im2colOp};
@@ -17,12 +17,12 @@ impl Builder<'_> {
     fn conv(
         &mut self,
         label: &str,
-        x: Act4,
+        x: FeatureMap,
         cb: &ConvBn,
         stride: usize,
         act: Act,
-        shortcut: Option<Act4>,
-    ) -> Act4 {
+        shortcut: Option<FeatureMap>,
+    ) -> FeatureMap {
         let k = cb.kernel;
         let pad = (k - 1) / 2;
         let (oh, ow) = (conv_out(x.h, k, stride, pad), conv_out(x.w, k, stride, pad));
@@ -90,7 +90,7 @@ impl Builder<'_> {
     }
 
     /// torchvision's ResNet without avgpool and fc: [H, W, 3] → [h, w, 512].
-    pub(super) fn resnet(&mut self, net: &ResNet, input: Act4) -> Act4 {
+    pub(super) fn resnet(&mut self, net: &ResNet, input: FeatureMap) -> FeatureMap {
         let stem = self.conv("conv1", input, &net.stem, 2, Act::Relu, None);
         let (oh, ow) = (conv_out(stem.h, 3, 2, 1), conv_out(stem.w, 3, 2, 1));
         let pooled = self.act("maxpool", oh, ow, stem.c);
@@ -133,7 +133,7 @@ impl Builder<'_> {
     }
 
     /// PoseNet's relu(fc(mean)), and AtLoc's W(softmax(φ·θᵀ)·g) + x after it.
-    pub(super) fn baseline(&mut self, b: &Baseline, features: Act4) -> TensorId {
+    pub(super) fn baseline(&mut self, b: &Baseline, features: FeatureMap) -> TensorId {
         let none = (Residual::None, Arg::Unused);
         let mean = self.mean("avgpool", features);
         let d = b.fc.out_features;

@@ -2,7 +2,7 @@
 //! layers (their pre-norms fused into the GEMMs after them), the final norm, the token mean and
 //! the pose heads.
 
-use super::{Act4, Builder, Prologue};
+use super::{Builder, FeatureMap, Prologue};
 use crate::gpu::graph::{Arg, TensorId};
 use crate::gpu::kernels::attention::{AttentionOp, AttentionParams, AttentionVariant};
 use crate::gpu::kernels::gemm::Residual;
@@ -49,7 +49,7 @@ impl Builder<'_> {
     }
 
     /// The mean over the rows (tokens or pixels) of each image: [rows, C] → [C].
-    pub(super) fn mean(&mut self, label: &str, x: Act4) -> TensorId {
+    pub(super) fn mean(&mut self, label: &str, x: FeatureMap) -> TensorId {
         let pooled = self.graph.tensor(label, x.c);
         let p = PoolParams {
             batch: 0,
@@ -66,15 +66,15 @@ impl Builder<'_> {
     }
 
     /// The bridge: the feature map [h·w, C] → tokens [N, dim], the position embedding added.
-    fn tokens(&mut self, t: &Transformer, features: Act4) -> (TensorId, usize) {
+    fn tokens(&mut self, t: &Transformer, features: FeatureMap) -> (TensorId, usize) {
         let dim = self.model.config.dim;
         let pos = self.weight("pos_embedding", t.pos_embedding.clone());
         // Shape-First: the NHWC feature map already is [N, C] token-major; pooled: its mean is
         // the one token.
         let (embed, rows, source) = match &t.tokenizer {
-            Tokenizer::Pixels(embed) => (embed, features.h * features.w, features.id),
+            Tokenizer::ShapeFirst(embed) => (embed, features.h * features.w, features.id),
             Tokenizer::Pooled(embed) => (embed, 1, self.mean("pooled_features", features)),
-            Tokenizer::Patches {
+            Tokenizer::PatchFirst {
                 norm_in,
                 linear,
                 norm_out,
@@ -89,7 +89,7 @@ impl Builder<'_> {
     /// Patch-First: the patch gather, LayerNorm → Linear, then LayerNorm with `pos` added.
     fn patch_tokens(
         &mut self,
-        features: Act4,
+        features: FeatureMap,
         norm_in: &LayerNorm,
         linear: &Linear,
         norm_out: &LayerNorm,
@@ -128,7 +128,7 @@ impl Builder<'_> {
     }
 
     /// Bridge, transformer, pooling: the feature map → pooled [dim].
-    pub(super) fn transformer(&mut self, t: &Transformer, features: Act4) -> TensorId {
+    pub(super) fn transformer(&mut self, t: &Transformer, features: FeatureMap) -> TensorId {
         let model = self.model;
         let c = &model.config;
         let (dim, inner) = (c.dim, c.inner());

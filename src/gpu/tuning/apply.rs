@@ -6,7 +6,7 @@ use super::{key, run_trial, PickSource, Trial, TuneMode, TuneRecord, TuneReport,
 use crate::data::test_frames::synthetic_frame;
 use crate::error::Result;
 use crate::gpu::graph::Arg;
-use crate::gpu::kernels::{Adapter, Batch, KernelOp};
+use crate::gpu::kernels::{Batch, Capabilities, KernelOp};
 use crate::gpu::runtime::GpuEngine;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -75,7 +75,7 @@ impl GpuEngine {
             },
         };
         let batch = Batch::of(self.capacity as u32);
-        let adapter = Adapter::of(&self.ctx);
+        let caps = Capabilities::of(&self.ctx);
         let mut tuner = Tuner {
             start: Instant::now(),
             cache,
@@ -84,7 +84,7 @@ impl GpuEngine {
             records: Vec::new(),
         };
         for op in &mut self.graph.ops {
-            let mut candidates = op.kernel.candidates(adapter);
+            let mut candidates = op.kernel.candidates(caps);
             if candidates.is_empty() {
                 tuner.ops.push(None);
                 tuner.records.push(None);
