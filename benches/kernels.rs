@@ -39,7 +39,7 @@ fn time(c: &mut Criterion, ctx: &GpuContext, cache: &PipelineCache, case: Case) 
     let bind_group = pipeline.bind(ctx, &uniform, &refs);
     let grid = op.grid(case.batch);
     let flops = op.flops_per_image() * case.batch.images as u64;
-    let bytes = op.bytes(case.batch);
+    let bytes = op.bytes(case.batch, Precision::F32);
     eprintln!(
         "{}: {:.3} GFLOP, {:.1} MB per run on {}",
         case.name,

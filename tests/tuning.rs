@@ -326,3 +326,35 @@ fn the_tune_command_fills_the_cache_and_a_second_run_times_nothing() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("THERMALLOC_TUNE=\"sometimes\""), "{err}");
 }
+
+/// `thermalloc tune` divides these bytes by its times: in f16 every tuned op (GEMM, depthwise,
+/// attention) moves half the bytes it moves in f32.
+#[test]
+fn tuning_records_count_the_bytes_of_the_stored_precision() {
+    let dir = temp_dir("tune-bytes");
+    let report = |precision| {
+        let mut spent = tuning(TuneMode::Cached, &dir);
+        spent.budget = Some(std::time::Duration::ZERO);
+        let engine = Engine::from_model(
+            random_model(&tiny_config(), TINY_SEED),
+            &EngineOptions {
+                tuning: Some(spent),
+                precision,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        engine.tuning_report().expect("tuned").records.clone()
+    };
+    let (full, half) = (
+        report(thermalloc::Precision::F32),
+        report(thermalloc::Precision::F16),
+    );
+    assert_eq!(full.len(), half.len());
+    assert!(!full.is_empty());
+    for (f, h) in full.iter().zip(&half) {
+        assert_eq!(f.op, h.op);
+        assert!(f.bytes > 0, "{}", f.op);
+        assert_eq!(h.bytes * 2, f.bytes, "{}", f.op);
+    }
+}

@@ -2,7 +2,6 @@
 
 use crate::data::frame::Frame;
 use crate::error::{Error, Result};
-use crate::gpu::precision::Precision;
 use crate::gpu::runtime::GpuEngine;
 
 /// GPU time of one op of a profiled batch.
@@ -53,18 +52,8 @@ impl GpuEngine {
                 variant: op.kernel.variant(),
                 seconds: ticks[i + 1].saturating_sub(ticks[i]) as f64 * period * 1e-9,
                 flops: op.kernel.flops_per_image() * b,
-                bytes: stored_bytes(op.kernel.family(), op.kernel.bytes(batch), self.precision),
+                bytes: op.kernel.bytes(batch, self.precision),
             })
             .collect())
-    }
-}
-
-/// An op's bytes (counted as f32) as `precision` stores them: preprocessing reads and writes
-/// f32 planes and the pose step writes f32 poses whatever the precision; every other family's
-/// buffers hold `real`s (the stem's uniform weights, 3.5 KB, are the exception left in).
-fn stored_bytes(family: &str, f32_bytes: u64, precision: Precision) -> u64 {
-    match family {
-        "preprocess" | "pose" => f32_bytes,
-        _ => f32_bytes / 4 * precision.bytes() as u64,
     }
 }

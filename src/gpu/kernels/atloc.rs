@@ -62,7 +62,7 @@ impl KernelOp for AtLocOp {
         4 * (self.p.d * self.p.d) as u64
     }
 
-    fn bytes(&self, batch: Batch) -> u64 {
+    fn bytes_as_f32(&self, batch: Batch) -> u64 {
         let p = self.params(batch);
         f32_bytes(4 * (p.batch * p.d) as u64)
     }

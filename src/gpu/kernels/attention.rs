@@ -170,7 +170,7 @@ impl KernelOp for AttentionOp {
         4 * p.heads as u64 * p.tokens as u64 * p.tokens as u64 * p.dim_head as u64
     }
 
-    fn bytes(&self, batch: Batch) -> u64 {
+    fn bytes_as_f32(&self, batch: Batch) -> u64 {
         let p = self.params(batch);
         let rows = (p.batch * p.tokens) as u64;
         f32_bytes(rows * 4 * (p.heads * p.dim_head) as u64)

@@ -152,7 +152,7 @@ impl KernelOp for ConvOp {
         2 * outputs * (p.kernel * p.kernel * p.in_ch) as u64
     }
 
-    fn bytes(&self, batch: Batch) -> u64 {
+    fn bytes_as_f32(&self, batch: Batch) -> u64 {
         let p = self.params(batch);
         let b = p.batch as u64;
         let input = b * (p.height * p.width * p.in_ch) as u64;
@@ -234,7 +234,7 @@ impl KernelOp for Im2colOp {
         Grid::Flat(batch.images * p.out_height * p.out_width * p.kernel * p.kernel * per_tap)
     }
 
-    fn bytes(&self, batch: Batch) -> u64 {
+    fn bytes_as_f32(&self, batch: Batch) -> u64 {
         let p = &self.p;
         let b = batch.images as u64;
         let cols = b * (p.out_height * p.out_width * Im2colOp::columns(p)) as u64;

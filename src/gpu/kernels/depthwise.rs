@@ -185,7 +185,7 @@ impl KernelOp for DepthwiseOp {
         2 * (p.out_height * p.out_width * p.channels) as u64 * (p.kernel * p.kernel) as u64
     }
 
-    fn bytes(&self, batch: Batch) -> u64 {
+    fn bytes_as_f32(&self, batch: Batch) -> u64 {
         let p = self.params(batch);
         let (b, c) = (p.batch as u64, p.channels as u64);
         let input = b * (p.height * p.width) as u64 * c;

@@ -316,7 +316,7 @@ impl KernelOp for GemmOp {
         2 * self.p.m as u64 * self.p.n as u64 * self.p.k as u64
     }
 
-    fn bytes(&self, batch: Batch) -> u64 {
+    fn bytes_as_f32(&self, batch: Batch) -> u64 {
         let p = self.params(batch);
         let (m, n, k) = (p.m as u64, p.n as u64, p.k as u64);
         let residual = match self.residual {

@@ -75,7 +75,7 @@ impl KernelOp for LayerNormOp {
         Grid::Flat(self.params(batch).rows)
     }
 
-    fn bytes(&self, batch: Batch) -> u64 {
+    fn bytes_as_f32(&self, batch: Batch) -> u64 {
         let p = self.params(batch);
         f32_bytes(2 * (p.rows * p.dim) as u64 + 2 * p.dim as u64)
     }

@@ -65,7 +65,7 @@ impl KernelOp for MaxPoolOp {
         Grid::Flat(p.batch * p.out_height * p.out_width * p.channels)
     }
 
-    fn bytes(&self, batch: Batch) -> u64 {
+    fn bytes_as_f32(&self, batch: Batch) -> u64 {
         let p = self.params(batch);
         let per_image = (p.height * p.width + p.out_height * p.out_width) * p.channels;
         f32_bytes(p.batch as u64 * per_image as u64)

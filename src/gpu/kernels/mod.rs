@@ -20,6 +20,7 @@ pub mod stem;
 
 use crate::gpu::context::GpuContext;
 use crate::gpu::pipeline::{Grid, PipelineSpec, Shader};
+use crate::gpu::Precision;
 
 /// The batch an op is dispatched for.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -54,8 +55,23 @@ pub trait KernelOp: std::fmt::Debug + Send + Sync {
     fn flops_per_image(&self) -> u64 {
         0
     }
-    /// Bytes read and written for the batch, each buffer element once (its traffic at best).
-    fn bytes(&self, batch: Batch) -> u64;
+    /// Bytes read and written for the batch, each buffer element once (its traffic at best),
+    /// counted as if every buffer held f32.
+    fn bytes_as_f32(&self, batch: Batch) -> u64;
+    /// Whether its buffers stay f32 whatever the precision: preprocessing's planes and the
+    /// poses. Every other family's buffers hold the stored precision (the stem's uniform
+    /// weights, 3.5 KB, are the exception left in).
+    fn keeps_f32(&self) -> bool {
+        false
+    }
+    /// Bytes read and written for the batch as `precision` stores them: what profiles, `bench`
+    /// and `tune` divide by their times.
+    fn bytes(&self, batch: Batch, precision: Precision) -> u64 {
+        match self.keeps_f32() {
+            true => self.bytes_as_f32(batch),
+            false => self.bytes_as_f32(batch) / 4 * precision.bytes() as u64,
+        }
+    }
     /// The same op in each variant that can run it, the family's portable reference first, for
     /// the tuner; empty where there is nothing to choose.
     fn candidates(&self, _caps: Capabilities) -> Vec<Box<dyn KernelOp>> {

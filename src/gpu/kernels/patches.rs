@@ -61,7 +61,7 @@ impl KernelOp for PatchOp {
         Grid::Flat(p.batch * p.height * p.width * p.channels)
     }
 
-    fn bytes(&self, batch: Batch) -> u64 {
+    fn bytes_as_f32(&self, batch: Batch) -> u64 {
         let p = self.params(batch);
         f32_bytes(2 * (p.batch * p.height * p.width * p.channels) as u64)
     }

@@ -57,7 +57,7 @@ impl KernelOp for PoolOp {
         Grid::Flat(p.batch * p.dim)
     }
 
-    fn bytes(&self, batch: Batch) -> u64 {
+    fn bytes_as_f32(&self, batch: Batch) -> u64 {
         let p = self.params(batch);
         f32_bytes((p.batch * p.dim) as u64 * (p.tokens as u64 + 1))
     }

@@ -43,6 +43,10 @@ impl KernelOp for PoseOp {
         "pose"
     }
 
+    fn keeps_f32(&self) -> bool {
+        true
+    }
+
     fn variant(&self) -> &'static str {
         "pose_per_invocation"
     }
@@ -59,7 +63,7 @@ impl KernelOp for PoseOp {
         Grid::Flat(batch.images)
     }
 
-    fn bytes(&self, batch: Batch) -> u64 {
+    fn bytes_as_f32(&self, batch: Batch) -> u64 {
         f32_bytes(14 * batch.images as u64)
     }
 }

@@ -100,6 +100,10 @@ impl KernelOp for PreOp {
         "preprocess"
     }
 
+    fn keeps_f32(&self) -> bool {
+        true
+    }
+
     fn variant(&self) -> &'static str {
         self.pipeline().entry
     }
@@ -146,7 +150,7 @@ impl KernelOp for PreOp {
         }
     }
 
-    fn bytes(&self, batch: Batch) -> u64 {
+    fn bytes_as_f32(&self, batch: Batch) -> u64 {
         let raw = (batch.images * batch.max_pixels) as u64;
         f32_bytes(match self.stage {
             PreStage::FrameRange => raw,

@@ -126,7 +126,7 @@ impl KernelOp for SeOp {
         }
     }
 
-    fn bytes(&self, batch: Batch) -> u64 {
+    fn bytes_as_f32(&self, batch: Batch) -> u64 {
         let p = self.params(batch);
         let (b, c, s) = (p.batch as u64, p.channels as u64, p.squeeze as u64);
         f32_bytes(match self.stage {

@@ -101,7 +101,7 @@ impl KernelOp for StemOp {
             * (OUT_CHANNELS * KERNEL * KERNEL * IN_CHANNELS) as u64
     }
 
-    fn bytes(&self, batch: Batch) -> u64 {
+    fn bytes_as_f32(&self, batch: Batch) -> u64 {
         let p = self.params(batch);
         let b = p.batch as u64;
         let input = b * (p.height * p.width) as u64 * IN_CHANNELS as u64;

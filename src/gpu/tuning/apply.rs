@@ -8,6 +8,7 @@ use crate::error::Result;
 use crate::gpu::graph::Arg;
 use crate::gpu::kernels::{Batch, Capabilities, KernelOp};
 use crate::gpu::runtime::GpuEngine;
+use crate::gpu::Precision;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -30,6 +31,7 @@ fn record(
     key: &str,
     source: PickSource,
     batch: Batch,
+    precision: Precision,
 ) -> TuneRecord {
     TuneRecord {
         op: op.to_string(),
@@ -39,7 +41,7 @@ fn record(
         pick: chosen.variant(),
         source,
         flops: chosen.flops_per_image() * batch.images as u64,
-        bytes: chosen.bytes(batch),
+        bytes: chosen.bytes(batch, precision),
     }
 }
 
@@ -105,6 +107,7 @@ impl GpuEngine {
                         &k,
                         PickSource::Cache,
                         batch,
+                        self.precision,
                     );
                     op.kernel = candidates.swap_remove(i);
                     tuner.records.push(Some(r));
@@ -164,14 +167,28 @@ impl GpuEngine {
             let label = self.graph.ops[i].label.clone();
             if missing == 0 || options.budget.is_some_and(|b| t.start.elapsed() > b) {
                 let current = self.graph.ops[i].kernel.as_ref();
-                t.records[i] = Some(record(&label, current, &k, PickSource::Policy, batch));
+                t.records[i] = Some(record(
+                    &label,
+                    current,
+                    &k,
+                    PickSource::Policy,
+                    batch,
+                    self.precision,
+                ));
                 continue;
             }
             // An op of a shape measured earlier in this build takes that pick.
             if let Some(e) = t.cache.entries.get(&k) {
                 if let Some(p) = candidates.iter().position(|c| c.variant() == e.variant) {
                     let chosen = candidates.into_iter().nth(p).expect("a pick");
-                    let mut r = record(&label, chosen.as_ref(), &k, PickSource::Measured, batch);
+                    let mut r = record(
+                        &label,
+                        chosen.as_ref(),
+                        &k,
+                        PickSource::Measured,
+                        batch,
+                        self.precision,
+                    );
                     r.times = candidates_times(e);
                     t.records[i] = Some(r);
                     self.pipelines[i] =
@@ -219,7 +236,14 @@ impl GpuEngine {
                     seconds,
                 },
             );
-            let mut r = record(&label, chosen.as_ref(), &k, PickSource::Measured, batch);
+            let mut r = record(
+                &label,
+                chosen.as_ref(),
+                &k,
+                PickSource::Measured,
+                batch,
+                self.precision,
+            );
             r.times = times;
             t.records[i] = Some(r);
             self.graph.ops[i].kernel = chosen;
