@@ -4,6 +4,7 @@
 use crate::data::frame::Frame;
 use crate::error::{Error, Result};
 pub use crate::gpu::context::AdapterListing;
+use crate::gpu::kernels::VariantPolicy;
 use crate::gpu::{GpuContext, GpuEngine};
 use crate::model::config::Config;
 use crate::model::Model;
@@ -92,6 +93,9 @@ pub struct Engine {
 pub struct AdapterReport {
     pub name: String,
     pub limits: wgpu::Limits,
+    /// The fixed variant policy an engine takes there (the environment's overrides applied):
+    /// it decides the graph, fused on GPUs, and so the memory it plans.
+    pub policy: VariantPolicy,
 }
 
 /// Opens the adapter an engine would take (a substring of its name, else
@@ -101,6 +105,7 @@ pub fn probe_adapter(adapter: Option<&str>) -> Result<AdapterReport> {
     Ok(AdapterReport {
         name: ctx.adapter_name(),
         limits: ctx.limits.clone(),
+        policy: VariantPolicy::for_adapter(&ctx)?,
     })
 }
 
@@ -109,10 +114,16 @@ pub fn list_adapters() -> Vec<AdapterListing> {
     crate::gpu::context::list_adapters()
 }
 
-/// GPU memory the model needs per frame in `precision`, from its planned graph; no device is
-/// opened.
-pub fn memory_figures(model: &Model, precision: Precision) -> MemoryFigures {
-    crate::gpu::memory::memory_figures(model, precision)
+/// GPU memory the model needs per frame in `precision`, from the graph an engine on `adapter`
+/// plans (its policy; None: the portable policy's unfused graph); no device is opened. An
+/// engine's own figures are [`Engine::memory_figures`].
+pub fn memory_figures(
+    model: &Model,
+    precision: Precision,
+    adapter: Option<&AdapterReport>,
+) -> MemoryFigures {
+    let policy = adapter.map(|a| a.policy).unwrap_or_default();
+    crate::gpu::memory::memory_figures(model, policy, precision)
 }
 
 /// §4 steps 1–3 as the reference computes them: the sharpened frame on the 8-bit scale at the
@@ -188,6 +199,14 @@ impl Engine {
         match &self.runner {
             Runner::Gpu(g) => g.precision,
             Runner::Cpu => Precision::F32,
+        }
+    }
+
+    /// GPU memory of this engine's planned graph; None on the CPU.
+    pub fn memory_figures(&self) -> Option<MemoryFigures> {
+        match &self.runner {
+            Runner::Gpu(g) => Some(g.memory),
+            Runner::Cpu => None,
         }
     }
 

@@ -125,3 +125,53 @@ fn info_prints_the_figures() {
         "{text}"
     );
 }
+
+/// `info`'s memory is the plan an engine on the adapter makes: the fused graph of the GPU
+/// policy plans less than the portable one, and info says what the engine (`bench --json`)
+/// planned under each policy.
+#[test]
+fn info_reports_the_memory_the_engine_plans_under_each_policy() {
+    let weights = fixtures_dir().join("tiny.safetensors");
+    let mut planned = Vec::new();
+    for policy in ["cpu", "gpu"] {
+        let info = thermalloc()
+            .env("THERMALLOC_POLICY", policy)
+            .args(["info", "--weights"])
+            .arg(&weights)
+            .output()
+            .unwrap();
+        assert_succeeded(&info);
+        let text = String::from_utf8(info.stdout).unwrap();
+        let said: String = (text.lines())
+            .find_map(|l| l.strip_prefix("GPU memory: activations "))
+            .and_then(|rest| rest.split_whitespace().next())
+            .unwrap_or_else(|| panic!("no memory line in\n{text}"))
+            .to_string();
+        let bench = thermalloc()
+            .env("THERMALLOC_POLICY", policy)
+            .args([
+                "bench",
+                "--json",
+                "--batch",
+                "1",
+                "--frames",
+                "1",
+                "--weights",
+            ])
+            .arg(&weights)
+            .output()
+            .unwrap();
+        assert_succeeded(&bench);
+        let v: serde_json::Value = serde_json::from_slice(&bench.stdout).unwrap();
+        let bytes = v["memory"]["activations_per_frame"]
+            .as_u64()
+            .unwrap_or_else(|| panic!("no memory in {v}"));
+        assert_eq!(
+            said,
+            format!("{:.2}", bytes as f64 / (1 << 20) as f64),
+            "{policy}"
+        );
+        planned.push(bytes);
+    }
+    assert!(planned[1] < planned[0], "fusing plans less: {planned:?}");
+}

@@ -223,7 +223,9 @@ impl Drop for PoseStream {
 fn info_json(engine: &thermalloc::Engine) -> String {
     let m = engine.model();
     let p = parameter_counts(m);
-    let mem = memory_figures(m, engine.precision());
+    let mem = engine
+        .memory_figures()
+        .unwrap_or_else(|| memory_figures(m, engine.precision(), None));
     let config: serde_json::Value = serde_json::from_str(&m.config.to_json()).expect("JSON");
     serde_json::json!({
         "backbone_naming": m.naming_name(),

@@ -9,6 +9,7 @@ use crate::gpu::graph::{Arg, Graph, IoBuffer, Plan, TensorId};
 use crate::gpu::kernels::preprocess::FrameInfo;
 use crate::gpu::kernels::{Batch, VariantPolicy};
 use crate::gpu::lowering::{build_graph, BuiltGraph};
+use crate::gpu::memory::MemoryFigures;
 use crate::gpu::pipeline::{Pipeline, PipelineCache};
 use crate::gpu::precision::Precision;
 use crate::gpu::tuning::{TuneMode, TuneReport, TuningOptions};
@@ -54,6 +55,8 @@ pub struct GpuEngine {
     pub precision: Precision,
     pub graph: Graph,
     pub plan: Plan,
+    /// GPU memory of this engine's plan.
+    pub memory: MemoryFigures,
     /// Frames per submission: the requested batch, or fewer where the adapter's limits say so.
     pub capacity: usize,
     weights: Vec<wgpu::Buffer>,
@@ -116,7 +119,15 @@ impl GpuEngine {
         let plan = graph.plan(&kept, precision);
         let limit = ctx.max_binding_bytes();
         let c = &model.config;
-        let per_frame = plan.largest_buffer_per_frame(c.input_height * c.input_width);
+        let floats: Vec<usize> = weight_data.iter().map(|(_, d)| d.len()).collect();
+        let memory = MemoryFigures::of(
+            &graph,
+            &plan,
+            &floats,
+            c.input_height * c.input_width,
+            precision,
+        );
+        let per_frame = memory.largest_buffer_per_frame;
         let fits = (limit / per_frame) as usize;
         if fits == 0 {
             return Err(Error::Gpu(format!(
@@ -156,6 +167,7 @@ impl GpuEngine {
             precision,
             graph,
             plan,
+            memory,
             capacity,
             weights,
             slots,

@@ -141,6 +141,8 @@ pub struct BenchReport {
     pub height: usize,
     pub width: usize,
     pub gflop_per_frame: f64,
+    /// GPU memory of the engine's planned graph (the figures `info` reports); None on the CPU.
+    pub memory: Option<thermalloc::MemoryFigures>,
     /// The headline figures: inputs that change every batch (uploaded each time).
     pub frames_per_second: f64,
     pub ms_per_frame_median: f64,
@@ -455,6 +457,7 @@ fn measure(model: Model, a: &Args) -> Result<BenchReport> {
         height: c.input_height,
         width: c.input_width,
         gflop_per_frame: gflop,
+        memory: engine.memory_figures(),
         frames_per_second: t.frames_per_second,
         ms_per_frame_median: t.ms_per_frame_median,
         ms_per_frame_p90: t.ms_per_frame_p90,

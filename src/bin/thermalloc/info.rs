@@ -185,7 +185,9 @@ fn report(
         flops as f64 * 1e-9
     )
     .unwrap();
-    let mem = memory_figures(&m, Precision::F32);
+    // The graph an engine on this adapter plans (fused on GPUs), else the portable one.
+    let planned_for = adapter.as_ref().ok();
+    let mem = memory_figures(&m, Precision::F32, planned_for);
     writeln!(
         s,
         "GPU memory: activations {:.2} MiB per frame (largest buffer {:.2} MiB), weights {:.2} MiB",
@@ -194,7 +196,7 @@ fn report(
         mib(mem.weights)
     )
     .unwrap();
-    let half = memory_figures(&m, Precision::F16);
+    let half = memory_figures(&m, Precision::F16, planned_for);
     writeln!(
         s,
         "  with --precision f16: activations {:.2} MiB per frame, weights {:.2} MiB",
@@ -203,7 +205,7 @@ fn report(
     )
     .unwrap();
     match adapter {
-        Ok(AdapterReport { name, limits }) => {
+        Ok(AdapterReport { name, limits, .. }) => {
             let binding = limits
                 .max_storage_buffer_binding_size
                 .min(limits.max_buffer_size);
