@@ -177,20 +177,16 @@ impl GpuEngine {
                 ));
                 continue;
             }
+            let precision = self.precision;
+            let measured_record = |chosen: &dyn KernelOp, times| TuneRecord {
+                times,
+                ..record(&label, chosen, &k, PickSource::Measured, batch, precision)
+            };
             // An op of a shape measured earlier in this build takes that pick.
             if let Some(e) = t.cache.entries.get(&k) {
                 if let Some(p) = candidates.iter().position(|c| c.variant() == e.variant) {
                     let chosen = candidates.into_iter().nth(p).expect("a pick");
-                    let mut r = record(
-                        &label,
-                        chosen.as_ref(),
-                        &k,
-                        PickSource::Measured,
-                        batch,
-                        self.precision,
-                    );
-                    r.times = candidates_times(e);
-                    t.records[i] = Some(r);
+                    t.records[i] = Some(measured_record(chosen.as_ref(), candidates_times(e)));
                     self.pipelines[i] =
                         (self.cache).get(&self.ctx, &chosen.pipeline(), self.precision);
                     self.graph.ops[i].kernel = chosen;
@@ -236,16 +232,7 @@ impl GpuEngine {
                     seconds,
                 },
             );
-            let mut r = record(
-                &label,
-                chosen.as_ref(),
-                &k,
-                PickSource::Measured,
-                batch,
-                self.precision,
-            );
-            r.times = times;
-            t.records[i] = Some(r);
+            t.records[i] = Some(measured_record(chosen.as_ref(), times));
             self.graph.ops[i].kernel = chosen;
             self.pipelines[i] = pipeline;
             measured += 1;
