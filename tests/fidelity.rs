@@ -1,12 +1,14 @@
 //! The f32 GPU path against the f64 reference at the contract's default config (270×480, the
-//! full transformer), where error has the most room to grow: every GEMM variant of the table
-//! forced in turn, the other families' variants and the tuned engine, within 5e-5 (position relative to position_std, quaternion components
-//! absolute); and f16 storage against f32 within 5e-3.
+//! full transformer), where error has the most room to grow: every GEMM and attention variant
+//! of their tables forced in turn, tiled depthwise, the GPU policy and the tuned engine, within
+//! 5e-5 (position relative to position_std, quaternion components absolute); and f16 storage
+//! against f32 within 5e-3.
 
 use crate::common;
 
 use common::*;
 use thermalloc::data::test_frames::synthetic_frame;
+use thermalloc::gpu::kernels::attention::ATTENTION_KERNELS;
 use thermalloc::gpu::kernels::gemm::GEMM_KERNELS;
 use thermalloc::model::fixtures::{random_model, save, state_dict};
 use thermalloc::model::Naming;
@@ -54,29 +56,23 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
     };
     let want = infer(&[], "cpu", "f32");
     let off = ("THERMALLOC_TUNE", "off");
-    // Every GEMM variant of the table the adapter can run, then the other families' choices.
+    // Every GEMM and attention variant of their tables the adapter can run, then the other
+    // choices.
     let has8 = gpu().has_subgroups_of(8);
-    let mut runs: Vec<(String, Vec<(&str, &str)>)> = (GEMM_KERNELS.iter())
+    let gemms = (GEMM_KERNELS.iter())
         .filter(|k| k.variant.runs_with(has8))
-        .map(|k| {
-            (
-                format!("{} GEMM", k.name),
-                vec![off, ("THERMALLOC_GEMM", k.name)],
-            )
-        })
+        .map(|k| ("GEMM", "THERMALLOC_GEMM", k.name));
+    let attentions = (ATTENTION_KERNELS.iter())
+        .filter(|k| k.variant.runs_with(has8))
+        .map(|k| ("attention", "THERMALLOC_ATTENTION", k.name));
+    let mut runs: Vec<(String, Vec<(&str, &str)>)> = gemms
+        .chain(attentions)
+        .map(|(family, var, name)| (format!("{name} {family}"), vec![off, (var, name)]))
         .collect();
     for (what, env) in [
         (
             "tiled depthwise",
             vec![off, ("THERMALLOC_DEPTHWISE", "tiled")],
-        ),
-        (
-            "vec4 attention",
-            vec![off, ("THERMALLOC_ATTENTION", "vec4")],
-        ),
-        (
-            "tiled attention",
-            vec![off, ("THERMALLOC_ATTENTION", "tiled")],
         ),
         // Every GPU choice at once: tiled GEMM, depthwise, attention and SE mean.
         ("GPU policy", vec![off, ("THERMALLOC_POLICY", "gpu")]),

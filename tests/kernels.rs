@@ -600,9 +600,8 @@ fn attention_matches_reference() {
                 ..Default::default()
             };
             let qb = s.input("qkv", &qkv);
-            let variants = AttentionVariant::ALL.into_iter().filter(|v| {
-                v.fits(p.dim_head) && (*v != AttentionVariant::Subgroup || ctx.has_subgroups_of(8))
-            });
+            let variants = AttentionVariant::all()
+                .filter(|v| v.fits(p.dim_head) && v.runs_with(ctx.has_subgroups_of(8)));
             assert_eq!(
                 AttentionVariant::Vec4.fits(p.dim_head),
                 FAST_DIM_HEADS.contains(&p.dim_head)

@@ -43,36 +43,118 @@ pub const FAST_DIM_HEADS: [u32; 3] = [16, 32, 64];
 const SCALAR_BINDINGS: &[(u32, Access)] = &[(1, Access::Read), (2, Access::ReadWrite)];
 const VEC4_BINDINGS: &[(u32, Access)] = &[(3, Access::Read), (4, Access::ReadWrite)];
 
+/// Which attention kernel an op runs: a row of [`ATTENTION_KERNELS`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum AttentionVariant {
-    /// Any dim_head, one query per invocation.
     Scalar,
-    /// dim_head 16, 32 or 64.
     Vec4,
-    /// The same for subgroups of ≥ 8 lanes: 8 queries per subgroup, keys and values broadcast.
     Subgroup,
-    /// For GPUs, dim_head ≤ 64: a workgroup per block of 64 queries, keys and values in
-    /// workgroup memory 16 tokens at a time.
     Tiled,
 }
 
+/// The head widths a variant runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Heads {
+    Any,
+    /// [`FAST_DIM_HEADS`] (q and the running output in 4×4 matrices; `BLOCKS` = dim_head/16).
+    Fast,
+    AtMost64,
+}
+
+/// One attention variant: what the engine, `THERMALLOC_ATTENTION`, the tuner, the profiles
+/// and the tests know of it. A new variant is a WGSL entry point and a row here (and a case of
+/// [`AttentionVariant`] naming the row).
+pub struct AttentionKernel {
+    pub variant: AttentionVariant,
+    /// Its one name, everywhere.
+    pub name: &'static str,
+    pub summary: &'static str,
+    shader: &'static Shader,
+    entry: &'static str,
+    bindings: &'static [(u32, Access)],
+    heads: Heads,
+    /// Queries per workgroup in the `Tiles` dispatch; 0: one query per invocation, flat.
+    queries_per_workgroup: u32,
+    /// Needs subgroups of at least 8 lanes.
+    pub subgroups: bool,
+    /// Worth timing on a CPU adapter (the workgroup-memory kernel is not, on llvmpipe).
+    pub tuned_on_cpu: bool,
+}
+
+pub static ATTENTION_KERNELS: [AttentionKernel; 4] = [
+    AttentionKernel {
+        variant: AttentionVariant::Scalar,
+        name: "scalar",
+        summary: "any dim_head, one query per invocation",
+        shader: &SHADER,
+        entry: "attention",
+        bindings: SCALAR_BINDINGS,
+        heads: Heads::Any,
+        queries_per_workgroup: 0,
+        subgroups: false,
+        tuned_on_cpu: true,
+    },
+    AttentionKernel {
+        variant: AttentionVariant::Vec4,
+        name: "vec4",
+        summary: "dim_head 16, 32 or 64, q and the running output in matrices",
+        shader: &SHADER,
+        entry: "attention_vec4",
+        bindings: VEC4_BINDINGS,
+        heads: Heads::Fast,
+        queries_per_workgroup: 0,
+        subgroups: false,
+        tuned_on_cpu: true,
+    },
+    AttentionKernel {
+        variant: AttentionVariant::Subgroup,
+        name: "subgroup",
+        summary: "8 queries of one head per subgroup, keys and values broadcast",
+        shader: &SUBGROUP_SHADER,
+        entry: "attention_subgroup",
+        bindings: VEC4_BINDINGS,
+        heads: Heads::Fast,
+        queries_per_workgroup: 8,
+        subgroups: true,
+        tuned_on_cpu: true,
+    },
+    AttentionKernel {
+        variant: AttentionVariant::Tiled,
+        name: "tiled",
+        summary: "for GPUs, dim_head ≤ 64: 64 queries per workgroup, keys and values \
+                  through workgroup memory 16 tokens at a time",
+        shader: &SHADER,
+        entry: "attention_tiled",
+        bindings: SCALAR_BINDINGS,
+        heads: Heads::AtMost64,
+        queries_per_workgroup: 64,
+        subgroups: false,
+        tuned_on_cpu: false,
+    },
+];
+
 impl AttentionVariant {
-    pub const ALL: [AttentionVariant; 4] = [
-        AttentionVariant::Scalar,
-        AttentionVariant::Vec4,
-        AttentionVariant::Subgroup,
-        AttentionVariant::Tiled,
-    ];
+    /// Every variant, in table order (the portable reference first).
+    pub fn all() -> impl Iterator<Item = AttentionVariant> {
+        ATTENTION_KERNELS.iter().map(|k| k.variant)
+    }
+
+    pub fn kernel(self) -> &'static AttentionKernel {
+        &ATTENTION_KERNELS[self as usize]
+    }
 
     /// Whether this variant runs a head of `dim_head` features.
     pub fn fits(self, dim_head: u32) -> bool {
-        match self {
-            AttentionVariant::Scalar => true,
-            AttentionVariant::Vec4 | AttentionVariant::Subgroup => {
-                FAST_DIM_HEADS.contains(&dim_head)
-            }
-            AttentionVariant::Tiled => dim_head <= 64,
+        match self.kernel().heads {
+            Heads::Any => true,
+            Heads::Fast => FAST_DIM_HEADS.contains(&dim_head),
+            Heads::AtMost64 => dim_head <= 64,
         }
+    }
+
+    /// Whether an adapter with (or without) subgroups of 8 lanes can run it.
+    pub fn runs_with(self, subgroups_of_8: bool) -> bool {
+        subgroups_of_8 || !self.kernel().subgroups
     }
 
     /// The variant forced where it fits; else the workgroup tiles on GPUs, the subgroup path
@@ -91,12 +173,7 @@ impl AttentionVariant {
     }
 
     pub fn name(self) -> &'static str {
-        match self {
-            AttentionVariant::Scalar => "scalar",
-            AttentionVariant::Vec4 => "vec4",
-            AttentionVariant::Subgroup => "subgroup",
-            AttentionVariant::Tiled => "tiled",
-        }
+        self.kernel().name
     }
 }
 
@@ -126,23 +203,16 @@ impl KernelOp for AttentionOp {
     }
 
     fn pipeline(&self) -> PipelineSpec {
-        let blocks = vec![("BLOCKS", self.p.dim_head / 16)];
-        let (shader, entry, bindings, constants) = match self.variant {
-            AttentionVariant::Scalar => (&SHADER, "attention", SCALAR_BINDINGS, Vec::new()),
-            AttentionVariant::Vec4 => (&SHADER, "attention_vec4", VEC4_BINDINGS, blocks),
-            AttentionVariant::Subgroup => (
-                &SUBGROUP_SHADER,
-                "attention_subgroup",
-                VEC4_BINDINGS,
-                blocks,
-            ),
-            AttentionVariant::Tiled => (&SHADER, "attention_tiled", SCALAR_BINDINGS, Vec::new()),
+        let kernel = self.variant.kernel();
+        let constants = match kernel.heads {
+            Heads::Fast => vec![("BLOCKS", self.p.dim_head / 16)],
+            Heads::Any | Heads::AtMost64 => Vec::new(),
         };
         PipelineSpec {
-            shader,
-            entry,
+            shader: kernel.shader,
+            entry: kernel.entry,
             constants,
-            bindings,
+            bindings: kernel.bindings,
         }
     }
 
@@ -152,16 +222,12 @@ impl KernelOp for AttentionOp {
 
     fn grid(&self, batch: Batch) -> Grid {
         let p = self.params(batch);
-        match self.variant {
-            AttentionVariant::Subgroup => Grid::Tiles {
+        match self.variant.kernel().queries_per_workgroup {
+            0 => Grid::Flat(p.batch * p.heads * p.tokens),
+            queries => Grid::Tiles {
                 x: 1,
-                y: p.batch * p.heads * p.tokens.div_ceil(8),
+                y: p.batch * p.heads * p.tokens.div_ceil(queries),
             },
-            AttentionVariant::Tiled => Grid::Tiles {
-                x: 1,
-                y: p.batch * p.heads * p.tokens.div_ceil(64),
-            },
-            _ => Grid::Flat(p.batch * p.heads * p.tokens),
         }
     }
 
@@ -180,16 +246,9 @@ impl KernelOp for AttentionOp {
         if !FAST_DIM_HEADS.contains(&self.p.dim_head) {
             return Vec::new();
         }
-        let mut variants = vec![AttentionVariant::Scalar, AttentionVariant::Vec4];
-        if caps.subgroups {
-            variants.push(AttentionVariant::Subgroup);
-        }
-        // The workgroup tiles only where they can win (GPUs), as for the GEMM.
-        if caps.gpu {
-            variants.push(AttentionVariant::Tiled);
-        }
-        variants
-            .into_iter()
+        AttentionVariant::all()
+            .filter(|v| v.runs_with(caps.subgroups) && (caps.gpu || v.kernel().tuned_on_cpu))
+            .filter(|v| v.fits(self.p.dim_head))
             .map(|variant| -> Box<dyn KernelOp> {
                 Box::new(AttentionOp {
                     variant,
@@ -201,9 +260,8 @@ impl KernelOp for AttentionOp {
 }
 
 pub fn catalogue() -> Vec<Interface> {
-    AttentionVariant::ALL
-        .iter()
-        .map(|&variant| Interface {
+    AttentionVariant::all()
+        .map(|variant| Interface {
             spec: AttentionOp {
                 p: AttentionParams {
                     dim_head: 16,
@@ -215,4 +273,18 @@ pub fn catalogue() -> Vec<Interface> {
             params: ParamsLayout::of::<AttentionParams>(),
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_row_of_the_table_is_its_variant_s_with_a_name_of_its_own() {
+        for (i, kernel) in ATTENTION_KERNELS.iter().enumerate() {
+            assert_eq!(kernel.variant as usize, i, "{}", kernel.name);
+            let same = ATTENTION_KERNELS.iter().filter(|k| k.name == kernel.name);
+            assert_eq!(same.count(), 1, "{}", kernel.name);
+        }
+    }
 }

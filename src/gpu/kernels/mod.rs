@@ -207,7 +207,8 @@ impl Act {
 pub const GEMM_VARIANT_ENV: &str = "THERMALLOC_GEMM";
 /// The same for depthwise (`scalar`, `vec4`, `tiled`).
 pub const DEPTHWISE_VARIANT_ENV: &str = "THERMALLOC_DEPTHWISE";
-/// The same for attention (`scalar`, `vec4`, `subgroup`, `tiled`).
+/// The same for attention (a name of [`attention::ATTENTION_KERNELS`]: `scalar`, `vec4`,
+/// `subgroup`, `tiled`).
 pub const ATTENTION_VARIANT_ENV: &str = "THERMALLOC_ATTENTION";
 /// `implicit` or `im2col`: how dense convs run (see [`VariantPolicy::implicit_conv`]).
 pub const CONV_ENV: &str = "THERMALLOC_CONV";
@@ -272,10 +273,8 @@ impl VariantPolicy {
     /// The policy for this adapter, `THERMALLOC_GEMM`, `THERMALLOC_DEPTHWISE` and
     /// `THERMALLOC_ATTENTION` applied.
     pub fn for_adapter(ctx: &GpuContext) -> crate::Result<VariantPolicy> {
-        use attention::AttentionVariant as A;
         use depthwise::DepthwiseVariant as D;
         let has8 = ctx.has_subgroups_of(8);
-        let unsupported: &[&str] = if has8 { &[] } else { &["subgroup"] };
         let adapter = ctx.adapter_name();
         let gemm_names: Vec<_> = (gemm::GEMM_KERNELS.iter())
             .map(|k| (k.name, k.variant))
@@ -290,12 +289,13 @@ impl VariantPolicy {
             ("vec4", D::Vec4),
             ("tiled", D::Tiled),
         ];
-        let attention_names = [
-            ("scalar", A::Scalar),
-            ("vec4", A::Vec4),
-            ("subgroup", A::Subgroup),
-            ("tiled", A::Tiled),
-        ];
+        let attention_names: Vec<_> = (attention::ATTENTION_KERNELS.iter())
+            .map(|k| (k.name, k.variant))
+            .collect();
+        let attention_unsupported: Vec<&str> = (attention::ATTENTION_KERNELS.iter())
+            .filter(|k| !k.variant.runs_with(has8))
+            .map(|k| k.name)
+            .collect();
         let kinds = [
             ("gpu", wgpu::DeviceType::DiscreteGpu),
             ("cpu", wgpu::DeviceType::Cpu),
@@ -313,7 +313,7 @@ impl VariantPolicy {
             forced_attention: forced(
                 ATTENTION_VARIANT_ENV,
                 &attention_names,
-                unsupported,
+                &attention_unsupported,
                 &adapter,
             )?,
             ..VariantPolicy::new(device, has8, forced_gemm)
