@@ -269,6 +269,22 @@ fn forced<V: Copy>(
     }
 }
 
+/// A variant table's (name, variant) choices for [`forced`], and the names of those the
+/// adapter cannot run, from its rows' (name, variant, runs here).
+fn table_choices<V>(
+    rows: impl Iterator<Item = (&'static str, V, bool)>,
+) -> (Vec<(&'static str, V)>, Vec<&'static str>) {
+    let mut choices = Vec::new();
+    let mut unsupported = Vec::new();
+    for (name, variant, runs) in rows {
+        if !runs {
+            unsupported.push(name);
+        }
+        choices.push((name, variant));
+    }
+    (choices, unsupported)
+}
+
 impl VariantPolicy {
     /// The policy for this adapter, `THERMALLOC_GEMM`, `THERMALLOC_DEPTHWISE` and
     /// `THERMALLOC_ATTENTION` applied.
@@ -276,26 +292,19 @@ impl VariantPolicy {
         use depthwise::DepthwiseVariant as D;
         let has8 = ctx.has_subgroups_of(8);
         let adapter = ctx.adapter_name();
-        let gemm_names: Vec<_> = (gemm::GEMM_KERNELS.iter())
-            .map(|k| (k.name, k.variant))
-            .collect();
-        let gemm_unsupported: Vec<&str> = (gemm::GEMM_KERNELS.iter())
-            .filter(|k| !k.variant.runs_with(has8))
-            .map(|k| k.name)
-            .collect();
+        let (gemm_names, gemm_unsupported) = table_choices(
+            (gemm::GEMM_KERNELS.iter()).map(|k| (k.name, k.variant, k.variant.runs_with(has8))),
+        );
         let forced_gemm = forced(GEMM_VARIANT_ENV, &gemm_names, &gemm_unsupported, &adapter)?;
         let depthwise_names = [
             ("scalar", D::Scalar),
             ("vec4", D::Vec4),
             ("tiled", D::Tiled),
         ];
-        let attention_names: Vec<_> = (attention::ATTENTION_KERNELS.iter())
-            .map(|k| (k.name, k.variant))
-            .collect();
-        let attention_unsupported: Vec<&str> = (attention::ATTENTION_KERNELS.iter())
-            .filter(|k| !k.variant.runs_with(has8))
-            .map(|k| k.name)
-            .collect();
+        let (attention_names, attention_unsupported) = table_choices(
+            (attention::ATTENTION_KERNELS.iter())
+                .map(|k| (k.name, k.variant, k.variant.runs_with(has8))),
+        );
         let kinds = [
             ("gpu", wgpu::DeviceType::DiscreteGpu),
             ("cpu", wgpu::DeviceType::Cpu),
