@@ -61,10 +61,10 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
     let has8 = gpu().has_subgroups_of(8);
     let gemms = (GEMM_KERNELS.iter())
         .filter(|k| k.variant.runs_with(has8))
-        .map(|k| ("GEMM", "THERMALLOC_GEMM", k.name));
+        .map(|k| ("GEMM", "THERMALLOC_GEMM", k.row.name));
     let attentions = (ATTENTION_KERNELS.iter())
         .filter(|k| k.variant.runs_with(has8))
-        .map(|k| ("attention", "THERMALLOC_ATTENTION", k.name));
+        .map(|k| ("attention", "THERMALLOC_ATTENTION", k.row.name));
     let mut runs: Vec<(String, Vec<(&str, &str)>)> = gemms
         .chain(attentions)
         .map(|(family, var, name)| (format!("{name} {family}"), vec![off, (var, name)]))

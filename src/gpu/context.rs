@@ -95,6 +95,25 @@ pub fn list_adapters() -> Vec<AdapterListing> {
         .collect()
 }
 
+/// The adapter `find` picks among every adapter's name, or an error saying what is missing
+/// (`missing` of the names) and what there is.
+fn pick_adapter(
+    instance: &wgpu::Instance,
+    find: impl FnOnce(&[String]) -> Option<usize>,
+    missing: impl FnOnce(&[String]) -> String,
+) -> Result<wgpu::Adapter> {
+    let mut all = pollster::block_on(instance.enumerate_adapters(backends()));
+    let names: Vec<String> = all.iter().map(|a| a.get_info().name).collect();
+    match find(&names) {
+        Some(at) => Ok(all.swap_remove(at)),
+        None if names.is_empty() => Err(Error::NoAdapter(NO_ADAPTER_HELP.to_string())),
+        None => Err(Error::NoAdapter(format!(
+            "{}; found {names:?}",
+            missing(&names)
+        ))),
+    }
+}
+
 impl GpuContext {
     /// Opens the adapter named by `wanted` (a substring), or the `index`-th of
     /// [`list_adapters`], else `THERMALLOC_ADAPTER`, else the highest-performance one.
@@ -117,32 +136,23 @@ impl GpuContext {
                 }))
                 .map_err(|_| Error::NoAdapter(NO_ADAPTER_HELP.to_string()))?
             }
-            (name, index) => {
-                let mut all = pollster::block_on(instance.enumerate_adapters(backends()));
-                let names: Vec<String> = all.iter().map(|a| a.get_info().name).collect();
-                let (found, missing) = match (name, index) {
-                    (Some(name), _) => {
-                        let wanted = name.to_lowercase();
-                        let at = names
+            (Some(name), None) => {
+                let wanted = name.to_lowercase();
+                pick_adapter(
+                    &instance,
+                    |names| {
+                        names
                             .iter()
-                            .position(|n| n.to_lowercase().contains(&wanted));
-                        (at, format!("no adapter matches {ADAPTER_ENV}={name:?}"))
-                    }
-                    (None, i) => {
-                        let i = i.expect("matched above");
-                        let past =
-                            format!("adapter index {i} is past the {} adapters", names.len());
-                        ((i < all.len()).then_some(i), past)
-                    }
-                };
-                match found {
-                    Some(at) => all.swap_remove(at),
-                    None if names.is_empty() => {
-                        return Err(Error::NoAdapter(NO_ADAPTER_HELP.to_string()))
-                    }
-                    None => return Err(Error::NoAdapter(format!("{missing}; found {names:?}"))),
-                }
+                            .position(|n| n.to_lowercase().contains(&wanted))
+                    },
+                    |_| format!("no adapter matches {ADAPTER_ENV}={name:?}"),
+                )?
             }
+            (None, Some(i)) => pick_adapter(
+                &instance,
+                |names| (i < names.len()).then_some(i),
+                |names| format!("adapter index {i} is past the {} adapters", names.len()),
+            )?,
         };
         let info = adapter.get_info();
         let limits = adapter.limits();

@@ -5,6 +5,7 @@ use crate::gpu::graph::{Graph, Plan};
 use crate::gpu::kernels::VariantPolicy;
 use crate::gpu::lowering::build_graph;
 use crate::gpu::precision::Precision;
+use crate::model::config::Config;
 use crate::model::Model;
 
 /// GPU memory of one planned graph.
@@ -18,20 +19,21 @@ pub struct MemoryFigures {
 }
 
 impl MemoryFigures {
-    /// The figures of `plan` for `graph`, whose weights are `weight_floats` long.
+    /// The figures of `plan` for `graph` and its `weights`, at `config`'s input size.
     pub(crate) fn of(
         graph: &Graph,
         plan: &Plan,
-        weight_floats: &[usize],
-        input_pixels: usize,
+        weights: &[(String, Vec<f32>)],
+        config: &Config,
         precision: Precision,
     ) -> MemoryFigures {
-        let stored = graph.weight_precisions(weight_floats.len(), precision);
+        let pixels = config.input_height * config.input_width;
+        let stored = graph.weight_precisions(weights.len(), precision);
         MemoryFigures {
-            activations_per_frame: plan.activation_bytes_per_frame(input_pixels),
-            largest_buffer_per_frame: plan.largest_buffer_per_frame(input_pixels),
-            weights: (weight_floats.iter().zip(stored))
-                .map(|(&n, s)| (n * s.bytes()) as u64)
+            activations_per_frame: plan.activation_bytes_per_frame(pixels),
+            largest_buffer_per_frame: plan.largest_buffer_per_frame(pixels),
+            weights: (weights.iter().zip(stored))
+                .map(|((_, d), s)| (d.len() * s.bytes()) as u64)
                 .sum(),
         }
     }
@@ -41,13 +43,11 @@ impl MemoryFigures {
 pub fn memory_figures(model: &Model, policy: VariantPolicy, precision: Precision) -> MemoryFigures {
     let built = build_graph(model, policy);
     let plan = built.graph.plan(&[built.pose], precision);
-    let floats: Vec<usize> = built.weights.iter().map(|(_, d)| d.len()).collect();
-    let c = &model.config;
     MemoryFigures::of(
         &built.graph,
         &plan,
-        &floats,
-        c.input_height * c.input_width,
+        &built.weights,
+        &model.config,
         precision,
     )
 }

@@ -119,14 +119,7 @@ impl GpuEngine {
         let plan = graph.plan(&kept, precision);
         let limit = ctx.max_binding_bytes();
         let c = &model.config;
-        let floats: Vec<usize> = weight_data.iter().map(|(_, d)| d.len()).collect();
-        let memory = MemoryFigures::of(
-            &graph,
-            &plan,
-            &floats,
-            c.input_height * c.input_width,
-            precision,
-        );
+        let memory = MemoryFigures::of(&graph, &plan, &weight_data, c, precision);
         let per_frame = memory.largest_buffer_per_frame;
         let fits = (limit / per_frame) as usize;
         if fits == 0 {

@@ -2,7 +2,8 @@
 //! to_qkv output, online softmax, no N×N matrix.
 
 use super::{
-    bytes, f32_bytes, params, Batch, Capabilities, Interface, KernelOp, ParamsLayout, VariantPolicy,
+    bytes, f32_bytes, params, Batch, Capabilities, Interface, KernelOp, ParamsLayout,
+    VariantPolicy, VariantRow,
 };
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
@@ -66,70 +67,70 @@ enum Heads {
 /// [`AttentionVariant`] naming the row).
 pub struct AttentionKernel {
     pub variant: AttentionVariant,
-    /// Its one name, everywhere.
-    pub name: &'static str,
-    pub summary: &'static str,
-    shader: &'static Shader,
-    entry: &'static str,
-    bindings: &'static [(u32, Access)],
+    /// What every family's row says: name, entry point, adapter needs.
+    pub row: VariantRow,
     heads: Heads,
     /// Queries per workgroup in the `Tiles` dispatch; 0: one query per invocation, flat.
     queries_per_workgroup: u32,
-    /// Needs subgroups of at least 8 lanes.
-    pub subgroups: bool,
-    /// Worth timing on a CPU adapter (the workgroup-memory kernel is not, on llvmpipe).
-    pub tuned_on_cpu: bool,
 }
 
 pub static ATTENTION_KERNELS: [AttentionKernel; 4] = [
     AttentionKernel {
         variant: AttentionVariant::Scalar,
-        name: "scalar",
-        summary: "any dim_head, one query per invocation",
-        shader: &SHADER,
-        entry: "attention",
-        bindings: SCALAR_BINDINGS,
+        row: VariantRow {
+            name: "scalar",
+            summary: "any dim_head, one query per invocation",
+            shader: &SHADER,
+            entry: "attention",
+            bindings: SCALAR_BINDINGS,
+            subgroups: false,
+            tuned_on_cpu: true,
+        },
         heads: Heads::Any,
         queries_per_workgroup: 0,
-        subgroups: false,
-        tuned_on_cpu: true,
     },
     AttentionKernel {
         variant: AttentionVariant::Vec4,
-        name: "vec4",
-        summary: "dim_head 16, 32 or 64, q and the running output in matrices",
-        shader: &SHADER,
-        entry: "attention_vec4",
-        bindings: VEC4_BINDINGS,
+        row: VariantRow {
+            name: "vec4",
+            summary: "dim_head 16, 32 or 64, q and the running output in matrices",
+            shader: &SHADER,
+            entry: "attention_vec4",
+            bindings: VEC4_BINDINGS,
+            subgroups: false,
+            tuned_on_cpu: true,
+        },
         heads: Heads::Fast,
         queries_per_workgroup: 0,
-        subgroups: false,
-        tuned_on_cpu: true,
     },
     AttentionKernel {
         variant: AttentionVariant::Subgroup,
-        name: "subgroup",
-        summary: "8 queries of one head per subgroup, keys and values broadcast",
-        shader: &SUBGROUP_SHADER,
-        entry: "attention_subgroup",
-        bindings: VEC4_BINDINGS,
+        row: VariantRow {
+            name: "subgroup",
+            summary: "8 queries of one head per subgroup, keys and values broadcast",
+            shader: &SUBGROUP_SHADER,
+            entry: "attention_subgroup",
+            bindings: VEC4_BINDINGS,
+            subgroups: true,
+            tuned_on_cpu: true,
+        },
         heads: Heads::Fast,
         queries_per_workgroup: 8,
-        subgroups: true,
-        tuned_on_cpu: true,
     },
     AttentionKernel {
         variant: AttentionVariant::Tiled,
-        name: "tiled",
-        summary: "for GPUs, dim_head ≤ 64: 64 queries per workgroup, keys and values \
-                  through workgroup memory 16 tokens at a time",
-        shader: &SHADER,
-        entry: "attention_tiled",
-        bindings: SCALAR_BINDINGS,
+        row: VariantRow {
+            name: "tiled",
+            summary: "for GPUs, dim_head ≤ 64: 64 queries per workgroup, keys and values \
+                      through workgroup memory 16 tokens at a time",
+            shader: &SHADER,
+            entry: "attention_tiled",
+            bindings: SCALAR_BINDINGS,
+            subgroups: false,
+            tuned_on_cpu: false,
+        },
         heads: Heads::AtMost64,
         queries_per_workgroup: 64,
-        subgroups: false,
-        tuned_on_cpu: false,
     },
 ];
 
@@ -154,7 +155,7 @@ impl AttentionVariant {
 
     /// Whether an adapter with (or without) subgroups of 8 lanes can run it.
     pub fn runs_with(self, subgroups_of_8: bool) -> bool {
-        subgroups_of_8 || !self.kernel().subgroups
+        self.kernel().row.runs_with(subgroups_of_8)
     }
 
     /// The variant forced where it fits; else the workgroup tiles on GPUs, the subgroup path
@@ -173,7 +174,7 @@ impl AttentionVariant {
     }
 
     pub fn name(self) -> &'static str {
-        self.kernel().name
+        self.kernel().row.name
     }
 }
 
@@ -209,10 +210,10 @@ impl KernelOp for AttentionOp {
             Heads::Any | Heads::AtMost64 => Vec::new(),
         };
         PipelineSpec {
-            shader: kernel.shader,
-            entry: kernel.entry,
+            shader: kernel.row.shader,
+            entry: kernel.row.entry,
             constants,
-            bindings: kernel.bindings,
+            bindings: kernel.row.bindings,
         }
     }
 
@@ -247,7 +248,7 @@ impl KernelOp for AttentionOp {
             return Vec::new();
         }
         AttentionVariant::all()
-            .filter(|v| v.runs_with(caps.subgroups) && (caps.gpu || v.kernel().tuned_on_cpu))
+            .filter(|v| v.kernel().row.tuned_on(caps))
             .filter(|v| v.fits(self.p.dim_head))
             .map(|variant| -> Box<dyn KernelOp> {
                 Box::new(AttentionOp {
@@ -273,18 +274,4 @@ pub fn catalogue() -> Vec<Interface> {
             params: ParamsLayout::of::<AttentionParams>(),
         })
         .collect()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn each_row_of_the_table_is_its_variant_s_with_a_name_of_its_own() {
-        for (i, kernel) in ATTENTION_KERNELS.iter().enumerate() {
-            assert_eq!(kernel.variant as usize, i, "{}", kernel.name);
-            let same = ATTENTION_KERNELS.iter().filter(|k| k.name == kernel.name);
-            assert_eq!(same.count(), 1, "{}", kernel.name);
-        }
-    }
 }

@@ -3,7 +3,7 @@
 
 use super::{
     bytes, f32_bytes, params, Act, Batch, Capabilities, Interface, KernelOp, ParamsLayout,
-    VariantPolicy,
+    VariantPolicy, VariantRow,
 };
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
@@ -86,94 +86,95 @@ enum Cover {
 /// and a row here (and a case of [`GemmVariant`] naming the row).
 pub struct GemmKernel {
     pub variant: GemmVariant,
-    /// Its one name, everywhere.
-    pub name: &'static str,
-    pub summary: &'static str,
-    shader: &'static Shader,
-    entry: &'static str,
-    bindings: &'static [(u32, Access)],
+    /// What every family's row says: name, entry point, adapter needs.
+    pub row: VariantRow,
     cover: Cover,
     /// Needs k and n multiples of 4.
     pub vec4: bool,
-    /// Needs subgroups of at least 8 lanes.
-    pub subgroups: bool,
-    /// Worth timing on a CPU adapter: the workgroup-memory kernel is an order of magnitude
-    /// slower on llvmpipe and would only cost tuning time there (it still runs correctly).
-    pub tuned_on_cpu: bool,
 }
 
 pub static GEMM_KERNELS: [GemmKernel; 5] = [
     GemmKernel {
         variant: GemmVariant::Scalar,
-        name: "scalar",
-        summary: "any shape: a 4×4 tile of scalar loads",
-        shader: &SHADER,
-        entry: "gemm",
-        bindings: SCALAR_BINDINGS,
+        row: VariantRow {
+            name: "scalar",
+            summary: "any shape: a 4×4 tile of scalar loads",
+            shader: &SHADER,
+            entry: "gemm",
+            bindings: SCALAR_BINDINGS,
+            subgroups: false,
+            tuned_on_cpu: true,
+        },
         cover: Cover::Scalar,
         vec4: false,
-        subgroups: false,
-        tuned_on_cpu: true,
     },
     GemmKernel {
         variant: GemmVariant::Vec4Narrow,
-        name: "vec4_narrow",
-        summary: "4 rows × 8 columns per invocation (n/4 not a multiple of 4)",
-        shader: &SHADER,
-        entry: "gemm_vec4_narrow",
-        bindings: VEC4_BINDINGS,
+        row: VariantRow {
+            name: "vec4_narrow",
+            summary: "4 rows × 8 columns per invocation (n/4 not a multiple of 4)",
+            shader: &SHADER,
+            entry: "gemm_vec4_narrow",
+            bindings: VEC4_BINDINGS,
+            subgroups: false,
+            tuned_on_cpu: true,
+        },
         cover: Cover::Rows {
             rows: 4,
             column_vec4s: 2,
             workgroup: 64,
         },
         vec4: true,
-        subgroups: false,
-        tuned_on_cpu: true,
     },
     GemmKernel {
         variant: GemmVariant::Vec4Wide,
-        name: "vec4_wide",
-        summary: "8 rows × 32 columns per invocation",
-        shader: &SHADER,
-        entry: "gemm_vec4_wide",
-        bindings: VEC4_BINDINGS,
+        row: VariantRow {
+            name: "vec4_wide",
+            summary: "8 rows × 32 columns per invocation",
+            shader: &SHADER,
+            entry: "gemm_vec4_wide",
+            bindings: VEC4_BINDINGS,
+            subgroups: false,
+            tuned_on_cpu: true,
+        },
         cover: Cover::Rows {
             rows: 8,
             column_vec4s: 8,
             workgroup: 64,
         },
         vec4: true,
-        subgroups: false,
-        tuned_on_cpu: true,
     },
     GemmKernel {
         variant: GemmVariant::Subgroup,
-        name: "subgroup",
-        summary: "8 rows × 32 columns, weights loaded once per subgroup and broadcast",
-        shader: &SUBGROUP_SHADER,
-        entry: "gemm_subgroup",
-        bindings: VEC4_BINDINGS,
+        row: VariantRow {
+            name: "subgroup",
+            summary: "8 rows × 32 columns, weights loaded once per subgroup and broadcast",
+            shader: &SUBGROUP_SHADER,
+            entry: "gemm_subgroup",
+            bindings: VEC4_BINDINGS,
+            subgroups: true,
+            tuned_on_cpu: true,
+        },
         cover: Cover::Rows {
             rows: 8,
             column_vec4s: 8,
             workgroup: 8,
         },
         vec4: true,
-        subgroups: true,
-        tuned_on_cpu: true,
     },
     GemmKernel {
         variant: GemmVariant::Tiled,
-        name: "tiled",
-        summary: "for GPUs: 64 × 64 blocks through workgroup memory",
-        shader: &SHADER,
-        entry: "gemm_tiled",
-        bindings: VEC4_BINDINGS,
+        row: VariantRow {
+            name: "tiled",
+            summary: "for GPUs: 64 × 64 blocks through workgroup memory",
+            shader: &SHADER,
+            entry: "gemm_tiled",
+            bindings: VEC4_BINDINGS,
+            subgroups: false,
+            tuned_on_cpu: false,
+        },
         cover: Cover::Blocks,
         vec4: true,
-        subgroups: false,
-        tuned_on_cpu: false,
     },
 ];
 
@@ -230,11 +231,11 @@ impl GemmVariant {
 
     /// Whether an adapter with (or without) subgroups of 8 lanes can run it.
     pub fn runs_with(self, subgroups_of_8: bool) -> bool {
-        subgroups_of_8 || !self.kernel().subgroups
+        self.kernel().row.runs_with(subgroups_of_8)
     }
 
     pub fn name(self) -> &'static str {
-        self.kernel().name
+        self.kernel().row.name
     }
 }
 
@@ -278,14 +279,14 @@ impl KernelOp for GemmOp {
     fn pipeline(&self) -> PipelineSpec {
         let kernel = self.variant.kernel();
         PipelineSpec {
-            shader: kernel.shader,
-            entry: kernel.entry,
+            shader: kernel.row.shader,
+            entry: kernel.row.entry,
             constants: vec![
                 self.act.constant(),
                 ("NORM", self.norm as u32),
                 ("SHORTCUT", (self.residual == Residual::Shortcut) as u32),
             ],
-            bindings: kernel.bindings,
+            bindings: kernel.row.bindings,
         }
     }
 
@@ -333,9 +334,8 @@ impl KernelOp for GemmOp {
     }
 
     fn candidates(&self, caps: Capabilities) -> Vec<Box<dyn KernelOp>> {
-        let worth = |v: &GemmVariant| caps.gpu || v.kernel().tuned_on_cpu;
         let fitting: Vec<GemmVariant> = GemmVariant::all()
-            .filter(|v| v.fits(self.p.n, self.p.k) && v.runs_with(caps.subgroups) && worth(v))
+            .filter(|v| v.fits(self.p.n, self.p.k) && v.kernel().row.tuned_on(caps))
             .collect();
         if fitting.len() < 2 {
             return Vec::new();
@@ -387,15 +387,6 @@ mod tests {
         let cpu = VariantPolicy::new(Cpu, false, None);
         assert_eq!(GemmVariant::choose(80, 480, cpu), GemmVariant::Vec4Wide);
         assert_eq!(GemmVariant::choose(24, 480, cpu), GemmVariant::Vec4Narrow);
-    }
-
-    #[test]
-    fn each_row_of_the_table_is_its_variant_s_with_a_name_of_its_own() {
-        for (i, kernel) in GEMM_KERNELS.iter().enumerate() {
-            assert_eq!(kernel.variant as usize, i, "{}", kernel.name);
-            let same = GEMM_KERNELS.iter().filter(|k| k.name == kernel.name);
-            assert_eq!(same.count(), 1, "{}", kernel.name);
-        }
     }
 
     #[test]

@@ -19,7 +19,7 @@ pub mod squeeze_excite;
 pub mod stem;
 
 use crate::gpu::context::GpuContext;
-use crate::gpu::pipeline::{Grid, PipelineSpec, Shader};
+use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 use crate::gpu::Precision;
 
 /// The batch an op is dispatched for.
@@ -76,6 +76,34 @@ pub trait KernelOp: std::fmt::Debug + Send + Sync {
     /// the tuner; empty where there is nothing to choose.
     fn candidates(&self, _caps: Capabilities) -> Vec<Box<dyn KernelOp>> {
         Vec::new()
+    }
+}
+
+/// What a variant table's row says of its variant, whatever the family: a family's row is
+/// this and what only that family needs (its shapes, its dispatch).
+pub struct VariantRow {
+    /// Its one name: the environment, profiles, the timing cache, the README.
+    pub name: &'static str,
+    pub summary: &'static str,
+    pub shader: &'static Shader,
+    pub entry: &'static str,
+    pub bindings: &'static [(u32, Access)],
+    /// Needs subgroups of at least 8 lanes.
+    pub subgroups: bool,
+    /// Worth timing on a CPU adapter: the workgroup-memory kernels are an order of magnitude
+    /// slower on llvmpipe and would only cost tuning time there (they still run correctly).
+    pub tuned_on_cpu: bool,
+}
+
+impl VariantRow {
+    /// Whether an adapter with (or without) subgroups of 8 lanes can run it.
+    pub fn runs_with(&self, subgroups_of_8: bool) -> bool {
+        subgroups_of_8 || !self.subgroups
+    }
+
+    /// Whether the tuner times it on an adapter of these capabilities.
+    pub fn tuned_on(&self, caps: Capabilities) -> bool {
+        self.runs_with(caps.subgroups) && (caps.gpu || self.tuned_on_cpu)
     }
 }
 
@@ -269,18 +297,19 @@ fn forced<V: Copy>(
     }
 }
 
-/// A variant table's (name, variant) choices for [`forced`], and the names of those the
-/// adapter cannot run, from its rows' (name, variant, runs here).
+/// A variant table's (name, variant) choices for [`forced`], and the names of those an adapter
+/// with (or without) subgroups of 8 lanes cannot run.
 fn table_choices<V>(
-    rows: impl Iterator<Item = (&'static str, V, bool)>,
+    rows: impl Iterator<Item = (&'static VariantRow, V)>,
+    subgroups_of_8: bool,
 ) -> (Vec<(&'static str, V)>, Vec<&'static str>) {
     let mut choices = Vec::new();
     let mut unsupported = Vec::new();
-    for (name, variant, runs) in rows {
-        if !runs {
-            unsupported.push(name);
+    for (row, variant) in rows {
+        if !row.runs_with(subgroups_of_8) {
+            unsupported.push(row.name);
         }
-        choices.push((name, variant));
+        choices.push((row.name, variant));
     }
     (choices, unsupported)
 }
@@ -292,9 +321,8 @@ impl VariantPolicy {
         use depthwise::DepthwiseVariant as D;
         let has8 = ctx.has_subgroups_of(8);
         let adapter = ctx.adapter_name();
-        let (gemm_names, gemm_unsupported) = table_choices(
-            (gemm::GEMM_KERNELS.iter()).map(|k| (k.name, k.variant, k.variant.runs_with(has8))),
-        );
+        let (gemm_names, gemm_unsupported) =
+            table_choices(gemm::GEMM_KERNELS.iter().map(|k| (&k.row, k.variant)), has8);
         let forced_gemm = forced(GEMM_VARIANT_ENV, &gemm_names, &gemm_unsupported, &adapter)?;
         let depthwise_names = [
             ("scalar", D::Scalar),
@@ -302,8 +330,8 @@ impl VariantPolicy {
             ("tiled", D::Tiled),
         ];
         let (attention_names, attention_unsupported) = table_choices(
-            (attention::ATTENTION_KERNELS.iter())
-                .map(|k| (k.name, k.variant, k.variant.runs_with(has8))),
+            (attention::ATTENTION_KERNELS.iter()).map(|k| (&k.row, k.variant)),
+            has8,
         );
         let kinds = [
             ("gpu", wgpu::DeviceType::DiscreteGpu),
@@ -358,4 +386,27 @@ fn bytes<P: bytemuck::Pod>(p: &P) -> Vec<u8> {
 /// Bytes of `floats` f32 values.
 fn f32_bytes(floats: u64) -> u64 {
     4 * floats
+}
+
+#[cfg(test)]
+mod tests {
+    /// Each row of a variant table sits at its variant's index, with a name of its own.
+    fn check_table(rows: &[(usize, &str)]) {
+        for (i, &(variant, name)) in rows.iter().enumerate() {
+            assert_eq!(variant, i, "{name}");
+            assert_eq!(rows.iter().filter(|r| r.1 == name).count(), 1, "{name}");
+        }
+    }
+
+    #[test]
+    fn each_row_of_a_table_is_its_variant_s_with_a_name_of_its_own() {
+        let gemm: Vec<_> = (super::gemm::GEMM_KERNELS.iter())
+            .map(|k| (k.variant as usize, k.row.name))
+            .collect();
+        check_table(&gemm);
+        let attention: Vec<_> = (super::attention::ATTENTION_KERNELS.iter())
+            .map(|k| (k.variant as usize, k.row.name))
+            .collect();
+        check_table(&attention);
+    }
 }
