@@ -23,6 +23,25 @@ struct SeParams {
 @group(0) @binding(9) var<storage, read> b2: array<real>;
 @group(0) @binding(10) var<storage, read_write> gate_out: array<real>;
 
+// Σ over pixels first, first + stride, … of x[b, :, :, c] in blocks of 16 additions inside blocks
+// of 256, so rounding grows with pixels/256 + 32 additions rather than with the pixels (tens of
+// thousands in the early blocks at 270×480, all of one sign after SiLU).
+fn pixel_sum(b: u32, c: u32, first: u32, stride: u32) -> f32 {
+    var sum = 0.0;
+    for (var i0 = first; i0 < p.pixels; i0 += 256u * stride) {
+        var block = 0.0;
+        for (var i1 = i0; i1 < min(i0 + 256u * stride, p.pixels); i1 += 16u * stride) {
+            var part = 0.0;
+            for (var i = i1; i < min(i1 + 16u * stride, p.pixels); i += stride) {
+                part += f32(x[(b * p.pixels + i) * p.channels + c]);
+            }
+            block += part;
+        }
+        sum += block;
+    }
+    return sum;
+}
+
 @compute @workgroup_size(64)
 fn se_mean(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
            @builtin(local_invocation_id) lid: vec3<u32>) {
@@ -32,11 +51,7 @@ fn se_mean(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
     }
     let c = id % p.channels;
     let b = id / p.channels;
-    var sum = 0.0;
-    for (var i = 0u; i < p.pixels; i++) {
-        sum += f32(x[(b * p.pixels + i) * p.channels + c]);
-    }
-    pooled_out[id] = real(sum / f32(p.pixels));
+    pooled_out[id] = real(pixel_sum(b, c, 0u, 1u) / f32(p.pixels));
 }
 
 @compute @workgroup_size(64)
@@ -114,9 +129,7 @@ fn se_mean_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
     let part = t / 64u;
     var sum = 0.0;
     if (c < p.channels) {
-        for (var i = part; i < p.pixels; i += 4u) {
-            sum += f32(x[(b * p.pixels + i) * p.channels + c]);
-        }
+        sum = pixel_sum(b, c, part, 4u);
     }
     se_partial[t] = sum;
     workgroupBarrier();

@@ -521,6 +521,45 @@ fn squeeze_excite_gate_matches_reference() {
     }
 }
 
+/// The SE mean of an early block at 270×480 (135×240 pixels, all positive after SiLU): summed
+/// one after another, f32 rounding grows with the 32400 additions (5.2e-6 relative here); in
+/// blocks of 16 and 256 it was 3.3e-7.
+#[test]
+fn squeeze_excite_mean_of_many_pixels_keeps_f32_precision() {
+    let ctx = gpu();
+    let cache = PipelineCache::default();
+    let s = Store {
+        ctx: &ctx,
+        precision: thermalloc::gpu::Precision::F32,
+    };
+    let (n, c, h, w) = (2, 19, 135, 240);
+    let mut r = rng(51);
+    let values: Vec<f32> = random(&mut r, n * c * h * w, 1.0)
+        .iter()
+        .map(|v| v.abs() + 0.5)
+        .collect();
+    let x = Tensor4::from_nhwc(n, h, w, c, &values);
+    let want = ops::mean_hw(&x);
+    let p = SeParams {
+        batch: n as u32,
+        pixels: (h * w) as u32,
+        channels: c as u32,
+        squeeze: 1,
+    };
+    let xb = s.input("x", &values);
+    for stage in [SeStage::Mean, SeStage::MeanTiled] {
+        let pooled = s.poisoned(n * c);
+        s.run(
+            &cache,
+            &SeOp { p, stage },
+            Batch::of(n as u32),
+            &[&xb, &pooled],
+        );
+        let what = format!("se {stage:?} over {h}x{w} pixels");
+        assert_close(&what, &s.read(&pooled, n * c), &want, 1e-6);
+    }
+}
+
 #[test]
 fn layernorm_matches_reference() {
     let ctx = gpu();
