@@ -9,6 +9,7 @@ use crate::common;
 use common::*;
 use thermalloc::data::test_frames::synthetic_frame;
 use thermalloc::gpu::kernels::attention::ATTENTION_KERNELS;
+use thermalloc::gpu::kernels::depthwise::DEPTHWISE_KERNELS;
 use thermalloc::gpu::kernels::gemm::GEMM_KERNELS;
 use thermalloc::model::fixtures::{random_model, save, state_dict};
 use thermalloc::model::Naming;
@@ -56,7 +57,7 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
     };
     let want = infer(&[], "cpu", "f32");
     let off = ("THERMALLOC_TUNE", "off");
-    // Every GEMM and attention variant of their tables the adapter can run, then the other
+    // Every GEMM, attention and depthwise variant of their tables the adapter can run, then the other
     // choices.
     let has8 = gpu().has_subgroups_of(8);
     let gemms = (GEMM_KERNELS.iter())
@@ -65,15 +66,15 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
     let attentions = (ATTENTION_KERNELS.iter())
         .filter(|k| k.variant.runs_with(has8))
         .map(|k| ("attention", "THERMALLOC_ATTENTION", k.row.name));
+    let depthwises = (DEPTHWISE_KERNELS.iter())
+        .filter(|k| k.row.runs_with(has8))
+        .map(|k| ("depthwise", "THERMALLOC_DEPTHWISE", k.row.name));
     let mut runs: Vec<(String, Vec<(&str, &str)>)> = gemms
         .chain(attentions)
+        .chain(depthwises)
         .map(|(family, var, name)| (format!("{name} {family}"), vec![off, (var, name)]))
         .collect();
     for (what, env) in [
-        (
-            "tiled depthwise",
-            vec![off, ("THERMALLOC_DEPTHWISE", "tiled")],
-        ),
         // Every GPU choice at once: tiled GEMM, depthwise, attention and SE mean.
         ("GPU policy", vec![off, ("THERMALLOC_POLICY", "gpu")]),
         ("tuned", vec![("THERMALLOC_TUNE", "full")]),

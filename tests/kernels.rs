@@ -360,7 +360,7 @@ fn depthwise_matches_grouped_conv2d_bn_and_activation() {
                 DepthwiseVariant::choose(&p, Default::default()) == DepthwiseVariant::Vec4,
                 c % 4 == 0
             );
-            for variant in DepthwiseVariant::ALL.into_iter().filter(|v| v.fits(&p)) {
+            for variant in DepthwiseVariant::all().filter(|v| v.fits(&p)) {
                 let op = DepthwiseOp { p, act, variant };
                 let out = s.poisoned(n * oh * ow * c);
                 s.run(&cache, &op, Batch::of(n as u32), &[&xb, &wb, &bb, &out]);

@@ -358,3 +358,39 @@ fn tuning_records_count_the_bytes_of_the_stored_precision() {
         assert_eq!(h.bytes * 2, f.bytes, "{}", f.op);
     }
 }
+
+/// The stages flow one way: tuning chooses the kernels the runtime runs and leaves the graph as
+/// lowering made it (before, the tuner swapped kernels inside the planned graph).
+#[test]
+fn tuning_picks_kernels_without_changing_the_lowered_graph() {
+    use thermalloc::gpu::kernels::VariantPolicy;
+    use thermalloc::gpu::lowering::build_graph;
+    use thermalloc::gpu::{GpuEngine, Precision};
+    let dir = temp_dir("tune-stages");
+    let model = random_model(&tiny_config(), TINY_SEED);
+    let mut options = tuning(TuneMode::Full, &dir);
+    options.slow_variant = Some("depthwise/vec4".into());
+    let ctx = gpu();
+    let lowered = build_graph(&model, VariantPolicy::for_adapter(&ctx).unwrap()).graph;
+    let mut engine = GpuEngine::build(ctx, &model, 3, &[], Precision::F32, &options).unwrap();
+    let ran: Vec<(String, &str, &str)> = (engine.variants().into_iter())
+        .map(|(label, family, variant)| (label.to_string(), family, variant))
+        .collect();
+    assert_eq!(engine.graph.ops.len(), lowered.ops.len());
+    assert_eq!(ran.len(), lowered.ops.len());
+    let mut slowed = 0;
+    for ((op, fresh), (label, family, variant)) in
+        engine.graph.ops.iter().zip(&lowered.ops).zip(&ran)
+    {
+        let lowered_as = (fresh.label.as_str(), fresh.kernel.variant());
+        assert_eq!((op.label.as_str(), op.kernel.variant()), lowered_as);
+        assert_eq!(label, &op.label);
+        if *family == "depthwise" && op.kernel.variant() == "vec4" {
+            assert_eq!(*variant, "scalar", "{label} runs the slowed vec4");
+            slowed += 1;
+        }
+    }
+    assert!(slowed > 0, "the tiny model lowers no vec4 depthwise");
+    let poses = engine.infer(&frames()).unwrap();
+    assert_poses_close("tuned runtime", &poses, &reference(), 1e-4);
+}

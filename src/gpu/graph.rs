@@ -3,6 +3,7 @@
 //! family.
 
 use crate::gpu::kernels::KernelOp;
+use crate::gpu::picks::Picks;
 use crate::gpu::pipeline::Access;
 use crate::gpu::precision::Precision;
 
@@ -107,13 +108,18 @@ impl Graph {
         });
     }
 
-    /// How each of `weights` weight buffers is stored in a graph of `precision`: f32 where an
-    /// op binds it as a uniform (a uniform array's elements are 16-byte aligned, so the kernels
-    /// that want one take f32 vec4s), else `precision`.
-    pub fn weight_precisions(&self, weights: usize, precision: Precision) -> Vec<Precision> {
+    /// How each of `weights` weight buffers is stored in a graph of `precision`: f32 where the
+    /// op's picked kernel binds it as a uniform (a uniform array's elements are 16-byte aligned,
+    /// so the kernels that want one take f32 vec4s), else `precision`.
+    pub fn weight_precisions(
+        &self,
+        picks: &Picks,
+        weights: usize,
+        precision: Precision,
+    ) -> Vec<Precision> {
         let mut stored = vec![precision; weights];
-        for op in &self.ops {
-            let bindings = op.kernel.pipeline().bindings;
+        for (op, kernel) in self.ops.iter().zip(picks.kernels(self)) {
+            let bindings = kernel.pipeline().bindings;
             for (arg, &(_, access)) in op.args.iter().zip(bindings) {
                 if let (Arg::Weight(w), Access::Uniform) = (arg, access) {
                     stored[*w] = Precision::F32;

@@ -4,6 +4,7 @@
 use crate::gpu::graph::{Graph, Plan};
 use crate::gpu::kernels::VariantPolicy;
 use crate::gpu::lowering::build_graph;
+use crate::gpu::picks::Picks;
 use crate::gpu::precision::Precision;
 use crate::model::config::Config;
 use crate::model::Model;
@@ -19,16 +20,18 @@ pub struct MemoryFigures {
 }
 
 impl MemoryFigures {
-    /// The figures of `plan` for `graph` and its `weights`, at `config`'s input size.
+    /// The figures of `plan` for `graph` running `picks`, and its `weights`, at `config`'s
+    /// input size.
     pub(crate) fn of(
         graph: &Graph,
+        picks: &Picks,
         plan: &Plan,
         weights: &[(String, Vec<f32>)],
         config: &Config,
         precision: Precision,
     ) -> MemoryFigures {
         let pixels = config.input_height * config.input_width;
-        let stored = graph.weight_precisions(weights.len(), precision);
+        let stored = graph.weight_precisions(picks, weights.len(), precision);
         MemoryFigures {
             activations_per_frame: plan.activation_bytes_per_frame(pixels),
             largest_buffer_per_frame: plan.largest_buffer_per_frame(pixels),
@@ -45,6 +48,7 @@ pub fn memory_figures(model: &Model, policy: VariantPolicy, precision: Precision
     let plan = built.graph.plan(&[built.pose], precision);
     MemoryFigures::of(
         &built.graph,
+        &Picks::fixed(&built.graph),
         &plan,
         &built.weights,
         &model.config,

@@ -47,12 +47,12 @@ impl GpuEngine {
             .enumerate()
             .map(|(i, op)| OpTiming {
                 label: op.label.clone(),
-                family: op.kernel.family(),
+                family: self.kernel(i).family(),
                 kernel: self.pipelines[i].label,
-                variant: op.kernel.variant(),
+                variant: self.kernel(i).variant(),
                 seconds: ticks[i + 1].saturating_sub(ticks[i]) as f64 * period * 1e-9,
-                flops: op.kernel.flops_per_image() * b,
-                bytes: op.kernel.bytes(batch, self.precision),
+                flops: self.kernel(i).flops_per_image() * b,
+                bytes: self.kernel(i).bytes(batch, self.precision),
             })
             .collect())
     }

@@ -7,15 +7,14 @@ use crate::error::{Error, Result};
 use crate::gpu::context::GpuContext;
 use crate::gpu::graph::{Arg, Graph, IoBuffer, Plan, TensorId};
 use crate::gpu::kernels::preprocess::FrameInfo;
-use crate::gpu::kernels::{Batch, VariantPolicy};
-use crate::gpu::lowering::{build_graph, BuiltGraph};
+use crate::gpu::kernels::{Batch, KernelOp};
 use crate::gpu::memory::MemoryFigures;
+use crate::gpu::picks::Picks;
 use crate::gpu::pipeline::{Pipeline, PipelineCache};
 use crate::gpu::precision::Precision;
-use crate::gpu::tuning::{TuneMode, TuneReport, TuningOptions};
+use crate::gpu::tuning::TuneReport;
 use crate::model::config::Config;
 use crate::model::preprocess::gaussian_taps;
-use crate::model::Model;
 use crate::pose::Pose;
 use std::collections::HashMap;
 use std::ops::Range;
@@ -45,11 +44,26 @@ struct IoBuffers {
     pixel_capacity: usize,
 }
 
+/// What stage `allocate` takes: the lowered graph and its weights, the tensors kept, and the
+/// plan for `capacity` frames.
+pub(crate) struct Planned {
+    pub graph: Graph,
+    pub weights: Vec<(String, Vec<f32>)>,
+    pub pose: TensorId,
+    pub kept: Vec<TensorId>,
+    pub plan: Plan,
+    pub capacity: usize,
+    pub config: Config,
+    pub precision: Precision,
+}
+
 pub struct GpuEngine {
     pub ctx: GpuContext,
     pub(crate) cache: PipelineCache,
     /// Each op's pipeline, in graph order.
     pub(crate) pipelines: Vec<Arc<Pipeline>>,
+    /// The kernel each op runs.
+    picks: Picks,
     config: Config,
     /// How activations and storage weights are stored.
     pub precision: Precision,
@@ -78,67 +92,33 @@ pub struct GpuEngine {
 }
 
 impl GpuEngine {
-    /// An engine with the fixed variant policy (no tuning): what tests compare bit for bit.
-    pub fn new(ctx: GpuContext, model: &Model, max_batch: usize) -> Result<GpuEngine> {
-        GpuEngine::new_keeping(ctx, model, max_batch, &[])
-    }
-
-    /// As `new`, with the named tensors kept out of slot reuse so `read_tensor` can see them.
-    pub fn new_keeping(
-        ctx: GpuContext,
-        model: &Model,
-        max_batch: usize,
-        keep: &[&str],
-    ) -> Result<GpuEngine> {
-        let off = TuningOptions {
-            mode: TuneMode::Off,
-            ..Default::default()
-        };
-        GpuEngine::build(ctx, model, max_batch, keep, Precision::F32, &off)
-    }
-
-    /// Builds the graph, its buffers and pipelines, and tunes its kernel variants as asked.
-    pub fn build(
-        ctx: GpuContext,
-        model: &Model,
-        max_batch: usize,
-        keep: &[&str],
-        precision: Precision,
-        tuning: &TuningOptions,
-    ) -> Result<GpuEngine> {
-        ctx.supports(precision)?;
-        let BuiltGraph {
+    /// Stage `allocate`: the planned slots for `capacity` frames, the weights (each stored as
+    /// its picked kernel binds it), the preprocessing buffers, and each op's pipeline as `picks`
+    /// choose it, compiled now rather than on a first frame.
+    pub(crate) fn allocate(ctx: GpuContext, planned: Planned, picks: Picks) -> GpuEngine {
+        let Planned {
             graph,
             weights: weight_data,
             pose: pose_tensor,
-        } = build_graph(model, VariantPolicy::for_adapter(&ctx)?);
-        let mut kept = vec![pose_tensor];
-        for label in keep {
-            kept.push(graph.tensor_id(label)?);
-        }
-        let plan = graph.plan(&kept, precision);
-        let limit = ctx.max_binding_bytes();
-        let c = &model.config;
-        let memory = MemoryFigures::of(&graph, &plan, &weight_data, c, precision);
-        let per_frame = memory.largest_buffer_per_frame;
-        let fits = (limit / per_frame) as usize;
-        if fits == 0 {
-            return Err(Error::Gpu(format!(
-                "input {}×{} needs a {per_frame}-byte buffer per frame, above this adapter's \
-                 max_storage_buffer_binding_size / max_buffer_size of {limit} bytes",
-                c.input_height, c.input_width
-            )));
-        }
-        let capacity = max_batch.max(1).min(fits);
-        let stored = graph.weight_precisions(weight_data.len(), precision);
+            kept,
+            plan,
+            capacity,
+            config,
+            precision,
+        } = planned;
+        let memory = MemoryFigures::of(&graph, &picks, &plan, &weight_data, &config, precision);
+        let stored = graph.weight_precisions(&picks, weight_data.len(), precision);
         let weights = (weight_data.iter().zip(stored))
             .map(|((label, d), stored)| ctx.storage_as(label, d, stored))
             .collect();
         let slots = (plan.slot_bytes.iter().enumerate())
             .map(|(i, &b)| ctx.empty_bytes(&format!("slot{i}"), b * capacity))
             .collect();
-        let taps: Vec<f32> = gaussian_taps(c.sigma).iter().map(|&t| t as f32).collect();
-        let pixels = c.input_height * c.input_width * capacity;
+        let taps: Vec<f32> = gaussian_taps(config.sigma)
+            .iter()
+            .map(|&t| t as f32)
+            .collect();
+        let pixels = config.input_height * config.input_width * capacity;
         let io = IoBuffers {
             frames: ctx.empty_storage("frames", 4 * capacity),
             ranges: ctx.empty_storage("ranges", 2 * capacity),
@@ -155,8 +135,9 @@ impl GpuEngine {
             next_staging: 0,
             cache: PipelineCache::default(),
             pipelines: Vec::new(),
+            picks: Picks::default(),
             tuning: None,
-            config: model.config.clone(),
+            config,
             precision,
             graph,
             plan,
@@ -172,18 +153,28 @@ impl GpuEngine {
             infos: Vec::new(),
             ctx,
         };
-        // The picks the timing cache holds, then this graph's pipelines, compiled now rather
-        // than on a first frame; then what the cache lacked is tuned within the budget.
-        let tuner = engine.apply_cached_picks(tuning);
-        engine.pipelines = (engine.graph.ops.iter())
-            .map(|op| (engine.cache).get(&engine.ctx, &op.kernel.pipeline(), engine.precision))
+        engine.adopt(picks);
+        engine
+    }
+
+    /// Runs `picks` from now on: each op's pipeline as they choose it (the pipeline cache
+    /// keeps those compiled before), and bind groups made afresh.
+    pub(crate) fn adopt(&mut self, picks: Picks) {
+        self.pipelines = (picks.kernels(&self.graph))
+            .map(|k| (self.cache).get(&self.ctx, &k.pipeline(), self.precision))
             .collect();
-        if let Some(tuner) = tuner {
-            engine.tuning = Some(engine.tune(tuner, tuning)?);
-        }
-        engine.ctx.save_pipeline_cache()?;
-        engine.ctx.check()?;
-        Ok(engine)
+        self.picks = picks;
+        self.prepared.clear();
+    }
+
+    /// The picks, for the tuner to add to; the runtime runs them again once they are adopted.
+    pub(crate) fn take_picks(&mut self) -> Picks {
+        std::mem::take(&mut self.picks)
+    }
+
+    /// The kernel op `op` runs.
+    pub fn kernel(&self, op: usize) -> &dyn KernelOp {
+        self.picks.kernel(&self.graph, op)
     }
 
     pub fn config(&self) -> &Config {
@@ -210,8 +201,8 @@ impl GpuEngine {
         let mut uniforms = Vec::new();
         let mut bind_groups = Vec::new();
         let batch = Batch::of(batch as u32);
-        for (op, pipeline) in self.graph.ops.iter().zip(&self.pipelines) {
-            let uniform = self.ctx.uniform(&op.label, &op.kernel.uniform(batch));
+        for (i, (op, pipeline)) in self.graph.ops.iter().zip(&self.pipelines).enumerate() {
+            let uniform = self.ctx.uniform(&op.label, &self.kernel(i).uniform(batch));
             let buffers: Vec<&wgpu::Buffer> = op.args.iter().map(|&a| self.buffer(a)).collect();
             bind_groups.push(pipeline.bind(&self.ctx, &uniform, &buffers));
             uniforms.push(uniform);
@@ -347,12 +338,12 @@ impl GpuEngine {
                 label: Some("thermalloc batch"),
                 timestamp_writes: None,
             });
-            let ops = self.graph.ops.iter().zip(&self.pipelines);
-            for (i, ((op, pipeline), bg)) in ops.zip(&prepared.bind_groups).enumerate() {
+            for (i, (pipeline, bg)) in self.pipelines.iter().zip(&prepared.bind_groups).enumerate()
+            {
                 if let Some(q) = timestamps {
                     pass.write_timestamp(q, i as u32);
                 }
-                pipeline.encode(&mut pass, bg, op.kernel.grid(batch));
+                pipeline.encode(&mut pass, bg, self.kernel(i).grid(batch));
             }
             if let Some(q) = timestamps {
                 pass.write_timestamp(q, self.graph.ops.len() as u32);
@@ -424,10 +415,9 @@ impl GpuEngine {
 impl GpuEngine {
     /// The variant each op runs: (op label, family, variant).
     pub fn variants(&self) -> Vec<(&str, &'static str, &'static str)> {
-        self.graph
-            .ops
-            .iter()
-            .map(|op| (op.label.as_str(), op.kernel.family(), op.kernel.variant()))
+        let kernels = self.picks.kernels(&self.graph);
+        (self.graph.ops.iter().zip(kernels))
+            .map(|(op, k)| (op.label.as_str(), k.family(), k.variant()))
             .collect()
     }
 }

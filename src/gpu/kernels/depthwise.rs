@@ -3,7 +3,7 @@
 
 use super::{
     bytes, f32_bytes, params, Act, Batch, Capabilities, Interface, KernelOp, ParamsLayout,
-    VariantPolicy,
+    VariantPolicy, VariantRow,
 };
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
 
@@ -33,7 +33,7 @@ params! {
 /// loops unrolled for each.
 pub const VEC4_SHAPES: [(u32, u32); 4] = [(3, 1), (3, 2), (5, 1), (5, 2)];
 
-/// Buffers of both variants: x NHWC, weight [k·k, C], bias [C], out NHWC.
+/// Buffers of the scalar and of the vec4 variants: x NHWC, weight [k·k, C], bias [C], out NHWC.
 const SCALAR_BINDINGS: &[(u32, Access)] = &[
     (1, Access::Read),
     (2, Access::Read),
@@ -47,32 +47,110 @@ const VEC4_BINDINGS: &[(u32, Access)] = &[
     (8, Access::ReadWrite),
 ];
 
+/// Which depthwise kernel an op runs: a row of [`DEPTHWISE_KERNELS`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum DepthwiseVariant {
-    /// Any channel count, kernel and stride: one output per invocation.
     Scalar,
-    /// Channels a multiple of 4 and a (kernel, stride) of [`VEC4_SHAPES`]: 4 pixels × 4
-    /// channels per invocation, row strips reused.
     Vec4,
-    /// For GPUs: channels a multiple of 4, kernel ≤ 5, stride ≤ 2; a 4×4 pixel tile of 32
-    /// channels per workgroup of 128, its input and halo in workgroup memory.
     Tiled,
 }
 
+/// The shapes a variant runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Shapes {
+    Any,
+    /// Channels a multiple of 4 and a (kernel, stride) of [`VEC4_SHAPES`].
+    Unrolled,
+    /// Channels a multiple of 4, kernel ≤ 5, stride ≤ 2.
+    Tiles,
+}
+
+/// How a variant's invocations cover the output.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Cover {
+    /// One output per invocation.
+    Flat,
+    /// 4 pixels of a row × 4 channels per invocation, 64 invocations per workgroup.
+    Strips,
+    /// A 4×4 pixel tile of 32 channels per workgroup.
+    Tiles,
+}
+
+/// One depthwise variant: what the engine, `THERMALLOC_DEPTHWISE`, the tuner, the profiles and
+/// the tests know of it. A new variant is a WGSL entry point and a row here (and a case of
+/// [`DepthwiseVariant`] naming the row).
+pub struct DepthwiseKernel {
+    pub variant: DepthwiseVariant,
+    /// What every family's row says: name, entry point, adapter needs.
+    pub row: VariantRow,
+    shapes: Shapes,
+    cover: Cover,
+}
+
+pub static DEPTHWISE_KERNELS: [DepthwiseKernel; 3] = [
+    DepthwiseKernel {
+        variant: DepthwiseVariant::Scalar,
+        row: VariantRow {
+            name: "scalar",
+            summary: "any channel count, kernel and stride: one output per invocation",
+            shader: &SHADER,
+            entry: "depthwise",
+            bindings: SCALAR_BINDINGS,
+            subgroups: false,
+            tuned_on_cpu: true,
+        },
+        shapes: Shapes::Any,
+        cover: Cover::Flat,
+    },
+    DepthwiseKernel {
+        variant: DepthwiseVariant::Vec4,
+        row: VariantRow {
+            name: "vec4",
+            summary: "4 pixels × 4 channels per invocation, row strips reused, loops unrolled \
+                      for B0's (kernel, stride) pairs",
+            shader: &SHADER,
+            entry: "depthwise_vec4",
+            bindings: VEC4_BINDINGS,
+            subgroups: false,
+            tuned_on_cpu: true,
+        },
+        shapes: Shapes::Unrolled,
+        cover: Cover::Strips,
+    },
+    DepthwiseKernel {
+        variant: DepthwiseVariant::Tiled,
+        row: VariantRow {
+            name: "tiled",
+            summary: "for GPUs: a 4×4 pixel tile of 32 channels per workgroup of 128, its \
+                      input and halo in workgroup memory",
+            shader: &SHADER,
+            entry: "depthwise_tiled",
+            bindings: VEC4_BINDINGS,
+            subgroups: false,
+            tuned_on_cpu: false,
+        },
+        shapes: Shapes::Tiles,
+        cover: Cover::Tiles,
+    },
+];
+
 impl DepthwiseVariant {
-    pub const ALL: [DepthwiseVariant; 3] = [
-        DepthwiseVariant::Scalar,
-        DepthwiseVariant::Vec4,
-        DepthwiseVariant::Tiled,
-    ];
+    /// Every variant, in table order (the portable reference first).
+    pub fn all() -> impl Iterator<Item = DepthwiseVariant> {
+        DEPTHWISE_KERNELS.iter().map(|k| k.variant)
+    }
+
+    pub fn kernel(self) -> &'static DepthwiseKernel {
+        &DEPTHWISE_KERNELS[self as usize]
+    }
 
     /// Whether this variant runs `p`'s shape.
     pub fn fits(self, p: &DepthwiseParams) -> bool {
         let vec4 = p.channels.is_multiple_of(4);
-        match self {
-            DepthwiseVariant::Scalar => true,
-            DepthwiseVariant::Vec4 => vec4 && VEC4_SHAPES.contains(&(p.kernel, p.stride)),
-            DepthwiseVariant::Tiled => vec4 && p.kernel <= 5 && (1..=2).contains(&p.stride),
+        match self.kernel().shapes {
+            Shapes::Any => true,
+            Shapes::Unrolled => vec4 && VEC4_SHAPES.contains(&(p.kernel, p.stride)),
+            Shapes::Tiles => vec4 && p.kernel <= 5 && (1..=2).contains(&p.stride),
         }
     }
 
@@ -91,11 +169,7 @@ impl DepthwiseVariant {
     }
 
     pub fn name(self) -> &'static str {
-        match self {
-            DepthwiseVariant::Scalar => "scalar",
-            DepthwiseVariant::Vec4 => "vec4",
-            DepthwiseVariant::Tiled => "tiled",
-        }
+        self.kernel().row.name
     }
 }
 
@@ -137,25 +211,19 @@ impl KernelOp for DepthwiseOp {
     }
 
     fn pipeline(&self) -> PipelineSpec {
-        let (entry, bindings, mut constants) = match self.variant {
-            DepthwiseVariant::Vec4 => (
-                "depthwise_vec4",
-                VEC4_BINDINGS,
-                vec![("KERNEL", self.p.kernel), ("STRIDE", self.p.stride)],
-            ),
-            DepthwiseVariant::Tiled => (
-                "depthwise_tiled",
-                VEC4_BINDINGS,
-                vec![("KERNEL", self.p.kernel), ("STRIDE", self.p.stride)],
-            ),
-            DepthwiseVariant::Scalar => ("depthwise", SCALAR_BINDINGS, Vec::new()),
+        let kernel = self.variant.kernel();
+        let mut constants = match kernel.shapes {
+            Shapes::Any => Vec::new(),
+            Shapes::Unrolled | Shapes::Tiles => {
+                vec![("KERNEL", self.p.kernel), ("STRIDE", self.p.stride)]
+            }
         };
         constants.push(self.act.constant());
         PipelineSpec {
-            shader: &SHADER,
-            entry,
+            shader: kernel.row.shader,
+            entry: kernel.row.entry,
             constants,
-            bindings,
+            bindings: kernel.row.bindings,
         }
     }
 
@@ -165,18 +233,16 @@ impl KernelOp for DepthwiseOp {
 
     fn grid(&self, batch: Batch) -> Grid {
         let p = self.params(batch);
-        match self.variant {
-            DepthwiseVariant::Vec4 => Grid::Tiles {
+        match self.variant.kernel().cover {
+            Cover::Strips => Grid::Tiles {
                 x: p.channels / 4,
                 y: (p.batch * p.out_height * p.out_width.div_ceil(4)).div_ceil(64),
             },
-            DepthwiseVariant::Tiled => Grid::Tiles {
+            Cover::Tiles => Grid::Tiles {
                 x: (p.channels / 4).div_ceil(8),
                 y: p.batch * p.out_height.div_ceil(4) * p.out_width.div_ceil(4),
             },
-            DepthwiseVariant::Scalar => {
-                Grid::Flat(p.batch * p.out_height * p.out_width * p.channels)
-            }
+            Cover::Flat => Grid::Flat(p.batch * p.out_height * p.out_width * p.channels),
         }
     }
 
@@ -198,10 +264,8 @@ impl KernelOp for DepthwiseOp {
             return Vec::new();
         }
         // The workgroup tiles only where they can win (GPUs), as for the GEMM.
-        DepthwiseVariant::ALL
-            .into_iter()
-            .filter(|v| caps.gpu || *v != DepthwiseVariant::Tiled)
-            .filter(|v| v.fits(&self.p))
+        DepthwiseVariant::all()
+            .filter(|v| v.kernel().row.tuned_on(caps) && v.fits(&self.p))
             .map(|variant| -> Box<dyn KernelOp> {
                 Box::new(DepthwiseOp {
                     variant,
@@ -213,9 +277,8 @@ impl KernelOp for DepthwiseOp {
 }
 
 pub fn catalogue() -> Vec<Interface> {
-    DepthwiseVariant::ALL
-        .iter()
-        .map(|&variant| Interface {
+    DepthwiseVariant::all()
+        .map(|variant| Interface {
             spec: DepthwiseOp {
                 p: DepthwiseParams {
                     kernel: 3,

@@ -233,7 +233,8 @@ impl Act {
 /// `scalar`, `vec4_narrow`, `vec4_wide`, `subgroup`, `tiled`) wherever the shape allows it
 /// (`vec4_wide` falls back to `vec4_narrow` where n/4 is not a multiple of 4).
 pub const GEMM_VARIANT_ENV: &str = "THERMALLOC_GEMM";
-/// The same for depthwise (`scalar`, `vec4`, `tiled`).
+/// The same for depthwise (a name of [`depthwise::DEPTHWISE_KERNELS`]: `scalar`, `vec4`,
+/// `tiled`).
 pub const DEPTHWISE_VARIANT_ENV: &str = "THERMALLOC_DEPTHWISE";
 /// The same for attention (a name of [`attention::ATTENTION_KERNELS`]: `scalar`, `vec4`,
 /// `subgroup`, `tiled`).
@@ -318,17 +319,15 @@ impl VariantPolicy {
     /// The policy for this adapter, `THERMALLOC_GEMM`, `THERMALLOC_DEPTHWISE` and
     /// `THERMALLOC_ATTENTION` applied.
     pub fn for_adapter(ctx: &GpuContext) -> crate::Result<VariantPolicy> {
-        use depthwise::DepthwiseVariant as D;
         let has8 = ctx.has_subgroups_of(8);
         let adapter = ctx.adapter_name();
         let (gemm_names, gemm_unsupported) =
             table_choices(gemm::GEMM_KERNELS.iter().map(|k| (&k.row, k.variant)), has8);
         let forced_gemm = forced(GEMM_VARIANT_ENV, &gemm_names, &gemm_unsupported, &adapter)?;
-        let depthwise_names = [
-            ("scalar", D::Scalar),
-            ("vec4", D::Vec4),
-            ("tiled", D::Tiled),
-        ];
+        let (depthwise_names, depthwise_unsupported) = table_choices(
+            (depthwise::DEPTHWISE_KERNELS.iter()).map(|k| (&k.row, k.variant)),
+            has8,
+        );
         let (attention_names, attention_unsupported) = table_choices(
             (attention::ATTENTION_KERNELS.iter()).map(|k| (&k.row, k.variant)),
             has8,
@@ -339,7 +338,12 @@ impl VariantPolicy {
         ];
         let device = forced(POLICY_ENV, &kinds, &[], &adapter)?.unwrap_or(ctx.info.device_type);
         Ok(VariantPolicy {
-            forced_depthwise: forced(DEPTHWISE_VARIANT_ENV, &depthwise_names, &[], &adapter)?,
+            forced_depthwise: forced(
+                DEPTHWISE_VARIANT_ENV,
+                &depthwise_names,
+                &depthwise_unsupported,
+                &adapter,
+            )?,
             implicit_conv: forced(
                 CONV_ENV,
                 &[("implicit", true), ("im2col", false)],
@@ -408,5 +412,9 @@ mod tests {
             .map(|k| (k.variant as usize, k.row.name))
             .collect();
         check_table(&attention);
+        let depthwise: Vec<_> = (super::depthwise::DEPTHWISE_KERNELS.iter())
+            .map(|k| (k.variant as usize, k.row.name))
+            .collect();
+        check_table(&depthwise);
     }
 }

@@ -7,6 +7,8 @@
 mod apply;
 pub mod cache;
 
+pub(crate) use apply::select;
+
 use crate::error::{Error, Result};
 use crate::gpu::context::GpuContext;
 use crate::gpu::kernels::{Batch, KernelOp};
