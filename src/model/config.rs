@@ -1,24 +1,68 @@
 //! The model config of `../shared/spec/model.md` §2, read from the `thermalloc.config` metadata.
 
 use crate::error::{Error, Result};
+use serde::de::Error as _;
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use serde_json::{Map, Value};
 
-/// Backbone conv padding (§2 `padding`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Padding {
-    /// (k-1)/2 on each side, as torchvision and timm.
-    Symmetric,
-    /// TF SAME: the odd extra row/column goes after (bottom/right).
-    TfSame,
+/// A config enum whose JSON form is one of its names: the enum, `NAMES`, `name()`, and serde
+/// both ways (a name it lacks is an error listing them).
+macro_rules! named {
+    ($(#[$m:meta])* pub enum $E:ident { $($(#[$vm:meta])* $V:ident = $n:literal,)+ }) => {
+        $(#[$m])*
+        #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+        pub enum $E {
+            $($(#[$vm])* $V,)+
+        }
+
+        impl $E {
+            pub const NAMES: &[&str] = &[$($n),+];
+            const ALL: &[$E] = &[$($E::$V),+];
+
+            pub fn name(self) -> &'static str {
+                Self::NAMES[self as usize]
+            }
+        }
+
+        impl Serialize for $E {
+            fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+                s.serialize_str(self.name())
+            }
+        }
+
+        impl<'de> Deserialize<'de> for $E {
+            fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+                let v = Value::deserialize(d)?;
+                match v.as_str().and_then(|s| Self::NAMES.iter().position(|n| *n == s)) {
+                    Some(i) => Ok(Self::ALL[i]),
+                    None => Err(D::Error::custom(format!(
+                        "expected one of {:?}, found {v}",
+                        Self::NAMES
+                    ))),
+                }
+            }
+        }
+    };
 }
 
-/// What the rotation head outputs (§2 `rotation`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Rotation {
-    /// Four numbers (w, x, y, z).
-    Quaternion,
-    /// Three numbers v, exponentiated to a unit quaternion.
-    LogQuaternion,
+named! {
+    /// Backbone conv padding (§2 `padding`).
+    pub enum Padding {
+        /// (k-1)/2 on each side, as torchvision and timm.
+        Symmetric = "symmetric",
+        /// TF SAME: the odd extra row/column goes after (bottom/right).
+        TfSame = "tf_same",
+    }
+}
+
+named! {
+    /// What the rotation head outputs (§2 `rotation`).
+    pub enum Rotation {
+        /// Four numbers (w, x, y, z).
+        Quaternion = "quaternion",
+        /// Three numbers v, exponentiated to a unit quaternion.
+        LogQuaternion = "log_quaternion",
+    }
 }
 
 impl Rotation {
@@ -39,29 +83,46 @@ pub enum RawRange {
     Fixed { lo: f32, hi: f32 },
 }
 
-/// Which of the paper's systems the file holds (§6 `architecture`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Architecture {
-    /// §3 and its ablations (backbone and bridge vary).
-    ThermalLoc,
-    /// PoseNet as the MapNet authors build it (MapNet at inference).
-    PoseNet,
-    /// AtLoc, single image.
-    AtLoc,
+impl Serialize for RawRange {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        match *self {
+            RawRange::MinMax => s.serialize_str("minmax"),
+            RawRange::Fixed { lo, hi } => [lo, hi].serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for RawRange {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let v = Value::deserialize(d)?;
+        if v.as_str() == Some("minmax") {
+            return Ok(RawRange::MinMax);
+        }
+        match v.as_array().map(Vec::as_slice) {
+            Some([lo, hi]) => Ok(RawRange::Fixed {
+                lo: field::finite_value(lo).map_err(D::Error::custom)?,
+                hi: field::finite_value(hi).map_err(D::Error::custom)?,
+            }),
+            _ => Err(D::Error::custom(format!(
+                "expected \"minmax\" or [lo, hi], found {v}"
+            ))),
+        }
+    }
+}
+
+named! {
+    /// Which of the paper's systems the file holds (§6 `architecture`).
+    pub enum Architecture {
+        /// §3 and its ablations (backbone and bridge vary).
+        ThermalLoc = "thermalloc",
+        /// PoseNet as the MapNet authors build it (MapNet at inference).
+        PoseNet = "posenet",
+        /// AtLoc, single image.
+        AtLoc = "atloc",
+    }
 }
 
 impl Architecture {
-    pub const NAMES: [&str; 3] = ["thermalloc", "posenet", "atloc"];
-    const ALL: [Architecture; 3] = [
-        Architecture::ThermalLoc,
-        Architecture::PoseNet,
-        Architecture::AtLoc,
-    ];
-
-    pub fn name(self) -> &'static str {
-        Self::NAMES[self as usize]
-    }
-
     /// PoseNet and AtLoc: a ResNet, a feature Linear, `fc_xyz`/`fc_wpqr`.
     pub fn is_baseline(self) -> bool {
         self != Architecture::ThermalLoc
@@ -84,26 +145,16 @@ impl Architecture {
     }
 }
 
-/// The backbone CNN (§6 `backbone`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum BackboneKind {
-    EfficientNetB0,
-    ResNet18,
-    ResNet34,
+named! {
+    /// The backbone CNN (§6 `backbone`).
+    pub enum BackboneKind {
+        EfficientNetB0 = "efficientnet_b0",
+        ResNet18 = "resnet18",
+        ResNet34 = "resnet34",
+    }
 }
 
 impl BackboneKind {
-    pub const NAMES: [&str; 3] = ["efficientnet_b0", "resnet18", "resnet34"];
-    const ALL: [BackboneKind; 3] = [
-        BackboneKind::EfficientNetB0,
-        BackboneKind::ResNet18,
-        BackboneKind::ResNet34,
-    ];
-
-    pub fn name(self) -> &'static str {
-        Self::NAMES[self as usize]
-    }
-
     pub fn is_resnet(self) -> bool {
         self != BackboneKind::EfficientNetB0
     }
@@ -117,59 +168,133 @@ impl BackboneKind {
     }
 }
 
-/// How ThermalLoc's feature map becomes tokens (§6 `bridge`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Bridge {
-    ShapeFirst,
-    PatchFirst,
-    Pooled,
-    /// No transformer: the pooled features go to the heads.
-    None,
-}
-
-impl Bridge {
-    pub const NAMES: [&str; 4] = ["shape_first", "patch_first", "pooled", "none"];
-    const ALL: [Bridge; 4] = [
-        Bridge::ShapeFirst,
-        Bridge::PatchFirst,
-        Bridge::Pooled,
-        Bridge::None,
-    ];
-
-    pub fn name(self) -> &'static str {
-        Self::NAMES[self as usize]
+named! {
+    /// How ThermalLoc's feature map becomes tokens (§6 `bridge`).
+    pub enum Bridge {
+        ShapeFirst = "shape_first",
+        PatchFirst = "patch_first",
+        Pooled = "pooled",
+        /// No transformer: the pooled features go to the heads.
+        None = "none",
     }
 }
 
-#[derive(Clone, Debug, PartialEq)]
+/// §2's fields and §6's, in one place: serde reads and writes them (missing fields take their
+/// defaults, unknown ones are errors), each field's own checks named beside it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct Config {
     pub architecture: Architecture,
     pub backbone: BackboneKind,
     pub bridge: Bridge,
     /// Patch height and width on the feature map (patch_first).
+    #[serde(deserialize_with = "field::patch")]
     pub patch_size: [usize; 2],
     /// Feature width of PoseNet and AtLoc.
+    #[serde(deserialize_with = "field::whole::<_, 1, { 1 << 20 }>")]
     pub feat_dim: usize,
+    #[serde(deserialize_with = "field::whole::<_, 1, MAX_INPUT_SIDE>")]
     pub input_height: usize,
+    #[serde(deserialize_with = "field::whole::<_, 1, MAX_INPUT_SIDE>")]
     pub input_width: usize,
     pub padding: Padding,
+    #[serde(deserialize_with = "field::finite")]
     pub bn_eps: f32,
+    #[serde(deserialize_with = "field::whole::<_, 1, 65536>")]
     pub dim: usize,
+    #[serde(deserialize_with = "field::whole::<_, 1, 1024>")]
     pub depth: usize,
+    #[serde(deserialize_with = "field::whole::<_, 1, 1024>")]
     pub heads: usize,
+    #[serde(deserialize_with = "field::whole::<_, 1, 65536>")]
     pub dim_head: usize,
+    #[serde(deserialize_with = "field::whole::<_, 1, { 1 << 20 }>")]
     pub mlp_dim: usize,
+    #[serde(deserialize_with = "field::whole::<_, 0, { 1 << 20 }>")]
     pub head_hidden: usize,
     pub rotation: Rotation,
+    #[serde(deserialize_with = "field::finite3")]
     pub position_mean: [f32; 3],
+    #[serde(deserialize_with = "field::finite3")]
     pub position_std: [f32; 3],
+    #[serde(deserialize_with = "field::finite3")]
     pub pixel_mean: [f32; 3],
+    #[serde(deserialize_with = "field::finite3")]
     pub pixel_std: [f32; 3],
     pub raw_range: RawRange,
+    #[serde(deserialize_with = "field::finite")]
     pub contrast: f32,
+    #[serde(deserialize_with = "field::finite")]
     pub brightness: f32,
+    #[serde(deserialize_with = "field::finite")]
     pub sharpen: f32,
+    #[serde(deserialize_with = "field::finite")]
     pub sigma: f32,
+}
+
+/// The checks of one field that its Rust type cannot say, in the words the errors use.
+mod field {
+    use super::MAX_INPUT_SIDE;
+    use serde::de::Error as _;
+    use serde::{Deserialize, Deserializer};
+    use serde_json::Value;
+
+    fn whole_value(v: &Value, min: usize, max: usize) -> Result<usize, String> {
+        let n = v
+            .as_u64()
+            .ok_or_else(|| format!("expected a whole number, found {v}"))?;
+        let n = usize::try_from(n).unwrap_or(usize::MAX);
+        if n < min || n > max {
+            return Err(format!("{n} is out of range {min}..={max}"));
+        }
+        Ok(n)
+    }
+
+    pub fn finite_value(v: &Value) -> Result<f32, String> {
+        let x = v
+            .as_f64()
+            .ok_or_else(|| format!("expected a number, found {v}"))? as f32;
+        match x.is_finite() {
+            true => Ok(x),
+            false => Err(format!("{v} is not a finite f32")),
+        }
+    }
+
+    pub fn whole<'de, D: Deserializer<'de>, const MIN: usize, const MAX: usize>(
+        d: D,
+    ) -> Result<usize, D::Error> {
+        whole_value(&Value::deserialize(d)?, MIN, MAX).map_err(D::Error::custom)
+    }
+
+    pub fn finite<'de, D: Deserializer<'de>>(d: D) -> Result<f32, D::Error> {
+        finite_value(&Value::deserialize(d)?).map_err(D::Error::custom)
+    }
+
+    pub fn finite3<'de, D: Deserializer<'de>>(d: D) -> Result<[f32; 3], D::Error> {
+        let v = Value::deserialize(d)?;
+        match v.as_array().map(Vec::as_slice) {
+            Some([a, b, c]) => {
+                let x = |v| finite_value(v).map_err(D::Error::custom);
+                Ok([x(a)?, x(b)?, x(c)?])
+            }
+            _ => Err(D::Error::custom(format!(
+                "expected an array of 3 numbers, found {v}"
+            ))),
+        }
+    }
+
+    pub fn patch<'de, D: Deserializer<'de>>(d: D) -> Result<[usize; 2], D::Error> {
+        let v = Value::deserialize(d)?;
+        match v.as_array().map(Vec::as_slice) {
+            Some([h, w]) => {
+                let side = |x| whole_value(x, 1, MAX_INPUT_SIDE).map_err(D::Error::custom);
+                Ok([side(h)?, side(w)?])
+            }
+            _ => Err(D::Error::custom(format!(
+                "expected [height, width], found {v}"
+            ))),
+        }
+    }
 }
 
 impl Default for Config {
@@ -240,59 +365,6 @@ pub const SYSTEM_FIELDS: &[&str] = &[
     "feat_dim",
 ];
 
-/// The value of a string field among `names`, as the matching entry of `values`.
-fn named_choice<T: Copy>(name: &str, v: &Value, names: &[&str], values: &[T]) -> Result<T> {
-    let s = choice(name, v, names)?;
-    Ok(values[names.iter().position(|n| *n == s).unwrap_or(0)])
-}
-
-fn usize_field(name: &str, v: &Value, min: usize, max: usize) -> Result<usize> {
-    let n = v
-        .as_u64()
-        .ok_or_else(|| Error::field(name, format!("expected a whole number, found {v}")))?;
-    let n = usize::try_from(n).unwrap_or(usize::MAX);
-    if n < min || n > max {
-        return Err(Error::field(
-            name,
-            format!("{n} is out of range {min}..={max}"),
-        ));
-    }
-    Ok(n)
-}
-
-fn f32_field(name: &str, v: &Value) -> Result<f32> {
-    let x = v
-        .as_f64()
-        .ok_or_else(|| Error::field(name, format!("expected a number, found {v}")))?;
-    let x = x as f32;
-    if !x.is_finite() {
-        return Err(Error::field(name, format!("{v} is not a finite f32")));
-    }
-    Ok(x)
-}
-
-fn vec3_field(name: &str, v: &Value) -> Result<[f32; 3]> {
-    let items = v
-        .as_array()
-        .filter(|a| a.len() == 3)
-        .ok_or_else(|| Error::field(name, format!("expected an array of 3 numbers, found {v}")))?;
-    let mut out = [0.0; 3];
-    for (o, item) in out.iter_mut().zip(items) {
-        *o = f32_field(name, item)?;
-    }
-    Ok(out)
-}
-
-fn choice<'a>(name: &str, v: &'a Value, allowed: &[&str]) -> Result<&'a str> {
-    match v.as_str() {
-        Some(s) if allowed.contains(&s) => Ok(s),
-        _ => Err(Error::field(
-            name,
-            format!("expected one of {allowed:?}, found {v}"),
-        )),
-    }
-}
-
 impl Config {
     /// Parses the `thermalloc.config` JSON text; missing fields take their defaults.
     pub fn from_json(text: &str) -> Result<Config> {
@@ -305,87 +377,23 @@ impl Config {
     }
 
     fn from_map(map: &Map<String, Value>) -> Result<Config> {
-        let mut c = Config::default();
-        let mut backbone_given = false;
+        // Each field on its own first, so that an error names the field it is about.
         for (name, v) in map {
-            let name = name.as_str();
-            match name {
-                "input_height" => c.input_height = usize_field(name, v, 1, MAX_INPUT_SIDE)?,
-                "input_width" => c.input_width = usize_field(name, v, 1, MAX_INPUT_SIDE)?,
-                "padding" => {
-                    c.padding = match choice(name, v, &["symmetric", "tf_same"])? {
-                        "symmetric" => Padding::Symmetric,
-                        _ => Padding::TfSame,
-                    }
-                }
-                "bn_eps" => c.bn_eps = f32_field(name, v)?,
-                "dim" => c.dim = usize_field(name, v, 1, 65536)?,
-                "depth" => c.depth = usize_field(name, v, 1, 1024)?,
-                "heads" => c.heads = usize_field(name, v, 1, 1024)?,
-                "dim_head" => c.dim_head = usize_field(name, v, 1, 65536)?,
-                "mlp_dim" => c.mlp_dim = usize_field(name, v, 1, 1 << 20)?,
-                "head_hidden" => c.head_hidden = usize_field(name, v, 0, 1 << 20)?,
-                "rotation" => {
-                    c.rotation = match choice(name, v, &["quaternion", "log_quaternion"])? {
-                        "quaternion" => Rotation::Quaternion,
-                        _ => Rotation::LogQuaternion,
-                    }
-                }
-                "position_mean" => c.position_mean = vec3_field(name, v)?,
-                "position_std" => c.position_std = vec3_field(name, v)?,
-                "pixel_mean" => c.pixel_mean = vec3_field(name, v)?,
-                "pixel_std" => c.pixel_std = vec3_field(name, v)?,
-                "raw_range" => {
-                    c.raw_range = if v.as_str() == Some("minmax") {
-                        RawRange::MinMax
-                    } else {
-                        let pair = v.as_array().filter(|a| a.len() == 2).ok_or_else(|| {
-                            Error::field(
-                                name,
-                                format!("expected \"minmax\" or [lo, hi], found {v}"),
-                            )
-                        })?;
-                        RawRange::Fixed {
-                            lo: f32_field(name, &pair[0])?,
-                            hi: f32_field(name, &pair[1])?,
-                        }
-                    }
-                }
-                "contrast" => c.contrast = f32_field(name, v)?,
-                "brightness" => c.brightness = f32_field(name, v)?,
-                "sharpen" => c.sharpen = f32_field(name, v)?,
-                "sigma" => c.sigma = f32_field(name, v)?,
-                "architecture" => {
-                    c.architecture =
-                        named_choice(name, v, &Architecture::NAMES, &Architecture::ALL)?
-                }
-                "backbone" => {
-                    backbone_given = true;
-                    c.backbone = named_choice(name, v, &BackboneKind::NAMES, &BackboneKind::ALL)?
-                }
-                "bridge" => c.bridge = named_choice(name, v, &Bridge::NAMES, &Bridge::ALL)?,
-                "patch_size" => {
-                    let pair = v.as_array().filter(|a| a.len() == 2).ok_or_else(|| {
-                        Error::field(name, format!("expected [height, width], found {v}"))
-                    })?;
-                    c.patch_size = [
-                        usize_field(name, &pair[0], 1, MAX_INPUT_SIDE)?,
-                        usize_field(name, &pair[1], 1, MAX_INPUT_SIDE)?,
-                    ];
-                }
-                "feat_dim" => c.feat_dim = usize_field(name, v, 1, 1 << 20)?,
-                _ => {
-                    return Err(Error::field(
-                        name,
-                        format!(
-                            "unknown field; the known fields are {FIELDS:?} and §6's \
-                             {SYSTEM_FIELDS:?}"
-                        ),
-                    ))
-                }
+            let alone = Value::Object(Map::from_iter([(name.clone(), v.clone())]));
+            if let Err(e) = Config::deserialize(alone) {
+                let why = match FIELDS.iter().chain(SYSTEM_FIELDS).any(|f| f == name) {
+                    true => e.to_string(),
+                    false => format!(
+                        "unknown field; the known fields are {FIELDS:?} and §6's \
+                         {SYSTEM_FIELDS:?}"
+                    ),
+                };
+                return Err(Error::field(name, why));
             }
         }
-        if !backbone_given && c.architecture.is_baseline() {
+        let mut c = Config::deserialize(Value::Object(map.clone()))
+            .map_err(|e| Error::ConfigJson(e.to_string()))?;
+        if !map.contains_key("backbone") && c.architecture.is_baseline() {
             c.backbone = BackboneKind::ResNet34;
         }
         let c = c.resolved();
@@ -524,42 +532,64 @@ impl Config {
         (3.0 * self.sigma as f64).ceil() as usize
     }
 
-    /// The config as the JSON object that `thermalloc.config` holds.
+    /// The config as the JSON object that `thermalloc.config` holds: every field, in name order,
+    /// f32 values in their shortest decimal form (0.229, not 0.2290000021457672).
     pub fn to_json(&self) -> String {
-        // f32 fields in their shortest decimal form (0.229, not 0.2290000021457672).
-        let short = |x: f32| -> f64 { x.to_string().parse().unwrap_or(x as f64) };
-        let short3 = |v: [f32; 3]| v.map(short);
-        let raw_range = match self.raw_range {
-            RawRange::MinMax => Value::from("minmax"),
-            RawRange::Fixed { lo, hi } => Value::from(vec![short(lo), short(hi)]),
+        // serde_json writes an f32 in its shortest form; read back as a map, the keys sort.
+        let text = serde_json::to_string(self).expect("a config serialises");
+        let sorted: Value = serde_json::from_str(&text).expect("valid JSON");
+        sorted.to_string()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The lists `info` prints the fields in are the fields serde reads and writes.
+    #[test]
+    fn the_field_lists_are_the_serialised_fields() {
+        let value: Value = serde_json::from_str(&Config::default().to_json()).unwrap();
+        let mut written: Vec<&str> = value
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(|k| k.as_str())
+            .collect();
+        let mut listed: Vec<&str> = FIELDS.iter().chain(SYSTEM_FIELDS).copied().collect();
+        written.sort();
+        listed.sort();
+        assert_eq!(written, listed);
+    }
+
+    /// A config of every kind of field read back from its JSON is itself.
+    #[test]
+    fn a_config_round_trips_through_its_json() {
+        let c = Config {
+            architecture: Architecture::ThermalLoc,
+            backbone: BackboneKind::EfficientNetB0,
+            bridge: Bridge::Pooled,
+            patch_size: [2, 5],
+            feat_dim: 64,
+            input_height: 77,
+            input_width: 101,
+            padding: Padding::TfSame,
+            bn_eps: 1e-3,
+            rotation: Rotation::LogQuaternion,
+            position_mean: [1.5, -2.25, 0.1],
+            pixel_std: [0.229, 0.224, 0.225],
+            raw_range: RawRange::Fixed {
+                lo: 4500.5,
+                hi: 11000.0,
+            },
+            contrast: 1.2,
+            brightness: -10.0,
+            sharpen: 0.0,
+            ..Config::default()
         };
-        serde_json::json!({
-            "architecture": self.architecture.name(),
-            "backbone": self.backbone.name(),
-            "bridge": self.bridge.name(),
-            "patch_size": self.patch_size,
-            "feat_dim": self.feat_dim,
-            "input_height": self.input_height,
-            "input_width": self.input_width,
-            "padding": match self.padding { Padding::Symmetric => "symmetric", Padding::TfSame => "tf_same" },
-            "bn_eps": short(self.bn_eps),
-            "dim": self.dim,
-            "depth": self.depth,
-            "heads": self.heads,
-            "dim_head": self.dim_head,
-            "mlp_dim": self.mlp_dim,
-            "head_hidden": self.head_hidden,
-            "rotation": match self.rotation { Rotation::Quaternion => "quaternion", Rotation::LogQuaternion => "log_quaternion" },
-            "position_mean": short3(self.position_mean),
-            "position_std": short3(self.position_std),
-            "pixel_mean": short3(self.pixel_mean),
-            "pixel_std": short3(self.pixel_std),
-            "raw_range": raw_range,
-            "contrast": short(self.contrast),
-            "brightness": short(self.brightness),
-            "sharpen": short(self.sharpen),
-            "sigma": short(self.sigma),
-        })
-        .to_string()
+        let text = c.to_json();
+        assert!(text.contains("\"pixel_std\":[0.229,0.224,0.225]"), "{text}");
+        assert!(text.contains("\"raw_range\":[4500.5,11000.0]"), "{text}");
+        assert_eq!(Config::from_json(&text).unwrap(), c);
     }
 }
