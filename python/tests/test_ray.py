@@ -278,6 +278,22 @@ def test_sixteen_concurrent_requests_are_batched_with_the_cli_s_poses(service, s
     assert max(batches) > 1 and max(batches) <= 8, batches
 
 
+def test_a_frame_the_engine_refuses_fails_only_its_own_request(service, sequence):
+    """A frame that decodes but the engine refuses (wider than its 16384-pixel side limit),
+    batched with good ones: the good ones are still posed, only it gets the 400."""
+    paths, want = sequence
+    bad = ("/pose?width=20000&height=1&dtype=uint8", b"\x80" * 20000)
+    jobs = [("/pose", p.read_bytes()) for p in paths[:7]]
+    jobs.insert(3, bad)
+    with concurrent.futures.ThreadPoolExecutor(len(jobs)) as pool:
+        answers = list(pool.map(lambda job: request(service, "POST", *job), jobs))
+    status, answer = answers.pop(3)
+    assert status == 400 and "16384" in answer["error"], (status, answer)
+    for p, (status, answer) in zip(paths, answers):
+        assert status == 200, answer
+        np.testing.assert_allclose(served_pose(answer), want[str(p)], **CLOSE)
+
+
 def test_raw_pixels_multipart_and_json_lists_give_the_same_poses(service, sequence):
     paths, want = sequence
     pixels = thermalloc.load(str(paths[0]))

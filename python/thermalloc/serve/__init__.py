@@ -44,6 +44,10 @@ class BadRequest(Exception):
         self.status = status
 
 
+# What the engine raises for a frame it refuses: a 400 for that frame's request.
+REFUSED = (thermalloc.ThermallocError, ValueError, TypeError)
+
+
 def raw_frame(body: bytes, width, height, dtype) -> np.ndarray:
     """Raw row-major pixels as a frame, or why they are not one."""
     if dtype not in RAW_DTYPES:
@@ -68,7 +72,7 @@ def encoded_frame(data: bytes, name: str) -> np.ndarray:
     """A PNG or TIFF's pixels, or a 400 with the engine's message."""
     try:
         return thermalloc.decode(data, name=name)
-    except (thermalloc.ThermallocError, ValueError, TypeError) as e:
+    except REFUSED as e:
         raise BadRequest(400, str(e))
 
 
@@ -145,9 +149,24 @@ class PoseServer:
 
     @serve.batch(max_batch_size=8, batch_wait_timeout_s=0.01)
     async def pose_batch(self, frames: list) -> list:
+        """Each frame's pose, or the error the engine gave for it (returned, not raised, so
+        that it goes to that frame's request alone)."""
         # The engine releases the GIL: the event loop takes requests while it works.
-        poses = await asyncio.to_thread(self.engine.infer, frames)
-        return [pose_json(p, len(frames)) for p in poses]
+        try:
+            poses = await asyncio.to_thread(self.engine.infer, frames)
+            return [pose_json(p, len(frames)) for p in poses]
+        except REFUSED as e:
+            if len(frames) == 1:
+                return [e]
+        # One frame the engine refuses must not fail the requests batched with it.
+        answers = []
+        for frame in frames:
+            try:
+                (pose,) = await asyncio.to_thread(self.engine.infer, [frame])
+                answers.append(pose_json(pose, 1))
+            except REFUSED as e:
+                answers.append(e)
+        return answers
 
     def _authorized(self, request: Request) -> bool:
         if self.token is None:
@@ -198,10 +217,10 @@ class PoseServer:
             frames = await self._frames(route, request)
         except BadRequest as e:
             return JSONResponse({"error": str(e)}, status_code=e.status)
-        try:
-            poses = await asyncio.gather(*(self.pose_batch(f) for f in frames))
-        except (thermalloc.ThermallocError, ValueError, TypeError) as e:
-            return JSONResponse({"error": str(e)}, status_code=400)
+        poses = await asyncio.gather(*(self.pose_batch(f) for f in frames))
+        refused = [p for p in poses if isinstance(p, Exception)]
+        if refused:
+            return JSONResponse({"error": str(refused[0])}, status_code=400)
         return JSONResponse(poses[0] if route == "/pose" else poses)
 
 
