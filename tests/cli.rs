@@ -114,9 +114,10 @@ fn errors_name_the_problem_with_exit_codes() {
 }
 
 /// `bench --json` run as a subprocess, with the wall seconds the whole process took.
-fn bench_json(args: &[&str]) -> (serde_json::Value, f64) {
+fn bench_json(env: &[(&str, &str)], args: &[&str]) -> (serde_json::Value, f64) {
     let started = std::time::Instant::now();
     let out = thermalloc()
+        .envs(env.iter().copied())
         .args(["bench", "--json", "--weights"])
         .arg(fixtures_dir().join("tiny.safetensors"))
         .args(args)
@@ -161,7 +162,7 @@ fn assert_timings_hold(v: &serde_json::Value, wall: f64, frames_each: usize) {
 
 #[test]
 fn bench_json_counts_what_it_ran_and_its_times_hold_against_other_clocks() {
-    let (v, wall) = bench_json(&["--batch", "2", "--frames", "4", "--profile"]);
+    let (v, wall) = bench_json(&[], &["--batch", "2", "--frames", "4", "--profile"]);
     assert!(!v["adapter"].as_str().unwrap().is_empty());
     assert_eq!(v["precision"], "f32");
     assert_eq!(
@@ -185,7 +186,11 @@ fn bench_json_counts_what_it_ran_and_its_times_hold_against_other_clocks() {
 /// capacity: bench times and divides by those, and says so.
 #[test]
 fn a_capped_batch_is_timed_by_the_frames_each_call_ran() {
+    // The binding limit lowered to a few of the tiny model's frames (its largest buffer is
+    // 0.56 MiB a frame), so that the capped batch is small and the test quick.
+    let limit = [("THERMALLOC_MAX_BINDING_BYTES", "2097152")];
     let info = thermalloc()
+        .envs(limit)
         .args(["info", "--weights"])
         .arg(fixtures_dir().join("tiny.safetensors"))
         .output()
@@ -198,10 +203,10 @@ fn a_capped_batch_is_timed_by_the_frames_each_call_ran() {
         .unwrap_or_else(|| panic!("no largest batch in\n{text}"));
     let asked = 4096;
     assert!(
-        allowed < asked,
-        "this adapter takes {allowed} frames: nothing is capped"
+        (2..asked).contains(&allowed),
+        "{allowed} frames a batch under a 2 MiB binding limit"
     );
-    let (v, wall) = bench_json(&["--batch", "4096", "--frames", "1", "--profile"]);
+    let (v, wall) = bench_json(&limit, &["--batch", "4096", "--frames", "1", "--profile"]);
     assert_eq!(
         (
             num(&v, "batch_requested"),
@@ -211,6 +216,20 @@ fn a_capped_batch_is_timed_by_the_frames_each_call_ran() {
         (asked as f64, allowed as f64, allowed as f64)
     );
     assert_timings_hold(&v, wall, allowed);
+    // A limit that is not a number of bytes is refused by name.
+    let out = thermalloc()
+        .env("THERMALLOC_MAX_BINDING_BYTES", "2 MiB")
+        .args(["infer", "--weights"])
+        .arg(fixtures_dir().join("tiny.safetensors"))
+        .arg(fixtures_dir().join("frames"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("THERMALLOC_MAX_BINDING_BYTES=\"2 MiB\""),
+        "{stderr}"
+    );
 }
 
 /// The profile's byte counts follow the precision: halved in f16 but for the f32 planes of

@@ -8,6 +8,33 @@ use wgpu::util::DeviceExt;
 
 /// The environment variable that picks an adapter by a substring of its name.
 pub const ADAPTER_ENV: &str = "THERMALLOC_ADAPTER";
+/// Bytes: lowers the storage-binding and buffer-size limits the engine plans with below the
+/// adapter's, so that how batches are capped and split can be seen (and tested) cheaply on
+/// any adapter.
+pub const MAX_BINDING_ENV: &str = "THERMALLOC_MAX_BINDING_BYTES";
+
+/// The adapter's limits, the binding and buffer sizes lowered to `THERMALLOC_MAX_BINDING_BYTES`
+/// where it is set.
+fn limits_with_env(mut limits: wgpu::Limits) -> Result<wgpu::Limits> {
+    let Some(text) = std::env::var(MAX_BINDING_ENV)
+        .ok()
+        .filter(|s| !s.is_empty())
+    else {
+        return Ok(limits);
+    };
+    let bytes: u64 = match text.parse() {
+        Ok(b) if b >= 256 => b,
+        _ => {
+            return Err(Error::Invalid(format!(
+                "{MAX_BINDING_ENV}={text:?}: expected a number of bytes, at least 256"
+            )))
+        }
+    };
+    // A binding's size is a multiple of 4.
+    limits.max_storage_buffer_binding_size = bytes.min(limits.max_storage_buffer_binding_size) & !3;
+    limits.max_buffer_size = limits.max_buffer_size.min(bytes);
+    Ok(limits)
+}
 
 const NO_ADAPTER_HELP: &str =
     "no GPU adapter found (Vulkan, Metal or DX12). On Linux without a GPU, \
@@ -155,7 +182,7 @@ impl GpuContext {
             )?,
         };
         let info = adapter.get_info();
-        let limits = adapter.limits();
+        let limits = limits_with_env(adapter.limits())?;
         // Timestamps where the adapter has them, for `bench --profile`; f16 for that precision.
         let features = adapter.features()
             & (wgpu::Features::TIMESTAMP_QUERY
