@@ -100,15 +100,8 @@ fn errors_name_the_problem_with_exit_codes() {
         ("THERMALLOC_DEPTHWISE", "scalar, vec4, tiled"),
         ("THERMALLOC_ATTENTION", "scalar, vec4, subgroup, tiled"),
     ] {
-        let out = thermalloc()
-            .env(var, "bogus")
-            .args(["infer", "--weights"])
-            .arg(fixtures_dir().join("tiny.safetensors"))
-            .arg(fixtures_dir().join("frames"))
-            .output()
-            .unwrap();
-        assert_eq!(out.status.code(), Some(1));
-        let err = String::from_utf8_lossy(&out.stderr);
+        let (code, err) = infer_tiny_with_env(var, "bogus");
+        assert_eq!(code, Some(1));
         assert!(err.contains(var) && err.contains(names), "{err}");
     }
 }
@@ -217,15 +210,8 @@ fn a_capped_batch_is_timed_by_the_frames_each_call_ran() {
     );
     assert_timings_hold(&v, wall, allowed);
     // A limit that is not a number of bytes is refused by name.
-    let out = thermalloc()
-        .env("THERMALLOC_MAX_BINDING_BYTES", "2 MiB")
-        .args(["infer", "--weights"])
-        .arg(fixtures_dir().join("tiny.safetensors"))
-        .arg(fixtures_dir().join("frames"))
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    let (code, stderr) = infer_tiny_with_env("THERMALLOC_MAX_BINDING_BYTES", "2 MiB");
+    assert_eq!(code, Some(1), "{stderr}");
     assert!(
         stderr.contains("THERMALLOC_MAX_BINDING_BYTES=\"2 MiB\""),
         "{stderr}"

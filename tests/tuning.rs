@@ -315,15 +315,8 @@ fn the_tune_command_fills_the_cache_and_a_second_run_times_nothing() {
     assert_eq!(json["tuning"], "cached");
     assert_eq!(json["tuned_from_cache"], true);
     assert!(json["variants"]["gemm"].is_array(), "{json}");
-    let out = thermalloc()
-        .env("THERMALLOC_TUNE", "sometimes")
-        .args(["infer", "--weights"])
-        .arg(fixtures_dir().join("tiny.safetensors"))
-        .arg(fixtures_dir().join("frames"))
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let (code, err) = infer_tiny_with_env("THERMALLOC_TUNE", "sometimes");
+    assert_ne!(code, Some(0));
     assert!(err.contains("THERMALLOC_TUNE=\"sometimes\""), "{err}");
 }
 

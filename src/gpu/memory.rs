@@ -1,7 +1,7 @@
 //! GPU memory a model needs, from a planned graph: an engine's own (`Engine::memory_figures`),
 //! or, with no device, the plan an adapter's policy makes (what `info` reports).
 
-use crate::gpu::graph::{Graph, Plan};
+use crate::gpu::graph::Plan;
 use crate::gpu::kernels::VariantPolicy;
 use crate::gpu::lowering::build_graph;
 use crate::gpu::picks::Picks;
@@ -20,18 +20,15 @@ pub struct MemoryFigures {
 }
 
 impl MemoryFigures {
-    /// The figures of `plan` for `graph` running `picks`, and its `weights`, at `config`'s
-    /// input size.
+    /// The figures of `plan` and of `weights` stored as `stored` says (what
+    /// [`crate::gpu::graph::Graph::weight_precisions`] gives), at `config`'s input size.
     pub(crate) fn of(
-        graph: &Graph,
-        picks: &Picks,
         plan: &Plan,
         weights: &[(String, Vec<f32>)],
+        stored: &[Precision],
         config: &Config,
-        precision: Precision,
     ) -> MemoryFigures {
         let pixels = config.input_height * config.input_width;
-        let stored = graph.weight_precisions(picks, weights.len(), precision);
         MemoryFigures {
             activations_per_frame: plan.activation_bytes_per_frame(pixels),
             largest_buffer_per_frame: plan.largest_buffer_per_frame(pixels),
@@ -46,12 +43,9 @@ impl MemoryFigures {
 pub fn memory_figures(model: &Model, policy: VariantPolicy, precision: Precision) -> MemoryFigures {
     let built = build_graph(model, policy);
     let plan = built.graph.plan(&[built.pose], precision);
-    MemoryFigures::of(
-        &built.graph,
-        &Picks::fixed(&built.graph),
-        &plan,
-        &built.weights,
-        &model.config,
-        precision,
-    )
+    let picks = Picks::fixed(&built.graph);
+    let stored = built
+        .graph
+        .weight_precisions(&picks, built.weights.len(), precision);
+    MemoryFigures::of(&plan, &built.weights, &stored, &model.config)
 }

@@ -106,8 +106,8 @@ impl GpuEngine {
             config,
             precision,
         } = planned;
-        let memory = MemoryFigures::of(&graph, &picks, &plan, &weight_data, &config, precision);
         let stored = graph.weight_precisions(&picks, weight_data.len(), precision);
+        let memory = MemoryFigures::of(&plan, &weight_data, &stored, &config);
         let weights = (weight_data.iter().zip(stored))
             .map(|((label, d), stored)| ctx.storage_as(label, d, stored))
             .collect();

@@ -150,6 +150,22 @@ pub fn thermalloc() -> std::process::Command {
     cmd
 }
 
+/// `thermalloc infer` of the bundled frames on the tiny fixture with `var=value` set: its exit
+/// code and standard error (how a bad environment variable is refused).
+pub fn infer_tiny_with_env(var: &str, value: &str) -> (Option<i32>, String) {
+    let out = thermalloc()
+        .env(var, value)
+        .args(["infer", "--weights"])
+        .arg(fixtures_dir().join("tiny.safetensors"))
+        .arg(fixtures_dir().join("frames"))
+        .output()
+        .unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
 /// Kernel buffers in one precision: inputs stored as the engine stores them, outputs widened
 /// back, and the tolerance a kernel meets in it.
 pub struct Store<'a> {
