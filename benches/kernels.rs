@@ -14,8 +14,8 @@ use thermalloc::gpu::kernels::pose::{PoseOp, PoseParams};
 use thermalloc::gpu::kernels::preprocess::{FrameInfo, PreOp, PreParams, PreStage};
 use thermalloc::gpu::kernels::squeeze_excite::{SeOp, SeParams, SeStage};
 use thermalloc::gpu::kernels::stem::{StemOp, StemParams};
-use thermalloc::gpu::kernels::{Act, Batch, KernelOp, VariantPolicy};
-use thermalloc::gpu::pipeline::PipelineCache;
+use thermalloc::gpu::kernels::{Act, Batch, Capabilities, KernelOp, VariantPolicy};
+use thermalloc::gpu::pipeline::{texels_for, PipelineCache, TexelInput};
 use thermalloc::gpu::{GpuContext, Precision};
 use thermalloc::Config;
 
@@ -36,7 +36,13 @@ fn time(c: &mut Criterion, ctx: &GpuContext, cache: &PipelineCache, case: Case) 
     let pipeline = cache.get(ctx, &op.pipeline(), Precision::F32);
     let uniform = ctx.uniform(&case.name, &op.uniform(case.batch));
     let refs: Vec<&wgpu::Buffer> = case.buffers.iter().collect();
-    let bind_group = pipeline.bind(ctx, &uniform, &refs);
+    // A kernel that reads its A through a texture is timed with the copy into it.
+    let texels = texels_for(ctx, &pipeline, &refs, Precision::F32).unwrap();
+    let input = (texels.as_ref()).map(|(texels, vec4s)| TexelInput {
+        texels,
+        vec4s: *vec4s,
+    });
+    let bind_group = pipeline.bind(ctx, &uniform, &refs, input);
     let grid = op.grid(case.batch);
     let flops = op.flops_per_image() * case.batch.images as u64;
     let bytes = op.bytes(case.batch, Precision::F32);
@@ -78,6 +84,7 @@ fn kernels(c: &mut Criterion) {
         GpuContext::new(None, None).expect("a GPU adapter (apt-get install mesa-vulkan-drivers)");
     let cache = PipelineCache::default();
     let policy = VariantPolicy::for_adapter(&ctx).unwrap();
+    let caps = Capabilities::of(&ctx);
     let buf = |n: usize| ctx.storage("bench", &vec![0.1f32; n]);
     let b = BATCH as usize;
     let batch = Batch::of(BATCH);
@@ -199,46 +206,47 @@ fn kernels(c: &mut Criterion) {
             true,
         ),
     ] {
-        let variant = GemmVariant::choose(n, k, policy);
         let m = images as usize * rows;
-        let gate = if gated {
-            buf(images as usize * k)
-        } else {
-            buf(4)
+        let op = GemmOp {
+            p: GemmParams {
+                m: rows as u32,
+                n: n as u32,
+                k: k as u32,
+                has_bias: 1,
+                gate_rows: if gated { rows as u32 } else { 0 },
+                ..Default::default()
+            },
+            act: if residual { Act::None } else { Act::Silu },
+            norm: false,
+            residual: if residual {
+                Residual::Same
+            } else {
+                Residual::None
+            },
+            variant: GemmVariant::choose(n, k, policy),
         };
-        let res = if residual { buf(m * n) } else { buf(4) };
-        cases.push(Case {
-            name: format!("{name} {variant:?}"),
-            op: Box::new(GemmOp {
-                p: GemmParams {
-                    m: rows as u32,
-                    n: n as u32,
-                    k: k as u32,
-                    has_bias: 1,
-                    gate_rows: if gated { rows as u32 } else { 0 },
-                    ..Default::default()
-                },
-                act: if residual { Act::None } else { Act::Silu },
-                norm: false,
-                residual: if residual {
-                    Residual::Same
-                } else {
-                    Residual::None
-                },
-                variant,
-            }),
-            batch: Batch::of(images),
-            buffers: vec![
-                buf(m * k),
-                buf(k * n),
-                buf(n),
-                gate,
-                res,
-                buf(4),
-                buf(m * n),
-            ],
-            compute_bound: true,
-        });
+        // Every variant the tuner would time on this adapter, side by side.
+        let mut variants = op.candidates(caps);
+        if variants.is_empty() {
+            variants.push(Box::new(op));
+        }
+        for variant in variants {
+            cases.push(Case {
+                name: format!("{name} {}", variant.variant()),
+                op: variant,
+                batch: Batch::of(images),
+                buffers: vec![
+                    buf(m * k),
+                    buf(k * n),
+                    buf(n),
+                    buf(if gated { images as usize * k } else { 4 }),
+                    buf(if residual { m * n } else { 4 }),
+                    buf(4),
+                    buf(m * n),
+                ],
+                compute_bound: true,
+            });
+        }
     }
 
     // Depthwise 3×3 and 5×5 at stride 1 and 2 on B0's shapes.

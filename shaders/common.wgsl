@@ -12,6 +12,14 @@ fn tile_row(wid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return wid.z * nwg.y + wid.y;
 }
 
+// Textures that hold a buffer's vec4s (texels.wgsl) are TEXEL_ROW texels wide, vec4 i at
+// column i % TEXEL_ROW of row i / TEXEL_ROW (`TEXEL_ROW` in src/gpu/texels.rs).
+const TEXEL_ROW: u32 = 4096u;
+
+fn texel_at(i: u32) -> vec2<u32> {
+    return vec2<u32>(i % TEXEL_ROW, i / TEXEL_ROW);
+}
+
 fn sigmoid(x: f32) -> f32 {
     return 1.0 / (1.0 + exp(-x));
 }

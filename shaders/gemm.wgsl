@@ -8,6 +8,8 @@
 //     matrices; the column tile comes from the workgroup id, so every weight load is uniform
 //     across the subgroup (one load feeds all lanes), and a is read as vec4 along k.
 //   gemm: any shape, a 4×4 tile of scalar loads.
+// The vec4 entry points read A through `load_a4`, which the module's last part defines: from
+// the storage buffer a4 (gemm_a_buffer.wgsl) or through textureLoad (gemm_a_texels.wgsl).
 
 struct GemmParams {
     m: u32,
@@ -42,7 +44,6 @@ const TN: u32 = 4u;
 // Products summed apart before they join an accumulator (see `gemm`).
 const K_BLOCK: u32 = 16u;
 
-@group(0) @binding(7) var<storage, read> a4: array<real4>;
 @group(0) @binding(8) var<storage, read> w4: array<real4>;
 @group(0) @binding(9) var<storage, read> bias4: array<real4>;
 @group(0) @binding(10) var<storage, read> gate4: array<real4>;
@@ -58,12 +59,12 @@ fn row_norm4(base: u32, k4: u32) -> vec2<f32> {
     }
     var sum = vec4<f32>();
     for (var i = 0u; i < k4; i++) {
-        sum += vec4<f32>(a4[base + i]);
+        sum += load_a4(base + i);
     }
     let mean = (sum.x + sum.y + sum.z + sum.w) / f32(p.k);
     var sq = vec4<f32>();
     for (var i = 0u; i < k4; i++) {
-        let d = vec4<f32>(a4[base + i]) - mean;
+        let d = load_a4(base + i) - mean;
         sq += d * d;
     }
     return vec2<f32>(mean, inverseSqrt((sq.x + sq.y + sq.z + sq.w) / f32(p.k) + 1e-5));
@@ -114,8 +115,8 @@ fn store4(r: u32, c: u32, n4: u32, acc: vec4<f32>) {
 }
 
 fn a_block(rows: vec4<u32>, gates: vec4<u32>, norms: RowNorms, kk: u32) -> mat4x4<f32> {
-    var m = mat4x4<f32>(vec4<f32>(a4[rows.x + kk]), vec4<f32>(a4[rows.y + kk]),
-                        vec4<f32>(a4[rows.z + kk]), vec4<f32>(a4[rows.w + kk]));
+    var m = mat4x4<f32>(load_a4(rows.x + kk), load_a4(rows.y + kk), load_a4(rows.z + kk),
+                        load_a4(rows.w + kk));
     if (NORM != 0u) {
         m = mat4x4<f32>(normed4(m[0], vec2<f32>(norms.mean.x, norms.inv.x), kk),
                         normed4(m[1], vec2<f32>(norms.mean.y, norms.inv.y), kk),
@@ -436,7 +437,7 @@ fn gemm_tiled(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
         var av = vec4<f32>();
         let row = m0 + ar;
         if (row < p.m && kb + aq < k4) {
-            av = vec4<f32>(a4[row * k4 + kb + aq]);
+            av = load_a4(row * k4 + kb + aq);
             if (NORM != 0u) {
                 av = normed4(av, tile_norms[ar], kb + aq);
             }

@@ -230,6 +230,14 @@ impl Engine {
         }
     }
 
+    /// GPU dispatches per batch (0 on the CPU).
+    pub fn dispatches_per_batch(&self) -> usize {
+        match &self.runner {
+            Runner::Gpu(g) => g.dispatches(),
+            Runner::Cpu => 0,
+        }
+    }
+
     /// What tuning did when the engine was built; None on the CPU or with tuning off.
     pub fn tuning_report(&self) -> Option<&TuneReport> {
         match &self.runner {

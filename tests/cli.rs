@@ -219,35 +219,52 @@ fn a_capped_batch_is_timed_by_the_frames_each_call_ran() {
 }
 
 /// The profile's byte counts follow the precision: halved in f16 but for the f32 planes of
-/// preprocessing and the f32 poses.
+/// preprocessing and the f32 poses; a GEMM reading A through a texture moves its f32 texels in
+/// both, so more than half of its f32 bytes in f16.
 #[test]
 fn f16_profiles_count_half_the_bytes() {
-    let bytes = |precision: &str| -> std::collections::BTreeMap<String, (String, u64)> {
-        let out = thermalloc()
-            .args(["bench", "--weights"])
-            .arg(fixtures_dir().join("tiny.safetensors"))
-            .args(["--batch", "2", "--frames", "2", "--profile", "--json"])
-            .args(["--precision", precision])
-            .output()
-            .unwrap();
-        assert_succeeded(&out);
-        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-        assert_eq!(v["precision"], precision);
-        let ops = v["profile"]["ops"].as_array().unwrap();
-        ops.iter()
-            .map(|o| {
-                let name = |k: &str| o[k].as_str().unwrap().to_string();
-                (name("op"), (name("family"), o["bytes"].as_u64().unwrap()))
-            })
-            .collect()
-    };
-    let (full, half) = (bytes("f32"), bytes("f16"));
+    let bytes =
+        |precision: &str, gemm: &str| -> std::collections::BTreeMap<String, (String, u64)> {
+            let out = thermalloc()
+                .env("THERMALLOC_TUNE", "off")
+                .env("THERMALLOC_GEMM", gemm)
+                .args(["bench", "--weights"])
+                .arg(fixtures_dir().join("tiny.safetensors"))
+                .args(["--batch", "2", "--frames", "2", "--profile", "--json"])
+                .args(["--precision", precision])
+                .output()
+                .unwrap();
+            assert_succeeded(&out);
+            let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+            assert_eq!(v["precision"], precision);
+            let ops = v["profile"]["ops"].as_array().unwrap();
+            ops.iter()
+                .map(|o| {
+                    let name = |k: &str| o[k].as_str().unwrap().to_string();
+                    (name("op"), (name("family"), o["bytes"].as_u64().unwrap()))
+                })
+                .collect()
+        };
+    let (full, half) = (bytes("f32", "vec4_wide"), bytes("f16", "vec4_wide"));
     assert_eq!(full.len(), half.len());
     for (op, (family, b)) in &full {
         let f32_family = family == "pose" || family == "preprocess";
         let want = if f32_family { *b } else { b / 2 };
         assert_eq!(half[op].1, want, "{op}");
     }
+    let (full, half) = (bytes("f32", "texture"), bytes("f16", "texture"));
+    let mut textured = 0;
+    for (op, (family, b)) in &full {
+        if family == "gemm" && half[op].1 != b / 2 {
+            assert!(
+                half[op].1 > b / 2 && half[op].1 < *b,
+                "{op}: {} of {b}",
+                half[op].1
+            );
+            textured += 1;
+        }
+    }
+    assert!(textured > 0, "no GEMM read A through a texture");
 }
 
 /// Without XDG_RUNTIME_DIR (a fresh container, CI) Mesa would print an `error:` line on every

@@ -61,7 +61,7 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
     // choices.
     let has8 = gpu().has_subgroups_of(8);
     let gemms = (GEMM_KERNELS.iter())
-        .filter(|k| k.variant.runs_with(has8))
+        .filter(|k| k.row.runs_with(has8))
         .map(|k| ("GEMM", "THERMALLOC_GEMM", k.row.name));
     let attentions = (ATTENTION_KERNELS.iter())
         .filter(|k| k.variant.runs_with(has8))

@@ -89,6 +89,46 @@ fn the_default_config_runs_152_dispatches_unfused_and_124_fused() {
     assert_eq!((unfused.ops.len(), fused.ops.len()), (152, 124));
 }
 
+/// `bench`'s dispatches per batch are one per op of its profile and one more per op that reads
+/// its A through a texture (the copy into it).
+#[test]
+fn bench_counts_a_dispatch_per_op_and_per_copy_into_a_texture() {
+    let bench = |gemm: &str| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_thermalloc"))
+            .env("THERMALLOC_TUNE", "off")
+            .env("THERMALLOC_GEMM", gemm)
+            .args([
+                "bench",
+                "--frames",
+                "1",
+                "--batch",
+                "1",
+                "--profile",
+                "--json",
+            ])
+            .arg("--weights")
+            .arg(fixtures_dir().join("tiny.safetensors"))
+            .output()
+            .unwrap();
+        assert_succeeded(&out);
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let ops = v["profile"]["ops"].as_array().unwrap().clone();
+        let textured = (ops.iter())
+            .filter(|o| o["variant"].as_str().unwrap().ends_with("texture"))
+            .count();
+        (
+            v["dispatches"].as_u64().unwrap() as usize,
+            ops.len(),
+            textured,
+        )
+    };
+    let (dispatches, ops, textured) = bench("vec4_wide");
+    assert_eq!((dispatches, textured), (ops, 0));
+    let (dispatches, ops, textured) = bench("texture");
+    assert!(textured > 10, "{textured} GEMMs through a texture");
+    assert_eq!(dispatches, ops + textured);
+}
+
 #[test]
 fn info_prints_the_figures() {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_thermalloc"))

@@ -166,7 +166,7 @@ fn gemm_as_conv1x1_matches_conv2d_bn() {
                     act,
                     residual: Residual::None,
                     norm: false,
-                    variant: GemmVariant::Scalar,
+                    variant: GemmVariant::SCALAR,
                 },
                 [&a, &wb, &bias, &unused, &unused, &unused],
                 &want_nhwc,
@@ -282,7 +282,7 @@ fn gemm_epilogues_match_linear() {
                         act,
                         residual: residual_kind,
                         norm: normed,
-                        variant: GemmVariant::Scalar,
+                        variant: GemmVariant::SCALAR,
                     },
                     [
                         &xb,

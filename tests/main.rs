@@ -24,4 +24,5 @@ mod stream;
 mod system_kernels;
 mod systems;
 mod tuning;
+mod variant_row;
 mod variants;

@@ -6,7 +6,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use thermalloc::gpu::kernels::preprocess::FrameInfo;
 use thermalloc::gpu::kernels::{catalogue, shaders, Interface, ParamsLayout};
-use thermalloc::gpu::pipeline::{Access, Shader};
+use thermalloc::gpu::pipeline::Access;
 use thermalloc::gpu::Precision;
 
 const PRECISIONS: [Precision; 2] = [Precision::F32, Precision::F16];
@@ -64,21 +64,21 @@ fn assert_layout(
 }
 
 #[test]
-fn every_shader_file_is_a_module_that_validates() {
+fn every_shader_file_is_part_of_a_module_that_validates() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
-    let on_disk: BTreeSet<String> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    let mut compiled: BTreeSet<String> = shaders()
+    let parts: Vec<&str> = shaders()
         .iter()
-        .map(|s| format!("{}.wgsl", s.name))
+        .flat_map(|s| s.parts.iter().copied())
         .collect();
-    compiled.insert("common.wgsl".into());
-    assert_eq!(
-        on_disk, compiled,
-        "shader files against the modules the kernels compile"
-    );
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(
+            text == thermalloc::gpu::pipeline::COMMON || parts.contains(&text.as_str()),
+            "{} is in no module the kernels compile",
+            path.display()
+        );
+    }
     for shader in shaders() {
         for precision in PRECISIONS {
             let (module, _) = parse(shader.name, &shader.text(precision));
@@ -91,37 +91,25 @@ fn every_shader_file_is_a_module_that_validates() {
     }
 }
 
-/// The entry points a module adds to the parts before it (a subgroup module's own ones).
-fn own_entry_points(shader: &Shader) -> BTreeSet<String> {
-    let all = entry_points(&shader.text(Precision::F32));
-    let (_, before) = shader.parts.split_last().expect("a part");
-    let mut earlier = Precision::F32.header().to_string() + thermalloc::gpu::pipeline::COMMON;
-    for part in before {
-        earlier.push('\n');
-        earlier.push_str(part);
-    }
-    let inherited = entry_points(&earlier);
-    all.difference(&inherited).cloned().collect()
-}
-
+/// Every entry point some module defines is run from some module (a module that shares a file
+/// with another, such as the GEMM that reads A through a texture, runs only some of them), and
+/// none is listed twice for one module.
 #[test]
 fn every_entry_point_is_in_the_catalogue_once() {
-    let mut listed: BTreeMap<&str, BTreeSet<String>> = BTreeMap::new();
+    let mut listed: BTreeSet<(&str, &str)> = BTreeSet::new();
     for i in catalogue() {
-        let fresh = listed
-            .entry(i.spec.shader.name)
-            .or_default()
-            .insert(i.spec.entry.to_string());
-        assert!(fresh, "{} listed twice", i.spec.entry);
-    }
-    for shader in shaders() {
-        assert_eq!(
-            listed[shader.name],
-            own_entry_points(shader),
-            "{}: entry points against the catalogue",
-            shader.name
+        let fresh = listed.insert((i.spec.shader.name, i.spec.entry));
+        assert!(
+            fresh,
+            "{}::{} listed twice",
+            i.spec.shader.name, i.spec.entry
         );
     }
+    let run: BTreeSet<String> = listed.iter().map(|(_, e)| e.to_string()).collect();
+    let defined: BTreeSet<String> = (shaders().iter())
+        .flat_map(|s| entry_points(&s.text(Precision::F32)))
+        .collect();
+    assert_eq!(run, defined, "entry points against the catalogue");
 }
 
 fn check_interface(i: &Interface, precision: Precision) {
@@ -152,6 +140,28 @@ fn check_interface(i: &Interface, precision: Precision) {
                     Access::Read
                 }
             }
+            // The 2-D float textures the pipeline's layout declares, and nothing else.
+            naga::AddressSpace::Handle => match module.types[var.ty].inner {
+                naga::TypeInner::Image {
+                    dim: naga::ImageDimension::D2,
+                    arrayed: false,
+                    class:
+                        naga::ImageClass::Sampled {
+                            kind: naga::ScalarKind::Float,
+                            multi: false,
+                        },
+                } => Access::Texels,
+                naga::TypeInner::Image {
+                    dim: naga::ImageDimension::D2,
+                    arrayed: false,
+                    class:
+                        naga::ImageClass::Storage {
+                            format: naga::StorageFormat::Rgba32Float,
+                            access: naga::StorageAccess::STORE,
+                        },
+                } => Access::TexelsOut,
+                ref other => panic!("{what}: binding {} of {other:?}", binding.binding),
+            },
             other => panic!("{what}: binding {} in {other:?}", binding.binding),
         };
         if binding.binding == 0 {

@@ -321,7 +321,8 @@ fn the_tune_command_fills_the_cache_and_a_second_run_times_nothing() {
 }
 
 /// `thermalloc tune` divides these bytes by its times: in f16 every tuned op (GEMM, depthwise,
-/// attention) moves half the bytes it moves in f32.
+/// attention) moves half the bytes it moves in f32, but a GEMM reading A through a texture, whose
+/// texels are f32 in both.
 #[test]
 fn tuning_records_count_the_bytes_of_the_stored_precision() {
     let dir = temp_dir("tune-bytes");
@@ -348,7 +349,11 @@ fn tuning_records_count_the_bytes_of_the_stored_precision() {
     for (f, h) in full.iter().zip(&half) {
         assert_eq!(f.op, h.op);
         assert!(f.bytes > 0, "{}", f.op);
-        assert_eq!(h.bytes * 2, f.bytes, "{}", f.op);
+        assert_eq!(f.pick, h.pick, "{}", f.op);
+        match f.pick.ends_with("texture") {
+            true => assert!(h.bytes * 2 > f.bytes && h.bytes < f.bytes, "{}", f.op),
+            false => assert_eq!(h.bytes * 2, f.bytes, "{}", f.op),
+        }
     }
 }
 

@@ -8,10 +8,12 @@
 use crate::data::test_frames::synthetic_frame;
 use crate::error::{Error, Result};
 use crate::gpu::context::GpuContext;
-use crate::gpu::kernels::{Batch, VariantPolicy};
+use crate::gpu::kernels::{Batch, VariantPolicy, GEMM_VARIANT_ENV};
 use crate::gpu::lowering::{build_graph, BuiltGraph};
+use crate::gpu::picks::Picks;
 use crate::gpu::precision::Precision;
 use crate::gpu::runtime::{GpuEngine, Planned};
+use crate::gpu::texels::Texels;
 use crate::gpu::tuning::{self, TuneMode, TuningOptions};
 use crate::model::Model;
 
@@ -50,7 +52,7 @@ impl GpuEngine {
         let planned = plan(&ctx, lowered, model, max_batch, keep, precision)?;
         let batch = Batch::of(planned.capacity as u32);
         let (picks, tuner) = tuning::select(&planned.graph, &ctx, batch, precision, tuning);
-        let mut engine = GpuEngine::allocate(ctx, planned, picks);
+        let mut engine = GpuEngine::allocate(ctx, planned, picks)?;
         if let Some(tuner) = tuner {
             let count = tuner.to_measure(tuning);
             if count > 0 {
@@ -71,7 +73,7 @@ impl GpuEngine {
             }
             let current = engine.take_picks();
             let (picks, report) = tuner.measure(&engine, current, tuning)?;
-            engine.adopt(picks);
+            engine.adopt(picks)?;
             engine.tuning = Some(report);
         }
         engine.ctx.save_pipeline_cache()?;
@@ -81,7 +83,8 @@ impl GpuEngine {
 }
 
 /// Stage `plan`: which slot holds each tensor (the kept ones and the poses never reused), the
-/// memory that takes, and the frames per submission the adapter's binding limit allows.
+/// memory that takes, and the frames per submission the adapter's binding and texture limits
+/// allow.
 fn plan(
     ctx: &GpuContext,
     lowered: BuiltGraph,
@@ -111,13 +114,26 @@ fn plan(
             c.input_height, c.input_width
         )));
     }
+    // The fixed policy's texture (the tuner only offers kernels whose texture fits).
+    let texels = graph.texel_vec4s(&Picks::fixed(&graph));
+    let max_texels = Texels::max_vec4s(&ctx.limits);
+    let texels_fit = match texels {
+        0 => usize::MAX,
+        t => (max_texels / t) as usize,
+    };
+    if texels_fit == 0 {
+        return Err(Error::Gpu(format!(
+            "input {}×{} needs {texels} texels per frame for the kernels that read a texture,              above this adapter's {max_texels}; choose another {GEMM_VARIANT_ENV}",
+            c.input_height, c.input_width
+        )));
+    }
     Ok(Planned {
         graph,
         weights,
         pose,
         kept,
         plan,
-        capacity: max_batch.max(1).min(fits),
+        capacity: max_batch.max(1).min(fits).min(texels_fit),
         config: c.clone(),
         precision,
     })

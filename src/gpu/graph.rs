@@ -129,6 +129,27 @@ impl Graph {
         stored
     }
 
+    /// Vec4s per image that op `op` reads through a texture when it runs `kernel` (0 where
+    /// it reads none): the tensor bound at its [`Access::Texels`] binding.
+    pub fn texel_vec4s_per_image(&self, op: usize, kernel: &dyn KernelOp) -> u64 {
+        let bindings = kernel.pipeline().bindings;
+        (self.ops[op].args.iter().zip(bindings))
+            .map(|(arg, &(_, access))| match (arg, access) {
+                (Arg::Tensor(t), Access::Texels) => self.tensors[*t].floats_per_image as u64 / 4,
+                _ => 0,
+            })
+            .sum()
+    }
+
+    /// The most vec4s per image any op reads through a texture under `picks`: what the one
+    /// texture they share holds per frame.
+    pub fn texel_vec4s(&self, picks: &Picks) -> u64 {
+        (picks.kernels(self).enumerate())
+            .map(|(i, k)| self.texel_vec4s_per_image(i, k))
+            .max()
+            .unwrap_or(0)
+    }
+
     /// FLOPs of one image as the ops count them (the cost model's figure, plus any op that
     /// does work the model does not, such as an identity `to_out`).
     pub fn flops_per_image(&self) -> u64 {

@@ -12,7 +12,8 @@ use crate::model::Model;
 /// GPU memory of one planned graph.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 pub struct MemoryFigures {
-    /// Planned activation slots and preprocessing planes of one frame.
+    /// Planned activation slots, preprocessing planes and the texels (of the kernels that read
+    /// an operand through a texture) of one frame.
     pub activations_per_frame: u64,
     /// The largest single buffer one frame needs: what the binding limit divides.
     pub largest_buffer_per_frame: u64,
@@ -20,17 +21,20 @@ pub struct MemoryFigures {
 }
 
 impl MemoryFigures {
-    /// The figures of `plan` and of `weights` stored as `stored` says (what
-    /// [`crate::gpu::graph::Graph::weight_precisions`] gives), at `config`'s input size.
+    /// The figures of `plan`, with `texel_vec4s` per frame (what
+    /// [`crate::gpu::graph::Graph::texel_vec4s`] gives), and of `weights` stored as `stored`
+    /// says (what [`crate::gpu::graph::Graph::weight_precisions`] gives), at `config`'s input
+    /// size.
     pub(crate) fn of(
         plan: &Plan,
+        texel_vec4s: u64,
         weights: &[(String, Vec<f32>)],
         stored: &[Precision],
         config: &Config,
     ) -> MemoryFigures {
         let pixels = config.input_height * config.input_width;
         MemoryFigures {
-            activations_per_frame: plan.activation_bytes_per_frame(pixels),
+            activations_per_frame: plan.activation_bytes_per_frame(pixels) + 16 * texel_vec4s,
             largest_buffer_per_frame: plan.largest_buffer_per_frame(pixels),
             weights: (weights.iter().zip(stored))
                 .map(|((_, d), s)| (d.len() * s.bytes()) as u64)
@@ -47,5 +51,6 @@ pub fn memory_figures(model: &Model, policy: VariantPolicy, precision: Precision
     let stored = built
         .graph
         .weight_precisions(&picks, built.weights.len(), precision);
-    MemoryFigures::of(&plan, &built.weights, &stored, &model.config)
+    let texels = built.graph.texel_vec4s(&picks);
+    MemoryFigures::of(&plan, texels, &built.weights, &stored, &model.config)
 }

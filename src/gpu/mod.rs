@@ -2,8 +2,9 @@
 //! number format ([`precision`]), the kernel families ([`kernels`]), the graph as data
 //! ([`graph`]), the model lowered to it ([`lowering`]) and the memory it plans ([`memory`]), the
 //! kernel each op runs ([`picks`]), the runtime that runs batches ([`runtime`], [`profile`]),
-//! the tuner that times each op's variants on the adapter ([`tuning`]), and the stages from a
-//! model to a runtime ([`build`]).
+//! the tuner that times each op's variants on the adapter ([`tuning`]), the texture of the
+//! kernels that read an operand through one ([`texels`]), and the stages from a model to a
+//! runtime ([`build`]).
 
 pub mod build;
 pub mod context;
@@ -16,6 +17,7 @@ pub mod pipeline;
 pub mod precision;
 pub mod profile;
 pub mod runtime;
+pub mod texels;
 pub mod tuning;
 
 pub use context::GpuContext;

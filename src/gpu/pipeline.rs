@@ -1,10 +1,15 @@
 //! Compute pipelines and the one cache that makes them: a pipeline is keyed by (shader, entry
 //! point, override constants) and compiled the first time something asks for it, never
 //! otherwise. Each has an explicit bind-group layout: binding 0 is the params uniform, then
-//! the buffers in the order its kernel family lists them.
+//! the buffers in the order its kernel family lists them. A pipeline that reads a buffer through
+//! `textureLoad` ([`Access::Texels`]) comes with the copy that fills its texture, and binding it
+//! gives both ([`Bound`]).
 
 use crate::gpu::context::{Created, GpuContext};
+use crate::gpu::kernels::texels::TexelCopyOp;
+use crate::gpu::kernels::{Batch, KernelOp};
 use crate::gpu::precision::Precision;
+use crate::gpu::texels::Texels;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
@@ -39,6 +44,11 @@ pub enum Access {
     ReadWrite,
     /// A uniform buffer beside the params (small, read by every lane alike).
     Uniform,
+    /// A buffer of vec4s read through `textureLoad`: the buffer given for it is copied into a
+    /// [`Texels`] texture right before the dispatch, and the texture is bound.
+    Texels,
+    /// The rgba32float storage texture that copy writes.
+    TexelsOut,
 }
 
 /// What an op runs: an entry point of a shader with its override constants, and the binding
@@ -124,10 +134,36 @@ pub struct Pipeline {
     pipeline: wgpu::ComputePipeline,
     layout: wgpu::BindGroupLayout,
     bindings: &'static [(u32, Access)],
+    /// The copy that fills the texture of its [`Access::Texels`] binding, where it has one.
+    texel_copy: Option<Arc<Pipeline>>,
+}
+
+/// The vec4s to copy into `texels` for a pipeline's [`Access::Texels`] binding.
+pub struct TexelInput<'a> {
+    pub texels: &'a Texels,
+    pub vec4s: u32,
+}
+
+/// A pipeline's bind group, and that of the copy that runs before it where it reads a buffer
+/// through a texture.
+pub struct Bound {
+    group: wgpu::BindGroup,
+    copy: Option<BoundCopy>,
+}
+
+struct BoundCopy {
+    group: wgpu::BindGroup,
+    grid: Grid,
+    _uniform: wgpu::Buffer,
 }
 
 impl Pipeline {
-    fn compile(ctx: &GpuContext, spec: &PipelineSpec, precision: Precision) -> Pipeline {
+    fn compile(
+        ctx: &GpuContext,
+        spec: &PipelineSpec,
+        precision: Precision,
+        texel_copy: Option<Arc<Pipeline>>,
+    ) -> Pipeline {
         let device = &ctx.device;
         let label = spec.entry;
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -137,21 +173,32 @@ impl Pipeline {
         let entry = |binding, ty| wgpu::BindGroupLayoutEntry {
             binding,
             visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer {
-                ty,
-                has_dynamic_offset: false,
-                min_binding_size: None,
-            },
+            ty,
             count: None,
         };
-        let mut entries = vec![entry(0, wgpu::BufferBindingType::Uniform)];
+        let buffer = |ty| wgpu::BindingType::Buffer {
+            ty,
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        };
+        let mut entries = vec![entry(0, buffer(wgpu::BufferBindingType::Uniform))];
         for &(binding, access) in spec.bindings {
             entries.push(entry(
                 binding,
                 match access {
-                    Access::Uniform => wgpu::BufferBindingType::Uniform,
-                    _ => wgpu::BufferBindingType::Storage {
+                    Access::Uniform => buffer(wgpu::BufferBindingType::Uniform),
+                    Access::Read | Access::ReadWrite => buffer(wgpu::BufferBindingType::Storage {
                         read_only: access == Access::Read,
+                    }),
+                    Access::Texels => wgpu::BindingType::Texture {
+                        sample_type: wgpu::TextureSampleType::Float { filterable: false },
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                        multisampled: false,
+                    },
+                    Access::TexelsOut => wgpu::BindingType::StorageTexture {
+                        access: wgpu::StorageTextureAccess::WriteOnly,
+                        format: wgpu::TextureFormat::Rgba32Float,
+                        view_dimension: wgpu::TextureViewDimension::D2,
                     },
                 },
             ));
@@ -188,31 +235,27 @@ impl Pipeline {
             pipeline,
             layout,
             bindings: spec.bindings,
+            texel_copy,
         }
     }
 
-    /// A bind group of the params uniform and the buffers in binding-list order.
-    pub fn bind(
+    /// Which of its buffers (by position in the binding list) it reads through a texture.
+    pub fn texel_binding(&self) -> Option<usize> {
+        self.bindings.iter().position(|b| b.1 == Access::Texels)
+    }
+
+    fn group(
         &self,
         ctx: &GpuContext,
         params: &wgpu::Buffer,
-        buffers: &[&wgpu::Buffer],
+        resources: Vec<wgpu::BindingResource<'_>>,
     ) -> wgpu::BindGroup {
-        assert_eq!(
-            buffers.len(),
-            self.bindings.len(),
-            "{}: wrong buffer count",
-            self.label
-        );
         let mut entries = vec![wgpu::BindGroupEntry {
             binding: 0,
             resource: params.as_entire_binding(),
         }];
-        for (&(binding, _), buf) in self.bindings.iter().zip(buffers) {
-            entries.push(wgpu::BindGroupEntry {
-                binding,
-                resource: buf.as_entire_binding(),
-            });
+        for (&(binding, _), resource) in self.bindings.iter().zip(resources) {
+            entries.push(wgpu::BindGroupEntry { binding, resource });
         }
         Created::count(&ctx.created.bind_groups);
         ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -222,15 +265,69 @@ impl Pipeline {
         })
     }
 
-    pub fn encode(
+    /// The params uniform and the buffers in binding-list order, bound; a buffer read
+    /// through a texture is bound as `texels`, which the copy bound with it fills first.
+    pub fn bind(
         &self,
-        pass: &mut wgpu::ComputePass<'_>,
-        bind_group: &wgpu::BindGroup,
-        grid: Grid,
-    ) {
+        ctx: &GpuContext,
+        params: &wgpu::Buffer,
+        buffers: &[&wgpu::Buffer],
+        texels: Option<TexelInput<'_>>,
+    ) -> Bound {
+        assert_eq!(
+            buffers.len(),
+            self.bindings.len(),
+            "{}: wrong buffer count",
+            self.label
+        );
+        let staged = self.texel_binding();
+        let resources = (buffers.iter().enumerate())
+            .map(|(i, buf)| match (Some(i) == staged, &texels) {
+                (true, Some(t)) => wgpu::BindingResource::TextureView(&t.texels.sampled),
+                _ => buf.as_entire_binding(),
+            })
+            .collect();
+        let group = self.group(ctx, params, resources);
+        let copy = match (staged, &self.texel_copy, texels) {
+            (Some(i), Some(copy), Some(t)) => {
+                assert!(
+                    t.vec4s as u64 <= t.texels.vec4s,
+                    "{}: texels too small",
+                    self.label
+                );
+                let op = TexelCopyOp { vec4s: t.vec4s };
+                let uniform = ctx.uniform("texels", &op.uniform(Batch::of(1)));
+                let resources = vec![
+                    buffers[i].as_entire_binding(),
+                    wgpu::BindingResource::TextureView(&t.texels.storage),
+                ];
+                Some(BoundCopy {
+                    group: copy.group(ctx, &uniform, resources),
+                    grid: op.grid(Batch::of(1)),
+                    _uniform: uniform,
+                })
+            }
+            (None, _, None) => None,
+            _ => panic!(
+                "{}: texels given where not read, or needed and not given",
+                self.label
+            ),
+        };
+        Bound { group, copy }
+    }
+
+    /// Dispatches it (after the copy into its texture, where it reads one).
+    pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>, bound: &Bound, grid: Grid) {
+        if let (Some(copy), Some(bound_copy)) = (&self.texel_copy, &bound.copy) {
+            copy.dispatch(pass, &bound_copy.group, bound_copy.grid);
+        }
+        self.dispatch(pass, &bound.group, grid);
+    }
+
+    fn dispatch(&self, pass: &mut wgpu::ComputePass<'_>, group: &wgpu::BindGroup, grid: Grid) {
         let [x, y, z] = grid.workgroups();
         pass.set_pipeline(&self.pipeline);
-        pass.set_bind_group(0, bind_group, &[]);
+        pass.set_bind_group(0, group, &[]);
         pass.dispatch_workgroups(x, y, z);
     }
 }
@@ -261,27 +358,35 @@ impl PipelineCache {
             spec.constants.clone(),
             precision,
         );
+        // Before the lock: the copy is a pipeline of this cache too.
+        let texel_copy = (spec.bindings.iter().any(|b| b.1 == Access::Texels))
+            .then(|| self.get(ctx, &TexelCopyOp { vec4s: 0 }.pipeline(), precision));
         let mut compiled = self.compiled.lock().unwrap_or_else(|p| p.into_inner());
         compiled
             .entry(key)
-            .or_insert_with(|| Arc::new(Pipeline::compile(ctx, spec, precision)))
+            .or_insert_with(|| Arc::new(Pipeline::compile(ctx, spec, precision, texel_copy)))
             .clone()
     }
 
     /// Runs one op on its own for `batch`, buffers in its binding order and stored in
-    /// `precision`: the plain path that kernel tests and benchmarks use (a uniform and a bind
-    /// group made per call).
+    /// `precision`: the plain path that kernel tests and benchmarks use (a uniform, a bind
+    /// group and any texture made per call).
     pub fn run(
         &self,
         ctx: &GpuContext,
         precision: Precision,
-        op: &dyn crate::gpu::kernels::KernelOp,
-        batch: crate::gpu::kernels::Batch,
+        op: &dyn KernelOp,
+        batch: Batch,
         buffers: &[&wgpu::Buffer],
     ) -> crate::Result<()> {
         let pipeline = self.get(ctx, &op.pipeline(), precision);
         let uniform = ctx.uniform(pipeline.label, &op.uniform(batch));
-        let bind_group = pipeline.bind(ctx, &uniform, buffers);
+        let texels = texels_for(ctx, &pipeline, buffers, precision)?;
+        let input = texels.as_ref().map(|(texels, vec4s)| TexelInput {
+            texels,
+            vec4s: *vec4s,
+        });
+        let bind_group = pipeline.bind(ctx, &uniform, buffers, input);
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
@@ -290,4 +395,19 @@ impl PipelineCache {
         ctx.queue.submit([enc.finish()]);
         ctx.check()
     }
+}
+
+/// A texture for the whole buffer a pipeline reads through one (`precision` numbers), and how
+/// many vec4s that is; None for a pipeline that reads none.
+pub fn texels_for(
+    ctx: &GpuContext,
+    pipeline: &Pipeline,
+    buffers: &[&wgpu::Buffer],
+    precision: Precision,
+) -> crate::Result<Option<(Texels, u32)>> {
+    let Some(i) = pipeline.texel_binding() else {
+        return Ok(None);
+    };
+    let vec4s = buffers[i].size() / (4 * precision.bytes() as u64);
+    Ok(Some((Texels::new(ctx, vec4s)?, vec4s as u32)))
 }

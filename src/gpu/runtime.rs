@@ -10,8 +10,9 @@ use crate::gpu::kernels::preprocess::FrameInfo;
 use crate::gpu::kernels::{Batch, KernelOp};
 use crate::gpu::memory::MemoryFigures;
 use crate::gpu::picks::Picks;
-use crate::gpu::pipeline::{Pipeline, PipelineCache};
+use crate::gpu::pipeline::{Bound, Pipeline, PipelineCache, TexelInput};
 use crate::gpu::precision::Precision;
+use crate::gpu::texels::Texels;
 use crate::gpu::tuning::TuneReport;
 use crate::model::config::Config;
 use crate::model::preprocess::gaussian_taps;
@@ -29,7 +30,7 @@ pub(crate) struct InFlight {
 
 /// The bind groups and uniforms of every op for one batch size.
 pub(crate) struct Prepared {
-    bind_groups: Vec<wgpu::BindGroup>,
+    bind_groups: Vec<Bound>,
     // Kept alive for the bind groups.
     _uniforms: Vec<wgpu::Buffer>,
 }
@@ -76,6 +77,8 @@ pub struct GpuEngine {
     weights: Vec<wgpu::Buffer>,
     slots: Vec<wgpu::Buffer>,
     unused: wgpu::Buffer,
+    /// The texture the ops that read an operand through one share, where any does.
+    texels: Option<Texels>,
     io: IoBuffers,
     pose_tensor: TensorId,
     kept: Vec<TensorId>,
@@ -95,7 +98,7 @@ impl GpuEngine {
     /// Stage `allocate`: the planned slots for `capacity` frames, the weights (each stored as
     /// its picked kernel binds it), the preprocessing buffers, and each op's pipeline as `picks`
     /// choose it, compiled now rather than on a first frame.
-    pub(crate) fn allocate(ctx: GpuContext, planned: Planned, picks: Picks) -> GpuEngine {
+    pub(crate) fn allocate(ctx: GpuContext, planned: Planned, picks: Picks) -> Result<GpuEngine> {
         let Planned {
             graph,
             weights: weight_data,
@@ -107,7 +110,8 @@ impl GpuEngine {
             precision,
         } = planned;
         let stored = graph.weight_precisions(&picks, weight_data.len(), precision);
-        let memory = MemoryFigures::of(&plan, &weight_data, &stored, &config);
+        let texel_vec4s = graph.texel_vec4s(&picks);
+        let memory = MemoryFigures::of(&plan, texel_vec4s, &weight_data, &stored, &config);
         let weights = (weight_data.iter().zip(stored))
             .map(|((label, d), stored)| ctx.storage_as(label, d, stored))
             .collect();
@@ -131,6 +135,7 @@ impl GpuEngine {
         let mut engine = GpuEngine {
             // Four floats: a vec4 binding needs 16 bytes.
             unused: ctx.empty_storage("unused", 4),
+            texels: None,
             staging: [0, 1].map(|_| ctx.readback_buffer("poses", 7 * capacity)),
             next_staging: 0,
             cache: PipelineCache::default(),
@@ -153,18 +158,24 @@ impl GpuEngine {
             infos: Vec::new(),
             ctx,
         };
-        engine.adopt(picks);
-        engine
+        engine.adopt(picks)?;
+        Ok(engine)
     }
 
     /// Runs `picks` from now on: each op's pipeline as they choose it (the pipeline cache
-    /// keeps those compiled before), and bind groups made afresh.
-    pub(crate) fn adopt(&mut self, picks: Picks) {
+    /// keeps those compiled before), the texture they read through grown where they need a
+    /// larger one, and bind groups made afresh.
+    pub(crate) fn adopt(&mut self, picks: Picks) -> Result<()> {
+        let vec4s = self.graph.texel_vec4s(&picks) * self.capacity as u64;
+        if vec4s > self.texels.as_ref().map_or(0, |t| t.vec4s) {
+            self.texels = Some(Texels::new(&self.ctx, vec4s)?);
+        }
         self.pipelines = (picks.kernels(&self.graph))
             .map(|k| (self.cache).get(&self.ctx, &k.pipeline(), self.precision))
             .collect();
         self.picks = picks;
         self.prepared.clear();
+        Ok(())
     }
 
     /// The picks, for the tuner to add to; the runtime runs them again once they are adopted.
@@ -202,15 +213,32 @@ impl GpuEngine {
         let mut bind_groups = Vec::new();
         let batch = Batch::of(batch as u32);
         for (i, (op, pipeline)) in self.graph.ops.iter().zip(&self.pipelines).enumerate() {
-            let uniform = self.ctx.uniform(&op.label, &self.kernel(i).uniform(batch));
+            let kernel = self.kernel(i);
+            let uniform = self.ctx.uniform(&op.label, &kernel.uniform(batch));
             let buffers: Vec<&wgpu::Buffer> = op.args.iter().map(|&a| self.buffer(a)).collect();
-            bind_groups.push(pipeline.bind(&self.ctx, &uniform, &buffers));
+            let texels = self.texel_input(i, kernel, batch);
+            bind_groups.push(pipeline.bind(&self.ctx, &uniform, &buffers, texels));
             uniforms.push(uniform);
         }
         Prepared {
             bind_groups,
             _uniforms: uniforms,
         }
+    }
+
+    /// What op `op` running `kernel` for `batch` copies into the engine's texture, where it
+    /// reads an operand through one (`adopt` sized the texture for it).
+    pub(crate) fn texel_input(
+        &self,
+        op: usize,
+        kernel: &dyn KernelOp,
+        batch: Batch,
+    ) -> Option<TexelInput<'_>> {
+        let per_image = self.graph.texel_vec4s_per_image(op, kernel);
+        (per_image > 0).then(|| TexelInput {
+            texels: self.texels.as_ref().expect("adopt sizes the texture"),
+            vec4s: (per_image * batch.images as u64) as u32,
+        })
     }
 
     /// Makes room for this many raw pixels; a rare reallocation that drops the bind groups.
@@ -413,6 +441,15 @@ impl GpuEngine {
 }
 
 impl GpuEngine {
+    /// Dispatches per batch: one per op, and one more per op that reads an operand through a
+    /// texture (the copy into it).
+    pub fn dispatches(&self) -> usize {
+        let copies = (self.picks.kernels(&self.graph).enumerate())
+            .filter(|&(i, k)| self.graph.texel_vec4s_per_image(i, k) > 0)
+            .count();
+        self.graph.ops.len() + copies
+    }
+
     /// The variant each op runs: (op label, family, variant).
     pub fn variants(&self) -> Vec<(&str, &'static str, &'static str)> {
         let kernels = self.picks.kernels(&self.graph);

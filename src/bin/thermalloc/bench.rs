@@ -450,7 +450,7 @@ fn measure(model: Model, a: &Args) -> Result<BenchReport> {
         adapter: engine.device_name(),
         backend: if gpu { "gpu" } else { "cpu" }.into(),
         precision: engine.precision().name().into(),
-        dispatches: engine.variants().len(),
+        dispatches: engine.dispatches_per_batch(),
         batch_requested: a.engine.batch as usize,
         batch,
         frames_timed: t.frames_timed,

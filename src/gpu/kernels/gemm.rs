@@ -6,22 +6,34 @@ use super::{
     VariantPolicy, VariantRow,
 };
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
+use crate::gpu::Precision;
 
 const GEMM_WGSL: &str = include_str!("../../../shaders/gemm.wgsl");
+const SUBGROUP_WGSL: &str = include_str!("../../../shaders/gemm_subgroup.wgsl");
+/// Where the vec4 entry points read A: a storage buffer, or a texture through textureLoad.
+const A_BUFFER: &str = include_str!("../../../shaders/gemm_a_buffer.wgsl");
+const A_TEXELS: &str = include_str!("../../../shaders/gemm_a_texels.wgsl");
 
 pub static SHADER: Shader = Shader {
     name: "gemm",
-    parts: &[GEMM_WGSL],
+    parts: &[GEMM_WGSL, A_BUFFER],
 };
 
 /// The entry point for adapters with subgroups of at least 8 lanes, after gemm.wgsl in a
 /// module of its own (a module that uses subgroups needs the feature).
 pub static SUBGROUP_SHADER: Shader = Shader {
     name: "gemm_subgroup",
-    parts: &[
-        GEMM_WGSL,
-        include_str!("../../../shaders/gemm_subgroup.wgsl"),
-    ],
+    parts: &[GEMM_WGSL, A_BUFFER, SUBGROUP_WGSL],
+};
+
+/// The same entry points reading A through textureLoad.
+pub static TEXELS_SHADER: Shader = Shader {
+    name: "gemm_texels",
+    parts: &[GEMM_WGSL, A_TEXELS],
+};
+pub static SUBGROUP_TEXELS_SHADER: Shader = Shader {
+    name: "gemm_subgroup_texels",
+    parts: &[GEMM_WGSL, A_TEXELS, SUBGROUP_WGSL],
 };
 
 params! {
@@ -55,14 +67,25 @@ pub enum Residual {
     Shortcut,
 }
 
-/// Which GEMM kernel an op runs: a row of [`GEMM_KERNELS`], where everything else about it is.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum GemmVariant {
-    Scalar,
-    Vec4Narrow,
-    Vec4Wide,
-    Subgroup,
-    Tiled,
+/// Which GEMM kernel an op runs: a row of [`GEMM_KERNELS`], by its index, where everything
+/// else about it is. The constants name the rows the fixed policy chooses among.
+#[derive(Clone, Copy, PartialEq, Eq, Hash)]
+pub struct GemmVariant(usize);
+
+impl GemmVariant {
+    pub const SCALAR: GemmVariant = GemmVariant(0);
+    pub const VEC4_NARROW: GemmVariant = GemmVariant(1);
+    pub const VEC4_WIDE: GemmVariant = GemmVariant(2);
+    pub const SUBGROUP: GemmVariant = GemmVariant(3);
+    pub const TILED: GemmVariant = GemmVariant(4);
+    pub const TEXTURE: GemmVariant = GemmVariant(5);
+    pub const SUBGROUP_TEXTURE: GemmVariant = GemmVariant(6);
+}
+
+impl std::fmt::Debug for GemmVariant {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 /// How a variant's invocations cover the [m, n] output.
@@ -81,11 +104,22 @@ enum Cover {
     Blocks,
 }
 
+/// 8 rows × 32 columns per invocation, 64 invocations (8 for the subgroup kernels) stacked.
+const WIDE_ROWS: Cover = Cover::Rows {
+    rows: 8,
+    column_vec4s: 8,
+    workgroup: 64,
+};
+const SUBGROUP_ROWS: Cover = Cover::Rows {
+    rows: 8,
+    column_vec4s: 8,
+    workgroup: 8,
+};
+
 /// One GEMM variant: what the engine, the environment (`THERMALLOC_GEMM`), the tuner, the
 /// profiles, the timing cache and the tests know of it. A new variant is a WGSL entry point
-/// and a row here (and a case of [`GemmVariant`] naming the row).
+/// and a row here: the kernel, fidelity and tuning tests iterate the table.
 pub struct GemmKernel {
-    pub variant: GemmVariant,
     /// What every family's row says: name, entry point, adapter needs.
     pub row: VariantRow,
     cover: Cover,
@@ -93,9 +127,8 @@ pub struct GemmKernel {
     pub vec4: bool,
 }
 
-pub static GEMM_KERNELS: [GemmKernel; 5] = [
+pub static GEMM_KERNELS: &[GemmKernel] = &[
     GemmKernel {
-        variant: GemmVariant::Scalar,
         row: VariantRow {
             name: "scalar",
             summary: "any shape: a 4×4 tile of scalar loads",
@@ -109,7 +142,6 @@ pub static GEMM_KERNELS: [GemmKernel; 5] = [
         vec4: false,
     },
     GemmKernel {
-        variant: GemmVariant::Vec4Narrow,
         row: VariantRow {
             name: "vec4_narrow",
             summary: "4 rows × 8 columns per invocation (n/4 not a multiple of 4)",
@@ -127,7 +159,6 @@ pub static GEMM_KERNELS: [GemmKernel; 5] = [
         vec4: true,
     },
     GemmKernel {
-        variant: GemmVariant::Vec4Wide,
         row: VariantRow {
             name: "vec4_wide",
             summary: "8 rows × 32 columns per invocation",
@@ -137,15 +168,10 @@ pub static GEMM_KERNELS: [GemmKernel; 5] = [
             subgroups: false,
             tuned_on_cpu: true,
         },
-        cover: Cover::Rows {
-            rows: 8,
-            column_vec4s: 8,
-            workgroup: 64,
-        },
+        cover: WIDE_ROWS,
         vec4: true,
     },
     GemmKernel {
-        variant: GemmVariant::Subgroup,
         row: VariantRow {
             name: "subgroup",
             summary: "8 rows × 32 columns, weights loaded once per subgroup and broadcast",
@@ -155,15 +181,10 @@ pub static GEMM_KERNELS: [GemmKernel; 5] = [
             subgroups: true,
             tuned_on_cpu: true,
         },
-        cover: Cover::Rows {
-            rows: 8,
-            column_vec4s: 8,
-            workgroup: 8,
-        },
+        cover: SUBGROUP_ROWS,
         vec4: true,
     },
     GemmKernel {
-        variant: GemmVariant::Tiled,
         row: VariantRow {
             name: "tiled",
             summary: "for GPUs: 64 × 64 blocks through workgroup memory",
@@ -176,7 +197,56 @@ pub static GEMM_KERNELS: [GemmKernel; 5] = [
         cover: Cover::Blocks,
         vec4: true,
     },
+    GemmKernel {
+        row: VariantRow {
+            name: "texture",
+            summary: "vec4_wide reading A through textureLoad, after a copy into a texture",
+            shader: &TEXELS_SHADER,
+            entry: "gemm_vec4_wide",
+            bindings: TEXEL_BINDINGS,
+            subgroups: false,
+            tuned_on_cpu: true,
+        },
+        cover: WIDE_ROWS,
+        vec4: true,
+    },
+    GemmKernel {
+        row: VariantRow {
+            name: "subgroup_texture",
+            summary: "subgroup reading A through textureLoad, after a copy into a texture",
+            shader: &SUBGROUP_TEXELS_SHADER,
+            entry: "gemm_subgroup",
+            bindings: TEXEL_BINDINGS,
+            subgroups: true,
+            tuned_on_cpu: true,
+        },
+        cover: SUBGROUP_ROWS,
+        vec4: true,
+    },
+    // A copy of vec4_wide under a name of its own, only in a build with the feature: a variant
+    // added by a row alone, which the kernel, fidelity and tuning tests must cover unedited
+    // (`cargo test --features test-variant-row`, tests/variant_row.rs).
+    #[cfg(feature = "test-variant-row")]
+    GemmKernel {
+        row: VariantRow {
+            name: "vec4_wide_again",
+            summary: "a test-only copy of vec4_wide",
+            shader: &SHADER,
+            entry: "gemm_vec4_wide",
+            bindings: VEC4_BINDINGS,
+            subgroups: false,
+            tuned_on_cpu: true,
+        },
+        cover: WIDE_ROWS,
+        vec4: true,
+    },
 ];
+
+/// From this k on, the subgroup GEMM reading A through a texture beat the one reading the
+/// buffer on llvmpipe on every shape of the default model, copy included (`thermalloc tune`,
+/// 270×480, batch 8: 1.3–2.1× on the transformer, the head and the embedding; below it the two
+/// were within ±15% either way).
+pub const TEXTURE_MIN_K: usize = 256;
 
 /// Buffers of every variant: a [m, k], w [k, n], bias [n], gate, residual, ln [2, k],
 /// out [m, n].
@@ -198,29 +268,41 @@ const VEC4_BINDINGS: &[(u32, Access)] = &[
     (14, Access::Read),
     (12, Access::ReadWrite),
 ];
+/// VEC4_BINDINGS with a texture of A in place of the buffer.
+const TEXEL_BINDINGS: &[(u32, Access)] = &[
+    (15, Access::Texels),
+    (8, Access::Read),
+    (9, Access::Read),
+    (10, Access::Read),
+    (11, Access::Read),
+    (14, Access::Read),
+    (12, Access::ReadWrite),
+];
 
 impl GemmVariant {
     /// Every variant, in table order (the portable reference first).
     pub fn all() -> impl Iterator<Item = GemmVariant> {
-        GEMM_KERNELS.iter().map(|k| k.variant)
+        (0..GEMM_KERNELS.len()).map(GemmVariant)
     }
 
     pub fn kernel(self) -> &'static GemmKernel {
-        &GEMM_KERNELS[self as usize]
+        &GEMM_KERNELS[self.0]
     }
 
-    /// The variant for an n×k weight: the fastest the shape and the policy allow.
+    /// The variant for an n×k weight: the fastest the shape and the policy allow. With
+    /// subgroups, A through a texture from k = [`TEXTURE_MIN_K`] on.
     pub fn choose(n: usize, k: usize, policy: VariantPolicy) -> GemmVariant {
         let vec4 = n.is_multiple_of(4) && k.is_multiple_of(4);
         let narrow = !(n / 4).is_multiple_of(4);
         match policy.forced_gemm {
-            _ if !vec4 => GemmVariant::Scalar,
-            Some(GemmVariant::Vec4Wide) if narrow => GemmVariant::Vec4Narrow,
+            _ if !vec4 => GemmVariant::SCALAR,
+            Some(GemmVariant::VEC4_WIDE) if narrow => GemmVariant::VEC4_NARROW,
             Some(v) => v,
-            None if policy.subgroups => GemmVariant::Subgroup,
-            None if policy.workgroup_tiles => GemmVariant::Tiled,
-            None if narrow => GemmVariant::Vec4Narrow,
-            None => GemmVariant::Vec4Wide,
+            None if policy.subgroups && k >= TEXTURE_MIN_K => GemmVariant::SUBGROUP_TEXTURE,
+            None if policy.subgroups => GemmVariant::SUBGROUP,
+            None if policy.workgroup_tiles => GemmVariant::TILED,
+            None if narrow => GemmVariant::VEC4_NARROW,
+            None => GemmVariant::VEC4_WIDE,
         }
     }
 
@@ -333,6 +415,16 @@ impl KernelOp for GemmOp {
         f32_bytes(m * k + k * n + p.has_bias as u64 * n + gate + residual + m * n)
     }
 
+    /// Through a texture, A moves twice more: the copy writes it as f32 texels, which the GEMM
+    /// reads in place of the buffer the copy reads.
+    fn bytes(&self, batch: Batch, precision: Precision) -> u64 {
+        let stored = self.bytes_as_f32(batch) / 4 * precision.bytes() as u64;
+        let through_texture =
+            (self.variant.kernel().row.bindings.iter()).any(|b| b.1 == Access::Texels);
+        let p = self.params(batch);
+        stored + through_texture as u64 * 2 * f32_bytes(p.m as u64 * p.k as u64)
+    }
+
     fn candidates(&self, caps: Capabilities) -> Vec<Box<dyn KernelOp>> {
         let fitting: Vec<GemmVariant> = GemmVariant::all()
             .filter(|v| v.fits(self.p.n, self.p.k) && v.kernel().row.tuned_on(caps))
@@ -379,14 +471,22 @@ mod tests {
         assert!(policy(Cpu, true, None));
         assert!(!policy(Cpu, false, None));
         assert!(!policy(DiscreteGpu, true, None));
-        assert!(policy(DiscreteGpu, true, Some(GemmVariant::Subgroup)));
+        assert!(policy(DiscreteGpu, true, Some(GemmVariant::SUBGROUP)));
         let gpu = VariantPolicy::new(DiscreteGpu, true, None);
-        assert_eq!(GemmVariant::choose(80, 480, gpu), GemmVariant::Tiled);
-        assert_eq!(GemmVariant::choose(24, 480, gpu), GemmVariant::Tiled);
-        assert_eq!(GemmVariant::choose(7, 480, gpu), GemmVariant::Scalar);
+        assert_eq!(GemmVariant::choose(80, 480, gpu), GemmVariant::TILED);
+        assert_eq!(GemmVariant::choose(24, 480, gpu), GemmVariant::TILED);
+        assert_eq!(GemmVariant::choose(7, 480, gpu), GemmVariant::SCALAR);
         let cpu = VariantPolicy::new(Cpu, false, None);
-        assert_eq!(GemmVariant::choose(80, 480, cpu), GemmVariant::Vec4Wide);
-        assert_eq!(GemmVariant::choose(24, 480, cpu), GemmVariant::Vec4Narrow);
+        assert_eq!(GemmVariant::choose(80, 480, cpu), GemmVariant::VEC4_WIDE);
+        let llvmpipe = VariantPolicy::new(Cpu, true, None);
+        assert_eq!(
+            GemmVariant::choose(80, 480, llvmpipe),
+            GemmVariant::SUBGROUP_TEXTURE
+        );
+        assert_eq!(GemmVariant::choose(96, 16, llvmpipe), GemmVariant::SUBGROUP);
+        let forced = VariantPolicy::new(Cpu, true, Some(GemmVariant::SUBGROUP));
+        assert_eq!(GemmVariant::choose(80, 480, forced), GemmVariant::SUBGROUP);
+        assert_eq!(GemmVariant::choose(24, 480, cpu), GemmVariant::VEC4_NARROW);
     }
 
     #[test]
@@ -401,7 +501,7 @@ mod tests {
             act: Act::Silu,
             residual: Residual::PerImage { rows: 6 },
             norm: false,
-            variant: GemmVariant::Vec4Narrow,
+            variant: GemmVariant::VEC4_NARROW,
         };
         let p = op.params(Batch::of(3));
         assert_eq!((p.m, p.residual_rows), (18, 6));

@@ -2,7 +2,8 @@
 //! struct, its ops ([`KernelOp`]: pipeline, uniform bytes, grid, FLOPs, bytes moved), the weight
 //! layout it wants and its variants. A new variant is a new entry point in the family's WGSL
 //! file and a new case in its Rust file, listed in that file's `catalogue` (GEMM: a row of
-//! `gemm::GEMM_KERNELS`, which everything else iterates).
+//! `gemm::GEMM_KERNELS` and nothing else, since everything else iterates the table: the
+//! `test-variant-row` feature adds one so that tests show it).
 
 pub mod atloc;
 pub mod attention;
@@ -17,6 +18,7 @@ pub mod pose;
 pub mod preprocess;
 pub mod squeeze_excite;
 pub mod stem;
+pub mod texels;
 
 use crate::gpu::context::GpuContext;
 use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
@@ -195,6 +197,7 @@ pub fn catalogue() -> Vec<Interface> {
         preprocess::catalogue(),
         squeeze_excite::catalogue(),
         stem::catalogue(),
+        texels::catalogue(),
     ]
     .into_iter()
     .flatten()
@@ -230,7 +233,8 @@ impl Act {
 }
 
 /// The environment variable that forces one GEMM variant (a name of [`gemm::GEMM_KERNELS`]:
-/// `scalar`, `vec4_narrow`, `vec4_wide`, `subgroup`, `tiled`) wherever the shape allows it
+/// `scalar`, `vec4_narrow`, `vec4_wide`, `subgroup`, `tiled`, `texture`, `subgroup_texture`)
+/// wherever the shape allows it
 /// (`vec4_wide` falls back to `vec4_narrow` where n/4 is not a multiple of 4).
 pub const GEMM_VARIANT_ENV: &str = "THERMALLOC_GEMM";
 /// The same for depthwise (a name of [`depthwise::DEPTHWISE_KERNELS`]: `scalar`, `vec4`,
@@ -322,7 +326,7 @@ impl VariantPolicy {
         let has8 = ctx.has_subgroups_of(8);
         let adapter = ctx.adapter_name();
         let (gemm_names, gemm_unsupported) =
-            table_choices(gemm::GEMM_KERNELS.iter().map(|k| (&k.row, k.variant)), has8);
+            table_choices(gemm::GemmVariant::all().map(|v| (&v.kernel().row, v)), has8);
         let forced_gemm = forced(GEMM_VARIANT_ENV, &gemm_names, &gemm_unsupported, &adapter)?;
         let (depthwise_names, depthwise_unsupported) = table_choices(
             (depthwise::DEPTHWISE_KERNELS.iter()).map(|k| (&k.row, k.variant)),
@@ -371,7 +375,8 @@ impl VariantPolicy {
     ) -> VariantPolicy {
         let cpu = device == wgpu::DeviceType::Cpu;
         VariantPolicy {
-            subgroups: forced_gemm == Some(gemm::GemmVariant::Subgroup) || (cpu && subgroups_of_8),
+            subgroups: forced_gemm.is_some_and(|v| v.kernel().row.subgroups)
+                || (cpu && subgroups_of_8),
             workgroup_tiles: !cpu,
             fuse: !cpu,
             forced_gemm,
@@ -404,8 +409,9 @@ mod tests {
 
     #[test]
     fn each_row_of_a_table_is_its_variant_s_with_a_name_of_its_own() {
-        let gemm: Vec<_> = (super::gemm::GEMM_KERNELS.iter())
-            .map(|k| (k.variant as usize, k.row.name))
+        // GEMM's variants are their rows' indices: only the names can clash.
+        let gemm: Vec<_> = (super::gemm::GemmVariant::all().enumerate())
+            .map(|(i, v)| (i, v.name()))
             .collect();
         check_table(&gemm);
         let attention: Vec<_> = (super::attention::ATTENTION_KERNELS.iter())

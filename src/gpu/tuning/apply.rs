@@ -10,7 +10,9 @@ use crate::gpu::context::GpuContext;
 use crate::gpu::graph::{Arg, Graph};
 use crate::gpu::kernels::{Batch, Capabilities, KernelOp};
 use crate::gpu::picks::Picks;
+use crate::gpu::pipeline::TexelInput;
 use crate::gpu::runtime::GpuEngine;
+use crate::gpu::texels::Texels;
 use crate::gpu::Precision;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -88,6 +90,7 @@ pub(crate) fn select(
         },
     };
     let caps = Capabilities::of(ctx);
+    let max_texels = Texels::max_vec4s(&ctx.limits);
     let mut tuner = Tuner {
         start: Instant::now(),
         cache,
@@ -97,6 +100,10 @@ pub(crate) fn select(
     };
     for (i, op) in graph.ops.iter().enumerate() {
         let mut candidates = op.kernel.candidates(caps);
+        // A kernel whose texture would not fit this batch is not offered.
+        candidates.retain(|c| {
+            graph.texel_vec4s_per_image(i, c.as_ref()) * batch.images as u64 <= max_texels
+        });
         if candidates.is_empty() {
             tuner.ops.push(None);
             tuner.records.push(None);
@@ -205,6 +212,14 @@ impl Tuner {
             let output_floats = graph.tensors[out].floats_per_image * engine.capacity;
             let mut uniforms = Vec::new();
             let mut trial_candidates = Vec::new();
+            // One texture for the candidates that read through one, made for this trial.
+            let texel_vec4s =
+                |c: &dyn KernelOp| graph.texel_vec4s_per_image(i, c) * batch.images as u64;
+            let most = candidates.iter().map(|c| texel_vec4s(c.as_ref())).max();
+            let texels = match most {
+                Some(v) if v > 0 => Some(Texels::new(ctx, v)?),
+                _ => None,
+            };
             for cand in candidates {
                 let pipeline = (engine.cache).get(ctx, &cand.pipeline(), precision);
                 let uniform = ctx.uniform(label, &cand.uniform(batch));
@@ -214,7 +229,14 @@ impl Tuner {
                     .map(|&a| engine.buffer(a))
                     .collect();
                 *buffers.last_mut().expect("an output") = scratch;
-                let bg = pipeline.bind(ctx, &uniform, &buffers);
+                let vec4s = texel_vec4s(cand.as_ref());
+                let input = (texels.as_ref())
+                    .filter(|_| vec4s > 0)
+                    .map(|texels| TexelInput {
+                        texels,
+                        vec4s: vec4s as u32,
+                    });
+                let bg = pipeline.bind(ctx, &uniform, &buffers, input);
                 uniforms.push(uniform);
                 trial_candidates.push((cand, pipeline, bg));
             }

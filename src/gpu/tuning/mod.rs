@@ -12,7 +12,7 @@ pub(crate) use apply::select;
 use crate::error::{Error, Result};
 use crate::gpu::context::GpuContext;
 use crate::gpu::kernels::{Batch, KernelOp};
-use crate::gpu::pipeline::{Grid, Pipeline};
+use crate::gpu::pipeline::{Bound, Grid, Pipeline};
 use crate::gpu::precision::Precision;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -172,7 +172,7 @@ pub struct TuneReport {
 pub struct Trial<'a> {
     pub op: &'a str,
     pub batch: Batch,
-    pub candidates: Vec<(Box<dyn KernelOp>, std::sync::Arc<Pipeline>, wgpu::BindGroup)>,
+    pub candidates: Vec<(Box<dyn KernelOp>, std::sync::Arc<Pipeline>, Bound)>,
     pub scratch: &'a wgpu::Buffer,
     pub output_floats: usize,
     /// How the output is stored.
@@ -203,7 +203,7 @@ pub fn key(
 fn time_dispatch(
     ctx: &GpuContext,
     p: &Pipeline,
-    bg: &wgpu::BindGroup,
+    bg: &Bound,
     grid: Grid,
     runs: usize,
 ) -> Result<f64> {
