@@ -48,7 +48,7 @@ fn the_engine_can_be_shared_behind_a_lock() {
     fn is_send<T: Send>() {}
     is_send::<Engine>();
     let weights = fixtures_dir().join("tiny.safetensors");
-    let engine = std::sync::Mutex::new(Engine::new(&weights, &EngineOptions::default()).unwrap());
+    let engine = std::sync::Mutex::new(Engine::new(&weights, &untuned()).unwrap());
     let frames: Vec<Frame> = (0..4)
         .map(|i| synthetic_frame(96, 64, i % 2 == 0, 40 + i))
         .collect();

@@ -1,7 +1,7 @@
 //! The f32 GPU path against the f64 reference at the contract's default config (270×480, the
-//! full transformer), where error has the most room to grow: every GEMM and attention variant
-//! of their tables forced in turn, tiled depthwise, the GPU policy and the tuned engine, within
-//! 5e-5 (position relative to position_std, quaternion components absolute); and f16 storage
+//! full transformer), where error has the most room to grow: every GEMM, attention and
+//! depthwise variant of their tables forced (one of each per run), the GPU policy and the tuned
+//! engine, within 5e-5 (position relative to position_std, quaternion components absolute); and f16 storage
 //! against f32 within 5e-3.
 
 use crate::common;
@@ -57,22 +57,46 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
     };
     let want = infer(&[], "cpu", "f32");
     let off = ("THERMALLOC_TUNE", "off");
-    // Every GEMM, attention and depthwise variant of their tables the adapter can run, then the other
-    // choices.
+    // Every GEMM, attention and depthwise variant of their tables the adapter can run, three at
+    // a time: run i forces the i-th of each table (cycling the shorter ones), so each variant
+    // is checked end to end within the bound in as few runs as the longest table has rows.
     let has8 = gpu().has_subgroups_of(8);
-    let gemms = (GEMM_KERNELS.iter())
-        .filter(|k| k.row.runs_with(has8))
-        .map(|k| ("GEMM", "THERMALLOC_GEMM", k.row.name));
-    let attentions = (ATTENTION_KERNELS.iter())
-        .filter(|k| k.variant.runs_with(has8))
-        .map(|k| ("attention", "THERMALLOC_ATTENTION", k.row.name));
-    let depthwises = (DEPTHWISE_KERNELS.iter())
-        .filter(|k| k.row.runs_with(has8))
-        .map(|k| ("depthwise", "THERMALLOC_DEPTHWISE", k.row.name));
-    let mut runs: Vec<(String, Vec<(&str, &str)>)> = gemms
-        .chain(attentions)
-        .chain(depthwises)
-        .map(|(family, var, name)| (format!("{name} {family}"), vec![off, (var, name)]))
+    let tables: [(&str, &str, Vec<&str>); 3] = [
+        (
+            "GEMM",
+            "THERMALLOC_GEMM",
+            (GEMM_KERNELS.iter())
+                .filter(|k| k.row.runs_with(has8))
+                .map(|k| k.row.name)
+                .collect(),
+        ),
+        (
+            "attention",
+            "THERMALLOC_ATTENTION",
+            (ATTENTION_KERNELS.iter())
+                .filter(|k| k.variant.runs_with(has8))
+                .map(|k| k.row.name)
+                .collect(),
+        ),
+        (
+            "depthwise",
+            "THERMALLOC_DEPTHWISE",
+            (DEPTHWISE_KERNELS.iter())
+                .filter(|k| k.row.runs_with(has8))
+                .map(|k| k.row.name)
+                .collect(),
+        ),
+    ];
+    let longest = tables.iter().map(|t| t.2.len()).max().unwrap();
+    let mut runs: Vec<(String, Vec<(&str, &str)>)> = (0..longest)
+        .map(|i| {
+            let chosen = tables.iter().map(|(family, var, names)| {
+                let name = names[i % names.len()];
+                (format!("{name} {family}"), (*var, name))
+            });
+            let (what, env): (Vec<String>, Vec<(&str, &str)>) = chosen.unzip();
+            (what.join(", "), [vec![off], env].concat())
+        })
         .collect();
     for (what, env) in [
         // Every GPU choice at once: tiled GEMM, depthwise, attention and SE mean.

@@ -45,10 +45,10 @@ fn tempdir() -> std::path::PathBuf {
 #[test]
 fn fixture_poses_gpu_match_cpu_reference() {
     let frames = fixture_frames();
-    let gpu_opts = EngineOptions::default();
+    let gpu_opts = untuned();
     let cpu_opts = EngineOptions {
         backend: Backend::Cpu,
-        ..EngineOptions::default()
+        ..untuned()
     };
     let got = Engine::new(&tiny_file(), &gpu_opts)
         .unwrap()

@@ -1,7 +1,7 @@
 //! Soak: many frames of the tiny config through the engine in batches. Resident memory after
 //! the warm-up and at the end must differ by less than 5%, and every pose must equal the pose
 //! of the same frame run alone. CI runs a reduced form; the full run is
-//! `THERMALLOC_SOAK_FRAMES=10000 cargo test --release --test soak -- --nocapture`.
+//! `THERMALLOC_SOAK_FRAMES=10000 cargo test --release --test suite soak:: -- --nocapture`.
 
 use crate::common;
 
@@ -18,8 +18,25 @@ fn resident_kib() -> u64 {
         .expect("VmRSS in /proc/self/status")
 }
 
+/// The soak in a process of its own: the suite's other tests, running beside it, would move
+/// the resident memory it measures.
 #[test]
 fn memory_stays_flat_and_poses_stay_exact() {
+    let out = std::process::Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "soak::soak_alone", "--ignored", "--nocapture"])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stdout) + String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{said}");
+    for line in said.lines().filter(|l| l.starts_with("soak:")) {
+        eprintln!("{line}");
+    }
+    assert!(said.contains("1 passed"), "the soak did not run: {said}");
+}
+
+#[test]
+#[ignore = "run by memory_stays_flat_and_poses_stay_exact, in a process of its own"]
+fn soak_alone() {
     let total: usize = std::env::var("THERMALLOC_SOAK_FRAMES")
         .ok()
         .and_then(|v| v.parse().ok())
@@ -30,7 +47,7 @@ fn memory_stays_flat_and_poses_stay_exact() {
         &weights,
         &EngineOptions {
             max_batch: 8,
-            ..Default::default()
+            ..common::untuned()
         },
     )
     .unwrap();

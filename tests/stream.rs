@@ -382,7 +382,7 @@ fn the_library_stream_poses_every_frame_in_order_as_infer_does() {
         let options = EngineOptions {
             backend,
             max_batch: 2,
-            ..Default::default()
+            ..untuned()
         };
         let mut engine = Engine::new(&tiny(), &options).unwrap();
         let want = engine.infer(&frames).unwrap();

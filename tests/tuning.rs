@@ -13,8 +13,12 @@ use thermalloc::{
     Engine, EngineOptions, Frame, PickSource, Pose, TuneMode, TuneReport, TuningOptions,
 };
 
+/// The frames each test runs, and the batch its engines are built for: tuning times each
+/// candidate at the engine's batch, so an engine sized past its frames would time idle work.
+const BATCH: usize = 3;
+
 fn frames() -> Vec<Frame> {
-    (0..3)
+    (0..BATCH as u64)
         .map(|i| synthetic_frame(96, 64, i % 2 == 0, 300 + i))
         .collect()
 }
@@ -35,6 +39,7 @@ fn run(options: TuningOptions) -> (Vec<Pose>, TuneReport) {
         model,
         &EngineOptions {
             tuning: Some(options),
+            max_batch: BATCH,
             ..Default::default()
         },
     )
@@ -251,6 +256,7 @@ fn poses_agree_with_tuning_off_cached_and_full() {
         let model = random_model(&tiny_config(), TINY_SEED);
         let options = EngineOptions {
             tuning: Some(tuning(TuneMode::Off, &dir)),
+            max_batch: BATCH,
             ..Default::default()
         };
         let mut engine = Engine::from_model(model, &options).unwrap();
@@ -334,6 +340,7 @@ fn tuning_records_count_the_bytes_of_the_stored_precision() {
             &EngineOptions {
                 tuning: Some(spent),
                 precision,
+                max_batch: BATCH,
                 ..Default::default()
             },
         )
@@ -370,7 +377,7 @@ fn tuning_picks_kernels_without_changing_the_lowered_graph() {
     options.slow_variant = Some("depthwise/vec4".into());
     let ctx = gpu();
     let lowered = build_graph(&model, VariantPolicy::for_adapter(&ctx).unwrap()).graph;
-    let mut engine = GpuEngine::build(ctx, &model, 3, &[], Precision::F32, &options).unwrap();
+    let mut engine = GpuEngine::build(ctx, &model, BATCH, &[], Precision::F32, &options).unwrap();
     let ran: Vec<(String, &str, &str)> = (engine.variants().into_iter())
         .map(|(label, family, variant)| (label.to_string(), family, variant))
         .collect();

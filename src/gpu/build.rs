@@ -123,7 +123,8 @@ fn plan(
     };
     if texels_fit == 0 {
         return Err(Error::Gpu(format!(
-            "input {}×{} needs {texels} texels per frame for the kernels that read a texture,              above this adapter's {max_texels}; choose another {GEMM_VARIANT_ENV}",
+            "input {}×{} needs {texels} texels per frame for the kernels that read a texture, \
+             above this adapter's {max_texels}; choose another {GEMM_VARIANT_ENV}",
             c.input_height, c.input_width
         )));
     }

@@ -150,6 +150,19 @@ pub fn thermalloc() -> std::process::Command {
     cmd
 }
 
+/// Engine options with the fixed variant policy, as [`thermalloc`] runs the binary: poses must
+/// not depend on the timing cache, and a fresh machine must not spend a tuning budget on each
+/// engine a test builds (the tuning tests give their own options).
+pub fn untuned() -> thermalloc::EngineOptions {
+    thermalloc::EngineOptions {
+        tuning: Some(thermalloc::TuningOptions {
+            mode: thermalloc::TuneMode::Off,
+            ..Default::default()
+        }),
+        ..Default::default()
+    }
+}
+
 /// `thermalloc infer` of the bundled frames on the tiny fixture with `var=value` set: its exit
 /// code and standard error (how a bad environment variable is refused).
 pub fn infer_tiny_with_env(var: &str, value: &str) -> (Option<i32>, String) {
