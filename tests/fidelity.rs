@@ -11,6 +11,7 @@ use thermalloc::data::test_frames::synthetic_frame;
 use thermalloc::gpu::kernels::attention::ATTENTION_KERNELS;
 use thermalloc::gpu::kernels::depthwise::DEPTHWISE_KERNELS;
 use thermalloc::gpu::kernels::gemm::GEMM_KERNELS;
+use thermalloc::gpu::kernels::VariantRow;
 use thermalloc::model::fixtures::{random_model, save, state_dict};
 use thermalloc::model::Naming;
 use thermalloc::Config;
@@ -61,30 +62,26 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
     // a time: run i forces the i-th of each table (cycling the shorter ones), so each variant
     // is checked end to end within the bound in as few runs as the longest table has rows.
     let has8 = gpu().has_subgroups_of(8);
-    let tables: [(&str, &str, Vec<&str>); 3] = [
+    let runnable = |rows: Vec<&'static VariantRow>| -> Vec<&str> {
+        (rows.into_iter().filter(|r| r.runs_with(has8)))
+            .map(|r| r.name)
+            .collect()
+    };
+    let tables = [
         (
             "GEMM",
             "THERMALLOC_GEMM",
-            (GEMM_KERNELS.iter())
-                .filter(|k| k.row.runs_with(has8))
-                .map(|k| k.row.name)
-                .collect(),
+            runnable(GEMM_KERNELS.iter().map(|k| &k.row).collect()),
         ),
         (
             "attention",
             "THERMALLOC_ATTENTION",
-            (ATTENTION_KERNELS.iter())
-                .filter(|k| k.variant.runs_with(has8))
-                .map(|k| k.row.name)
-                .collect(),
+            runnable(ATTENTION_KERNELS.iter().map(|k| &k.row).collect()),
         ),
         (
             "depthwise",
             "THERMALLOC_DEPTHWISE",
-            (DEPTHWISE_KERNELS.iter())
-                .filter(|k| k.row.runs_with(has8))
-                .map(|k| k.row.name)
-                .collect(),
+            runnable(DEPTHWISE_KERNELS.iter().map(|k| &k.row).collect()),
         ),
     ];
     let longest = tables.iter().map(|t| t.2.len()).max().unwrap();

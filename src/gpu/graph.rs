@@ -4,7 +4,7 @@
 
 use crate::gpu::kernels::KernelOp;
 use crate::gpu::picks::Picks;
-use crate::gpu::pipeline::Access;
+use crate::gpu::pipeline::{texel_binding, Access};
 use crate::gpu::precision::Precision;
 
 pub type TensorId = usize;
@@ -132,13 +132,10 @@ impl Graph {
     /// Vec4s per image that op `op` reads through a texture when it runs `kernel` (0 where
     /// it reads none): the tensor bound at its [`Access::Texels`] binding.
     pub fn texel_vec4s_per_image(&self, op: usize, kernel: &dyn KernelOp) -> u64 {
-        let bindings = kernel.pipeline().bindings;
-        (self.ops[op].args.iter().zip(bindings))
-            .map(|(arg, &(_, access))| match (arg, access) {
-                (Arg::Tensor(t), Access::Texels) => self.tensors[*t].floats_per_image as u64 / 4,
-                _ => 0,
-            })
-            .sum()
+        match texel_binding(kernel.pipeline().bindings).map(|i| self.ops[op].args[i]) {
+            Some(Arg::Tensor(t)) => self.tensors[t].floats_per_image as u64 / 4,
+            _ => 0,
+        }
     }
 
     /// The most vec4s per image any op reads through a texture under `picks`: what the one

@@ -51,6 +51,11 @@ pub enum Access {
     TexelsOut,
 }
 
+/// Which of a binding list's buffers (by position) is read through a texture.
+pub fn texel_binding(bindings: &[(u32, Access)]) -> Option<usize> {
+    bindings.iter().position(|b| b.1 == Access::Texels)
+}
+
 /// What an op runs: an entry point of a shader with its override constants, and the binding
 /// number and access of each buffer after the params, in the order the op's arguments come.
 #[derive(Clone, Debug, PartialEq)]
@@ -241,7 +246,7 @@ impl Pipeline {
 
     /// Which of its buffers (by position in the binding list) it reads through a texture.
     pub fn texel_binding(&self) -> Option<usize> {
-        self.bindings.iter().position(|b| b.1 == Access::Texels)
+        texel_binding(self.bindings)
     }
 
     fn group(
@@ -283,7 +288,7 @@ impl Pipeline {
         let staged = self.texel_binding();
         let resources = (buffers.iter().enumerate())
             .map(|(i, buf)| match (Some(i) == staged, &texels) {
-                (true, Some(t)) => wgpu::BindingResource::TextureView(&t.texels.sampled),
+                (true, Some(t)) => wgpu::BindingResource::TextureView(&t.texels.view),
                 _ => buf.as_entire_binding(),
             })
             .collect();
@@ -299,7 +304,7 @@ impl Pipeline {
                 let uniform = ctx.uniform("texels", &op.uniform(Batch::of(1)));
                 let resources = vec![
                     buffers[i].as_entire_binding(),
-                    wgpu::BindingResource::TextureView(&t.texels.storage),
+                    wgpu::BindingResource::TextureView(&t.texels.view),
                 ];
                 Some(BoundCopy {
                     group: copy.group(ctx, &uniform, resources),
@@ -359,7 +364,7 @@ impl PipelineCache {
             precision,
         );
         // Before the lock: the copy is a pipeline of this cache too.
-        let texel_copy = (spec.bindings.iter().any(|b| b.1 == Access::Texels))
+        let texel_copy = (texel_binding(spec.bindings).is_some())
             .then(|| self.get(ctx, &TexelCopyOp { vec4s: 0 }.pipeline(), precision));
         let mut compiled = self.compiled.lock().unwrap_or_else(|p| p.into_inner());
         compiled

@@ -11,10 +11,8 @@ use crate::gpu::context::{Created, GpuContext};
 pub const TEXEL_ROW: u32 = 4096;
 
 pub struct Texels {
-    /// What an entry point's textureLoad reads.
-    pub sampled: wgpu::TextureView,
-    /// What the copy writes.
-    pub storage: wgpu::TextureView,
+    /// The whole texture: what the copy writes and then an entry point's textureLoad reads.
+    pub view: wgpu::TextureView,
     /// How many vec4s it holds.
     pub vec4s: u64,
 }
@@ -53,8 +51,7 @@ impl Texels {
             view_formats: &[],
         });
         Ok(Texels {
-            sampled: texture.create_view(&Default::default()),
-            storage: texture.create_view(&Default::default()),
+            view: texture.create_view(&Default::default()),
             vec4s: rows as u64 * TEXEL_ROW as u64,
         })
     }

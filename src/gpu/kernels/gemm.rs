@@ -5,7 +5,7 @@ use super::{
     bytes, f32_bytes, params, Act, Batch, Capabilities, Interface, KernelOp, ParamsLayout,
     VariantPolicy, VariantRow,
 };
-use crate::gpu::pipeline::{Access, Grid, PipelineSpec, Shader};
+use crate::gpu::pipeline::{texel_binding, Access, Grid, PipelineSpec, Shader};
 use crate::gpu::Precision;
 
 const GEMM_WGSL: &str = include_str!("../../../shaders/gemm.wgsl");
@@ -419,8 +419,7 @@ impl KernelOp for GemmOp {
     /// reads in place of the buffer the copy reads.
     fn bytes(&self, batch: Batch, precision: Precision) -> u64 {
         let stored = self.bytes_as_f32(batch) / 4 * precision.bytes() as u64;
-        let through_texture =
-            (self.variant.kernel().row.bindings.iter()).any(|b| b.1 == Access::Texels);
+        let through_texture = texel_binding(self.variant.kernel().row.bindings).is_some();
         let p = self.params(batch);
         stored + through_texture as u64 * 2 * f32_bytes(p.m as u64 * p.k as u64)
     }
