@@ -2,10 +2,10 @@
 //! those configs; the adapter and the FLOPs per frame are printed). Throughput is in frames.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use thermalloc::data::test_frames::synthetic_frame;
+use thermalloc::data::frame::synthetic_frame;
 use thermalloc::model::cost::flops_per_frame;
-use thermalloc::model::fixtures::{random_model, tiny_config};
 use thermalloc::{Config, Engine, EngineOptions};
+use thermalloc_fixtures::{random_model, tiny_config};
 
 fn model(c: &mut Criterion) {
     for (name, config) in [("64x96", tiny_config()), ("270x480", Config::default())] {

@@ -1,376 +1,222 @@
-//! Live streams: frames pushed as a camera gives them, poses pulled in frame order as soon as
-//! they are computed. A worker thread owns the engine and micro-batches: the frames that
-//! arrived while a batch ran are taken together (up to the stream's batch), and the next batch
-//! is uploaded and submitted before the last one's poses are read, so decoding, upload,
-//! compute and readback of consecutive batches overlap. Behind the camera, it either keeps
-//! every frame (latency grows) or drops the oldest waiting ones (latency stays bounded).
+//! `thermalloc stream`: poses of a live raw camera stream (stdin, a file or a FIFO), one line
+//! per frame, flushed as each is computed.
 
-use crate::data::frame::Frame;
-use crate::engine::{Engine, Submitted};
-use crate::error::{Error, Result};
-use crate::pose::filter::{FilterOptions, PoseFilter};
-use crate::pose::Pose;
-use std::collections::{BTreeMap, VecDeque};
-use std::sync::{mpsc, Mutex};
-use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use crate::engine_args::EngineArgs;
+use crate::filter_args::FilterArgs;
+use std::io::{Read, Write};
+use std::path::PathBuf;
+use std::time::Instant;
+use thermalloc::data::frame::synthetic_frame;
+use thermalloc::data::raw::{PixelFormat, RawFrames};
+use thermalloc::data::{bag, flir};
+use thermalloc::data::{open, OpenOptions};
+use thermalloc::files::write_atomically;
+use thermalloc::{Engine, Error, Frame, Result, Stream, StreamOptions, StreamPose, StreamStats};
 
-#[derive(Clone, Debug, Default)]
-pub struct StreamOptions {
-    /// Frames per batch at most; None: the engine's capacity.
-    pub max_batch: Option<usize>,
-    /// Skip the oldest waiting frames when more than a batch wait, instead of posing them all.
-    pub drop_when_behind: bool,
-    /// Filter the poses over time (causal: a pose is given before the next frame is seen).
-    pub filter: Option<FilterOptions>,
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Format {
+    /// `frame,x,y,z,qw,qx,qy,qz` with a header; frame is the frame's index.
+    Csv,
+    /// A TUM trajectory, `timestamp tx ty tz qx qy qz qw`, the frame's index as its timestamp.
+    Tum,
+    /// One JSON object a line, with `latency_ms` (capture to pose), `dropped_before` and `batch`.
+    Jsonl,
 }
 
-/// One frame's pose as the stream gives it.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct StreamPose {
-    /// The frame's index: its place among the frames pushed, from 0.
-    pub frame: u64,
-    /// The pose: filtered where the stream filters, else the engine's own.
-    pub pose: Pose,
-    /// The engine's own pose of this frame.
-    pub per_frame: Pose,
-    /// From the frame's capture (its push, unless given) to its pose being ready.
-    pub latency: Duration,
-    /// Frames dropped since the pose before this one.
-    pub dropped_before: u64,
-    /// The size of the batch the frame ran in.
-    pub batch: usize,
-}
-
-/// What a stream did, from its first push to its end.
-#[derive(Clone, Debug, Default)]
-pub struct StreamStats {
-    /// Frames posed.
-    pub frames: u64,
-    pub dropped: u64,
-    /// From the first frame's capture to the last pose.
-    pub seconds: f64,
-    /// Each posed frame's latency, in frame order (milliseconds).
-    pub latencies_ms: Vec<f64>,
-    /// Batches run, by size.
-    pub batches: BTreeMap<usize, u64>,
-}
-
-impl StreamStats {
-    pub fn frames_per_second(&self) -> f64 {
-        match self.seconds > 0.0 {
-            true => self.frames as f64 / self.seconds,
-            false => 0.0,
-        }
-    }
-
-    /// The latency below which `p` percent of the frames were posed (nearest rank); 0 with
-    /// no frame.
-    pub fn latency_percentile_ms(&self, p: f64) -> f64 {
-        let mut sorted = self.latencies_ms.clone();
-        sorted.sort_by(f64::total_cmp);
-        if sorted.is_empty() {
-            return 0.0;
-        }
-        let rank = ((p / 100.0) * sorted.len() as f64).ceil() as usize;
-        sorted[rank.clamp(1, sorted.len()) - 1]
-    }
-}
-
-struct Arrival {
-    frame: Frame,
-    captured: Instant,
-}
-
-/// What a frame carries to its pose.
-struct Ticket {
-    index: u64,
-    captured: Instant,
-    dropped_before: u64,
-}
-
-/// Pushes frames into a stream from another thread (a camera reader). The stream's input ends
-/// when the stream is closed and every feeder dropped.
-#[derive(Clone)]
-pub struct Feeder {
-    input: mpsc::Sender<Arrival>,
-}
-
-fn ended() -> Error {
-    Error::Invalid("the stream has ended (closed, or stopped by an error pulled from it)".into())
-}
-
-impl Feeder {
-    /// A frame captured now.
-    pub fn push(&self, frame: Frame) -> Result<()> {
-        self.push_captured(frame, Instant::now())
-    }
-
-    /// A frame captured at `captured` (its latency is counted from then).
-    pub fn push_captured(&self, frame: Frame, captured: Instant) -> Result<()> {
-        (self.input)
-            .send(Arrival { frame, captured })
-            .map_err(|_| ended())
-    }
-}
-
-/// What [`Stream::poll`] found.
-#[derive(Debug)]
-pub enum Polled {
-    Pose(Result<StreamPose>),
-    NotReady,
-    /// The input ended and every pose was pulled.
-    End,
-}
-
-pub struct Stream {
-    feeder: Option<Feeder>,
-    /// Behind a mutex so a stream can be shared (`Sync`): one puller at a time.
-    poses: Mutex<mpsc::Receiver<Result<StreamPose>>>,
-    worker: Option<JoinHandle<(Engine, StreamStats)>>,
-}
-
-impl Stream {
-    /// Starts a stream on `engine`, which it owns until [`Stream::finish`] gives it back.
-    pub fn new(engine: Engine, options: StreamOptions) -> Result<Stream> {
-        let filter = match &options.filter {
-            Some(o) => Some(PoseFilter::new(o.clone())?),
-            None => None,
-        };
-        let max_batch = match options.max_batch {
-            Some(0) => return Err(Error::Invalid("a stream's max batch of 0 frames".into())),
-            Some(b) => b.min(engine.capacity()),
-            None => engine.capacity(),
-        };
-        let (input, arrivals) = mpsc::channel();
-        let (output, poses) = mpsc::channel();
-        let worker = Worker {
-            engine,
-            arrivals,
-            output,
-            max_batch,
-            drop_when_behind: options.drop_when_behind,
-            filter,
-            waiting: VecDeque::new(),
-            next_index: 0,
-            dropped_since_pose: 0,
-            stats: StreamStats::default(),
-            first_capture: None,
-        };
-        let worker = std::thread::Builder::new()
-            .name("thermalloc-stream".into())
-            .spawn(move || worker.run())
-            .map_err(|e| Error::Invalid(format!("cannot start the stream's thread: {e}")))?;
-        Ok(Stream {
-            feeder: Some(Feeder { input }),
-            poses: Mutex::new(poses),
-            worker: Some(worker),
-        })
-    }
-
-    /// A frame captured now.
-    pub fn push(&self, frame: Frame) -> Result<()> {
-        self.feeder.as_ref().ok_or_else(ended)?.push(frame)
-    }
-
-    /// A frame captured at `captured`.
-    pub fn push_captured(&self, frame: Frame, captured: Instant) -> Result<()> {
-        (self.feeder.as_ref().ok_or_else(ended)?).push_captured(frame, captured)
-    }
-
-    /// A handle that pushes from another thread.
-    pub fn feeder(&self) -> Result<Feeder> {
-        self.feeder.clone().ok_or_else(ended)
-    }
-
-    /// No more frames from this handle: once every feeder is dropped too, the frames waiting
-    /// are posed and [`Stream::pull`] ends.
-    pub fn close(&mut self) {
-        self.feeder = None;
-    }
-
-    fn receiver(&self) -> std::sync::MutexGuard<'_, mpsc::Receiver<Result<StreamPose>>> {
-        self.poses.lock().unwrap_or_else(|p| p.into_inner())
-    }
-
-    /// The next pose in frame order, waiting for it; None once the input has ended and every
-    /// pose was pulled. An error (the engine failed) ends the stream.
-    pub fn pull(&self) -> Option<Result<StreamPose>> {
-        self.receiver().recv().ok()
-    }
-
-    /// The next pose if one is ready now.
-    pub fn try_pull(&self) -> Option<Result<StreamPose>> {
-        self.receiver().try_recv().ok()
-    }
-
-    /// As [`Stream::try_pull`], telling apart a pose not ready yet from the end of the stream.
-    pub fn poll(&self) -> Polled {
-        match self.receiver().try_recv() {
-            Ok(pose) => Polled::Pose(pose),
-            Err(mpsc::TryRecvError::Empty) => Polled::NotReady,
-            Err(mpsc::TryRecvError::Disconnected) => Polled::End,
-        }
-    }
-
-    /// The next pose, waiting at most `timeout`.
-    pub fn pull_timeout(&self, timeout: Duration) -> Option<Result<StreamPose>> {
-        self.receiver().recv_timeout(timeout).ok()
-    }
-
-    /// Closes the stream, poses what is still waiting (poses not pulled are discarded) and
-    /// gives the engine back with what the stream did.
-    pub fn finish(mut self) -> Result<(Engine, StreamStats)> {
-        self.close();
-        let worker = self
-            .worker
-            .take()
-            .expect("a stream's worker is joined once");
-        while self.pull().is_some() {}
-        worker
-            .join()
-            .map_err(|_| Error::Gpu("the stream's worker thread panicked".into()))
-    }
-}
-
-impl Drop for Stream {
-    fn drop(&mut self) {
-        self.feeder = None;
-        if let Some(worker) = self.worker.take() {
-            while self.pull().is_some() {}
-            let _ = worker.join();
-        }
-    }
-}
-
-struct Worker {
-    engine: Engine,
-    arrivals: mpsc::Receiver<Arrival>,
-    output: mpsc::Sender<Result<StreamPose>>,
-    max_batch: usize,
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long)]
+    weights: PathBuf,
+    /// A raw stream's frame width (a bag or recording gives its own).
+    #[arg(long)]
+    width: Option<usize>,
+    /// A raw stream's frame height.
+    #[arg(long)]
+    height: Option<usize>,
+    /// gray16le (16-bit counts, little-endian) or gray8.
+    #[arg(long, default_value = "gray16le")]
+    pix_fmt: PixelFormat,
+    /// A raw stream from a file or FIFO (`-`: standard input), or a ROS bag or FLIR recording
+    /// replayed frame by frame.
+    #[arg(long, default_value = "-")]
+    input: PathBuf,
+    /// A bag's image topic (default: its only image topic).
+    #[arg(long)]
+    image_topic: Option<String>,
+    #[arg(long, value_enum, default_value = "csv")]
+    format: Format,
+    #[command(flatten)]
+    engine: EngineArgs,
+    /// Frames per micro-batch at most (default: the engine's batch, as the adapter allows).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    max_batch: Option<u32>,
+    /// Behind the camera, skip the oldest waiting frames (counted) instead of posing them all.
+    #[arg(long)]
     drop_when_behind: bool,
-    filter: Option<PoseFilter>,
-    waiting: VecDeque<(Ticket, Frame)>,
-    next_index: u64,
-    dropped_since_pose: u64,
-    stats: StreamStats,
-    first_capture: Option<Instant>,
+    #[command(flatten)]
+    filter: FilterArgs,
+    /// At the end, print frames, drops, frames/s, latency p50/p90/p99 and the batch sizes.
+    #[arg(long)]
+    stats: bool,
+    /// Also write the poses, at the end, as a ROS 2 MCAP of geometry_msgs/PoseStamped (each
+    /// stamped with a bag frame's header stamp, else its capture time).
+    #[arg(long, value_name = "FILE.mcap")]
+    out: Option<PathBuf>,
+    /// With --out: the poses' topic.
+    #[arg(long, default_value = "/thermalloc/pose")]
+    pose_out_topic: String,
+    /// With --out: the poses' frame_id.
+    #[arg(long, default_value = "map")]
+    frame_id: String,
 }
 
-/// A submitted batch and its frames' tickets.
-struct Running {
-    submitted: Submitted,
-    tickets: Vec<Ticket>,
-}
-
-impl Worker {
-    fn run(mut self) -> (Engine, StreamStats) {
-        if let Err(e) = self.serve() {
-            let _ = self.output.send(Err(e));
+fn line(format: Format, p: &StreamPose) -> String {
+    let [x, y, z, qw, qx, qy, qz] = p.pose.to_array();
+    match format {
+        Format::Csv => format!("{},{x},{y},{z},{qw},{qx},{qy},{qz}\n", p.frame),
+        Format::Tum => format!("{} {x} {y} {z} {qx} {qy} {qz} {qw}\n", p.frame),
+        Format::Jsonl => {
+            let o = serde_json::json!({
+                "frame": p.frame, "x": x, "y": y, "z": z,
+                "qw": qw, "qx": qx, "qy": qy, "qz": qz,
+                "latency_ms": p.latency.as_secs_f64() * 1e3,
+                "dropped_before": p.dropped_before,
+                "batch": p.batch,
+            });
+            format!("{o}\n")
         }
-        (self.engine, self.stats)
     }
+}
 
-    fn arrive(&mut self, arrival: Arrival) {
-        self.first_capture.get_or_insert(arrival.captured);
-        let ticket = Ticket {
-            index: self.next_index,
-            captured: arrival.captured,
-            dropped_before: 0,
+/// The end-of-stream report `--stats` prints (and `bench --stream`).
+pub fn render_stats(stats: &StreamStats, device: &str) -> String {
+    let batches: Vec<String> = (stats.batches.iter())
+        .map(|(size, n)| format!("{n}×{size}"))
+        .collect();
+    format!(
+        "{} frames posed, {} dropped, {:.2} frames/s on {device}; latency p50 {:.1} ms, p90 \
+         {:.1} ms, p99 {:.1} ms; batches (count×size): {}",
+        stats.frames,
+        stats.dropped,
+        stats.frames_per_second(),
+        stats.latency_percentile_ms(50.0),
+        stats.latency_percentile_ms(90.0),
+        stats.latency_percentile_ms(99.0),
+        batches.join(" ")
+    )
+}
+
+/// The frames to stream, a description of them, one frame of their size to warm up on, and a
+/// bag's header stamps.
+type Source = (
+    Box<dyn Iterator<Item = Result<Frame>> + Send>,
+    String,
+    Frame,
+    Vec<Option<bag::Stamp>>,
+);
+
+/// A bag or FLIR recording, replayed frame by frame; else a raw stream.
+fn source(a: &Args) -> Result<Source> {
+    if bag::is_bag(&a.input) || flir::is_flir_file(&a.input) {
+        let options = OpenOptions {
+            image_topic: a.image_topic.clone(),
         };
-        self.waiting.push_back((ticket, arrival.frame));
-        self.next_index += 1;
+        let refs = open(std::slice::from_ref(&a.input), &options)?;
+        let first = refs.iter().find_map(|r| r.load().ok());
+        let first = first
+            .ok_or_else(|| Error::Invalid(format!("{}: no readable frame", a.input.display())))?;
+        let what = format!("the frames of {}", a.input.display());
+        let stamps = refs.iter().map(|r| r.stamp).collect();
+        let frames = refs.into_iter().map(|r| r.load());
+        return Ok((Box::new(frames), what, first, stamps));
     }
+    let (Some(width), Some(height)) = (a.width, a.height) else {
+        return Err(Error::Invalid(
+            "a raw stream needs --width and --height (its frames' size)".into(),
+        ));
+    };
+    let (input, origin): (Box<dyn Read + Send>, String) = match a.input.to_str() {
+        Some("-") => (Box::new(std::io::stdin()), "standard input".into()),
+        _ => {
+            let f = std::fs::File::open(&a.input).map_err(|e| Error::io(&a.input, e))?;
+            (Box::new(f), a.input.display().to_string())
+        }
+    };
+    let frames = RawFrames::new(input, &origin, width, height, a.pix_fmt)?;
+    let what = format!("{width}×{height} {} frames from {origin}", a.pix_fmt.name());
+    let sixteen_bit = a.pix_fmt == PixelFormat::Gray16le;
+    let warm_up = synthetic_frame(width, height, sixteen_bit, 0);
+    Ok((Box::new(frames), what, warm_up, Vec::new()))
+}
 
-    /// Takes what has arrived, waiting for a frame only when nothing runs; false once the
-    /// input has ended and nothing waits.
-    fn gather(&mut self, block: bool) -> bool {
-        if block && self.waiting.is_empty() {
-            match self.arrivals.recv() {
-                Ok(a) => self.arrive(a),
-                Err(_) => return false,
-            }
-        }
-        while let Ok(a) = self.arrivals.try_recv() {
-            self.arrive(a);
-        }
-        if self.drop_when_behind {
-            while self.waiting.len() > self.max_batch {
-                self.waiting.pop_front();
-                self.dropped_since_pose += 1;
-                self.stats.dropped += 1;
-            }
-        }
-        true
+/// The wall-clock time a frame was captured, from its latency now.
+fn captured_at(latency: std::time::Duration) -> bag::Stamp {
+    let now = std::time::SystemTime::now();
+    let t = (now.checked_sub(latency).unwrap_or(now))
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default();
+    bag::Stamp {
+        sec: t.as_secs() as i32,
+        nanosec: t.subsec_nanos(),
     }
+}
 
-    fn start_batch(&mut self) -> Result<Option<Running>> {
-        if self.waiting.is_empty() {
-            return Ok(None);
+pub fn run(a: Args) -> Result<()> {
+    let (frames, what, warm_up, stamps) = source(&a)?;
+    let mut engine = Engine::new(&a.weights, &a.engine.options())?;
+    // One frame of the stream's size first, so the camera's first frame does not pay for the
+    // first submission (llvmpipe: 0.46 s against 0.17 s after, the tiny model).
+    engine.infer(&[warm_up])?;
+    let device = engine.device_name();
+    let options = StreamOptions {
+        max_batch: a.max_batch.map(|b| b as usize),
+        drop_when_behind: a.drop_when_behind,
+        filter: a.filter.options(&engine.model().config)?,
+    };
+    eprintln!("thermalloc: streaming {what} on {device}");
+    let mut stream = Stream::new(engine, options)?;
+    let feeder = stream.feeder()?;
+    stream.close();
+    // The reader stamps each frame as its last byte arrives: latency is capture to pose.
+    let reader = std::thread::spawn(move || -> Result<()> {
+        for frame in frames {
+            let frame = frame?;
+            feeder.push_captured(frame, Instant::now())?;
         }
-        let count = self.waiting.len().min(self.max_batch);
-        let (mut tickets, mut frames): (Vec<Ticket>, Vec<Frame>) =
-            self.waiting.drain(..count).unzip();
-        let (submitted, taken) = self.engine.submit(&frames)?;
-        // Frames past the adapter's pixel limit go back to wait for the next batch.
-        let back = tickets.drain(taken..).zip(frames.drain(taken..));
-        for w in back.rev() {
-            self.waiting.push_front(w);
-        }
-        // A frame's drops are counted from the pose before it.
-        if let Some(first) = tickets.first_mut() {
-            first.dropped_before = std::mem::take(&mut self.dropped_since_pose);
-        }
-        Ok(Some(Running { submitted, tickets }))
+        Ok(())
+    });
+    let out_error = |e: std::io::Error| Error::Invalid(format!("standard output: {e}"));
+    let mut out = std::io::stdout().lock();
+    match a.format {
+        Format::Csv => writeln!(out, "frame,x,y,z,qw,qx,qy,qz").map_err(out_error)?,
+        Format::Tum => writeln!(out, "# timestamp tx ty tz qx qy qz qw").map_err(out_error)?,
+        Format::Jsonl => {}
     }
-
-    fn finish_batch(&mut self, running: Running) -> Result<bool> {
-        let poses = self.engine.collect(running.submitted)?;
-        let batch = running.tickets.len();
-        *self.stats.batches.entry(batch).or_default() += 1;
-        for (w, per_frame) in running.tickets.into_iter().zip(poses) {
-            let pose = match &mut self.filter {
-                Some(f) => f.update(w.index, &per_frame).pose,
-                None => per_frame,
+    out.flush().map_err(out_error)?;
+    let mut posed = Vec::new();
+    while let Some(pose) = stream.pull() {
+        let pose = pose?;
+        out.write_all(line(a.format, &pose).as_bytes())
+            .and_then(|()| out.flush())
+            .map_err(out_error)?;
+        if a.out.is_some() {
+            let stamp = match stamps.get(pose.frame as usize) {
+                Some(Some(stamp)) => *stamp,
+                _ => captured_at(pose.latency),
             };
-            let now = Instant::now();
-            let latency = now.saturating_duration_since(w.captured);
-            self.stats.frames += 1;
-            self.stats.latencies_ms.push(latency.as_secs_f64() * 1e3);
-            if let Some(first) = self.first_capture {
-                self.stats.seconds = now.saturating_duration_since(first).as_secs_f64();
-            }
-            let out = StreamPose {
-                frame: w.index,
-                pose,
-                per_frame,
-                latency,
-                dropped_before: w.dropped_before,
-                batch,
-            };
-            if self.output.send(Ok(out)).is_err() {
-                // No one pulls any more: stop.
-                return Ok(false);
-            }
-        }
-        Ok(true)
-    }
-
-    fn serve(&mut self) -> Result<()> {
-        let mut running: Option<Running> = None;
-        loop {
-            let open = self.gather(running.is_none());
-            if !open && running.is_none() {
-                return Ok(());
-            }
-            // The next batch goes to the device before the last one's poses are read.
-            let next = self.start_batch()?;
-            if let Some(last) = running.take() {
-                if !self.finish_batch(last)? {
-                    return Ok(());
-                }
-            }
-            running = next;
+            posed.push((stamp, pose.pose));
         }
     }
+    if let Some(path) = &a.out {
+        let bytes = bag::poses_mcap(&[(a.pose_out_topic.as_str(), posed)], &a.frame_id)?;
+        write_atomically(path, &bytes)?;
+    }
+    let read = reader
+        .join()
+        .map_err(|_| Error::Invalid("the stream's reader thread panicked".into()))?;
+    let (_, stats) = stream.finish()?;
+    if a.stats {
+        eprintln!("thermalloc: {}", render_stats(&stats, &device));
+    }
+    read
 }

@@ -5,9 +5,10 @@ use crate::common;
 use common::*;
 use std::path::{Path, PathBuf};
 use thermalloc::data::dataset::{self, rotation_from_rpy_deg};
+use thermalloc::data::frame::synthetic_frame;
 use thermalloc::data::synth::{write_sequence, SynthOptions};
-use thermalloc::data::test_frames::synthetic_frame;
-use thermalloc::Frame;
+use thermalloc::FrameFile;
+use thermalloc::{Frame, FrameRef};
 
 fn poses_folder(name: &str, csv_rows: &[&str]) -> PathBuf {
     let d = temp_dir(name);
@@ -31,7 +32,7 @@ fn poses_csv_folders_load_and_bad_lines_name_their_line() {
     let good = poses_folder("good", &["f/0.png,1,2,3,1,0,0,0", "f/1.png,4,5,6,0,0,0,-2"]);
     let s = dataset::open(&good, 0.25).unwrap();
     assert_eq!(s.samples.len(), 2);
-    assert_eq!(s.samples[0].frame, good.join("f/0.png"));
+    assert_eq!(s.samples[0].frame, FrameRef::file(&good.join("f/0.png")));
     // Normalised; with w = 0 exactly the sign is left as it is (§3).
     assert_eq!(
         s.samples[1].truth.rotation.to_array(),

@@ -4,10 +4,10 @@
 use crate::common;
 
 use common::*;
-use thermalloc::data::test_frames::synthetic_frame;
-use thermalloc::gpu::GpuEngine;
-use thermalloc::model::fixtures::{random_model, tiny_config, TINY_SEED};
+use thermalloc::data::frame::synthetic_frame;
 use thermalloc::{Config, Engine, EngineOptions, Frame};
+use thermalloc_fixtures::{random_model, tiny_config, TINY_SEED};
+use thermalloc_gpu::GpuEngine;
 
 #[test]
 fn an_input_too_large_for_the_adapter_names_the_limit() {
@@ -102,7 +102,7 @@ fn batches_past_the_binding_limit_are_split_and_a_frame_past_it_is_refused() {
 
 #[test]
 fn an_adapter_that_is_not_there_is_named_with_what_is() {
-    let msg = thermalloc::gpu::GpuContext::new(Some("no-such-adapter-xyz"), None)
+    let msg = thermalloc_gpu::GpuContext::new(Some("no-such-adapter-xyz"), None)
         .err()
         .unwrap()
         .to_string();
@@ -114,7 +114,7 @@ fn an_adapter_that_is_not_there_is_named_with_what_is() {
 
 #[test]
 fn an_adapter_index_opens_the_adapter_listed_there_and_no_other() {
-    use thermalloc::gpu::GpuContext;
+    use thermalloc_gpu::GpuContext;
     let listed = thermalloc::list_adapters();
     assert!(!listed.is_empty(), "lavapipe is listed");
     for (i, a) in listed.iter().enumerate() {
@@ -141,8 +141,8 @@ fn an_adapter_index_opens_the_adapter_listed_there_and_no_other() {
 
 #[test]
 fn f16_needs_shader_f16_and_the_gpu() {
-    use thermalloc::gpu::tuning::TuningOptions;
     use thermalloc::{Backend, Precision, TuneMode};
+    use thermalloc_gpu::tuning::TuningOptions;
     let model = random_model(&tiny_config(), TINY_SEED);
     let off = TuningOptions {
         mode: TuneMode::Off,

@@ -5,10 +5,11 @@ use crate::common;
 
 use common::*;
 use std::path::Path;
+use thermalloc::data::frame::synthetic_frame;
 use thermalloc::data::synth::{write_sequence, SynthOptions};
-use thermalloc::data::test_frames::synthetic_frame;
 use thermalloc::pose::metrics::{mean, median};
 use thermalloc::Frame;
+use thermalloc::FrameFile;
 
 fn read_csv(path: &Path) -> Vec<Vec<String>> {
     std::fs::read_to_string(path)

@@ -7,14 +7,15 @@
 use crate::common;
 
 use common::*;
-use thermalloc::data::test_frames::synthetic_frame;
-use thermalloc::gpu::kernels::attention::ATTENTION_KERNELS;
-use thermalloc::gpu::kernels::depthwise::DEPTHWISE_KERNELS;
-use thermalloc::gpu::kernels::gemm::GEMM_KERNELS;
-use thermalloc::gpu::kernels::VariantRow;
-use thermalloc::model::fixtures::{random_model, save, state_dict};
+use thermalloc::data::frame::synthetic_frame;
 use thermalloc::model::Naming;
 use thermalloc::Config;
+use thermalloc::FrameFile;
+use thermalloc_fixtures::{random_model, save, state_dict};
+use thermalloc_gpu::kernels::attention::ATTENTION_KERNELS;
+use thermalloc_gpu::kernels::depthwise::DEPTHWISE_KERNELS;
+use thermalloc_gpu::kernels::gemm::GEMM_KERNELS;
+use thermalloc_gpu::kernels::VariantRow;
 
 const BOUND: f64 = 5e-5;
 

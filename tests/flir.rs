@@ -7,8 +7,10 @@ use crate::common;
 
 use common::*;
 use std::path::{Path, PathBuf};
-use thermalloc::data::frame::{collect_frame_paths, Pixels};
+use thermalloc::data::frame::Pixels;
+use thermalloc::data::{open, FrameRef, OpenOptions, Origin};
 use thermalloc::Frame;
+use thermalloc::FrameFile;
 
 #[derive(Clone, Copy)]
 enum Order {
@@ -135,28 +137,38 @@ fn a_seq_is_its_frames_in_order_and_a_cut_one_names_its_offset() {
         .map(|c| fff(40, 30, c, Order::Big, Order::Little, Order::Little))
         .collect();
     let whole = write(&dir, "rec.seq", &bytes.concat());
-    let paths = collect_frame_paths(std::slice::from_ref(&whole)).unwrap();
-    let names: Vec<String> = paths.iter().map(|p| p.display().to_string()).collect();
+    let refs = open(std::slice::from_ref(&whole), &OpenOptions::default()).unwrap();
+    let names: Vec<&str> = refs.iter().map(|r| r.name.as_str()).collect();
     let want_names: Vec<String> = (0..3).map(|i| format!("{}#{i}", whole.display())).collect();
     assert_eq!(names, want_names);
-    for (path, want) in paths.iter().zip(&frames) {
-        assert_eq!(
-            sixteen(&Frame::load(path).unwrap()).2,
-            *want,
-            "{}",
-            path.display()
-        );
+    for (r, want) in common::pairs(&refs, &frames) {
+        assert_eq!(sixteen(&r.load().unwrap()).2, *want, "{}", r.name);
+        // A reference sent elsewhere (as JSON) loads the same frame, reading only its bytes.
+        let sent = FrameRef::from_json(&r.to_json()).unwrap();
+        assert_eq!(sent, *r);
+        assert_eq!(sixteen(&sent.load().unwrap()).2, *want, "{}", r.name);
     }
-    // The file alone is refused: it holds three frames.
-    let e = Frame::load(&whole).unwrap_err().to_string();
-    assert!(
-        e.contains("a recording of 3 frames") && e.contains("rec.seq#INDEX"),
-        "{e}"
+    let Origin::Flir { start, end, .. } = refs[1].origin else {
+        panic!("{:?}", refs[1].origin)
+    };
+    assert_eq!(
+        (start, end),
+        (
+            bytes[0].len() as u64,
+            (bytes[0].len() + bytes[1].len()) as u64
+        )
     );
-    let e = Frame::load(&PathBuf::from(format!("{}#3", whole.display()))).unwrap_err();
+    // The file alone is refused as one frame: it holds three.
+    let e = Frame::load(&whole).unwrap_err().to_string();
+    assert!(e.contains("a recording of 3 frames"), "{e}");
+    // A reference past the end of a file that shrank says so.
+    let mut past = refs[2].clone();
+    if let Origin::Flir { start, end, .. } = &mut past.origin {
+        (*start, *end) = (*end, *end + 10);
+    }
+    let e = past.load().unwrap_err().to_string();
     assert!(
-        e.to_string()
-            .contains("no frame 3: the recording has 3 frames"),
+        e.contains("the recording changed since it was opened"),
         "{e}"
     );
     // Cut inside the third frame's pixels: two whole frames, then the error at its offset.
@@ -164,10 +176,10 @@ fn a_seq_is_its_frames_in_order_and_a_cut_one_names_its_offset() {
     let third = bytes[0].len() + bytes[1].len();
     cut.truncate(third + bytes[2].len() - 100);
     let cut = write(&dir, "cut.seq", &cut);
-    let paths = collect_frame_paths(std::slice::from_ref(&cut)).unwrap();
-    assert_eq!(paths.len(), 3);
-    assert_eq!(sixteen(&Frame::load(&paths[1]).unwrap()).2, frames[1]);
-    let e = Frame::load(&paths[2]).unwrap_err().to_string();
+    let refs = open(std::slice::from_ref(&cut), &OpenOptions::default()).unwrap();
+    assert_eq!(refs.len(), 3);
+    assert_eq!(sixteen(&refs[1].load().unwrap()).2, frames[1]);
+    let e = refs[2].load().unwrap_err().to_string();
     assert!(
         e.contains(&format!("a truncated FFF frame at byte offset {third}")),
         "{e}"

@@ -4,11 +4,12 @@
 use crate::common;
 
 use common::*;
+use thermalloc::data::frame::synthetic_frame;
 use thermalloc::data::frame::MAX_FRAME_SIDE;
-use thermalloc::data::test_frames::synthetic_frame;
-use thermalloc::gpu::GpuEngine;
-use thermalloc::model::fixtures::{random_model, tiny_config, TINY_SEED};
 use thermalloc::Frame;
+use thermalloc::FrameFile;
+use thermalloc_fixtures::{random_model, tiny_config, TINY_SEED};
+use thermalloc_gpu::GpuEngine;
 
 fn frame_error(path: &std::path::Path) -> String {
     Frame::load(path).unwrap_err().to_string()
@@ -60,7 +61,7 @@ fn a_constant_sixteen_bit_frame_has_a_defined_pose() {
         .unwrap()
         .infer(&frames)
         .unwrap();
-    let want = thermalloc::cpu::infer(&model, &frames);
+    let want = thermalloc_cpu::infer(&model, &frames);
     assert!(got[0].to_array().iter().all(|v| v.is_finite()));
     assert_poses_close("constant frame", &got, &want, 1e-4);
 }
@@ -185,7 +186,7 @@ fn writers_of_one_file_in_one_process_never_take_each_other_s_temporary() {
             let path = path.clone();
             std::thread::spawn(move || {
                 (0..40)
-                    .map(|_| thermalloc::data::files::write_atomically(&path, &[w; 4096]))
+                    .map(|_| thermalloc::files::write_atomically(&path, &[w; 4096]))
                     .collect::<Result<Vec<_>, _>>()
             })
         })

@@ -7,10 +7,11 @@
 
 use proptest::prelude::*;
 use std::path::Path;
-use thermalloc::data::test_frames::synthetic_frame;
-use thermalloc::model::fixtures::{save_with_metadata, Entry};
+use thermalloc::data::frame::synthetic_frame;
 use thermalloc::model::weights::TensorStore;
+use thermalloc::FrameFile;
 use thermalloc::{Config, Frame, Model};
+use thermalloc_fixtures::{save_with_metadata, Entry};
 
 fn small_safetensors() -> Vec<u8> {
     let path = std::env::temp_dir().join(format!(

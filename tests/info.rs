@@ -3,10 +3,10 @@
 use crate::common;
 
 use common::*;
-use thermalloc::gpu::lowering::build_graph;
 use thermalloc::model::cost::{flops_per_frame, parameter_counts, ParameterCounts};
-use thermalloc::model::fixtures::{random_model, tiny_config};
 use thermalloc::{Config, Model};
+use thermalloc_fixtures::{random_model, tiny_config};
+use thermalloc_gpu::lowering::build_graph;
 
 #[test]
 fn parameter_counts_are_exact() {
@@ -78,7 +78,7 @@ fn efficientnet_b0_costs_what_torchvision_publishes() {
 /// policy llvmpipe takes) and fused (a GPU's: pre-norms into GEMMs, SE reduce and expand as one).
 #[test]
 fn the_default_config_runs_152_dispatches_unfused_and_124_fused() {
-    use thermalloc::gpu::kernels::VariantPolicy;
+    use thermalloc_gpu::kernels::VariantPolicy;
     let model = random_model(&Config::default(), 1);
     let unfused = build_graph(&model, VariantPolicy::default()).graph;
     let fused = VariantPolicy {

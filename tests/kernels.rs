@@ -4,23 +4,23 @@
 use crate::common;
 
 use common::*;
-use thermalloc::cpu::ops::{self, Pad2, Tensor4};
-use thermalloc::gpu::kernels::attention::{
-    AttentionOp, AttentionParams, AttentionVariant, FAST_DIM_HEADS,
-};
-use thermalloc::gpu::kernels::depthwise::{DepthwiseOp, DepthwiseParams, DepthwiseVariant};
-use thermalloc::gpu::kernels::gemm::{GemmOp, GemmParams, GemmVariant, Residual};
-use thermalloc::gpu::kernels::layernorm::{LayerNormOp, LayerNormParams};
-use thermalloc::gpu::kernels::pooling::{PoolOp, PoolParams};
-use thermalloc::gpu::kernels::pose::{PoseOp, PoseParams};
-use thermalloc::gpu::kernels::squeeze_excite::{SeOp, SeParams, SeStage};
-use thermalloc::gpu::kernels::stem::{StemOp, StemParams};
-use thermalloc::gpu::kernels::{Act, Batch, KernelOp};
-use thermalloc::gpu::lowering::{fold_bn, transpose};
-use thermalloc::gpu::pipeline::PipelineCache;
 use thermalloc::model::arch::axis_pad;
 use thermalloc::model::config::Padding;
 use thermalloc::model::{BatchNorm, ConvBn, LayerNorm, Linear};
+use thermalloc_cpu::ops::{self, Pad2, Tensor4};
+use thermalloc_gpu::kernels::attention::{
+    AttentionOp, AttentionParams, AttentionVariant, FAST_DIM_HEADS,
+};
+use thermalloc_gpu::kernels::depthwise::{DepthwiseOp, DepthwiseParams, DepthwiseVariant};
+use thermalloc_gpu::kernels::gemm::{GemmOp, GemmParams, GemmVariant, Residual};
+use thermalloc_gpu::kernels::layernorm::{LayerNormOp, LayerNormParams};
+use thermalloc_gpu::kernels::pooling::{PoolOp, PoolParams};
+use thermalloc_gpu::kernels::pose::{PoseOp, PoseParams};
+use thermalloc_gpu::kernels::squeeze_excite::{SeOp, SeParams, SeStage};
+use thermalloc_gpu::kernels::stem::{StemOp, StemParams};
+use thermalloc_gpu::kernels::{Act, Batch, KernelOp};
+use thermalloc_gpu::lowering::{fold_bn, transpose};
+use thermalloc_gpu::pipeline::PipelineCache;
 
 const TOL: f64 = 1e-5;
 
@@ -464,7 +464,7 @@ fn squeeze_excite_gate_matches_reference() {
                 in_features: sq,
             };
             let want_pooled = ops::mean_hw(&x);
-            let want = thermalloc::cpu::se_gates(&x, &reduce, &expand);
+            let want = thermalloc_cpu::se_gates(&x, &reduce, &expand);
             let p = SeParams {
                 batch: n as u32,
                 pixels: (h * w) as u32,
@@ -530,7 +530,7 @@ fn squeeze_excite_mean_of_many_pixels_keeps_f32_precision() {
     let cache = PipelineCache::default();
     let s = Store {
         ctx: &ctx,
-        precision: thermalloc::gpu::Precision::F32,
+        precision: thermalloc_gpu::Precision::F32,
     };
     let (n, c, h, w) = (2, 19, 135, 240);
     let mut r = rng(51);

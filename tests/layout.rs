@@ -1,8 +1,122 @@
-//! The house rules of the source tree, checked as a reader would check them, by grep: the model
-//! knows no device, the CPU reference and the GPU engine never import each other, the command
-//! line uses the library's front door only, and no source file is over 600 lines.
+//! The house rules of ARCHITECTURE.md, checked on the crate graph that `cargo metadata` reads
+//! from the manifests: each crate depends only on the crates below it, the CPU reference and
+//! the GPU backend never on each other, nothing on the command line, and each outside library
+//! only where its part lives. No source file is over 600 lines.
 
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
+
+/// The workspace's crates and what each may use at run time (normal dependencies).
+const ALLOWED: &[(&str, &[&str])] = &[
+    ("thermalloc-core", &[]),
+    ("thermalloc-data", &["thermalloc-core"]),
+    ("thermalloc-cpu", &["thermalloc-core"]),
+    ("thermalloc-gpu", &["thermalloc-core"]),
+    (
+        "thermalloc",
+        &[
+            "thermalloc-core",
+            "thermalloc-data",
+            "thermalloc-cpu",
+            "thermalloc-gpu",
+        ],
+    ),
+    ("thermalloc-capi", &["thermalloc"]),
+    (
+        "thermalloc-fixtures",
+        &["thermalloc-core", "thermalloc-data"],
+    ),
+    ("thermalloc-cli", &["thermalloc", "thermalloc-fixtures"]),
+    ("thermalloc-python", &["thermalloc"]),
+];
+
+/// Outside libraries that belong to one part: only these crates may name them.
+const OWNED: &[(&str, &[&str])] = &[
+    ("image", &["thermalloc-data"]),
+    ("mcap", &["thermalloc-data"]),
+    ("rusqlite", &["thermalloc-data"]),
+    ("rosbag", &["thermalloc-data"]),
+    ("pollster", &["thermalloc-gpu"]),
+    ("bytemuck", &["thermalloc-gpu"]),
+    // The front door takes the adapter limits to plan with as wgpu's own type.
+    ("wgpu", &["thermalloc-gpu", "thermalloc"]),
+    ("clap", &["thermalloc-cli"]),
+    ("plotters", &["thermalloc-cli"]),
+    ("indicatif", &["thermalloc-cli"]),
+    ("dejavu", &["thermalloc-cli"]),
+    ("pyo3", &["thermalloc-python"]),
+];
+
+/// Each workspace package's normal dependencies, as `cargo metadata` reads the manifests.
+fn runtime_dependencies() -> BTreeMap<String, BTreeSet<String>> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = std::process::Command::new(cargo)
+        .args([
+            "metadata",
+            "--format-version",
+            "1",
+            "--no-deps",
+            "--offline",
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("cargo metadata runs");
+    assert!(
+        out.status.success(),
+        "cargo metadata: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let metadata: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let packages = metadata["packages"].as_array().unwrap();
+    packages
+        .iter()
+        .map(|p| {
+            let deps = p["dependencies"].as_array().unwrap();
+            let normal = deps
+                .iter()
+                .filter(|d| d["kind"].is_null())
+                .map(|d| d["name"].as_str().unwrap().to_string());
+            (p["name"].as_str().unwrap().to_string(), normal.collect())
+        })
+        .collect()
+}
+
+#[test]
+fn each_crate_depends_only_on_the_crates_below_it() {
+    let graph = runtime_dependencies();
+    let allowed: BTreeMap<&str, &[&str]> = ALLOWED.iter().copied().collect();
+    let members: BTreeSet<&str> = graph.keys().map(String::as_str).collect();
+    assert_eq!(
+        members,
+        allowed.keys().copied().collect(),
+        "the workspace's crates are not the ones ARCHITECTURE.md lays out"
+    );
+    for (krate, deps) in &graph {
+        let inside: BTreeSet<&str> = (deps.iter().map(String::as_str))
+            .filter(|d| members.contains(d))
+            .collect();
+        let wrong: Vec<&&str> = inside
+            .iter()
+            .filter(|d| !allowed[krate.as_str()].contains(d))
+            .collect();
+        assert!(
+            wrong.is_empty(),
+            "{krate} depends on {wrong:?}: against ARCHITECTURE.md's layering"
+        );
+    }
+}
+
+#[test]
+fn each_outside_library_is_named_only_where_its_part_lives() {
+    for (krate, deps) in runtime_dependencies() {
+        for (library, owners) in OWNED {
+            assert!(
+                !deps.contains(*library) || owners.contains(&krate.as_str()),
+                "{krate} depends on {library}, which belongs to {owners:?}"
+            );
+        }
+    }
+}
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
     for entry in std::fs::read_dir(dir).unwrap() {
@@ -15,49 +129,16 @@ fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
     }
 }
 
-fn files_under(part: &str) -> Vec<(PathBuf, String)> {
-    let mut files = Vec::new();
-    rust_files(
-        &Path::new(env!("CARGO_MANIFEST_DIR")).join(part),
-        &mut files,
-    );
-    assert!(!files.is_empty(), "{part} has no Rust files");
-    files
-        .into_iter()
-        .map(|p| {
-            let text = std::fs::read_to_string(&p).unwrap();
-            (p, text)
-        })
-        .collect()
-}
-
-#[track_caller]
-fn assert_none_uses(part: &str, forbidden: &[&str]) {
-    for (path, text) in files_under(part) {
-        for f in forbidden {
-            assert!(
-                !text.contains(f),
-                "{} uses {f}: against the rules of README's \"How it is built\"",
-                path.display()
-            );
-        }
-    }
-}
-
-#[test]
-fn each_part_imports_only_what_the_rules_allow() {
-    assert_none_uses("src/model", &["crate::gpu", "crate::cpu"]);
-    assert_none_uses("src/gpu", &["crate::cpu"]);
-    assert_none_uses("src/cpu", &["crate::gpu"]);
-    assert_none_uses("src/data", &["crate::gpu", "crate::cpu"]);
-    assert_none_uses("src/pose", &["crate::gpu", "crate::cpu"]);
-    assert_none_uses("src/bin", &["thermalloc::gpu", "thermalloc::cpu"]);
-}
-
 #[test]
 fn no_source_file_is_over_600_lines() {
-    for (path, text) in files_under("src") {
-        let lines = text.lines().count();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut files = Vec::new();
+    for part in ["src", "crates", "python/src"] {
+        rust_files(&root.join(part), &mut files);
+    }
+    assert!(files.len() > 80, "{} Rust files found", files.len());
+    for path in files {
+        let lines = std::fs::read_to_string(&path).unwrap().lines().count();
         assert!(lines <= 600, "{} has {lines} lines", path.display());
     }
 }

@@ -5,11 +5,11 @@ use crate::common;
 
 use safetensors::Dtype;
 use std::path::PathBuf;
-use thermalloc::model::fixtures::{
-    random_model, save_raw, save_with_metadata, state_dict, tiny_config, Entry,
-};
 use thermalloc::model::{Naming, Tokenizer};
 use thermalloc::{Config, Error, Model};
+use thermalloc_fixtures::{
+    random_model, save_raw, save_with_metadata, state_dict, tiny_config, Entry,
+};
 
 fn dir() -> PathBuf {
     let d = std::env::temp_dir().join(format!("thermalloc-loader-{}", std::process::id()));

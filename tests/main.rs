@@ -4,7 +4,13 @@
 
 mod common;
 
-mod capi;
+/// Before the test harness starts its threads: Mesa gets a private runtime folder, as the
+/// command line gives it (`thermalloc::give_mesa_a_runtime_dir`).
+#[ctor::ctor]
+fn give_mesa_a_runtime_dir() {
+    thermalloc::give_mesa_a_runtime_dir();
+}
+
 mod cli;
 mod datasets;
 mod device;
@@ -20,6 +26,7 @@ mod loader;
 mod model;
 mod shaders;
 mod soak;
+mod sources;
 mod stream;
 mod system_kernels;
 mod systems;

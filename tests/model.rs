@@ -4,13 +4,15 @@
 use crate::common;
 
 use common::*;
-use thermalloc::cpu;
+use thermalloc::data::frame::synthetic_frame;
 use thermalloc::data::frame::Frame;
-use thermalloc::data::test_frames::{synthetic_frame, FIXTURE_FRAMES};
-use thermalloc::gpu::GpuEngine;
 use thermalloc::model::config::{Config, RawRange};
-use thermalloc::model::fixtures::{random_model, tiny_config, TINY_SEED};
+use thermalloc::FrameFile;
 use thermalloc::{Backend, Engine, EngineOptions, Model};
+use thermalloc_cpu as cpu;
+use thermalloc_fixtures::FIXTURE_FRAMES;
+use thermalloc_fixtures::{random_model, tiny_config, TINY_SEED};
+use thermalloc_gpu::GpuEngine;
 
 fn tiny_file() -> std::path::PathBuf {
     fixtures_dir().join("tiny.safetensors")
@@ -19,7 +21,7 @@ fn tiny_file() -> std::path::PathBuf {
 #[test]
 fn committed_fixture_is_what_the_generator_makes() {
     let dir = tempdir();
-    thermalloc::model::fixtures::write_fixtures(&dir, false).unwrap();
+    thermalloc_fixtures::write_fixtures(&dir, false).unwrap();
     let fresh = std::fs::read(dir.join("tiny.safetensors")).unwrap();
     assert!(
         fresh == std::fs::read(tiny_file()).unwrap(),
@@ -167,7 +169,7 @@ fn activation_slots_are_reused() {
     let mut live = vec![(usize::MAX, 0); tensors];
     for (i, op) in engine.graph.ops.iter().enumerate() {
         for arg in &op.args {
-            if let thermalloc::gpu::graph::Arg::Tensor(t) = *arg {
+            if let thermalloc_gpu::graph::Arg::Tensor(t) = *arg {
                 live[t] = (live[t].0.min(i), live[t].1.max(i));
             }
         }

@@ -4,10 +4,10 @@
 //! the same access. Each module is checked in both precisions (`real` as f32 and as f16).
 
 use std::collections::{BTreeMap, BTreeSet};
-use thermalloc::gpu::kernels::preprocess::FrameInfo;
-use thermalloc::gpu::kernels::{catalogue, shaders, Interface, ParamsLayout};
-use thermalloc::gpu::pipeline::Access;
-use thermalloc::gpu::Precision;
+use thermalloc_gpu::kernels::preprocess::FrameInfo;
+use thermalloc_gpu::kernels::{catalogue, shaders, Interface, ParamsLayout};
+use thermalloc_gpu::pipeline::Access;
+use thermalloc_gpu::Precision;
 
 const PRECISIONS: [Precision; 2] = [Precision::F32, Precision::F16];
 
@@ -65,7 +65,7 @@ fn assert_layout(
 
 #[test]
 fn every_shader_file_is_part_of_a_module_that_validates() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/gpu/shaders");
     let parts: Vec<&str> = shaders()
         .iter()
         .flat_map(|s| s.parts.iter().copied())
@@ -74,7 +74,7 @@ fn every_shader_file_is_part_of_a_module_that_validates() {
         let path = entry.unwrap().path();
         let text = std::fs::read_to_string(&path).unwrap();
         assert!(
-            text == thermalloc::gpu::pipeline::COMMON || parts.contains(&text.as_str()),
+            text == thermalloc_gpu::pipeline::COMMON || parts.contains(&text.as_str()),
             "{} is in no module the kernels compile",
             path.display()
         );
@@ -199,7 +199,7 @@ fn params_structs_and_bindings_match_the_shaders() {
 
 #[test]
 fn the_frame_table_matches_its_wgsl_struct() {
-    let shader = &thermalloc::gpu::kernels::preprocess::SHADER;
+    let shader = &thermalloc_gpu::kernels::preprocess::SHADER;
     let (module, _) = parse(shader.name, &shader.text(Precision::F32));
     let (ty, _) = module
         .types

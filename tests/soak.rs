@@ -6,7 +6,7 @@
 use crate::common;
 
 use common::fixtures_dir;
-use thermalloc::data::test_frames::synthetic_frame;
+use thermalloc::data::frame::synthetic_frame;
 use thermalloc::{Engine, EngineOptions, Frame};
 
 fn resident_kib() -> u64 {

@@ -8,6 +8,7 @@ use std::io::{BufRead, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
+use thermalloc::FrameFile;
 use thermalloc::{Backend, Engine, EngineOptions, Stream, StreamOptions};
 
 const W: usize = 64;

@@ -7,17 +7,17 @@
 use crate::common;
 
 use common::*;
-use thermalloc::cpu::ops::{self, Pad2, Tensor4};
-use thermalloc::gpu::kernels::atloc::{AtLocOp, AtLocParams};
-use thermalloc::gpu::kernels::conv::{ConvOp, ConvParams, ConvVariant, Im2colOp};
-use thermalloc::gpu::kernels::gemm::{GemmOp, GemmParams, GemmVariant, Residual};
-use thermalloc::gpu::kernels::layernorm::{LayerNormOp, LayerNormParams};
-use thermalloc::gpu::kernels::maxpool::{MaxPoolOp, MaxPoolParams};
-use thermalloc::gpu::kernels::patches::{PatchOp, PatchParams};
-use thermalloc::gpu::kernels::{Act, Batch, KernelOp};
-use thermalloc::gpu::lowering::fold_bn;
-use thermalloc::gpu::pipeline::PipelineCache;
 use thermalloc::model::{BatchNorm, ConvBn, LayerNorm};
+use thermalloc_cpu::ops::{self, Pad2, Tensor4};
+use thermalloc_gpu::kernels::atloc::{AtLocOp, AtLocParams};
+use thermalloc_gpu::kernels::conv::{ConvOp, ConvParams, ConvVariant, Im2colOp};
+use thermalloc_gpu::kernels::gemm::{GemmOp, GemmParams, GemmVariant, Residual};
+use thermalloc_gpu::kernels::layernorm::{LayerNormOp, LayerNormParams};
+use thermalloc_gpu::kernels::maxpool::{MaxPoolOp, MaxPoolParams};
+use thermalloc_gpu::kernels::patches::{PatchOp, PatchParams};
+use thermalloc_gpu::kernels::{Act, Batch, KernelOp};
+use thermalloc_gpu::lowering::fold_bn;
+use thermalloc_gpu::pipeline::PipelineCache;
 
 const TOL: f64 = 1e-5;
 

@@ -6,12 +6,13 @@
 use crate::common;
 
 use common::*;
-use thermalloc::data::test_frames::synthetic_frame;
-use thermalloc::gpu::GpuEngine;
+use thermalloc::data::frame::synthetic_frame;
 use thermalloc::model::config::{Architecture, BackboneKind, Bridge, Rotation};
-use thermalloc::model::fixtures::{random_model, save, state_dict, tiny_config};
 use thermalloc::model::{Naming, Neck};
-use thermalloc::{cpu, Config, Model};
+use thermalloc::{Config, FrameFile, Model};
+use thermalloc_cpu as cpu;
+use thermalloc_fixtures::{random_model, save, state_dict, tiny_config};
+use thermalloc_gpu::GpuEngine;
 
 /// Each system at a small size, by name.
 pub fn systems() -> Vec<(&'static str, Config)> {
@@ -299,10 +300,10 @@ fn every_kernel_choice_runs_each_system() {
 /// also multiply the ResNet stem's zero column (K = 7·7·3 = 147 padded to 148).
 #[test]
 fn every_system_costs_what_its_graph_computes() {
-    use thermalloc::gpu::kernels::VariantPolicy;
-    use thermalloc::gpu::lowering::build_graph;
     use thermalloc::model::cost::flops_per_frame;
     use thermalloc::model::resnet;
+    use thermalloc_gpu::kernels::VariantPolicy;
+    use thermalloc_gpu::lowering::build_graph;
     for (name, config) in systems() {
         let model = random_model(&config, 9);
         let cost = flops_per_frame(&model.config);

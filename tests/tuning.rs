@@ -6,12 +6,12 @@ use crate::common;
 
 use common::*;
 use std::path::{Path, PathBuf};
-use thermalloc::data::test_frames::synthetic_frame;
-use thermalloc::gpu::tuning::cache::{Entry, Identity, TimingCache, WGPU_VERSION};
-use thermalloc::model::fixtures::{random_model, tiny_config, TINY_SEED};
+use thermalloc::data::frame::synthetic_frame;
 use thermalloc::{
     Engine, EngineOptions, Frame, PickSource, Pose, TuneMode, TuneReport, TuningOptions,
 };
+use thermalloc_fixtures::{random_model, tiny_config, TINY_SEED};
+use thermalloc_gpu::tuning::cache::{Entry, Identity, TimingCache, WGPU_VERSION};
 
 /// The frames each test runs, and the batch its engines are built for: tuning times each
 /// candidate at the engine's batch, so an engine sized past its frames would time idle work.
@@ -49,7 +49,7 @@ fn run(options: TuningOptions) -> (Vec<Pose>, TuneReport) {
 }
 
 fn reference() -> Vec<Pose> {
-    thermalloc::cpu::infer(&random_model(&tiny_config(), TINY_SEED), &frames())
+    thermalloc_cpu::infer(&random_model(&tiny_config(), TINY_SEED), &frames())
 }
 
 fn pick<'a>(report: &'a TuneReport, op: &str) -> &'a thermalloc::TuneRecord {
@@ -368,9 +368,9 @@ fn tuning_records_count_the_bytes_of_the_stored_precision() {
 /// lowering made it (before, the tuner swapped kernels inside the planned graph).
 #[test]
 fn tuning_picks_kernels_without_changing_the_lowered_graph() {
-    use thermalloc::gpu::kernels::VariantPolicy;
-    use thermalloc::gpu::lowering::build_graph;
-    use thermalloc::gpu::{GpuEngine, Precision};
+    use thermalloc_gpu::kernels::VariantPolicy;
+    use thermalloc_gpu::lowering::build_graph;
+    use thermalloc_gpu::{GpuEngine, Precision};
     let dir = temp_dir("tune-stages");
     let model = random_model(&tiny_config(), TINY_SEED);
     let mut options = tuning(TuneMode::Full, &dir);

@@ -10,9 +10,9 @@
 use crate::common;
 
 use common::*;
-use thermalloc::gpu::kernels::gemm::GemmVariant;
-use thermalloc::model::fixtures::{random_model, tiny_config, TINY_SEED};
 use thermalloc::{Engine, EngineOptions, TuneMode, TuningOptions};
+use thermalloc_fixtures::{random_model, tiny_config, TINY_SEED};
+use thermalloc_gpu::kernels::gemm::GemmVariant;
 
 const ROW: &str = "vec4_wide_again";
 

@@ -7,13 +7,14 @@ use crate::common;
 
 use common::*;
 use safetensors::Dtype;
-use thermalloc::data::test_frames::synthetic_frame;
-use thermalloc::gpu::GpuEngine;
+use thermalloc::data::frame::synthetic_frame;
 use thermalloc::model::arch::b0_feature_size;
 use thermalloc::model::config::{Padding, Rotation};
-use thermalloc::model::fixtures::{random_model, save_with_metadata, state_dict, tiny_config};
 use thermalloc::model::Naming;
-use thermalloc::{cpu, Config, Model};
+use thermalloc::{Config, Model};
+use thermalloc_cpu as cpu;
+use thermalloc_fixtures::{random_model, save_with_metadata, state_dict, tiny_config};
+use thermalloc_gpu::GpuEngine;
 
 struct Variant {
     name: &'static str,

@@ -7,11 +7,12 @@ use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PySequence, PyString};
 use std::path::{Path, PathBuf};
-use thermalloc::data::frame::{collect_frame_paths, Pixels};
-use thermalloc::{Frame, Pose};
+use thermalloc::data::frame::Pixels;
+use thermalloc::FrameFile;
+use thermalloc::{Frame, OpenOptions, Pose};
 
 const ACCEPTED: &str = "a numpy array (H, W) or (N, H, W) of uint8 or uint16, a sequence of \
-                        such arrays, or a sequence of PNG/TIFF paths";
+                        such arrays, a sequence of PNG/TIFF paths, or of thermalloc.FrameRef";
 
 /// A shape as numpy prints it: `(10,)`, `(2, 3)`.
 pub(crate) fn numpy_shape(shape: &[usize]) -> String {
@@ -112,6 +113,7 @@ pub(crate) fn is_path(obj: &Bound<'_, PyAny>) -> bool {
 pub(crate) enum Input {
     Frames(Vec<Frame>),
     Paths(Vec<PathBuf>),
+    Refs(Vec<thermalloc::FrameRef>),
 }
 
 pub(crate) fn input(frames: &Bound<'_, PyAny>) -> PyResult<Input> {
@@ -136,6 +138,16 @@ pub(crate) fn input(frames: &Bound<'_, PyAny>) -> PyResult<Input> {
         return Err(PyValueError::new_err(format!(
             "an empty sequence of frames: expected {ACCEPTED}"
         )));
+    }
+    if list.get_item(0)?.is_instance_of::<FrameRef>() {
+        let refs = list
+            .iter()
+            .map(|r| Ok(r.cast::<FrameRef>()?.get().inner.clone()))
+            .collect::<PyResult<Vec<_>>>()
+            .map_err(|_: PyErr| {
+                PyTypeError::new_err("a sequence of FrameRefs holds something else")
+            })?;
+        return Ok(Input::Refs(refs));
     }
     if is_path(&list.get_item(0)?) {
         let paths = list
@@ -189,27 +201,95 @@ pub(crate) fn decode<'py>(py: Python<'py>, data: &[u8], name: &str) -> PyResult<
     Ok(frame_array(py, frame))
 }
 
-/// `thermalloc.load(path)`: the pixels of a frame file (PNG, TIFF, FLIR `.fff`, `rec.seq#i`,
-/// `run.mcap#i`), (H, W) uint8 or uint16.
+/// `thermalloc.load(path)`: the pixels of a frame file (PNG, TIFF, a one-frame FLIR `.fff`),
+/// (H, W) uint8 or uint16; a recording's or a bag's frames are `thermalloc.open`'s.
 #[pyfunction]
 pub(crate) fn load(py: Python<'_>, path: PathBuf) -> PyResult<Bound<'_, PyAny>> {
     let frame = py.detach(|| Frame::load(&path)).map_err(engine_error)?;
     Ok(frame_array(py, frame))
 }
 
-/// `thermalloc.frame_paths(inputs)`: the frames that paths and folders name, as the CLI
-/// expands them (folders in name order, recordings and bags into `FILE#i`).
+/// One frame not yet decoded, as `thermalloc.open` finds it: its `name` (`rec.seq#3`,
+/// `run.mcap#0` or the file's path), `stamp` (seconds, or None) and where it is. It holds no
+/// pixels and pickles (or `to_json`) to another process, which loads it without reading the
+/// rest of its recording or bag.
+#[pyclass(frozen, module = "thermalloc")]
+pub(crate) struct FrameRef {
+    pub(crate) inner: thermalloc::FrameRef,
+}
+
+#[pymethods]
+impl FrameRef {
+    #[getter]
+    fn name(&self) -> &str {
+        &self.inner.name
+    }
+
+    #[getter]
+    fn stamp(&self) -> Option<f64> {
+        self.inner.stamp.map(|s| s.seconds())
+    }
+
+    /// The pixels, (H, W) uint8 or uint16.
+    fn load<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let frame = py.detach(|| self.inner.load()).map_err(engine_error)?;
+        Ok(frame_array(py, frame))
+    }
+
+    fn to_json(&self) -> String {
+        self.inner.to_json()
+    }
+
+    #[staticmethod]
+    fn from_json(text: &str) -> PyResult<FrameRef> {
+        let inner = thermalloc::FrameRef::from_json(text).map_err(engine_error)?;
+        Ok(FrameRef { inner })
+    }
+
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, (String,))> {
+        let from_json = slf.get_type().getattr("from_json")?;
+        Ok((from_json, (slf.get().inner.to_json(),)))
+    }
+
+    fn __repr__(&self) -> String {
+        format!("FrameRef({:?})", self.inner.name)
+    }
+}
+
+/// The frames that paths and folders name, as the CLI opens them (folders in name order,
+/// recordings and bags into their frames; a bag's frames from `image_topic`, else its only
+/// image topic).
+pub(crate) fn open_refs(
+    py: Python<'_>,
+    inputs: Vec<PathBuf>,
+    image_topic: Option<String>,
+) -> PyResult<Vec<thermalloc::FrameRef>> {
+    let options = OpenOptions { image_topic };
+    py.detach(|| thermalloc::data::open(&inputs, &options))
+        .map_err(engine_error)
+}
+
+/// `thermalloc.open(inputs, image_topic=None)`: the frames `inputs` hold, as `FrameRef`s.
 #[pyfunction]
-pub(crate) fn frame_paths(py: Python<'_>, inputs: Vec<PathBuf>) -> PyResult<Vec<String>> {
-    let paths = py
-        .detach(|| collect_frame_paths(&inputs))
-        .map_err(engine_error)?;
-    paths
-        .into_iter()
-        .map(|p| {
-            p.into_os_string()
-                .into_string()
-                .map_err(|p| PyValueError::new_err(format!("frame path {p:?} is not UTF-8")))
-        })
-        .collect()
+#[pyo3(signature = (inputs, image_topic = None))]
+pub(crate) fn open(
+    py: Python<'_>,
+    inputs: Vec<PathBuf>,
+    image_topic: Option<String>,
+) -> PyResult<Vec<FrameRef>> {
+    let refs = open_refs(py, inputs, image_topic)?;
+    Ok(refs.into_iter().map(|inner| FrameRef { inner }).collect())
+}
+
+/// `thermalloc.frame_paths(inputs, image_topic=None)`: the names of `thermalloc.open`'s frames
+/// (`rec.seq#0`, `run.mcap#0`, a file's path).
+#[pyfunction]
+#[pyo3(signature = (inputs, image_topic = None))]
+pub(crate) fn frame_paths(
+    py: Python<'_>,
+    inputs: Vec<PathBuf>,
+    image_topic: Option<String>,
+) -> PyResult<Vec<String>> {
+    let refs = open_refs(py, inputs, image_topic)?;
+    Ok(refs.into_iter().map(|r| r.name).collect())
 }

@@ -4,7 +4,7 @@
 
 mod frames;
 
-use frames::{input, is_path, numpy_shape, poses_array, push_array, Input};
+use frames::{input, is_path, numpy_shape, open_refs, poses_array, push_array, Input};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray2};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
@@ -12,9 +12,9 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyIterator};
 use std::path::PathBuf;
 use std::sync::Mutex;
-use thermalloc::data::frame::collect_frame_paths;
 use thermalloc::model::cost::{flops_per_frame, parameter_counts};
-use thermalloc::pose::filter::{filter_sequence, FilterOptions};
+use thermalloc::pose::filter::{filter_sequence, filter_with_gaps, FilterOptions};
+use thermalloc::FrameFile;
 use thermalloc::{
     memory_figures, Backend, EngineOptions, Frame, Pose, Precision, Stream, StreamOptions,
 };
@@ -60,27 +60,32 @@ impl Engine {
         .unwrap_or_else(|| Err(streaming()))
     }
 
-    fn run(&self, py: Python<'_>, input: Input, filter: bool) -> PyResult<Vec<Pose>> {
+    fn run(
+        &self,
+        py: Python<'_>,
+        input: Input,
+        image_topic: Option<String>,
+        filter: bool,
+    ) -> PyResult<Vec<Pose>> {
+        // Folders, FLIR recordings and bags open into their frames, as on the CLI.
+        let (frames, refs) = match input {
+            Input::Frames(frames) => (frames, Vec::new()),
+            Input::Paths(paths) => (Vec::new(), open_refs(py, paths, image_topic)?),
+            Input::Refs(refs) => (Vec::new(), refs),
+        };
         self.with(py, |engine| {
-            let poses = match input {
-                Input::Frames(frames) => engine.infer(&frames)?,
-                Input::Paths(paths) => {
-                    // Folders and FLIR recordings expand into their frames, as on the CLI.
-                    let paths = collect_frame_paths(&paths)?;
-                    let mut poses = Vec::with_capacity(paths.len());
-                    engine.infer_files(&paths, None, |_, pose| poses.push(pose))?;
-                    poses
-                }
-            };
+            let mut poses = Vec::with_capacity(frames.len() + refs.len());
+            if !frames.is_empty() {
+                poses = engine.infer(&frames)?;
+            }
+            engine.infer_refs(&refs, None, |_, pose| poses.push(pose))?;
             if !filter {
                 return Ok(poses);
             }
             let options = FilterOptions::for_config(&engine.model().config);
-            let frames = (0..).zip(poses);
-            Ok(filter_sequence(&options, frames)?
-                .iter()
-                .map(|f| f.pose)
-                .collect())
+            let mut poses: Vec<Option<Pose>> = poses.into_iter().map(Some).collect();
+            filter_with_gaps(&options, &mut poses)?;
+            Ok(poses.into_iter().flatten().collect())
         })
     }
 }
@@ -301,7 +306,7 @@ impl Engine {
         frames: &Bound<'py, PyAny>,
         filter: bool,
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let poses = self.run(py, input(frames)?, filter)?;
+        let poses = self.run(py, input(frames)?, None, filter)?;
         Ok(poses_array(py, &poses))
     }
 
@@ -340,20 +345,22 @@ impl Engine {
     }
 
     /// Poses of PNG or TIFF files, folders of them, and every frame of FLIR `.fff`/`.seq`
-    /// recordings, decoded `max_batch` at a time.
-    #[pyo3(signature = (paths, filter = false))]
+    /// recordings and of bags (on `image_topic`, else the bag's only image topic), decoded
+    /// `max_batch` at a time.
+    #[pyo3(signature = (paths, filter = false, image_topic = None))]
     fn infer_files<'py>(
         &self,
         py: Python<'py>,
         paths: Vec<PathBuf>,
         filter: bool,
+        image_topic: Option<String>,
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
         if paths.is_empty() {
             return Err(PyValueError::new_err(
                 "an empty list of paths: expected at least one PNG or TIFF path",
             ));
         }
-        let poses = self.run(py, Input::Paths(paths), filter)?;
+        let poses = self.run(py, Input::Paths(paths), image_topic, filter)?;
         Ok(poses_array(py, &poses))
     }
 
@@ -451,6 +458,8 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(frames::decode, m)?)?;
     m.add_function(wrap_pyfunction!(frames::load, m)?)?;
     m.add_function(wrap_pyfunction!(frames::frame_paths, m)?)?;
+    m.add_function(wrap_pyfunction!(frames::open, m)?)?;
+    m.add_class::<frames::FrameRef>()?;
     m.add_function(wrap_pyfunction!(adapters, m)?)?;
     m.add_class::<PoseStream>()?;
     m.add("ThermallocError", m.py().get_type::<ThermallocError>())?;

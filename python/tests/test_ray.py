@@ -9,9 +9,11 @@ import http.client
 import json
 import os
 import pathlib
+import pickle
 import queue
 import shutil
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -20,6 +22,7 @@ import time
 
 import numpy as np
 import pytest
+from PIL import Image
 
 # Both sides take the fixed variant policy (see test_thermalloc.py); Ray's workers inherit it.
 os.environ["THERMALLOC_TUNE"] = "off"
@@ -41,7 +44,7 @@ CLOSE = dict(rtol=1e-5, atol=1e-6)
 
 
 def cli_poses(paths):
-    """`thermalloc infer`'s pose of each frame, by frame path."""
+    """`thermalloc infer`'s pose of each frame, by frame name (a container's as `FILE#i`)."""
     out = subprocess.run(
         [BIN, "infer", "--weights", str(WEIGHTS), *map(str, paths)],
         check=True,
@@ -50,7 +53,7 @@ def cli_poses(paths):
     ).stdout.splitlines()
     assert out[0] == "frame,x,y,z,qw,qx,qy,qz"
     rows = [line.split(",") for line in out[1:]]
-    assert len(rows) == len(paths)
+    assert len(rows) >= len(paths)
     return {r[0]: np.array([float(v) for v in r[1:]], dtype=np.float32) for r in rows}
 
 
@@ -111,6 +114,38 @@ def test_every_frame_once_with_the_cli_s_poses(cluster, sequence):
     # A folder and a glob name the same frames.
     assert_poses(table(relocalize(str(paths[0].parent))), want)
     assert_poses(table(relocalize(str(paths[0].parent / "*.png"))), want)
+
+
+def fff(counts):
+    """One little-endian FFF frame of 16-bit counts: the header, a directory of one raw-data
+    record, the record's 32-byte header (width and height at bytes 2 and 4), the counts."""
+    height, width = counts.shape
+    directory, raw = 64, 64 + 32
+    head = b"FFF\0" + b"thermalloc-test\0".ljust(16, b"\0")
+    head += struct.pack("<IIII", 100, directory, 1, 1).ljust(64 - len(head), b"\0")
+    entry = struct.pack("<HHIIII", 1, 2, 100, 1, raw, 32 + counts.size * 2).ljust(32, b"\0")
+    record = struct.pack("<HHH", 2, width, height).ljust(32, b"\0")
+    return head + entry + record + counts.astype("<u2").tobytes()
+
+
+def test_a_bag_and_a_flir_recording_give_the_cli_s_poses(cluster, sequence, tmp_path):
+    """The driver opens the container; each actor loads its frames from their references,
+    with no state of the driver's process (the bag's message, the recording's byte range)."""
+    from test_bags import mono16_bag
+
+    paths, _ = sequence
+    frames = [np.array(Image.open(p)).astype(np.uint16) for p in paths[:7]]
+    seq = tmp_path / "rec.seq"
+    seq.write_bytes(b"".join(fff(f) for f in frames))
+    for container in (mono16_bag(tmp_path / "bag", frames), seq):
+        want = cli_poses([container])
+        assert sorted(want) == [f"{container}#{i}" for i in range(7)]
+        assert_poses(table(relocalize(str(container))), want)
+    # The references themselves, pickled as Ray would, load the same pixels elsewhere.
+    refs = thermalloc.open([str(seq)])
+    assert [r.name for r in refs] == [f"{seq}#{i}" for i in range(7)]
+    again = pickle.loads(pickle.dumps(refs[3]))
+    np.testing.assert_array_equal(again.load(), frames[3])
 
 
 def test_a_dataset_of_bytes_is_decoded_in_the_actors(cluster, sequence):

@@ -7,7 +7,9 @@
         ...
 
 ``frames``: a numpy array (H, W) or (N, H, W) of uint8 or uint16, a list of such arrays, or a
-list of PNG/TIFF paths. 8-bit values are on the 8-bit scale as they are; 16-bit values (raw
+list of PNG/TIFF paths, or a list of ``thermalloc.FrameRef`` (``thermalloc.open(inputs,
+image_topic=None)`` finds them in files, folders, FLIR recordings and bags; each pickles to
+another process and loads only its own frame there). 8-bit values are on the 8-bit scale as they are; 16-bit values (raw
 counts) go through the weights file's ``raw_range`` (§4 of the model contract). The GIL is
 released while the engine works; one engine shared by threads runs their calls one at a time.
 
@@ -17,6 +19,7 @@ Data, ``thermalloc.serve.app`` serves many cameras on Ray Serve with dynamic bat
 
 from ._native import (
     Engine,
+    FrameRef,
     PoseStream,
     ThermallocError,
     __version__,
@@ -24,10 +27,12 @@ from ._native import (
     decode,
     frame_paths,
     load,
+    open,
 )
 
 __all__ = [
     "Engine",
+    "FrameRef",
     "PoseStream",
     "ThermallocError",
     "__version__",
@@ -35,4 +40,5 @@ __all__ = [
     "decode",
     "frame_paths",
     "load",
+    "open",
 ]

@@ -39,9 +39,12 @@ class Engine:
         """Poses of frames: (N, 7) float32, x, y, z, qw, qx, qy, qz; `filter` smooths them
         over the frames in order (the causal pose filter)."""
     def infer_files(
-        self, paths: Sequence[Union[str, "os.PathLike[str]"]], filter: bool = False
+        self,
+        paths: Sequence[Union[str, "os.PathLike[str]"]],
+        filter: bool = False,
+        image_topic: Optional[str] = None,
     ) -> npt.NDArray[np.float32]:
-        """Poses of PNG or TIFF files."""
+        """Poses of frame files, folders, FLIR recordings and bags (on `image_topic`)."""
     def stream(
         self,
         frames: Iterable[Any],
@@ -60,10 +63,28 @@ def decode(
 def load(
     path: Union[str, "os.PathLike[str]"],
 ) -> Union[npt.NDArray[np.uint8], npt.NDArray[np.uint16]]:
-    """The pixels of a frame file (PNG, TIFF, FLIR `.fff`, `rec.seq#i`, `run.mcap#i`), (H, W)."""
+    """The pixels of a frame file (PNG, TIFF, a one-frame FLIR `.fff`), (H, W)."""
 
-def frame_paths(inputs: Sequence[Union[str, "os.PathLike[str]"]]) -> List[str]:
-    """The frames paths and folders name, expanded as the command line expands them."""
+class FrameRef:
+    """One frame not yet decoded: where it is, its name and stamp; pickles to another process."""
+    @property
+    def name(self) -> str: ...
+    @property
+    def stamp(self) -> Optional[float]: ...
+    def load(self) -> Union[npt.NDArray[np.uint8], npt.NDArray[np.uint16]]: ...
+    def to_json(self) -> str: ...
+    @staticmethod
+    def from_json(text: str) -> "FrameRef": ...
+
+def open(
+    inputs: Sequence[Union[str, "os.PathLike[str]"]], image_topic: Optional[str] = None
+) -> List[FrameRef]:
+    """The frames files, folders, FLIR recordings and bags hold, as the command line opens them."""
+
+def frame_paths(
+    inputs: Sequence[Union[str, "os.PathLike[str]"]], image_topic: Optional[str] = None
+) -> List[str]:
+    """The names of `open`'s frames (`rec.seq#0`, `run.mcap#0`, a file's path)."""
 
 def adapters() -> List[Dict[str, Any]]:
     """This machine's adapters (index, name, backend, device_type), as `adapter_index` counts."""

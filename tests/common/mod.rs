@@ -3,7 +3,9 @@
 
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
-use thermalloc::gpu::GpuContext;
+pub use thermalloc_fixtures::compare::*;
+pub use thermalloc_fixtures::{committed_frames as fixture_frames, dir as fixtures_dir};
+use thermalloc_gpu::GpuContext;
 
 /// Mesa's lavapipe in CI; any adapter elsewhere.
 pub fn gpu() -> GpuContext {
@@ -25,31 +27,6 @@ pub fn positive(rng: &mut Pcg64, n: usize, lo: f32, hi: f32) -> Vec<f32> {
 /// An output buffer full of NaN, so an element the kernel never writes fails the comparison.
 pub fn poisoned(ctx: &GpuContext, floats: usize) -> wgpu::Buffer {
     ctx.storage("poisoned", &vec![f32::NAN; floats])
-}
-
-/// The largest of `errors`, a NaN counted as infinitely large (`f64::max` would drop it).
-pub fn worst(errors: impl IntoIterator<Item = f64>) -> f64 {
-    errors
-        .into_iter()
-        .map(|e| if e.is_nan() { f64::INFINITY } else { e })
-        .fold(0.0, f64::max)
-}
-
-/// The pairs of two lists of the same length; a shorter or longer output fails, where `zip`
-/// would compare only the common part.
-#[track_caller]
-pub fn pairs<'a, A, B>(
-    got: &'a [A],
-    want: &'a [B],
-) -> std::iter::Zip<std::slice::Iter<'a, A>, std::slice::Iter<'a, B>> {
-    assert_eq!(
-        got.len(),
-        want.len(),
-        "{} values where {} were expected",
-        got.len(),
-        want.len()
-    );
-    got.iter().zip(want)
 }
 
 /// Largest error of `got` against `want`, relative to max(|want|, RMS of want).
@@ -82,46 +59,6 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f64], tolerance: f64) {
         "{what}: max relative error {e:.3e} > {tolerance:.1e}"
     );
     eprintln!("{what}: max relative error {e:.3e}");
-}
-
-/// Largest pose difference: position relative to max(1, |p|), quaternion absolute.
-#[track_caller]
-pub fn pose_error(got: &[thermalloc::Pose], want: &[thermalloc::Pose]) -> (f64, f64) {
-    let poses: Vec<_> = pairs(got, want).collect();
-    let position = poses.iter().map(|(g, w)| {
-        (g.position - w.position).length() as f64 / w.position.length().max(1.0) as f64
-    });
-    let rotation = (poses.iter()).map(|(g, w)| (g.rotation - w.rotation).length() as f64);
-    (worst(position), worst(rotation))
-}
-
-#[track_caller]
-pub fn assert_poses_close(
-    what: &str,
-    got: &[thermalloc::Pose],
-    want: &[thermalloc::Pose],
-    tolerance: f64,
-) {
-    let (p, q) = pose_error(got, want);
-    assert!(
-        p <= tolerance && q <= tolerance,
-        "{what}: position error {p:.3e}, rotation error {q:.3e} > {tolerance:.1e}"
-    );
-    eprintln!("{what}: position error {p:.3e}, rotation error {q:.3e}");
-}
-
-pub fn fixtures_dir() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights-fixtures")
-}
-
-/// The committed fixture frames, in order.
-pub fn fixture_frames() -> Vec<thermalloc::Frame> {
-    thermalloc::data::test_frames::FIXTURE_FRAMES
-        .iter()
-        .map(|(name, ..)| {
-            thermalloc::Frame::load(&fixtures_dir().join("frames").join(name)).unwrap()
-        })
-        .collect()
 }
 
 /// Panics with the program's stderr unless it exited 0.
@@ -183,12 +120,12 @@ pub fn infer_tiny_with_env(var: &str, value: &str) -> (Option<i32>, String) {
 /// back, and the tolerance a kernel meets in it.
 pub struct Store<'a> {
     pub ctx: &'a GpuContext,
-    pub precision: thermalloc::gpu::Precision,
+    pub precision: thermalloc_gpu::Precision,
 }
 
 /// Both precisions where the adapter has f16 (llvmpipe does), else f32 alone.
 pub fn stores(ctx: &GpuContext) -> Vec<Store<'_>> {
-    use thermalloc::gpu::Precision;
+    use thermalloc_gpu::Precision;
     [Precision::F32, Precision::F16]
         .into_iter()
         .filter(|&p| ctx.supports(p).is_ok())
@@ -209,9 +146,9 @@ impl Store<'_> {
     /// Runs one op on its own in this precision (see `PipelineCache::run`).
     pub fn run(
         &self,
-        cache: &thermalloc::gpu::pipeline::PipelineCache,
-        op: &dyn thermalloc::gpu::kernels::KernelOp,
-        batch: thermalloc::gpu::kernels::Batch,
+        cache: &thermalloc_gpu::pipeline::PipelineCache,
+        op: &dyn thermalloc_gpu::kernels::KernelOp,
+        batch: thermalloc_gpu::kernels::Batch,
         buffers: &[&wgpu::Buffer],
     ) {
         cache
@@ -233,8 +170,8 @@ impl Store<'_> {
     /// shapes); a kernel that misreads f16 is off by orders of magnitude.
     pub fn tol(&self, f32_tolerance: f64) -> f64 {
         match self.precision {
-            thermalloc::gpu::Precision::F32 => f32_tolerance,
-            thermalloc::gpu::Precision::F16 => 4e-3,
+            thermalloc_gpu::Precision::F32 => f32_tolerance,
+            thermalloc_gpu::Precision::F16 => 4e-3,
         }
     }
 

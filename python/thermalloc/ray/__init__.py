@@ -21,6 +21,8 @@ import thermalloc
 POSE_COLUMNS = ("x", "y", "z", "qw", "qx", "qy", "qz")
 # Where path inputs keep their order (the order `thermalloc infer` takes them in), for the filter.
 _ORDER = "_order"
+# A frame's reference (thermalloc.FrameRef as JSON): what an actor loads it from.
+_REF = "_ref"
 # Adapter types that are GPUs: what Ray's GPU ids count (llvmpipe, a CPU adapter, is not one).
 GPU_TYPES = ("DiscreteGpu", "IntegratedGpu")
 
@@ -41,9 +43,12 @@ def adapter_for_gpu(gpu_id: int, adapters: Sequence[Dict[str, Any]]) -> int:
     return int(gpus[gpu_id]["index"])
 
 
-def expand_inputs(inputs: Union[str, "os.PathLike[str]", Sequence[Any]]) -> list:
-    """Frame paths from a path, a folder, a glob, or a sequence of them, expanded as the CLI
-    expands them (folders in name order, FLIR recordings and bags into ``FILE#i``)."""
+def expand_inputs(
+    inputs: Union[str, "os.PathLike[str]", Sequence[Any]], image_topic: Optional[str] = None
+) -> list:
+    """The frames of a path, a folder, a glob, or a sequence of them, as ``thermalloc.FrameRef``,
+    opened as the CLI opens them (folders in name order, FLIR recordings and bags into their
+    frames, named ``FILE#i``). Each reference goes to an actor, which reads that frame alone."""
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
     named = []
@@ -58,13 +63,13 @@ def expand_inputs(inputs: Union[str, "os.PathLike[str]", Sequence[Any]]) -> list
             named.append(item)
     if not named:
         raise thermalloc.ThermallocError("no frames given: expected paths, folders or a glob")
-    return [str(p) for p in thermalloc.frame_paths(named)]
+    return thermalloc.open(named, image_topic=image_topic)
 
 
-def _frames_dataset(inputs: Inputs):
-    """A dataset of frames to pose and whether it carries ``_order``: ``path`` and ``_order``
-    rows for paths, else the user's dataset, which must have a ``bytes`` or ``path`` column and
-    something to name each frame."""
+def _frames_dataset(inputs: Inputs, image_topic: Optional[str] = None):
+    """A dataset of frames to pose and whether it carries ``_order``: ``path`` (the frame's
+    name), ``ref`` (its reference as JSON) and ``_order`` rows for paths, else the user's
+    dataset, which must have a ``bytes`` or ``path`` column and something to name each frame."""
     import ray.data
 
     if isinstance(inputs, ray.data.Dataset):
@@ -80,8 +85,9 @@ def _frames_dataset(inputs: Inputs):
                 "(ray.data.read_binary_files(..., include_paths=True) gives `path`)"
             )
         return inputs, False
-    paths = expand_inputs(inputs)
-    return ray.data.from_items([{"path": p, _ORDER: i} for i, p in enumerate(paths)]), True
+    refs = expand_inputs(inputs, image_topic)
+    rows = [{"path": r.name, _REF: r.to_json(), _ORDER: i} for i, r in enumerate(refs)]
+    return ray.data.from_items(rows), True
 
 
 class Relocalizer:
@@ -108,6 +114,8 @@ class Relocalizer:
         if "bytes" in batch:
             name = batch["path"][i] if "path" in batch else batch["frame"][i]
             return thermalloc.decode(bytes(batch["bytes"][i]), name=str(name))
+        if _REF in batch:
+            return thermalloc.FrameRef.from_json(str(batch[_REF][i])).load()
         return thermalloc.load(str(batch["path"][i]))
 
     def _poses(self, frames):
@@ -189,6 +197,7 @@ def relocalize(
     filter: bool = False,
     cpus_per_actor: float = 1.0,
     backend: str = "gpu",
+    image_topic: Optional[str] = None,
 ):
     """The pose of every frame, as a lazy ``ray.data.Dataset`` with columns ``frame, x, y, z,
     qw, qx, qy, qz, error``.
@@ -198,7 +207,8 @@ def relocalize(
     ``actors`` engines (default: one per ``gpus_per_actor`` of the cluster's GPUs, else one),
     each taking ``batch_size`` frames at a time (default 8) with ``cpus_per_actor`` CPUs.
     ``filter`` smooths the poses in frame order (path order for paths, else sorted by
-    ``frame``) with the causal pose filter; without it rows come in no particular order."""
+    ``frame``) with the causal pose filter; without it rows come in no particular order.
+    ``image_topic``: a bag's image topic (default: its only one)."""
     import ray
     import ray.data
 
@@ -215,7 +225,7 @@ def relocalize(
         gpus = ray.cluster_resources().get("GPU", 0) if gpus_per_actor > 0 else 0
         actors = max(1, int(gpus // gpus_per_actor)) if gpus_per_actor > 0 else 1
     batch = batch_size or 8
-    frames, ordered = _frames_dataset(paths_or_dataset)
+    frames, ordered = _frames_dataset(paths_or_dataset, image_topic)
     ds = frames.map_batches(
         Relocalizer,
         fn_constructor_kwargs={

@@ -1,0 +1,221 @@
+//! The few message types a bag gives frames and poses in, decoded: CDR and ROS 1.
+
+use super::Stamp;
+use crate::frame::Frame;
+use crate::frame::FrameFile;
+use glam::{DQuat, Vec3};
+use std::path::Path;
+use thermalloc_core::pose::{unit_w_positive_f32, Pose};
+
+const ENCODINGS: &str = "mono16, 16UC1, mono8, 8UC1";
+
+/// How a bag's messages are serialised: CDR (ROS 2) or the ROS 1 serialisation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Wire {
+    Cdr,
+    Ros1,
+}
+
+/// Reads a serialised message: CDR (aligned to each field's size from the end of the 4-byte
+/// encapsulation header, in its byte order) or ROS 1 (packed, little-endian).
+struct Fields<'a> {
+    data: &'a [u8],
+    at: usize,
+    wire: Wire,
+    little: bool,
+}
+
+impl<'a> Fields<'a> {
+    fn new(data: &'a [u8], wire: Wire) -> std::result::Result<Fields<'a>, String> {
+        match wire {
+            Wire::Ros1 => Ok(Fields {
+                data,
+                at: 0,
+                wire,
+                little: true,
+            }),
+            Wire::Cdr => {
+                if data.len() < 4 {
+                    return Err("a CDR message shorter than its 4-byte header".into());
+                }
+                let little = match data[1] {
+                    0 => false,
+                    1 => true,
+                    other => {
+                        return Err(format!(
+                            "CDR encapsulation {other}: plain CDR (0 or 1) was expected"
+                        ))
+                    }
+                };
+                Ok(Fields {
+                    data,
+                    at: 4,
+                    wire,
+                    little,
+                })
+            }
+        }
+    }
+
+    fn take(&mut self, n: usize, align: usize) -> std::result::Result<&'a [u8], String> {
+        if self.wire == Wire::Cdr {
+            let offset = self.at - 4;
+            self.at = 4 + offset.div_ceil(align) * align;
+        }
+        let end = self
+            .at
+            .checked_add(n)
+            .filter(|&e| e <= self.data.len())
+            .ok_or_else(|| {
+                format!(
+                    "the message is cut short: {n} bytes wanted at byte {} of {}",
+                    self.at,
+                    self.data.len()
+                )
+            })?;
+        let bytes = &self.data[self.at..end];
+        self.at = end;
+        Ok(bytes)
+    }
+
+    fn u8(&mut self) -> std::result::Result<u8, String> {
+        Ok(self.take(1, 1)?[0])
+    }
+
+    fn u32(&mut self) -> std::result::Result<u32, String> {
+        let b: [u8; 4] = self.take(4, 4)?.try_into().expect("4 bytes");
+        Ok(if self.little {
+            u32::from_le_bytes(b)
+        } else {
+            u32::from_be_bytes(b)
+        })
+    }
+
+    fn f64(&mut self) -> std::result::Result<f64, String> {
+        let b: [u8; 8] = self.take(8, 8)?.try_into().expect("8 bytes");
+        Ok(if self.little {
+            f64::from_le_bytes(b)
+        } else {
+            f64::from_be_bytes(b)
+        })
+    }
+
+    fn bytes(&mut self) -> std::result::Result<&'a [u8], String> {
+        let n = self.u32()? as usize;
+        self.take(n, 1)
+    }
+
+    fn string(&mut self) -> std::result::Result<String, String> {
+        let mut b = self.bytes()?;
+        if self.wire == Wire::Cdr {
+            // CDR strings count and carry their NUL.
+            b = b.strip_suffix(&[0]).unwrap_or(b);
+        }
+        Ok(String::from_utf8_lossy(b).into_owned())
+    }
+
+    /// `std_msgs/Header`: its stamp and frame_id (ROS 1's has a `seq` first).
+    fn header(&mut self) -> std::result::Result<(Stamp, String), String> {
+        if self.wire == Wire::Ros1 {
+            self.u32()?;
+        }
+        let sec = self.u32()? as i32;
+        let nanosec = self.u32()?;
+        Ok((Stamp { sec, nanosec }, self.string()?))
+    }
+
+    /// `geometry_msgs/Pose`: position, then orientation x, y, z, w.
+    fn pose(&mut self) -> std::result::Result<Pose, String> {
+        let v: Vec<f64> = (0..7)
+            .map(|_| self.f64())
+            .collect::<std::result::Result<_, _>>()?;
+        let q = DQuat::from_xyzw(v[3], v[4], v[5], v[6]);
+        Ok(Pose {
+            position: Vec3::new(v[0] as f32, v[1] as f32, v[2] as f32),
+            rotation: unit_w_positive_f32(q),
+        })
+    }
+}
+
+/// A `sensor_msgs/Image` as a frame.
+/// The header stamp an image message starts with, its pixels left alone.
+pub(super) fn decode_stamp(data: &[u8], wire: Wire) -> std::result::Result<Stamp, String> {
+    Ok(Fields::new(data, wire)?.header()?.0)
+}
+
+pub(super) fn decode_image(data: &[u8], wire: Wire) -> std::result::Result<(Stamp, Frame), String> {
+    let mut f = Fields::new(data, wire)?;
+    let (stamp, _) = f.header()?;
+    let height = f.u32()? as usize;
+    let width = f.u32()? as usize;
+    let encoding = f.string()?;
+    let big_endian = f.u8()? != 0;
+    let step = f.u32()? as usize;
+    let pixels = f.bytes()?;
+    let bytes_per_pixel = match encoding.as_str() {
+        "mono16" | "16UC1" => 2,
+        "mono8" | "8UC1" => 1,
+        other => {
+            return Err(format!(
+                "an image of encoding {other:?}: a single-channel thermal image ({ENCODINGS}) \
+                 was expected"
+            ))
+        }
+    };
+    if step < width * bytes_per_pixel || pixels.len() < step * height {
+        return Err(format!(
+            "a {width}×{height} {encoding} image with step {step} holds {} bytes of pixels: \
+             the step must be at least width × {bytes_per_pixel} and the data step × height",
+            pixels.len()
+        ));
+    }
+    let rows = (0..height).map(|y| &pixels[y * step..][..width * bytes_per_pixel]);
+    let frame = match bytes_per_pixel {
+        2 => {
+            let values = rows
+                .flat_map(|r| r.chunks_exact(2))
+                .map(|b| match big_endian {
+                    true => u16::from_be_bytes([b[0], b[1]]),
+                    false => u16::from_le_bytes([b[0], b[1]]),
+                })
+                .collect();
+            Frame::from_u16(width, height, values)
+        }
+        _ => Frame::from_u8(width, height, rows.flatten().copied().collect()),
+    };
+    Ok((stamp, frame.map_err(|e| e.to_string())?))
+}
+
+/// A `sensor_msgs/CompressedImage` (PNG) as a frame.
+pub(super) fn decode_compressed(
+    data: &[u8],
+    wire: Wire,
+    origin: &Path,
+) -> std::result::Result<(Stamp, Frame), String> {
+    let mut f = Fields::new(data, wire)?;
+    let (stamp, _) = f.header()?;
+    let format = f.string()?;
+    let bytes = f.bytes()?;
+    if !format.to_lowercase().contains("png") {
+        return Err(format!(
+            "a CompressedImage of format {format:?}: PNG (8- or 16-bit) is the one accepted"
+        ));
+    }
+    let frame = Frame::decode(bytes, origin).map_err(|e| e.to_string())?;
+    Ok((stamp, frame))
+}
+
+/// A pose message (PoseStamped, PoseWithCovarianceStamped or Odometry), by its header stamp.
+pub(super) fn decode_pose(
+    data: &[u8],
+    wire: Wire,
+    kind: &str,
+) -> std::result::Result<(Stamp, Pose), String> {
+    let mut f = Fields::new(data, wire)?;
+    let (stamp, _) = f.header()?;
+    if kind == "nav_msgs/Odometry" {
+        f.string()?; // child_frame_id
+    }
+    Ok((stamp, f.pose()?))
+}

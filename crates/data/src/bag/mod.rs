@@ -1,0 +1,263 @@
+//! Robot logs: ROS 2 bags (a folder with `metadata.yaml` and `.mcap` or `.db3` files, or a bare
+//! `.mcap`) and ROS 1 `.bag` files. Frames come from `sensor_msgs/Image` (mono16, 16UC1,
+//! mono8, 8UC1, either byte order, any row step) or `sensor_msgs/CompressedImage` (PNG) on one
+//! topic; ground truth from `geometry_msgs/PoseStamped`, `PoseWithCovarianceStamped` or
+//! `nav_msgs/Odometry`, by header stamp. Messages are decoded here: CDR (ROS 2, aligned,
+//! either byte order) and the ROS 1 serialisation (packed, little-endian). Poses are written
+//! back as an MCAP of `geometry_msgs/PoseStamped` that `ros2 bag` and Foxglove read.
+
+mod messages;
+mod storage;
+mod write;
+
+pub use messages::Wire;
+pub use storage::Locator;
+pub use write::poses_mcap;
+
+use crate::frame::Frame;
+use crate::source::{indexed_name, FrameRef, Origin};
+use messages::{decode_compressed, decode_image, decode_pose, decode_stamp};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use storage::{read_contents, read_message, Contents};
+use thermalloc_core::error::{Error, Result};
+
+const IMAGE: &str = "sensor_msgs/Image";
+const COMPRESSED: &str = "sensor_msgs/CompressedImage";
+const POSE_TYPES: [&str; 3] = [
+    "geometry_msgs/PoseStamped",
+    "geometry_msgs/PoseWithCovarianceStamped",
+    "nav_msgs/Odometry",
+];
+
+/// A message's header stamp.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct Stamp {
+    pub sec: i32,
+    pub nanosec: u32,
+}
+
+impl Stamp {
+    /// A time in seconds, to the nanosecond.
+    pub fn from_seconds(seconds: f64) -> Stamp {
+        let sec = seconds.floor();
+        Stamp {
+            sec: sec as i32,
+            nanosec: ((seconds - sec) * 1e9).round().min(999_999_999.0) as u32,
+        }
+    }
+
+    pub fn seconds(self) -> f64 {
+        self.sec as f64 + self.nanosec as f64 * 1e-9
+    }
+
+    pub fn nanoseconds(self) -> i64 {
+        self.sec as i64 * 1_000_000_000 + self.nanosec as i64
+    }
+}
+
+fn bag_error(path: &Path, msg: String) -> Error {
+    Error::Frame {
+        path: path.to_path_buf(),
+        msg,
+    }
+}
+
+/// Whether a path is a bag: a ROS 2 bag folder, an `.mcap`, a `.db3` or a ROS 1 `.bag`.
+pub fn is_bag(path: &Path) -> bool {
+    if path.is_dir() {
+        return path.join("metadata.yaml").is_file();
+    }
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_lowercase);
+    matches!(ext.as_deref(), Some("mcap" | "db3" | "bag"))
+}
+
+/// One message of a bag's image topic: the storage file that holds it and where, so that it
+/// is read alone, in this process or another.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BagMessage {
+    pub storage: PathBuf,
+    pub topic: String,
+    /// `sensor_msgs/CompressedImage` (else `sensor_msgs/Image`).
+    pub compressed: bool,
+    pub wire: Wire,
+    /// Its place among the topic's messages in the bag, from 0.
+    pub index: usize,
+    pub at: Locator,
+}
+
+fn pick_topic(
+    path: &Path,
+    types: &BTreeMap<String, String>,
+    asked: Option<&str>,
+    accepted: &[&str],
+    what: &str,
+    flag: &str,
+) -> Result<String> {
+    let listed = || {
+        let all: Vec<String> = types.iter().map(|(t, k)| format!("{t} ({k})")).collect();
+        all.join(", ")
+    };
+    let candidates: Vec<&String> = (types.iter())
+        .filter(|(_, k)| accepted.contains(&k.as_str()))
+        .map(|(t, _)| t)
+        .collect();
+    match asked {
+        Some(topic) => match types.get(topic) {
+            Some(k) if accepted.contains(&k.as_str()) => Ok(topic.to_string()),
+            Some(k) => Err(bag_error(
+                path,
+                format!("topic {topic} is {k}, not {}", accepted.join(" or ")),
+            )),
+            None => Err(bag_error(
+                path,
+                format!("no topic {topic}; the bag's topics: {}", listed()),
+            )),
+        },
+        None => match candidates[..] {
+            [one] => Ok(one.clone()),
+            [] => Err(bag_error(
+                path,
+                format!(
+                    "no {what} topic ({}); the bag's topics: {}",
+                    accepted.join(", "),
+                    listed()
+                ),
+            )),
+            _ => Err(bag_error(
+                path,
+                format!(
+                    "{} {what} topics ({}): pick one with {flag}",
+                    candidates.len(),
+                    candidates
+                        .iter()
+                        .map(|t| t.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            )),
+        },
+    }
+}
+
+/// The frames of a bag's image topic (the only one, unless `topic` names it), in log order:
+/// `run.mcap#0`, `run.mcap#1`, … each with its header stamp. A bag cut short ends with an
+/// [`Origin::Unreadable`] reference naming where reading stopped.
+pub fn refs(path: &Path, topic: Option<&str>) -> Result<Vec<FrameRef>> {
+    image_refs(path, &read_contents(path)?, topic)
+}
+
+fn image_refs(path: &Path, contents: &Contents, topic: Option<&str>) -> Result<Vec<FrameRef>> {
+    let topic = pick_topic(
+        path,
+        &contents.types,
+        topic,
+        &[IMAGE, COMPRESSED],
+        "image",
+        "--image-topic",
+    )?;
+    let compressed = contents.types[&topic] == COMPRESSED;
+    let on_topic = contents.messages.iter().filter(|m| m.topic == topic);
+    let mut refs: Vec<FrameRef> = (on_topic.enumerate())
+        .map(|(index, m)| FrameRef {
+            origin: Origin::Bag(BagMessage {
+                storage: contents.files[m.file].clone(),
+                topic: topic.clone(),
+                compressed,
+                wire: contents.wire,
+                index,
+                at: m.at.clone(),
+            }),
+            name: indexed_name(path, index),
+            stamp: decode_stamp(&m.data, contents.wire).ok(),
+        })
+        .collect();
+    if let Some(cut) = &contents.cut {
+        refs.push(FrameRef {
+            origin: Origin::Unreadable {
+                path: path.to_path_buf(),
+                reason: cut.to_string(),
+            },
+            name: indexed_name(path, refs.len()),
+            stamp: None,
+        });
+    }
+    if refs.is_empty() {
+        return Err(bag_error(path, format!("no message on {topic}")));
+    }
+    Ok(refs)
+}
+
+/// Decodes one message of an image topic, reading only it.
+pub fn load(message: &BagMessage) -> Result<Frame> {
+    let data = read_message(&message.storage, &message.at)?;
+    let decoded = match message.compressed {
+        true => decode_compressed(&data, message.wire, &message.storage),
+        false => decode_image(&data, message.wire),
+    };
+    decoded.map(|(_, frame)| frame).map_err(|msg| {
+        bag_error(
+            &message.storage,
+            format!("{} message {}: {msg}", message.topic, message.index),
+        )
+    })
+}
+
+/// A bag as an `eval` sequence: its frames, each with the pose on `pose_topic` (the only pose
+/// topic unless named) nearest its stamp within `tolerance_s`.
+pub fn sequence(
+    path: &Path,
+    image_topic: Option<&str>,
+    pose_topic: Option<&str>,
+    tolerance_s: f64,
+) -> Result<crate::dataset::Sequence> {
+    let contents = read_contents(path)?;
+    let topic = pick_topic(
+        path,
+        &contents.types,
+        pose_topic,
+        &POSE_TYPES,
+        "pose",
+        "--pose-topic",
+    )?;
+    let kind = contents.types[&topic].clone();
+    let mut poses = Vec::new();
+    for (i, m) in contents
+        .messages
+        .iter()
+        .filter(|m| m.topic == topic)
+        .enumerate()
+    {
+        let (stamp, pose) = decode_pose(&m.data, contents.wire, &kind)
+            .map_err(|msg| bag_error(path, format!("{topic} message {i}: {msg}")))?;
+        poses.push((stamp.seconds(), pose));
+    }
+    if poses.is_empty() {
+        return Err(bag_error(path, format!("no message on {topic}")));
+    }
+    poses.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // The bag is read once for its poses and its frames.
+    let frames = image_refs(path, &contents, image_topic)?;
+    let timed = (frames.into_iter()).filter_map(|f| Some((f.stamp?.seconds(), f)));
+    let (samples, unmatched) = crate::dataset::match_nearest(&poses, timed, tolerance_s);
+    if samples.is_empty() {
+        return Err(bag_error(
+            path,
+            format!("no frame has a pose on {topic} within {tolerance_s} s"),
+        ));
+    }
+    let name = path
+        .file_stem()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    Ok(crate::dataset::Sequence {
+        name,
+        root: path.to_path_buf(),
+        samples,
+        unmatched,
+    })
+}

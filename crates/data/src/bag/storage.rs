@@ -1,0 +1,489 @@
+//! A bag's containers: MCAP, sqlite3 storage, ROS 1; each topic's type and its messages, each
+//! message with where it is in its storage file, so that it can be read again alone.
+
+use super::{bag_error, messages::Wire};
+use mcap::records::Record;
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, HashMap};
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+use thermalloc_core::error::{Error, Result};
+
+/// Where one message is in its storage file.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "in", rename_all = "snake_case")]
+pub enum Locator {
+    /// An MCAP message record outside any chunk, at this byte offset.
+    McapRecord { offset: u64 },
+    /// Record `record` (from 0) inside the MCAP chunk whose record starts at byte `chunk`:
+    /// reading it decompresses that chunk alone.
+    McapChunk { chunk: u64, record: u32 },
+    /// The row of a sqlite3 storage's `messages` table.
+    Sqlite { id: i64 },
+    /// Record `record` of chunk `chunk` (both from 0) of a ROS 1 bag.
+    Ros1 { chunk: u32, record: u32 },
+}
+
+pub(super) struct Message {
+    pub topic: String,
+    pub data: Vec<u8>,
+    /// Which of [`Contents::files`] holds it, and where.
+    pub file: usize,
+    pub at: Locator,
+}
+
+/// What a bag holds: each topic's type, and its messages in log order.
+pub(super) struct Contents {
+    pub types: BTreeMap<String, String>,
+    pub messages: Vec<Message>,
+    pub wire: Wire,
+    /// The storage files read, in order.
+    pub files: Vec<PathBuf>,
+    /// Where reading stopped early (a truncated chunk or record), if it did.
+    pub cut: Option<Error>,
+}
+
+impl Contents {
+    /// Records that reading `file` stopped early (`what`, then the count of messages kept).
+    fn stop(&mut self, file: &Path, what: &str, e: impl std::fmt::Display) {
+        let msg = format!("{what} after {} messages: {e}", self.messages.len());
+        self.cut = Some(bag_error(file, msg));
+    }
+}
+
+/// ROS 2 spells types `pkg/msg/Name`, ROS 1 `pkg/Name`.
+fn plain_type(t: &str) -> String {
+    t.replace("/msg/", "/")
+}
+
+/// The storage files of a bag, in name order.
+fn storage_files(path: &Path) -> Result<Vec<PathBuf>> {
+    if !path.is_dir() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    let mut files: Vec<PathBuf> = std::fs::read_dir(path)
+        .map_err(|e| Error::io(path, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            let ext = p.extension().and_then(|e| e.to_str());
+            matches!(ext, Some("mcap" | "db3"))
+        })
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(bag_error(
+            path,
+            "a ROS 2 bag folder with no .mcap or .db3 file".into(),
+        ));
+    }
+    Ok(files)
+}
+
+pub(super) fn read_contents(path: &Path) -> Result<Contents> {
+    let mut all = Contents {
+        types: BTreeMap::new(),
+        messages: Vec::new(),
+        wire: Wire::Cdr,
+        files: Vec::new(),
+        cut: None,
+    };
+    for file in storage_files(path)? {
+        all.files.push(file.clone());
+        match storage_kind(&file) {
+            Storage::Mcap => read_mcap(&file, &mut all)?,
+            Storage::Sqlite => read_sqlite(&file, &mut all)?,
+            Storage::Ros1 => {
+                all.wire = Wire::Ros1;
+                read_ros1(&file, &mut all)?;
+            }
+        }
+    }
+    Ok(all)
+}
+
+enum Storage {
+    Mcap,
+    Sqlite,
+    Ros1,
+}
+
+fn storage_kind(file: &Path) -> Storage {
+    let ext = file.extension().and_then(|e| e.to_str()).unwrap_or("");
+    match ext.to_lowercase().as_str() {
+        "mcap" => Storage::Mcap,
+        "db3" => Storage::Sqlite,
+        _ => Storage::Ros1,
+    }
+}
+
+/// The bytes of the one message at `at` in `file`, read without reading the rest.
+pub(super) fn read_message(file: &Path, at: &Locator) -> Result<Vec<u8>> {
+    let gone = |what: &str| bag_error(file, format!("{what}: the bag changed since it was opened"));
+    match at {
+        Locator::McapRecord { offset } => match read_record(file, *offset)? {
+            (MESSAGE, body, true) => match mcap::parse_record(MESSAGE, &body) {
+                Ok(Record::Message { data, .. }) => Ok(data.into_owned()),
+                _ => Err(gone(&format!("no message record at byte offset {offset}"))),
+            },
+            _ => Err(gone(&format!("no message record at byte offset {offset}"))),
+        },
+        Locator::McapChunk { chunk, record } => {
+            let (op, body, whole) = read_record(file, *chunk)?;
+            if op != CHUNK {
+                return Err(gone(&format!("no chunk at byte offset {chunk}")));
+            }
+            let records = chunk_records(&body, whole)
+                .map_err(|e| bag_error(file, format!("the chunk at byte offset {chunk}: {e}")))?;
+            match records.into_iter().nth(*record as usize) {
+                Some(Record::Message { data, .. }) => Ok(data.into_owned()),
+                _ => Err(gone(&format!(
+                    "no message as record {record} of the chunk at byte offset {chunk}"
+                ))),
+            }
+        }
+        Locator::Sqlite { id } => {
+            let sql = |e: rusqlite::Error| bag_error(file, format!("sqlite3 storage: {e}"));
+            let db = rusqlite::Connection::open_with_flags(
+                file,
+                rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY,
+            )
+            .map_err(sql)?;
+            db.query_row("SELECT data FROM messages WHERE id = ?1", [id], |r| {
+                r.get::<_, Vec<u8>>(0)
+            })
+            .map_err(sql)
+        }
+        Locator::Ros1 { chunk, record } => {
+            use rosbag::MessageRecord;
+            let bag = open_ros1(file)?;
+            let chunk_data = match ros1_chunks(&bag).nth(*chunk as usize) {
+                Some(Ok(c)) => c,
+                Some(Err(e)) => return Err(bag_error(file, format!("chunk {chunk}: {e}"))),
+                None => return Err(gone(&format!("no chunk {chunk}"))),
+            };
+            match chunk_data.messages().nth(*record as usize) {
+                Some(Ok(MessageRecord::MessageData(m))) => Ok(m.data.to_vec()),
+                Some(Err(e)) => Err(bag_error(file, format!("chunk {chunk}: {e}"))),
+                _ => Err(gone(&format!(
+                    "no message as record {record} of chunk {chunk}"
+                ))),
+            }
+        }
+    }
+}
+
+const MESSAGE: u8 = mcap::records::op::MESSAGE;
+const CHUNK: u8 = mcap::records::op::CHUNK;
+
+/// The opcode and body of the MCAP record at `offset`, and whether it is whole: a record
+/// that runs past the end of the file gives the bytes that are there.
+fn read_record(file: &Path, offset: u64) -> Result<(u8, Vec<u8>, bool)> {
+    let mut f = std::fs::File::open(file).map_err(|e| Error::io(file, e))?;
+    let len = f.metadata().map_err(|e| Error::io(file, e))?.len();
+    let mut head = [0u8; 9];
+    f.seek(SeekFrom::Start(offset))
+        .and_then(|_| f.read_exact(&mut head))
+        .map_err(|e| Error::io(file, e))?;
+    let body_len = u64::from_le_bytes(head[1..].try_into().expect("8 bytes"));
+    let there = len.saturating_sub(offset + 9);
+    let mut body = vec![0; body_len.min(there) as usize];
+    f.read_exact(&mut body).map_err(|e| Error::io(file, e))?;
+    Ok((head[0], body, body_len <= there))
+}
+
+fn read_mcap(file: &Path, all: &mut Contents) -> Result<()> {
+    let bytes = std::fs::read(file).map_err(|e| Error::io(file, e))?;
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(bag_error(
+            file,
+            "not an MCAP file: no MCAP magic at its start".into(),
+        ));
+    }
+    let mut mcap = McapReader {
+        file_index: all.files.len() - 1,
+        schemas: HashMap::new(),
+        channels: HashMap::new(),
+    };
+    // Records one after another, each an opcode, a length and a body, so that each message
+    // is found again by its record's offset (or its chunk's and its place in it).
+    let mut at = mcap::MAGIC.len();
+    while at < bytes.len() {
+        let Some(head) = bytes.get(at..at + 9) else {
+            let why = format!("a record header cut short at byte offset {at}");
+            all.stop(file, "reading the MCAP stopped", why);
+            return Ok(());
+        };
+        let len = u64::from_le_bytes(head[1..].try_into().expect("8 bytes"));
+        let end = (at as u64 + 9).saturating_add(len);
+        let whole = end <= bytes.len() as u64;
+        let body = &bytes[at + 9..(end.min(bytes.len() as u64)) as usize];
+        let kept = match head[0] {
+            mcap::records::op::FOOTER | mcap::records::op::DATA_END => return Ok(()),
+            CHUNK => chunk_records(body, whole).map(|records| {
+                for (i, record) in records.into_iter().enumerate() {
+                    let chunk = at as u64;
+                    let record_index = i as u32;
+                    let at = Locator::McapChunk {
+                        chunk,
+                        record: record_index,
+                    };
+                    mcap.add(record, at, all);
+                }
+            }),
+            MESSAGE | mcap::records::op::SCHEMA | mcap::records::op::CHANNEL if whole => {
+                (mcap::parse_record(head[0], body).map_err(|e| e.to_string()))
+                    .map(|record| mcap.add(record, Locator::McapRecord { offset: at as u64 }, all))
+            }
+            _ => Ok(()),
+        };
+        if let Err(e) = kept {
+            let why = format!("the record at byte offset {at}: {e}");
+            all.stop(file, "reading the MCAP stopped", why);
+            return Ok(());
+        }
+        if !whole {
+            let why = format!("the record at byte offset {at} is cut short");
+            all.stop(file, "reading the MCAP stopped", why);
+            return Ok(());
+        }
+        at = end as usize;
+    }
+    Ok(())
+}
+
+/// The records of one MCAP chunk, from its record's body. A chunk cut short (a recording that
+/// stopped mid-chunk) gives the whole records before the cut where it is uncompressed, and
+/// none where it is compressed.
+fn chunk_records(body: &[u8], whole: bool) -> std::result::Result<Vec<Record<'_>>, String> {
+    if whole {
+        let Record::Chunk { header, data } =
+            mcap::parse_record(CHUNK, body).map_err(|e| e.to_string())?
+        else {
+            return Err("not a chunk".into());
+        };
+        // A chunk's data borrows from its record's body.
+        let std::borrow::Cow::Borrowed(data) = data else {
+            return Err("a chunk that does not borrow its bytes".into());
+        };
+        let records = mcap::read::ChunkReader::new(header, data).map_err(|e| e.to_string())?;
+        return records.map(|r| r.map_err(|e| e.to_string())).collect();
+    }
+    // message_start_time, message_end_time, uncompressed_size (u64 each), uncompressed_crc
+    // (u32), then the compression's name and the records' length.
+    let name_len = body
+        .get(28..32)
+        .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize);
+    let Some(name_len) = name_len else {
+        return Ok(Vec::new());
+    };
+    if name_len != 0 {
+        return Ok(Vec::new());
+    }
+    let mut at = 32 + 8;
+    let mut out = Vec::new();
+    while let Some(head) = body.get(at..at + 9) {
+        let len = u64::from_le_bytes(head[1..].try_into().expect("8 bytes")) as usize;
+        let Some(record) = body.get(at + 9..(at + 9).saturating_add(len)) else {
+            break;
+        };
+        out.push(mcap::parse_record(head[0], record).map_err(|e| e.to_string())?);
+        at += 9 + len;
+    }
+    Ok(out)
+}
+
+/// The schemas and channels of one MCAP file seen so far.
+struct McapReader {
+    file_index: usize,
+    schemas: HashMap<u16, String>,
+    /// Channel id: topic, and whether its messages are CDR.
+    channels: HashMap<u16, (String, bool)>,
+}
+
+impl McapReader {
+    fn add(&mut self, record: Record<'_>, at: Locator, all: &mut Contents) {
+        match record {
+            Record::Schema { header, .. } => {
+                self.schemas.insert(header.id, header.name);
+            }
+            Record::Channel(c) => {
+                let cdr = c.message_encoding == "cdr";
+                if cdr {
+                    let schema = self.schemas.get(&c.schema_id).map(String::as_str);
+                    all.types
+                        .entry(c.topic.clone())
+                        .or_insert_with(|| plain_type(schema.unwrap_or("")));
+                }
+                self.channels.insert(c.id, (c.topic, cdr));
+            }
+            Record::Message { header, data } => {
+                if let Some((topic, true)) = self.channels.get(&header.channel_id) {
+                    all.messages.push(Message {
+                        topic: topic.clone(),
+                        data: data.into_owned(),
+                        file: self.file_index,
+                        at,
+                    });
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+fn read_sqlite(file: &Path, all: &mut Contents) -> Result<()> {
+    let sql = |e: rusqlite::Error| bag_error(file, format!("sqlite3 storage: {e}"));
+    let db =
+        rusqlite::Connection::open_with_flags(file, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
+            .map_err(sql)?;
+    let mut topics = HashMap::new();
+    let mut query = db
+        .prepare("SELECT id, name, type FROM topics")
+        .map_err(sql)?;
+    let rows = query
+        .query_map([], |r| {
+            Ok((
+                r.get::<_, i64>(0)?,
+                r.get::<_, String>(1)?,
+                r.get::<_, String>(2)?,
+            ))
+        })
+        .map_err(sql)?;
+    for row in rows {
+        let (id, name, kind) = row.map_err(sql)?;
+        all.types.insert(name.clone(), plain_type(&kind));
+        topics.insert(id, name);
+    }
+    let mut query = db
+        .prepare("SELECT topic_id, data, id FROM messages ORDER BY timestamp, id")
+        .map_err(sql)?;
+    let rows = query
+        .query_map([], |r| {
+            Ok((
+                r.get::<_, i64>(0)?,
+                r.get::<_, Vec<u8>>(1)?,
+                r.get::<_, i64>(2)?,
+            ))
+        })
+        .map_err(sql)?;
+    let file_index = all.files.len() - 1;
+    for row in rows {
+        let (topic_id, data, id) = row.map_err(sql)?;
+        if let Some(topic) = topics.get(&topic_id) {
+            all.messages.push(Message {
+                topic: topic.clone(),
+                data,
+                file: file_index,
+                at: Locator::Sqlite { id },
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The `index_pos` field of a ROS 1 bag's header record: where its index begins.
+fn ros1_index_pos(head: &[u8]) -> Option<u64> {
+    let rest = head.strip_prefix(b"#ROSBAG V2.0\n")?;
+    let header_len = u32::from_le_bytes(rest.get(..4)?.try_into().ok()?) as usize;
+    let mut fields = rest.get(4..4 + header_len)?;
+    while fields.len() >= 4 {
+        let n = u32::from_le_bytes(fields[..4].try_into().ok()?) as usize;
+        let field = fields.get(4..4 + n)?;
+        if let Some(value) = field.strip_prefix(b"index_pos=") {
+            return Some(u64::from_le_bytes(value.get(..8)?.try_into().ok()?));
+        }
+        fields = &fields[4 + n..];
+    }
+    None
+}
+
+/// A ROS 1 bag's chunks in file order (its index records left out), as [`Locator::Ros1`]
+/// counts them.
+fn ros1_chunks(
+    bag: &rosbag::RosBag,
+) -> impl Iterator<Item = std::result::Result<rosbag::record_types::Chunk<'_>, rosbag::Error>> {
+    bag.chunk_records().filter_map(|r| match r {
+        Ok(rosbag::ChunkRecord::Chunk(c)) => Some(Ok(c)),
+        Ok(rosbag::ChunkRecord::IndexData(_)) => None,
+        Err(e) => Some(Err(e)),
+    })
+}
+
+/// A ROS 1 bag, opened once its header says its index is there.
+fn open_ros1(file: &Path) -> Result<rosbag::RosBag> {
+    // The rosbag crate slices up to the index without checking it is there: a bag cut short
+    // (or never closed) is refused first, by name.
+    let mut head = Vec::new();
+    let len = std::fs::metadata(file)
+        .map_err(|e| Error::io(file, e))?
+        .len();
+    std::io::Read::read_to_end(
+        &mut std::io::Read::take(
+            std::fs::File::open(file).map_err(|e| Error::io(file, e))?,
+            4096,
+        ),
+        &mut head,
+    )
+    .map_err(|e| Error::io(file, e))?;
+    match ros1_index_pos(&head) {
+        Some(at) if at > 0 && at <= len => {}
+        Some(at) => {
+            return Err(bag_error(
+                file,
+                format!(
+                    "a ROS 1 bag cut short or never closed: its index is at byte offset {at}, \
+                     {len} bytes are there (`rosbag reindex` rebuilds it)"
+                ),
+            ))
+        }
+        None => {
+            return Err(bag_error(
+                file,
+                "not a ROS 1 bag (no #ROSBAG V2.0 header)".into(),
+            ))
+        }
+    }
+    rosbag::RosBag::new(file).map_err(|e| bag_error(file, format!("not a ROS 1 bag: {e}")))
+}
+
+fn read_ros1(file: &Path, all: &mut Contents) -> Result<()> {
+    use rosbag::MessageRecord;
+    let bag = open_ros1(file)?;
+    let mut connections: HashMap<u32, String> = HashMap::new();
+    let file_index = all.files.len() - 1;
+    for (chunk_index, chunk) in ros1_chunks(&bag).enumerate() {
+        let chunk = match chunk {
+            Ok(chunk) => chunk,
+            Err(e) => {
+                all.stop(file, "reading the bag stopped", e);
+                return Ok(());
+            }
+        };
+        for (record, message) in chunk.messages().enumerate() {
+            match message {
+                Ok(MessageRecord::Connection(c)) => {
+                    all.types.insert(c.topic.to_string(), plain_type(c.tp));
+                    connections.insert(c.id, c.topic.to_string());
+                }
+                Ok(MessageRecord::MessageData(m)) => {
+                    if let Some(topic) = connections.get(&m.conn_id) {
+                        all.messages.push(Message {
+                            topic: topic.clone(),
+                            data: m.data.to_vec(),
+                            file: file_index,
+                            at: Locator::Ros1 {
+                                chunk: chunk_index as u32,
+                                record: record as u32,
+                            },
+                        });
+                    }
+                }
+                Err(e) => {
+                    all.stop(file, "a chunk of the bag is cut short", e);
+                    return Ok(());
+                }
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,111 @@
+//! Frames from files: PNG or TIFF decoded and written, a one-frame FLIR `.fff` decoded. The frame
+//! itself is a value of the core crate; a container's frames are found by `source::open`.
+
+use std::path::Path;
+use thermalloc_core::error::{Error, Result};
+use thermalloc_core::frame::check_size;
+pub use thermalloc_core::frame::{synthetic_frame, Frame, Pixels, MAX_FRAME_SIDE};
+
+/// What a frame is as a file: decoded from one, or written to one. A trait because the frame
+/// is the core crate's value, and only this crate knows image formats.
+pub trait FrameFile: Sized {
+    /// Decodes a frame file: PNG or TIFF, or a FLIR `.fff` of one frame (a recording's frames
+    /// are `source::open`'s references).
+    fn load(path: &Path) -> Result<Self>;
+    /// Decodes PNG or TIFF bytes (told apart by their signature); `origin` names them in errors.
+    fn decode(bytes: &[u8], origin: &Path) -> Result<Self>;
+    /// Writes the frame at its own bit depth, as TIFF where the path ends in `.tif` or
+    /// `.tiff`, else as PNG; encoded in memory and written atomically, so a failed write leaves
+    /// any earlier file at `path` as it was.
+    fn save(&self, path: &Path) -> Result<()>;
+}
+
+impl FrameFile for Frame {
+    fn load(path: &Path) -> Result<Frame> {
+        if crate::flir::is_flir_file(path) {
+            return crate::flir::load_single(path);
+        }
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        Frame::decode(&bytes, path)
+    }
+
+    fn decode(bytes: &[u8], origin: &Path) -> Result<Frame> {
+        let path = origin;
+        let bad = |msg: String| Error::Frame {
+            path: path.to_path_buf(),
+            msg,
+        };
+        let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+            .with_guessed_format()
+            .map_err(|e| Error::io(path, e))?;
+        let mut limits = image::Limits::default();
+        limits.max_image_width = Some(MAX_FRAME_SIDE as u32);
+        limits.max_image_height = Some(MAX_FRAME_SIDE as u32);
+        reader.limits(limits);
+        let img = reader
+            .decode()
+            .map_err(|e| bad(format!("cannot decode as PNG or TIFF: {e}")))?;
+        let (width, height) = (img.width() as usize, img.height() as usize);
+        let frame = match img {
+            image::DynamicImage::ImageLuma8(b) => Frame {
+                width,
+                height,
+                pixels: Pixels::Eight(b.into_raw()),
+            },
+            image::DynamicImage::ImageLuma16(b) => Frame {
+                width,
+                height,
+                pixels: Pixels::Sixteen(b.into_raw()),
+            },
+            other => {
+                return Err(bad(format!(
+                    "expected a single-channel (grayscale) 8- or 16-bit PNG or TIFF, found {:?}",
+                    other.color()
+                )))
+            }
+        };
+        check_size(path, width, height, width * height)?;
+        Ok(frame)
+    }
+
+    fn save(&self, path: &Path) -> Result<()> {
+        let format = if is_tiff(path) {
+            image::ImageFormat::Tiff
+        } else {
+            image::ImageFormat::Png
+        };
+        let (w, h) = (self.width as u32, self.height as u32);
+        let mut bytes = std::io::Cursor::new(Vec::new());
+        let result = match &self.pixels {
+            Pixels::Eight(p) => {
+                image::GrayImage::from_raw(w, h, p.clone()).map(|i| i.write_to(&mut bytes, format))
+            }
+            Pixels::Sixteen(p) => {
+                image::ImageBuffer::<image::Luma<u16>, _>::from_raw(w, h, p.clone())
+                    .map(|i| i.write_to(&mut bytes, format))
+            }
+        };
+        match result {
+            Some(Ok(())) => thermalloc_core::files::write_atomically(path, bytes.get_ref()),
+            Some(Err(e)) => Err(Error::Frame {
+                path: path.to_path_buf(),
+                msg: format!("cannot encode {format:?}: {e}"),
+            }),
+            None => unreachable!("Frame constructors check the pixel count"),
+        }
+    }
+}
+
+fn is_tiff(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|x| x.eq_ignore_ascii_case("tif") || x.eq_ignore_ascii_case("tiff"))
+}
+
+/// Whether a path names a frame file: `.png`, `.tif` or `.tiff`, or a FLIR `.fff` or `.seq`.
+pub fn is_frame_file(path: &Path) -> bool {
+    is_tiff(path)
+        || crate::flir::is_flir_file(path)
+        || path
+            .extension()
+            .is_some_and(|x| x.eq_ignore_ascii_case("png"))
+}

@@ -1,0 +1,15 @@
+//! Data as users keep it: frames from PNG, TIFF, raw streams, FLIR recordings and ROS bags;
+//! evaluation datasets (poses.csv, STheReO, TUM); the synthetic scene; the pose writers. The
+//! only crate that knows a file format.
+
+pub mod bag;
+pub mod dataset;
+pub mod flir;
+pub mod frame;
+pub mod raw;
+pub mod source;
+pub mod synth;
+pub mod tum;
+
+pub use frame::FrameFile;
+pub use source::{open, FrameRef, OpenOptions, Origin};

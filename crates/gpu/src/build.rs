@@ -1,0 +1,141 @@
+//! From a model to a running engine, in stages that flow one way, each handing the next a value
+//! it does not change: `lower` (the device-free graph, [`lowering`](crate::lowering)) →
+//! `plan` (liveness, slots, the batch that fits) → `select` (each op's kernel: the fixed
+//! policy's, then the timing cache's, [`Picks`]) → `allocate` (buffers and pipelines, the
+//! runtime) → `measure` (what the cache lacked, timed on that runtime, returned as picks it then
+//! runs).
+
+use crate::context::GpuContext;
+use crate::kernels::{Batch, VariantPolicy, GEMM_VARIANT_ENV};
+use crate::lowering::{build_graph, BuiltGraph};
+use crate::picks::Picks;
+use crate::precision::Precision;
+use crate::runtime::{GpuEngine, Planned};
+use crate::texels::Texels;
+use crate::tuning::{self, TuneMode, TuningOptions};
+use thermalloc_core::error::{Error, Result};
+use thermalloc_core::frame::synthetic_frame;
+use thermalloc_core::model::Model;
+
+impl GpuEngine {
+    /// An engine with the fixed variant policy (no tuning): what tests compare bit for bit.
+    pub fn new(ctx: GpuContext, model: &Model, max_batch: usize) -> Result<GpuEngine> {
+        GpuEngine::new_keeping(ctx, model, max_batch, &[])
+    }
+
+    /// As `new`, with the named tensors kept out of slot reuse so `read_tensor` can see them.
+    pub fn new_keeping(
+        ctx: GpuContext,
+        model: &Model,
+        max_batch: usize,
+        keep: &[&str],
+    ) -> Result<GpuEngine> {
+        let off = TuningOptions {
+            mode: TuneMode::Off,
+            ..Default::default()
+        };
+        GpuEngine::build(ctx, model, max_batch, keep, Precision::F32, &off)
+    }
+
+    /// Every stage: the model lowered for the adapter's policy, planned for up to `max_batch`
+    /// frames, its kernels selected and tuned as `tuning` asks, and allocated.
+    pub fn build(
+        ctx: GpuContext,
+        model: &Model,
+        max_batch: usize,
+        keep: &[&str],
+        precision: Precision,
+        tuning: &TuningOptions,
+    ) -> Result<GpuEngine> {
+        ctx.supports(precision)?;
+        let lowered = build_graph(model, VariantPolicy::for_adapter(&ctx)?);
+        let planned = plan(&ctx, lowered, model, max_batch, keep, precision)?;
+        let batch = Batch::of(planned.capacity as u32);
+        let (picks, tuner) = tuning::select(&planned.graph, &ctx, batch, precision, tuning);
+        let mut engine = GpuEngine::allocate(ctx, planned, picks)?;
+        if let Some(tuner) = tuner {
+            let count = tuner.to_measure(tuning);
+            if count > 0 {
+                let budget = tuning.budget.map_or("no limit".to_string(), |b| {
+                    format!("{:.0} s", b.as_secs_f64())
+                });
+                eprintln!(
+                    "thermalloc: tuning {count} kernel choices on {} (budget {budget}; \
+                     `thermalloc tune` tunes them all)",
+                    engine.ctx.adapter_name()
+                );
+                // Real activations in every slot: run the graph once on synthetic frames.
+                let c = engine.config().clone();
+                let frames: Vec<_> = (0..engine.capacity)
+                    .map(|i| synthetic_frame(c.input_width, c.input_height, true, 7000 + i as u64))
+                    .collect();
+                engine.infer(&frames)?;
+            }
+            let current = engine.take_picks();
+            let (picks, report) = tuner.measure(&engine, current, tuning)?;
+            engine.adopt(picks)?;
+            engine.tuning = Some(report);
+        }
+        engine.ctx.save_pipeline_cache()?;
+        engine.ctx.check()?;
+        Ok(engine)
+    }
+}
+
+/// Stage `plan`: which slot holds each tensor (the kept ones and the poses never reused), the
+/// memory that takes, and the frames per submission the adapter's binding and texture limits
+/// allow.
+fn plan(
+    ctx: &GpuContext,
+    lowered: BuiltGraph,
+    model: &Model,
+    max_batch: usize,
+    keep: &[&str],
+    precision: Precision,
+) -> Result<Planned> {
+    let BuiltGraph {
+        graph,
+        weights,
+        pose,
+    } = lowered;
+    let mut kept = vec![pose];
+    for label in keep {
+        kept.push(graph.tensor_id(label)?);
+    }
+    let plan = graph.plan(&kept, precision);
+    let limit = ctx.max_binding_bytes();
+    let c = &model.config;
+    let per_frame = plan.largest_buffer_per_frame(c.input_height * c.input_width);
+    let fits = (limit / per_frame) as usize;
+    if fits == 0 {
+        return Err(Error::Gpu(format!(
+            "input {}×{} needs a {per_frame}-byte buffer per frame, above this adapter's \
+             max_storage_buffer_binding_size / max_buffer_size of {limit} bytes",
+            c.input_height, c.input_width
+        )));
+    }
+    // The fixed policy's texture (the tuner only offers kernels whose texture fits).
+    let texels = graph.texel_vec4s(&Picks::fixed(&graph));
+    let max_texels = Texels::max_vec4s(&ctx.limits);
+    let texels_fit = match texels {
+        0 => usize::MAX,
+        t => (max_texels / t) as usize,
+    };
+    if texels_fit == 0 {
+        return Err(Error::Gpu(format!(
+            "input {}×{} needs {texels} texels per frame for the kernels that read a texture, \
+             above this adapter's {max_texels}; choose another {GEMM_VARIANT_ENV}",
+            c.input_height, c.input_width
+        )));
+    }
+    Ok(Planned {
+        graph,
+        weights,
+        pose,
+        kept,
+        plan,
+        capacity: max_batch.max(1).min(fits).min(texels_fit),
+        config: c.clone(),
+        precision,
+    })
+}

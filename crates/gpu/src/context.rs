@@ -1,0 +1,495 @@
+//! The wgpu device: adapter choice, limits, and the plain buffer helpers everything else uses.
+
+use crate::precision::Precision;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, OnceLock};
+use thermalloc_core::error::{Error, Result};
+use wgpu::util::DeviceExt;
+
+/// The environment variable that picks an adapter by a substring of its name.
+pub const ADAPTER_ENV: &str = "THERMALLOC_ADAPTER";
+/// Bytes: lowers the storage-binding and buffer-size limits the engine plans with below the
+/// adapter's, so that how batches are capped and split can be seen (and tested) cheaply on
+/// any adapter.
+pub const MAX_BINDING_ENV: &str = "THERMALLOC_MAX_BINDING_BYTES";
+
+/// The adapter's limits, the binding and buffer sizes lowered to `THERMALLOC_MAX_BINDING_BYTES`
+/// where it is set.
+fn limits_with_env(mut limits: wgpu::Limits) -> Result<wgpu::Limits> {
+    let Some(text) = std::env::var(MAX_BINDING_ENV)
+        .ok()
+        .filter(|s| !s.is_empty())
+    else {
+        return Ok(limits);
+    };
+    let bytes: u64 = match text.parse() {
+        Ok(b) if b >= 256 => b,
+        _ => {
+            return Err(Error::Invalid(format!(
+                "{MAX_BINDING_ENV}={text:?}: expected a number of bytes, at least 256"
+            )))
+        }
+    };
+    // A binding's size is a multiple of 4.
+    limits.max_storage_buffer_binding_size = bytes.min(limits.max_storage_buffer_binding_size) & !3;
+    limits.max_buffer_size = limits.max_buffer_size.min(bytes);
+    Ok(limits)
+}
+
+const NO_ADAPTER_HELP: &str =
+    "no GPU adapter found (Vulkan, Metal or DX12). On Linux without a GPU, \
+install the Mesa software rasteriser: `apt-get install mesa-vulkan-drivers` (lavapipe), \
+or run with `--backend cpu`.";
+
+pub struct GpuContext {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: wgpu::AdapterInfo,
+    pub limits: wgpu::Limits,
+    pub features: wgpu::Features,
+    /// The first validation or out-of-memory error the device raised, kept until read.
+    errors: Arc<Mutex<Option<String>>>,
+    /// Why the device was lost, once it is: every later call fails with it.
+    lost: Arc<Mutex<Option<String>>>,
+    /// GPU objects made through this context, so tests can check that running frames makes none.
+    pub created: Created,
+    /// The driver's pipeline cache and the file it is kept in, where the adapter has one.
+    pipeline_cache: OnceLock<(wgpu::PipelineCache, PathBuf)>,
+}
+
+/// Counts of the GPU objects made through a context.
+#[derive(Debug, Default)]
+pub struct Created {
+    pub buffers: std::sync::atomic::AtomicUsize,
+    pub bind_groups: std::sync::atomic::AtomicUsize,
+    pub pipelines: std::sync::atomic::AtomicUsize,
+}
+
+impl Created {
+    pub(crate) fn count(counter: &std::sync::atomic::AtomicUsize) {
+        counter.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// (buffers, bind groups, pipelines) so far.
+    pub fn snapshot(&self) -> (usize, usize, usize) {
+        use std::sync::atomic::Ordering::Relaxed;
+        (
+            self.buffers.load(Relaxed),
+            self.bind_groups.load(Relaxed),
+            self.pipelines.load(Relaxed),
+        )
+    }
+}
+
+fn backends() -> wgpu::Backends {
+    wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12
+}
+
+/// An adapter of this machine, as [`list_adapters`] numbers them.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct AdapterListing {
+    /// Its position in wgpu's enumeration: what `adapter_index` selects.
+    pub index: usize,
+    pub name: String,
+    /// "Vulkan", "Metal" or "Dx12".
+    pub backend: String,
+    /// "DiscreteGpu", "IntegratedGpu", "VirtualGpu", "Cpu" or "Other".
+    pub device_type: String,
+}
+
+/// The instance every adapter is enumerated and opened through, so that `list_adapters`'
+/// numbering is the one `GpuContext::new` takes.
+fn instance() -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.backends = backends();
+    wgpu::Instance::new(desc)
+}
+
+/// Every adapter on this machine, in the order `adapter_index` counts them.
+pub fn list_adapters() -> Vec<AdapterListing> {
+    pollster::block_on(instance().enumerate_adapters(backends()))
+        .iter()
+        .enumerate()
+        .map(|(index, a)| {
+            let i = a.get_info();
+            AdapterListing {
+                index,
+                name: i.name,
+                backend: format!("{:?}", i.backend),
+                device_type: format!("{:?}", i.device_type),
+            }
+        })
+        .collect()
+}
+
+/// The adapter `find` picks among every adapter's name, or an error saying what is missing
+/// (`missing` of the names) and what there is.
+fn pick_adapter(
+    instance: &wgpu::Instance,
+    find: impl FnOnce(&[String]) -> Option<usize>,
+    missing: impl FnOnce(&[String]) -> String,
+) -> Result<wgpu::Adapter> {
+    let mut all = pollster::block_on(instance.enumerate_adapters(backends()));
+    let names: Vec<String> = all.iter().map(|a| a.get_info().name).collect();
+    match find(&names) {
+        Some(at) => Ok(all.swap_remove(at)),
+        None if names.is_empty() => Err(Error::NoAdapter(NO_ADAPTER_HELP.to_string())),
+        None => Err(Error::NoAdapter(format!(
+            "{}; found {names:?}",
+            missing(&names)
+        ))),
+    }
+}
+
+impl GpuContext {
+    /// Opens the adapter named by `wanted` (a substring), or the `index`-th of
+    /// [`list_adapters`], else `THERMALLOC_ADAPTER`, else the highest-performance one.
+    pub fn new(wanted: Option<&str>, index: Option<usize>) -> Result<GpuContext> {
+        let instance = instance();
+        let wanted = wanted.map(str::to_string).or_else(|| match index {
+            Some(_) => None,
+            None => std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty()),
+        });
+        let adapter = match (&wanted, index) {
+            (Some(name), Some(i)) => {
+                return Err(Error::Invalid(format!(
+                    "both an adapter name ({name:?}) and an adapter index ({i}) given: give one"
+                )))
+            }
+            (None, None) => {
+                pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+                    power_preference: wgpu::PowerPreference::HighPerformance,
+                    ..Default::default()
+                }))
+                .map_err(|_| Error::NoAdapter(NO_ADAPTER_HELP.to_string()))?
+            }
+            (Some(name), None) => {
+                let wanted = name.to_lowercase();
+                pick_adapter(
+                    &instance,
+                    |names| {
+                        names
+                            .iter()
+                            .position(|n| n.to_lowercase().contains(&wanted))
+                    },
+                    |_| format!("no adapter matches {ADAPTER_ENV}={name:?}"),
+                )?
+            }
+            (None, Some(i)) => pick_adapter(
+                &instance,
+                |names| (i < names.len()).then_some(i),
+                |names| format!("adapter index {i} is past the {} adapters", names.len()),
+            )?,
+        };
+        let info = adapter.get_info();
+        let limits = limits_with_env(adapter.limits())?;
+        // Timestamps where the adapter has them, for `bench --profile`; f16 for that precision.
+        let features = adapter.features()
+            & (wgpu::Features::TIMESTAMP_QUERY
+                | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES
+                | wgpu::Features::SUBGROUP
+                | wgpu::Features::SHADER_F16
+                | wgpu::Features::PIPELINE_CACHE);
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("thermalloc"),
+            required_features: features,
+            required_limits: limits.clone(),
+            ..Default::default()
+        }))
+        .map_err(|e| Error::Gpu(format!("cannot open {}: {e}", info.name)))?;
+        let errors: Arc<Mutex<Option<String>>> = Arc::default();
+        let sink = errors.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            let mut slot = sink.lock().unwrap_or_else(|p| p.into_inner());
+            slot.get_or_insert_with(|| e.to_string());
+        }));
+        let lost: Arc<Mutex<Option<String>>> = Arc::default();
+        let lost_sink = lost.clone();
+        device.set_device_lost_callback(move |reason, message| {
+            let mut slot = lost_sink.lock().unwrap_or_else(|p| p.into_inner());
+            *slot = Some(format!(
+                "the GPU device was lost ({reason:?}): {message}; build a new engine"
+            ));
+        });
+        Ok(GpuContext {
+            device,
+            queue,
+            info,
+            limits,
+            features,
+            errors,
+            lost,
+            created: Created::default(),
+            pipeline_cache: OnceLock::new(),
+        })
+    }
+
+    /// Opens the driver's pipeline cache kept in `dir` (where the adapter has one), so that
+    /// pipelines compiled before, by this or an earlier process, are not compiled again.
+    pub fn open_pipeline_cache(&self, dir: &Path) {
+        if !self.features.contains(wgpu::Features::PIPELINE_CACHE) {
+            return;
+        }
+        let Some(name) = wgpu::util::pipeline_cache_key(&self.info) else {
+            return;
+        };
+        let file = dir.join(name);
+        let data = std::fs::read(&file).ok();
+        // SAFETY: the data is what `get_data` wrote for an adapter of this cache key, and
+        // `fallback` makes the driver start empty when it rejects it.
+        let cache = unsafe {
+            self.device
+                .create_pipeline_cache(&wgpu::PipelineCacheDescriptor {
+                    label: Some("thermalloc"),
+                    data: data.as_deref(),
+                    fallback: true,
+                })
+        };
+        let _ = self.pipeline_cache.set((cache, file));
+    }
+
+    /// The open pipeline cache, for pipeline creation.
+    pub fn pipeline_cache(&self) -> Option<&wgpu::PipelineCache> {
+        self.pipeline_cache.get().map(|(c, _)| c)
+    }
+
+    /// Writes the pipeline cache back to its file (whole or not at all).
+    pub fn save_pipeline_cache(&self) -> Result<()> {
+        match self.pipeline_cache.get() {
+            Some((cache, file)) => match cache.get_data() {
+                Some(data) => {
+                    if let Some(dir) = file.parent() {
+                        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+                    }
+                    thermalloc_core::files::write_atomically(file, &data)
+                }
+                None => Ok(()),
+            },
+            None => Ok(()),
+        }
+    }
+
+    /// Waits for one submission.
+    pub fn wait_for(&self, submission: wgpu::SubmissionIndex) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::Wait {
+                submission_index: Some(submission),
+                timeout: None,
+            })
+            .map_err(|e| Error::Gpu(format!("waiting for the GPU: {e}")))?;
+        self.check()
+    }
+
+    /// The first `count` ticks of a timestamp query set, once written.
+    pub fn read_timestamps(&self, queries: &wgpu::QuerySet, count: usize) -> Result<Vec<u64>> {
+        // Profiling and tuning only: these two are made per call, on purpose.
+        let resolved = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("timestamps"),
+            size: 8 * count as u64,
+            usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        let readback = self.readback_buffer("timestamps", 2 * count);
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        enc.resolve_query_set(queries, 0..count as u32, &resolved, 0);
+        enc.copy_buffer_to_buffer(&resolved, 0, &readback, 0, 8 * count as u64);
+        self.queue.submit([enc.finish()]);
+        let words = self.read_mapped(&readback, 2 * count)?;
+        Ok(words
+            .chunks_exact(2)
+            .map(|w| w[0].to_bits() as u64 | ((w[1].to_bits() as u64) << 32))
+            .collect())
+    }
+
+    /// Whether per-dispatch GPU timestamps can be taken.
+    pub fn has_timestamps(&self) -> bool {
+        self.features.contains(
+            wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES,
+        )
+    }
+
+    /// Whether subgroup operations exist with at least `lanes` lanes per subgroup.
+    pub fn has_subgroups_of(&self, lanes: u32) -> bool {
+        self.features.contains(wgpu::Features::SUBGROUP) && self.info.subgroup_min_size >= lanes
+    }
+
+    /// Err, naming the missing feature, unless kernels can store numbers in `precision`.
+    pub fn supports(&self, precision: Precision) -> Result<()> {
+        if self.features.contains(precision.feature()) {
+            Ok(())
+        } else {
+            Err(Error::Unsupported(format!(
+                "{} precision needs the adapter feature SHADER_F16, which {} lacks; use f32",
+                precision.name(),
+                self.adapter_name()
+            )))
+        }
+    }
+
+    /// "name (backend)": what the benchmarks and errors report.
+    pub fn adapter_name(&self) -> String {
+        format!("{} ({:?})", self.info.name, self.info.backend)
+    }
+
+    /// Err once the device is lost.
+    pub fn check_alive(&self) -> Result<()> {
+        match self.lost.lock().unwrap_or_else(|p| p.into_inner()).as_ref() {
+            Some(why) => Err(Error::Gpu(why.clone())),
+            None => Ok(()),
+        }
+    }
+
+    /// The error the device raised since the last check (or its loss), as an `Err`.
+    pub fn check(&self) -> Result<()> {
+        self.check_alive()?;
+        let mut slot = self.errors.lock().unwrap_or_else(|p| p.into_inner());
+        match slot.take() {
+            Some(e) => Err(Error::Gpu(e)),
+            None => Ok(()),
+        }
+    }
+
+    /// The largest buffer one binding may see.
+    pub fn max_binding_bytes(&self) -> u64 {
+        self.limits
+            .max_storage_buffer_binding_size
+            .min(self.limits.max_buffer_size)
+    }
+
+    /// A buffer holding `data`, bindable as storage or (when small) as a uniform buffer.
+    pub fn storage(&self, label: &str, data: &[f32]) -> wgpu::Buffer {
+        self.storage_as(label, data, Precision::F32)
+    }
+
+    /// As `storage`, the numbers stored in `precision`.
+    pub fn storage_as(&self, label: &str, data: &[f32], precision: Precision) -> wgpu::Buffer {
+        // A zero-sized binding is invalid: empty data gets one element.
+        let data: &[f32] = if data.is_empty() { &[0.0] } else { data };
+        Created::count(&self.created.buffers);
+        self.device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: &precision.encode(data),
+                usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::UNIFORM
+                    | wgpu::BufferUsages::COPY_DST
+                    | wgpu::BufferUsages::COPY_SRC,
+            })
+    }
+
+    pub fn empty_storage(&self, label: &str, floats: usize) -> wgpu::Buffer {
+        self.empty_bytes(label, floats * 4)
+    }
+
+    /// Fills a buffer with all-ones bytes: NaN in f32 and in f16, so that whatever a kernel
+    /// leaves unwritten fails a comparison.
+    pub fn poison(&self, buffer: &wgpu::Buffer) {
+        let nan = vec![0xffu8; buffer.size() as usize];
+        self.queue.write_buffer(buffer, 0, &nan);
+    }
+
+    /// An uninitialised storage buffer of at least `bytes` (whole 16-byte vec4s, at least one).
+    pub fn empty_bytes(&self, label: &str, bytes: usize) -> wgpu::Buffer {
+        Created::count(&self.created.buffers);
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: bytes.max(1).next_multiple_of(16) as u64,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_DST
+                | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        })
+    }
+
+    pub fn uniform(&self, label: &str, bytes: &[u8]) -> wgpu::Buffer {
+        Created::count(&self.created.buffers);
+        self.device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: bytes,
+                usage: wgpu::BufferUsages::UNIFORM,
+            })
+    }
+
+    pub fn readback_buffer(&self, label: &str, floats: usize) -> wgpu::Buffer {
+        Created::count(&self.created.buffers);
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: (floats.max(1) * 4) as u64,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        })
+    }
+
+    /// Waits for the queue and reads the first `floats` numbers of a MAP_READ buffer.
+    pub fn read_mapped(&self, buffer: &wgpu::Buffer, floats: usize) -> Result<Vec<f32>> {
+        self.read_mapped_after(buffer, floats, None)
+    }
+
+    /// As `read_mapped`, waiting only for `submission` (None: everything submitted), so that
+    /// later submissions keep the GPU busy meanwhile.
+    pub fn read_mapped_after(
+        &self,
+        buffer: &wgpu::Buffer,
+        floats: usize,
+        submission: Option<wgpu::SubmissionIndex>,
+    ) -> Result<Vec<f32>> {
+        let slice = buffer.slice(..(floats.max(1) * 4) as u64);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.device
+            .poll(wgpu::PollType::Wait {
+                submission_index: submission,
+                timeout: None,
+            })
+            .map_err(|e| {
+                // A lost device fails the submission; its loss, reported once the device has
+                // been polled, is the more useful message.
+                let _ = self.device.poll(wgpu::PollType::Poll);
+                match self.check_alive() {
+                    Err(lost) => lost,
+                    Ok(()) => Error::Gpu(format!("waiting for the GPU: {e}")),
+                }
+            })?;
+        let mapped = rx
+            .recv()
+            .map_err(|_| Error::Gpu("the map callback never ran".into()))?;
+        if let Err(e) = mapped {
+            // A lost device is the likely cause, and the more useful message.
+            self.check_alive()?;
+            return Err(Error::Gpu(format!("reading results back: {e}")));
+        }
+        let out = {
+            let view = slice
+                .get_mapped_range()
+                .map_err(|e| Error::Gpu(format!("reading results back: {e}")))?;
+            bytemuck::cast_slice::<u8, f32>(&view)[..floats].to_vec()
+        };
+        buffer.unmap();
+        self.check()?;
+        Ok(out)
+    }
+
+    /// Copies a storage buffer back to the CPU (tests and tools; the engine reads only poses).
+    pub fn read(&self, buffer: &wgpu::Buffer, floats: usize) -> Result<Vec<f32>> {
+        self.read_as(buffer, floats, Precision::F32)
+    }
+
+    /// As `read`, for a buffer of numbers stored in `precision`.
+    pub fn read_as(
+        &self,
+        buffer: &wgpu::Buffer,
+        count: usize,
+        precision: Precision,
+    ) -> Result<Vec<f32>> {
+        let words = (count * precision.bytes()).div_ceil(4);
+        let staging = self.readback_buffer("readback", words);
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        enc.copy_buffer_to_buffer(buffer, 0, &staging, 0, (words.max(1) * 4) as u64);
+        self.queue.submit([enc.finish()]);
+        let raw = self.read_mapped(&staging, words)?;
+        Ok(precision.decode(bytemuck::cast_slice(&raw), count))
+    }
+}

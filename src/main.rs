@@ -1,0 +1,83 @@
+//! The `thermalloc` command line: one file per command, each on the library's front door.
+
+mod bench;
+mod demo;
+mod engine_args;
+mod eval;
+mod filter_args;
+mod fixtures;
+mod infer;
+mod info;
+mod input_size;
+mod plot;
+mod preprocess;
+mod stream;
+mod synth;
+mod tune;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "thermalloc",
+    version,
+    about = "ThermalLoc thermal-camera relocalization on any GPU"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the pose of each frame as CSV: frame,x,y,z,qw,qx,qy,qz.
+    Infer(infer::Args),
+    /// What a weights file holds: naming, config, tokens, parameters, FLOPs, memory, batch limits.
+    Info(info::Args),
+    /// Frames per second and GFLOP/s: warm-up, then timed batches (rotating and same inputs).
+    Bench(bench::Args),
+    /// The paper's error table on datasets (a poses.csv folder or the STheReO layout), with
+    /// predictions.csv, errors.csv, summary.json and trajectory.png.
+    Eval(eval::Args),
+    /// A synthetic thermal sequence: a procedural town seen from a moving camera, 16-bit PNGs
+    /// (14-bit values) and poses.csv.
+    Synth(synth::Args),
+    /// The raw frame (on the 8-bit scale) and the preprocessed one side by side, to tune the
+    /// preprocessing; the flags override the file's config.
+    Preprocess(preprocess::Args),
+    /// Make a short synthetic sequence, run the bundled model on it, print the table and the
+    /// throughput, and write the plot.
+    Demo(demo::Args),
+    /// Poses of a live raw camera stream (gray16le or gray8 frames back to back, as ffmpeg or
+    /// GStreamer write them), one line per frame as each is computed.
+    Stream(stream::Args),
+    /// Write the deterministic fixtures (tiny weights and frames) into a directory.
+    Fixtures(fixtures::Args),
+    /// Time every kernel variant of the model's graph on this adapter and fill the timing cache.
+    Tune(tune::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    thermalloc::give_mesa_a_runtime_dir();
+    let result = match cli.command {
+        Command::Infer(a) => infer::run(a),
+        Command::Info(a) => info::run(a),
+        Command::Bench(a) => bench::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Synth(a) => synth::run(a),
+        Command::Preprocess(a) => preprocess::run(a),
+        Command::Demo(a) => demo::run(a),
+        Command::Fixtures(a) => fixtures::run(a),
+        Command::Tune(a) => tune::run(a),
+        Command::Stream(a) => stream::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("thermalloc: error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -1,0 +1,218 @@
+//! Frames as values: `data::open` gives references that name their frame's place (a bag's
+//! message, a recording's byte range) and load it alone, with no state kept in the process.
+//! Bags here are MCAPs written with the `mcap` crate, of `sensor_msgs/msg/Image` in CDR.
+
+use crate::common;
+
+use common::*;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use thermalloc::data::frame::Pixels;
+use thermalloc::data::{open, FrameRef, OpenOptions, Origin};
+use thermalloc::Frame;
+
+/// A mono16 `sensor_msgs/msg/Image` in little-endian CDR.
+fn image_cdr(sec: i32, frame: &Frame) -> Vec<u8> {
+    let Pixels::Sixteen(pixels) = &frame.pixels else {
+        panic!("a 16-bit frame")
+    };
+    let mut out = vec![0, 1, 0, 0];
+    let align = |out: &mut Vec<u8>, n: usize| {
+        while !(out.len() - 4).is_multiple_of(n) {
+            out.push(0);
+        }
+    };
+    let string = |out: &mut Vec<u8>, s: &str| {
+        out.extend((s.len() as u32 + 1).to_le_bytes());
+        out.extend(s.as_bytes());
+        out.push(0);
+    };
+    out.extend(sec.to_le_bytes());
+    out.extend(7u32.to_le_bytes());
+    string(&mut out, "thermal");
+    align(&mut out, 4);
+    out.extend((frame.height as u32).to_le_bytes());
+    out.extend((frame.width as u32).to_le_bytes());
+    string(&mut out, "mono16");
+    out.push(0); // is_bigendian
+    align(&mut out, 4);
+    out.extend((frame.width as u32 * 2).to_le_bytes());
+    out.extend((pixels.len() as u32 * 2).to_le_bytes());
+    for p in pixels {
+        out.extend(p.to_le_bytes());
+    }
+    out
+}
+
+/// An MCAP (profile ros2) with one Image topic per entry, its frames stamped 1, 2, 3, … s.
+fn write_bag(path: &Path, topics: &[(&str, &[Frame])]) {
+    let file = std::fs::File::create(path).unwrap();
+    let mut w = mcap::WriteOptions::new()
+        .profile("ros2")
+        .create(std::io::BufWriter::new(file))
+        .unwrap();
+    let schema = w
+        .add_schema("sensor_msgs/msg/Image", "ros2msg", b"")
+        .unwrap();
+    for (topic, frames) in topics {
+        let channel = w
+            .add_channel(schema, topic, "cdr", &BTreeMap::new())
+            .unwrap();
+        for (i, frame) in frames.iter().enumerate() {
+            let time = (i as u64 + 1) * 1_000_000_000;
+            let header = mcap::records::MessageHeader {
+                channel_id: channel,
+                sequence: i as u32,
+                log_time: time,
+                publish_time: time,
+            };
+            w.write_to_known_channel(&header, &image_cdr(i as i32 + 1, frame))
+                .unwrap();
+        }
+    }
+    w.finish().unwrap();
+}
+
+fn frames(n: usize, seed: u64) -> Vec<Frame> {
+    (0..n as u64)
+        .map(|i| thermalloc::data::frame::synthetic_frame(40, 30, true, seed + i))
+        .collect()
+}
+
+fn on(topic: &str) -> OpenOptions {
+    OpenOptions {
+        image_topic: Some(topic.into()),
+    }
+}
+
+#[test]
+fn a_bag_read_on_each_of_two_image_topics_gives_each_topic_s_frames() {
+    let dir = temp_dir("sources-two-topics");
+    let bag = dir.join("two.mcap");
+    let (left, right) = (frames(3, 10), frames(4, 20));
+    write_bag(&bag, &[("/left", &left), ("/right", &right)]);
+    // Both opened before either is loaded: each reference says which topic it is.
+    let inputs = [bag.clone()];
+    let left_refs = open(&inputs, &on("/left")).unwrap();
+    let right_refs = open(&inputs, &on("/right")).unwrap();
+    for (refs, want) in [(&left_refs, &left), (&right_refs, &right)] {
+        for (i, (r, frame)) in pairs(refs, want).enumerate() {
+            assert_eq!(r.name, format!("{}#{i}", bag.display()));
+            assert_eq!(r.stamp.map(|s| s.sec), Some(i as i32 + 1));
+            assert_eq!(r.load().unwrap(), *frame, "{}", r.name);
+        }
+    }
+    let e = open(&inputs, &OpenOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("2 image topics") && e.contains("/left, /right"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_bag_frame_s_reference_loads_in_a_fresh_process_from_its_json() {
+    let dir = temp_dir("sources-json");
+    let bag = dir.join("run.mcap");
+    let want = frames(5, 40);
+    write_bag(&bag, &[("/thermal", &want)]);
+    let refs = open(std::slice::from_ref(&bag), &OpenOptions::default()).unwrap();
+    let Origin::Bag(message) = &refs[3].origin else {
+        panic!("{:?}", refs[3].origin)
+    };
+    assert_eq!((message.topic.as_str(), message.index), ("/thermal", 3));
+    // What another process gets: the JSON alone, loaded by a new binary's run.
+    let json = refs[3].to_json();
+    assert_eq!(FrameRef::from_json(&json).unwrap(), refs[3]);
+    let out = std::process::Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "sources::load_the_reference_given", "--ignored"])
+        .args(["--nocapture"])
+        .env("THERMALLOC_TEST_REF", &json)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stdout) + String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && said.contains("1 passed"), "{said}");
+    let Pixels::Sixteen(pixels) = &want[3].pixels else {
+        unreachable!()
+    };
+    let sum: u64 = pixels.iter().map(|&p| p as u64).sum();
+    assert!(said.contains(&format!("loaded 40x30, sum {sum}")), "{said}");
+    let e = FrameRef::from_json("{\"origin\": 3}")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("not a frame reference"), "{e}");
+}
+
+#[test]
+#[ignore = "run by a_bag_frame_s_reference_loads_in_a_fresh_process_from_its_json"]
+fn load_the_reference_given() {
+    let json = std::env::var("THERMALLOC_TEST_REF").expect("THERMALLOC_TEST_REF");
+    let frame = FrameRef::from_json(&json).unwrap().load().unwrap();
+    let Pixels::Sixteen(pixels) = &frame.pixels else {
+        panic!("16-bit")
+    };
+    let sum: u64 = pixels.iter().map(|&p| p as u64).sum();
+    println!("loaded {}x{}, sum {sum}", frame.width, frame.height);
+}
+
+fn resident_kib() -> u64 {
+    let status = std::fs::read_to_string("/proc/self/status").expect("Linux /proc");
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .expect("VmRSS in /proc/self/status")
+}
+
+/// Memory in a process of its own: the suite's other tests would move it.
+#[test]
+fn memory_after_reading_twenty_bags_stays_flat() {
+    let out = std::process::Command::new(std::env::current_exe().unwrap())
+        .args([
+            "--exact",
+            "sources::twenty_bags_alone",
+            "--ignored",
+            "--nocapture",
+        ])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stdout) + String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && said.contains("1 passed"), "{said}");
+    for line in said.lines().filter(|l| l.starts_with("bags:")) {
+        eprintln!("{line}");
+    }
+}
+
+#[test]
+#[ignore = "run by memory_after_reading_twenty_bags_stays_flat, in a process of its own"]
+fn twenty_bags_alone() {
+    let dir = temp_dir("sources-twenty-bags");
+    // 20 bags of 12 frames of 320×240 16-bit: 1.8 MiB of pixels each, 37 MiB in all.
+    let bags: Vec<PathBuf> = (0..20)
+        .map(|b| {
+            let frames: Vec<Frame> = (0..12)
+                .map(|i| thermalloc::data::frame::synthetic_frame(320, 240, true, b * 100 + i))
+                .collect();
+            let path = dir.join(format!("bag{b:02}.mcap"));
+            write_bag(&path, &[("/thermal", &frames)]);
+            path
+        })
+        .collect();
+    let read = |bag: &PathBuf| {
+        let refs = open(std::slice::from_ref(bag), &OpenOptions::default()).unwrap();
+        let frames: Vec<Frame> = refs.iter().map(|r| r.load().unwrap()).collect();
+        assert_eq!(frames.len(), 12);
+    };
+    read(&bags[0]);
+    read(&bags[0]);
+    let after_one = resident_kib();
+    bags.iter().for_each(read);
+    let after_all = resident_kib();
+    println!("bags: {after_one} KiB after one bag, {after_all} KiB after twenty");
+    // A process that kept each bag's frames would hold 35 MiB more.
+    assert!(
+        after_all < after_one + 8 * 1024,
+        "resident memory grew from {after_one} to {after_all} KiB over 20 bags"
+    );
+}
