@@ -288,12 +288,6 @@ pub fn render_stream(r: &StreamBench) -> String {
     )
 }
 
-/// The nearest-rank percentile of sorted values.
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[i]
-}
-
 /// One timed call: its wall seconds and the frames it ran.
 type Call = (f64, usize);
 
@@ -314,7 +308,7 @@ fn timing(calls: &[Call], gflop: f64) -> Timing {
     Timing {
         frames_per_second: 1e3 / median,
         ms_per_frame_median: median,
-        ms_per_frame_p90: percentile(&per_frame, 0.9),
+        ms_per_frame_p90: thermalloc::pose::metrics::percentile(&per_frame, 0.9),
         gflops_per_second: gflop * 1e3 / median,
         batches: calls.len(),
         frames_timed: calls.iter().map(|c| c.1).sum(),

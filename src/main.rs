@@ -58,9 +58,27 @@ enum Command {
     Tune(tune::Args),
 }
 
+/// The library reports through `log`; the command line prints its crates' messages on stderr
+/// (`THERMALLOC_LOG` as `RUST_LOG` sets other levels and crates, e.g. `wgpu_core=warn`).
+fn print_the_library_s_messages() {
+    use std::io::Write;
+    env_logger::Builder::new()
+        .filter_level(log::LevelFilter::Off)
+        .filter_module("thermalloc", log::LevelFilter::Info)
+        .parse_env("THERMALLOC_LOG")
+        .format(|out, record| match record.level() {
+            log::Level::Error | log::Level::Warn => {
+                writeln!(out, "thermalloc: warning: {}", record.args())
+            }
+            _ => writeln!(out, "thermalloc: {}", record.args()),
+        })
+        .init();
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     thermalloc::give_mesa_a_runtime_dir();
+    print_the_library_s_messages();
     let result = match cli.command {
         Command::Infer(a) => infer::run(a),
         Command::Info(a) => info::run(a),

@@ -7,7 +7,7 @@ use common::*;
 use thermalloc::data::frame::synthetic_frame;
 use thermalloc::{Config, Engine, EngineOptions, Frame};
 use thermalloc_fixtures::{random_model, tiny_config, TINY_SEED};
-use thermalloc_gpu::GpuEngine;
+use thermalloc_gpu::Runtime;
 
 #[test]
 fn an_input_too_large_for_the_adapter_names_the_limit() {
@@ -17,7 +17,7 @@ fn an_input_too_large_for_the_adapter_names_the_limit() {
         ..tiny_config()
     };
     let model = random_model(&config, 1);
-    let err = GpuEngine::new(gpu(), &model, 1)
+    let err = Runtime::new(gpu(), &model, 1)
         .err()
         .expect("8192×8192 exceeds lavapipe's 128 MiB bindings");
     let msg = err.to_string();
@@ -31,12 +31,12 @@ fn an_input_too_large_for_the_adapter_names_the_limit() {
 fn a_lost_device_is_an_error_and_a_new_engine_works() {
     let model = random_model(&tiny_config(), TINY_SEED);
     let frames = vec![synthetic_frame(96, 64, true, 3)];
-    let mut engine = GpuEngine::new(gpu(), &model, 1).unwrap();
+    let mut engine = Runtime::new(gpu(), &model, 1).unwrap();
     let before = engine.infer(&frames).unwrap();
     engine.ctx.device.destroy();
     let msg = engine.infer(&frames).unwrap_err().to_string();
     assert!(msg.contains("lost"), "{msg}");
-    let again = GpuEngine::new(gpu(), &model, 1)
+    let again = Runtime::new(gpu(), &model, 1)
         .unwrap()
         .infer(&frames)
         .unwrap();
@@ -74,7 +74,7 @@ fn the_engine_can_be_shared_behind_a_lock() {
 #[test]
 fn batches_past_the_binding_limit_are_split_and_a_frame_past_it_is_refused() {
     let model = random_model(&tiny_config(), TINY_SEED);
-    let mut engine = GpuEngine::new(gpu(), &model, 8).unwrap();
+    let mut engine = Runtime::new(gpu(), &model, 8).unwrap();
     let limit = engine.ctx.max_binding_bytes() as usize / 4;
     // Two frames that each fit the limit but not together (lavapipe: 128 MiB, 33.5M floats).
     let (w, h) = (6000, limit / 6000 * 3 / 5);
@@ -151,7 +151,7 @@ fn f16_needs_shader_f16_and_the_gpu() {
     // An adapter without the feature, as the engine sees one.
     let mut ctx = gpu();
     ctx.features.remove(wgpu::Features::SHADER_F16);
-    let msg = GpuEngine::build(ctx, &model, 1, &[], Precision::F16, &off)
+    let msg = Runtime::build(ctx, &model, 1, &[], Precision::F16, &off)
         .err()
         .expect("f16 without SHADER_F16")
         .to_string();

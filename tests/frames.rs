@@ -9,7 +9,7 @@ use thermalloc::data::frame::MAX_FRAME_SIDE;
 use thermalloc::Frame;
 use thermalloc::FrameFile;
 use thermalloc_fixtures::{random_model, tiny_config, TINY_SEED};
-use thermalloc_gpu::GpuEngine;
+use thermalloc_gpu::Runtime;
 
 fn frame_error(path: &std::path::Path) -> String {
     Frame::load(path).unwrap_err().to_string()
@@ -57,7 +57,7 @@ fn bad_frames_say_what_was_expected() {
 fn a_constant_sixteen_bit_frame_has_a_defined_pose() {
     let model = random_model(&tiny_config(), TINY_SEED);
     let frames = vec![Frame::from_u16(96, 64, vec![9000; 96 * 64]).unwrap()];
-    let got = GpuEngine::new(gpu(), &model, 1)
+    let got = Runtime::new(gpu(), &model, 1)
         .unwrap()
         .infer(&frames)
         .unwrap();
@@ -115,7 +115,7 @@ fn a_bad_frame_stops_infer_or_is_skipped_with_keep_going() {
 fn a_tiff_frame_gives_the_pose_of_the_same_pixels_in_a_png() {
     let d = temp_dir("tiff");
     let model = random_model(&tiny_config(), TINY_SEED);
-    let mut engine = GpuEngine::new(gpu(), &model, 4).unwrap();
+    let mut engine = Runtime::new(gpu(), &model, 4).unwrap();
     for sixteen in [true, false] {
         let frame = synthetic_frame(90, 61, sixteen, 5);
         let (png, tiff) = (

@@ -44,6 +44,8 @@ const OWNED: &[(&str, &[&str])] = &[
     ("plotters", &["thermalloc-cli"]),
     ("indicatif", &["thermalloc-cli"]),
     ("dejavu", &["thermalloc-cli"]),
+    ("env_logger", &["thermalloc-cli"]),
+    ("pyo3-log", &["thermalloc-python"]),
     ("pyo3", &["thermalloc-python"]),
 ];
 

@@ -12,7 +12,7 @@ use thermalloc::{Backend, Engine, EngineOptions, Model};
 use thermalloc_cpu as cpu;
 use thermalloc_fixtures::FIXTURE_FRAMES;
 use thermalloc_fixtures::{random_model, tiny_config, TINY_SEED};
-use thermalloc_gpu::GpuEngine;
+use thermalloc_gpu::Runtime;
 
 fn tiny_file() -> std::path::PathBuf {
     fixtures_dir().join("tiny.safetensors")
@@ -69,7 +69,7 @@ fn fixture_poses_gpu_match_cpu_reference() {
 fn backbone_features_match_cpu_reference() {
     let model = Model::load(&tiny_file()).unwrap();
     let frames = fixture_frames();
-    let mut engine = GpuEngine::new_keeping(gpu(), &model, 4, &["input", "head"]).unwrap();
+    let mut engine = Runtime::new_keeping(gpu(), &model, 4, &["input", "head"]).unwrap();
     engine.infer(&frames).unwrap();
     let input = cpu::preprocess_batch(&frames, &model.config);
     let features = cpu::backbone(&model, &input);
@@ -119,7 +119,7 @@ fn preprocessing_matches_cpu_per_pixel() {
     ];
     for config in configs {
         let model = random_model(&config, 5);
-        let mut engine = GpuEngine::new_keeping(gpu(), &model, frames.len(), &["input"]).unwrap();
+        let mut engine = Runtime::new_keeping(gpu(), &model, frames.len(), &["input"]).unwrap();
         engine.infer(&frames).unwrap();
         let got = engine.read_tensor("input", frames.len()).unwrap();
         let (h, w) = (config.input_height, config.input_width);
@@ -140,7 +140,7 @@ fn a_batch_equals_its_frames_one_at_a_time() {
     let frames: Vec<Frame> = (0..5)
         .map(|i| synthetic_frame(96 + i, 64 + 2 * i, i % 2 == 0, i as u64))
         .collect();
-    let mut engine = GpuEngine::new(gpu(), &model, 8).unwrap();
+    let mut engine = Runtime::new(gpu(), &model, 8).unwrap();
     let batched = engine.infer(&frames).unwrap();
     let single: Vec<_> = frames
         .iter()
@@ -151,7 +151,7 @@ fn a_batch_equals_its_frames_one_at_a_time() {
         "a frame's pose must not depend on its batch"
     );
     // Split into submissions of 2: the same poses again.
-    let mut small = GpuEngine::new(gpu(), &model, 2).unwrap();
+    let mut small = Runtime::new(gpu(), &model, 2).unwrap();
     assert_eq!(small.capacity, 2);
     assert_eq!(small.infer(&frames).unwrap(), batched);
     let want = cpu::infer(&model, &frames);
@@ -161,7 +161,7 @@ fn a_batch_equals_its_frames_one_at_a_time() {
 #[test]
 fn activation_slots_are_reused() {
     let model = random_model(&tiny_config(), TINY_SEED);
-    let engine = GpuEngine::new(gpu(), &model, 1).unwrap();
+    let engine = Runtime::new(gpu(), &model, 1).unwrap();
     let tensors = engine.graph.tensors.len();
     let slots = engine.plan.slot_bytes.len();
     assert!(slots * 4 < tensors, "{slots} slots for {tensors} tensors");
@@ -201,7 +201,7 @@ fn activation_slots_are_reused() {
 #[test]
 fn running_frames_creates_no_gpu_objects() {
     let model = random_model(&tiny_config(), TINY_SEED);
-    let mut engine = GpuEngine::new(gpu(), &model, 4).unwrap();
+    let mut engine = Runtime::new(gpu(), &model, 4).unwrap();
     let frames: Vec<Frame> = (0..4)
         .map(|i| synthetic_frame(96, 64, i % 2 == 1, 60 + i as u64))
         .collect();

@@ -12,7 +12,7 @@ use thermalloc::model::{Naming, Neck};
 use thermalloc::{Config, FrameFile, Model};
 use thermalloc_cpu as cpu;
 use thermalloc_fixtures::{random_model, save, state_dict, tiny_config};
-use thermalloc_gpu::GpuEngine;
+use thermalloc_gpu::Runtime;
 
 /// Each system at a small size, by name.
 pub fn systems() -> Vec<(&'static str, Config)> {
@@ -121,7 +121,7 @@ fn every_system_runs_on_gpu_as_on_cpu() {
             (want[0].position - want[1].position).length() > 1e-3,
             "{name}: the frames must give different poses"
         );
-        let got = GpuEngine::new(gpu(), &loaded, 2)
+        let got = Runtime::new(gpu(), &loaded, 2)
             .unwrap()
             .infer(&frames)
             .unwrap();

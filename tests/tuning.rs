@@ -370,14 +370,14 @@ fn tuning_records_count_the_bytes_of_the_stored_precision() {
 fn tuning_picks_kernels_without_changing_the_lowered_graph() {
     use thermalloc_gpu::kernels::VariantPolicy;
     use thermalloc_gpu::lowering::build_graph;
-    use thermalloc_gpu::{GpuEngine, Precision};
+    use thermalloc_gpu::{Precision, Runtime};
     let dir = temp_dir("tune-stages");
     let model = random_model(&tiny_config(), TINY_SEED);
     let mut options = tuning(TuneMode::Full, &dir);
     options.slow_variant = Some("depthwise/vec4".into());
     let ctx = gpu();
     let lowered = build_graph(&model, VariantPolicy::for_adapter(&ctx).unwrap()).graph;
-    let mut engine = GpuEngine::build(ctx, &model, BATCH, &[], Precision::F32, &options).unwrap();
+    let mut engine = Runtime::build(ctx, &model, BATCH, &[], Precision::F32, &options).unwrap();
     let ran: Vec<(String, &str, &str)> = (engine.variants().into_iter())
         .map(|(label, family, variant)| (label.to_string(), family, variant))
         .collect();
@@ -398,4 +398,30 @@ fn tuning_picks_kernels_without_changing_the_lowered_graph() {
     assert!(slowed > 0, "the tiny model lowers no vec4 depthwise");
     let poses = engine.infer(&frames()).unwrap();
     assert_poses_close("tuned runtime", &poses, &reference(), 1e-4);
+}
+
+/// A variant forced by the environment is what runs with tuning on too: the tuner leaves that
+/// family alone (before, it timed every GEMM and ran its picks over `THERMALLOC_GEMM`).
+#[test]
+fn a_forced_variant_runs_whether_tuning_is_on_or_off() {
+    let dir = temp_dir("tune-forced");
+    for mode in ["full", "off"] {
+        let out = thermalloc()
+            .env("THERMALLOC_TUNE", mode)
+            .env("THERMALLOC_CACHE_DIR", &dir)
+            .env("THERMALLOC_GEMM", "vec4_narrow")
+            .args(["bench", "--weights"])
+            .arg(fixtures_dir().join("tiny.safetensors"))
+            .args(["--batch", "2", "--frames", "2", "--json"])
+            .output()
+            .unwrap();
+        assert_succeeded(&out);
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(v["tuning"], mode);
+        let gemm: Vec<&str> = (v["variants"]["gemm"].as_array().unwrap().iter())
+            .map(|n| n.as_str().unwrap())
+            .collect();
+        // vec4_narrow where the shape is a multiple of 4, the scalar tile elsewhere.
+        assert_eq!(gemm, ["vec4_narrow", "scalar"], "tuning {mode}");
+    }
 }

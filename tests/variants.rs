@@ -14,7 +14,7 @@ use thermalloc::model::Naming;
 use thermalloc::{Config, Model};
 use thermalloc_cpu as cpu;
 use thermalloc_fixtures::{random_model, save_with_metadata, state_dict, tiny_config};
-use thermalloc_gpu::GpuEngine;
+use thermalloc_gpu::Runtime;
 
 struct Variant {
     name: &'static str,
@@ -137,7 +137,7 @@ fn every_variant_runs_on_gpu_as_on_cpu() {
             v.name
         );
         let want = cpu::infer(&loaded, &frames);
-        let got = GpuEngine::new(gpu(), &loaded, 2)
+        let got = Runtime::new(gpu(), &loaded, 2)
             .unwrap()
             .infer(&frames)
             .unwrap();
@@ -165,9 +165,6 @@ fn tf_same_pads_differently_at_the_same_sizes() {
         (a[0].position - b[0].position).length() > 1e-3,
         "padding placement must matter"
     );
-    let got = GpuEngine::new(gpu(), &tf, 1)
-        .unwrap()
-        .infer(&frames)
-        .unwrap();
+    let got = Runtime::new(gpu(), &tf, 1).unwrap().infer(&frames).unwrap();
     assert_poses_close("tf_same", &got, &b, 1e-4);
 }

@@ -454,6 +454,8 @@ fn adapters(py: Python<'_>) -> PyResult<Vec<Bound<'_, PyDict>>> {
 
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    // The library's warnings (a stale timing cache, a variant dropped) go to Python's logging.
+    pyo3_log::init();
     m.add_class::<Engine>()?;
     m.add_function(wrap_pyfunction!(frames::decode, m)?)?;
     m.add_function(wrap_pyfunction!(frames::load, m)?)?;

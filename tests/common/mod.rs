@@ -143,10 +143,10 @@ impl Store<'_> {
         self.input("poisoned", &vec![f32::NAN; count])
     }
 
-    /// Runs one op on its own in this precision (see `PipelineCache::run`).
+    /// Runs one op on its own in this precision (see `Pipelines::run`).
     pub fn run(
         &self,
-        cache: &thermalloc_gpu::pipeline::PipelineCache,
+        cache: &thermalloc_gpu::pipeline::Pipelines,
         op: &dyn thermalloc_gpu::kernels::KernelOp,
         batch: thermalloc_gpu::kernels::Batch,
         buffers: &[&wgpu::Buffer],

@@ -16,7 +16,7 @@ use thermalloc_gpu::kernels::preprocess::{FrameInfo, PreOp, PreParams, PreStage}
 use thermalloc_gpu::kernels::squeeze_excite::{SeOp, SeParams, SeStage};
 use thermalloc_gpu::kernels::stem::{StemOp, StemParams};
 use thermalloc_gpu::kernels::{Act, Batch, Capabilities, KernelOp, VariantPolicy};
-use thermalloc_gpu::pipeline::{texels_for, PipelineCache, TexelInput};
+use thermalloc_gpu::pipeline::{texels_for, Pipelines, TexelInput};
 use thermalloc_gpu::{GpuContext, Precision};
 
 const BATCH: u32 = 8;
@@ -31,7 +31,7 @@ struct Case {
     compute_bound: bool,
 }
 
-fn time(c: &mut Criterion, ctx: &GpuContext, cache: &PipelineCache, case: Case) {
+fn time(c: &mut Criterion, ctx: &GpuContext, cache: &Pipelines, case: Case) {
     let op = case.op.as_ref();
     let pipeline = cache.get(ctx, &op.pipeline(), Precision::F32);
     let uniform = ctx.uniform(&case.name, &op.uniform(case.batch));
@@ -82,7 +82,7 @@ fn time(c: &mut Criterion, ctx: &GpuContext, cache: &PipelineCache, case: Case) 
 fn kernels(c: &mut Criterion) {
     let ctx =
         GpuContext::new(None, None).expect("a GPU adapter (apt-get install mesa-vulkan-drivers)");
-    let cache = PipelineCache::default();
+    let cache = Pipelines::default();
     let policy = VariantPolicy::for_adapter(&ctx).unwrap();
     let caps = Capabilities::of(&ctx);
     let buf = |n: usize| ctx.storage("bench", &vec![0.1f32; n]);

@@ -10,17 +10,17 @@ use crate::kernels::{Batch, VariantPolicy, GEMM_VARIANT_ENV};
 use crate::lowering::{build_graph, BuiltGraph};
 use crate::picks::Picks;
 use crate::precision::Precision;
-use crate::runtime::{GpuEngine, Planned};
+use crate::runtime::{Planned, Runtime};
 use crate::texels::Texels;
 use crate::tuning::{self, TuneMode, TuningOptions};
 use thermalloc_core::error::{Error, Result};
 use thermalloc_core::frame::synthetic_frame;
 use thermalloc_core::model::Model;
 
-impl GpuEngine {
+impl Runtime {
     /// An engine with the fixed variant policy (no tuning): what tests compare bit for bit.
-    pub fn new(ctx: GpuContext, model: &Model, max_batch: usize) -> Result<GpuEngine> {
-        GpuEngine::new_keeping(ctx, model, max_batch, &[])
+    pub fn new(ctx: GpuContext, model: &Model, max_batch: usize) -> Result<Runtime> {
+        Runtime::new_keeping(ctx, model, max_batch, &[])
     }
 
     /// As `new`, with the named tensors kept out of slot reuse so `read_tensor` can see them.
@@ -29,12 +29,12 @@ impl GpuEngine {
         model: &Model,
         max_batch: usize,
         keep: &[&str],
-    ) -> Result<GpuEngine> {
+    ) -> Result<Runtime> {
         let off = TuningOptions {
             mode: TuneMode::Off,
             ..Default::default()
         };
-        GpuEngine::build(ctx, model, max_batch, keep, Precision::F32, &off)
+        Runtime::build(ctx, model, max_batch, keep, Precision::F32, &off)
     }
 
     /// Every stage: the model lowered for the adapter's policy, planned for up to `max_batch`
@@ -46,21 +46,23 @@ impl GpuEngine {
         keep: &[&str],
         precision: Precision,
         tuning: &TuningOptions,
-    ) -> Result<GpuEngine> {
+    ) -> Result<Runtime> {
         ctx.supports(precision)?;
-        let lowered = build_graph(model, VariantPolicy::for_adapter(&ctx)?);
+        let policy = VariantPolicy::for_adapter(&ctx)?;
+        let lowered = build_graph(model, policy);
         let planned = plan(&ctx, lowered, model, max_batch, keep, precision)?;
         let batch = Batch::of(planned.capacity as u32);
-        let (picks, tuner) = tuning::select(&planned.graph, &ctx, batch, precision, tuning);
-        let mut engine = GpuEngine::allocate(ctx, planned, picks)?;
+        let (picks, tuner) =
+            tuning::select(&planned.graph, &ctx, batch, precision, &policy, tuning);
+        let mut engine = Runtime::allocate(ctx, planned, picks)?;
         if let Some(tuner) = tuner {
             let count = tuner.to_measure(tuning);
             if count > 0 {
                 let budget = tuning.budget.map_or("no limit".to_string(), |b| {
                     format!("{:.0} s", b.as_secs_f64())
                 });
-                eprintln!(
-                    "thermalloc: tuning {count} kernel choices on {} (budget {budget}; \
+                log::info!(
+                    "tuning {count} kernel choices on {} (budget {budget}; \
                      `thermalloc tune` tunes them all)",
                     engine.ctx.adapter_name()
                 );
@@ -76,7 +78,7 @@ impl GpuEngine {
             engine.adopt(picks)?;
             engine.tuning = Some(report);
         }
-        engine.ctx.save_pipeline_cache()?;
+        engine.ctx.save_driver_cache()?;
         engine.ctx.check()?;
         Ok(engine)
     }

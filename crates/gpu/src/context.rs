@@ -54,7 +54,7 @@ pub struct GpuContext {
     /// GPU objects made through this context, so tests can check that running frames makes none.
     pub created: Created,
     /// The driver's pipeline cache and the file it is kept in, where the adapter has one.
-    pipeline_cache: OnceLock<(wgpu::PipelineCache, PathBuf)>,
+    driver_cache: OnceLock<(wgpu::PipelineCache, PathBuf)>,
 }
 
 /// Counts of the GPU objects made through a context.
@@ -220,13 +220,13 @@ impl GpuContext {
             errors,
             lost,
             created: Created::default(),
-            pipeline_cache: OnceLock::new(),
+            driver_cache: OnceLock::new(),
         })
     }
 
     /// Opens the driver's pipeline cache kept in `dir` (where the adapter has one), so that
     /// pipelines compiled before, by this or an earlier process, are not compiled again.
-    pub fn open_pipeline_cache(&self, dir: &Path) {
+    pub fn open_driver_cache(&self, dir: &Path) {
         if !self.features.contains(wgpu::Features::PIPELINE_CACHE) {
             return;
         }
@@ -245,17 +245,17 @@ impl GpuContext {
                     fallback: true,
                 })
         };
-        let _ = self.pipeline_cache.set((cache, file));
+        let _ = self.driver_cache.set((cache, file));
     }
 
     /// The open pipeline cache, for pipeline creation.
-    pub fn pipeline_cache(&self) -> Option<&wgpu::PipelineCache> {
-        self.pipeline_cache.get().map(|(c, _)| c)
+    pub fn driver_cache(&self) -> Option<&wgpu::PipelineCache> {
+        self.driver_cache.get().map(|(c, _)| c)
     }
 
     /// Writes the pipeline cache back to its file (whole or not at all).
-    pub fn save_pipeline_cache(&self) -> Result<()> {
-        match self.pipeline_cache.get() {
+    pub fn save_driver_cache(&self) -> Result<()> {
+        match self.driver_cache.get() {
             Some((cache, file)) => match cache.get_data() {
                 Some(data) => {
                     if let Some(dir) = file.parent() {

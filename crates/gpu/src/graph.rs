@@ -82,7 +82,11 @@ impl Graph {
     }
 
     /// A tensor stored as f32 in a graph of any precision.
-    pub fn f32_tensor(&mut self, label: impl Into<String>, floats_per_image: usize) -> TensorId {
+    pub fn always_f32_tensor(
+        &mut self,
+        label: impl Into<String>,
+        floats_per_image: usize,
+    ) -> TensorId {
         let t = self.tensor(label, floats_per_image);
         self.tensors[t].always_f32 = true;
         t

@@ -23,4 +23,4 @@ pub mod tuning;
 pub use context::GpuContext;
 pub use precision::Precision;
 pub use profile::OpTiming;
-pub use runtime::GpuEngine;
+pub use runtime::Runtime;

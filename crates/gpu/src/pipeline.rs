@@ -233,7 +233,7 @@ impl Pipeline {
                 // Nothing reads workgroup memory before writing it.
                 zero_initialize_workgroup_memory: false,
             },
-            cache: ctx.pipeline_cache(),
+            cache: ctx.driver_cache(),
         });
         Pipeline {
             label,
@@ -346,11 +346,11 @@ type Key = (
 
 /// Every pipeline of a context, compiled on first use.
 #[derive(Default)]
-pub struct PipelineCache {
+pub struct Pipelines {
     compiled: Mutex<HashMap<Key, Arc<Pipeline>>>,
 }
 
-impl PipelineCache {
+impl Pipelines {
     pub fn get(
         &self,
         ctx: &GpuContext,

@@ -1,6 +1,6 @@
 //! `bench --profile`: one batch with a GPU timestamp around every dispatch.
 
-use crate::runtime::GpuEngine;
+use crate::runtime::Runtime;
 use thermalloc_core::error::{Error, Result};
 use thermalloc_core::frame::Frame;
 
@@ -17,7 +17,7 @@ pub struct OpTiming {
     pub bytes: u64,
 }
 
-impl GpuEngine {
+impl Runtime {
     /// Runs one batch (at most `capacity` frames) with a GPU timestamp around every op.
     pub fn profile(&mut self, frames: &[Frame]) -> Result<Vec<OpTiming>> {
         if !self.ctx.has_timestamps() {

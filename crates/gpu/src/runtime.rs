@@ -8,7 +8,7 @@ use crate::kernels::preprocess::FrameInfo;
 use crate::kernels::{Batch, KernelOp};
 use crate::memory::MemoryFigures;
 use crate::picks::Picks;
-use crate::pipeline::{Bound, Pipeline, PipelineCache, TexelInput};
+use crate::pipeline::{Bound, Pipeline, Pipelines, TexelInput};
 use crate::precision::Precision;
 use crate::texels::Texels;
 use crate::tuning::TuneReport;
@@ -58,9 +58,9 @@ pub(crate) struct Planned {
     pub precision: Precision,
 }
 
-pub struct GpuEngine {
+pub struct Runtime {
     pub ctx: GpuContext,
-    pub(crate) cache: PipelineCache,
+    pub(crate) cache: Pipelines,
     /// Each op's pipeline, in graph order.
     pub(crate) pipelines: Vec<Arc<Pipeline>>,
     /// The kernel each op runs.
@@ -94,11 +94,11 @@ pub struct GpuEngine {
     pub(crate) infos: Vec<FrameInfo>,
 }
 
-impl GpuEngine {
+impl Runtime {
     /// Stage `allocate`: the planned slots for `capacity` frames, the weights (each stored as
     /// its picked kernel binds it), the preprocessing buffers, and each op's pipeline as `picks`
     /// choose it, compiled now rather than on a first frame.
-    pub(crate) fn allocate(ctx: GpuContext, planned: Planned, picks: Picks) -> Result<GpuEngine> {
+    pub(crate) fn allocate(ctx: GpuContext, planned: Planned, picks: Picks) -> Result<Runtime> {
         let Planned {
             graph,
             weights: weight_data,
@@ -132,13 +132,13 @@ impl GpuEngine {
             tmp: ctx.empty_storage("tmp", pixels),
             pixel_capacity: pixels,
         };
-        let mut engine = GpuEngine {
+        let mut engine = Runtime {
             // Four floats: a vec4 binding needs 16 bytes.
             unused: ctx.empty_storage("unused", 4),
             texels: None,
             staging: [0, 1].map(|_| ctx.readback_buffer("poses", 7 * capacity)),
             next_staging: 0,
-            cache: PipelineCache::default(),
+            cache: Pipelines::default(),
             pipelines: Vec::new(),
             picks: Picks::default(),
             tuning: None,
@@ -440,7 +440,7 @@ impl GpuEngine {
     }
 }
 
-impl GpuEngine {
+impl Runtime {
     /// Dispatches per batch: one per op, and one more per op that reads an operand through a
     /// texture (the copy into it).
     pub fn dispatches(&self) -> usize {

@@ -9,7 +9,7 @@ use crate::pose::Pose;
 use std::path::Path;
 pub use thermalloc_gpu::context::AdapterListing;
 use thermalloc_gpu::kernels::VariantPolicy;
-use thermalloc_gpu::{GpuContext, GpuEngine};
+use thermalloc_gpu::{GpuContext, Runtime};
 
 use crate::data::FrameRef;
 pub use thermalloc_gpu::memory::MemoryFigures;
@@ -79,7 +79,7 @@ pub(crate) enum Submitted {
 }
 
 enum Runner {
-    Gpu(Box<GpuEngine>),
+    Gpu(Box<Runtime>),
     Cpu,
 }
 
@@ -157,7 +157,7 @@ impl Engine {
                     None => TuningOptions::from_env()?,
                 };
                 let ctx = GpuContext::new(options.adapter.as_deref(), options.adapter_index)?;
-                let engine = GpuEngine::build(
+                let engine = Runtime::build(
                     ctx,
                     &model,
                     options.max_batch,

@@ -69,11 +69,7 @@ impl StreamStats {
     pub fn latency_percentile_ms(&self, p: f64) -> f64 {
         let mut sorted = self.latencies_ms.clone();
         sorted.sort_by(f64::total_cmp);
-        if sorted.is_empty() {
-            return 0.0;
-        }
-        let rank = ((p / 100.0) * sorted.len() as f64).ceil() as usize;
-        sorted[rank.clamp(1, sorted.len()) - 1]
+        crate::pose::metrics::percentile(&sorted, p / 100.0)
     }
 }
 

@@ -68,18 +68,41 @@ pub enum Residual {
 }
 
 /// Which GEMM kernel an op runs: a row of [`GEMM_KERNELS`], by its index, where everything
-/// else about it is. The constants name the rows the fixed policy chooses among.
+/// else about it is. The constants name the rows the fixed policy chooses among, each found
+/// by its row's name when the crate compiles (a name no row has does not compile).
 #[derive(Clone, Copy, PartialEq, Eq, Hash)]
 pub struct GemmVariant(usize);
 
 impl GemmVariant {
-    pub const SCALAR: GemmVariant = GemmVariant(0);
-    pub const VEC4_NARROW: GemmVariant = GemmVariant(1);
-    pub const VEC4_WIDE: GemmVariant = GemmVariant(2);
-    pub const SUBGROUP: GemmVariant = GemmVariant(3);
-    pub const TILED: GemmVariant = GemmVariant(4);
-    pub const TEXTURE: GemmVariant = GemmVariant(5);
-    pub const SUBGROUP_TEXTURE: GemmVariant = GemmVariant(6);
+    pub const SCALAR: GemmVariant = GemmVariant::row("scalar");
+    pub const VEC4_NARROW: GemmVariant = GemmVariant::row("vec4_narrow");
+    pub const VEC4_WIDE: GemmVariant = GemmVariant::row("vec4_wide");
+    pub const SUBGROUP: GemmVariant = GemmVariant::row("subgroup");
+    pub const TILED: GemmVariant = GemmVariant::row("tiled");
+    pub const TEXTURE: GemmVariant = GemmVariant::row("texture");
+    pub const SUBGROUP_TEXTURE: GemmVariant = GemmVariant::row("subgroup_texture");
+
+    /// The row of the table named `name`.
+    const fn row(name: &str) -> GemmVariant {
+        const fn same(a: &[u8], b: &[u8]) -> bool {
+            if a.len() != b.len() {
+                return false;
+            }
+            let mut i = 0;
+            while i < a.len() && a[i] == b[i] {
+                i += 1;
+            }
+            i == a.len()
+        }
+        let mut i = 0;
+        while i < GEMM_KERNELS.len() {
+            if same(GEMM_KERNELS[i].row.name.as_bytes(), name.as_bytes()) {
+                return GemmVariant(i);
+            }
+            i += 1;
+        }
+        panic!("no row of GEMM_KERNELS has this name")
+    }
 }
 
 impl std::fmt::Debug for GemmVariant {

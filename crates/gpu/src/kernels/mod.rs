@@ -63,13 +63,13 @@ pub trait KernelOp: std::fmt::Debug + Send + Sync {
     /// Whether its buffers stay f32 whatever the precision: preprocessing's planes and the
     /// poses. Every other family's buffers hold the stored precision (the stem's uniform
     /// weights, 3.5 KB, are the exception left in).
-    fn keeps_f32(&self) -> bool {
+    fn always_f32(&self) -> bool {
         false
     }
     /// Bytes read and written for the batch as `precision` stores them: what profiles, `bench`
     /// and `tune` divide by their times.
     fn bytes(&self, batch: Batch, precision: Precision) -> u64 {
-        match self.keeps_f32() {
+        match self.always_f32() {
             true => self.bytes_as_f32(batch),
             false => self.bytes_as_f32(batch) / 4 * precision.bytes() as u64,
         }
@@ -271,6 +271,19 @@ pub struct VariantPolicy {
     /// GEMM kernels. Off by default: on llvmpipe im2col and the subgroup GEMM were ~3× faster;
     /// forced by `THERMALLOC_CONV=implicit`.
     pub implicit_conv: bool,
+}
+
+impl VariantPolicy {
+    /// Whether the environment forced this family's variant: then the tuner leaves its ops
+    /// as the policy chose them, so that a forced variant is what runs, tuning on or off.
+    pub fn forces(&self, family: &str) -> bool {
+        match family {
+            "gemm" => self.forced_gemm.is_some(),
+            "depthwise" => self.forced_depthwise.is_some(),
+            "attention" => self.forced_attention.is_some(),
+            _ => false,
+        }
+    }
 }
 
 /// The variant `var` names among `(name, variant)`, None when unset; an unknown name, or

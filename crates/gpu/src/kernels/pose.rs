@@ -43,7 +43,7 @@ impl KernelOp for PoseOp {
         "pose"
     }
 
-    fn keeps_f32(&self) -> bool {
+    fn always_f32(&self) -> bool {
         true
     }
 

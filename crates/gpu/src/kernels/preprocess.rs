@@ -100,7 +100,7 @@ impl KernelOp for PreOp {
         "preprocess"
     }
 
-    fn keeps_f32(&self) -> bool {
+    fn always_f32(&self) -> bool {
         true
     }
 

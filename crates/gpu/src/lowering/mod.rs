@@ -310,7 +310,7 @@ impl<'m> Builder<'m> {
         let pos = self.pose_head("fc_position", pooled, &model.fc_position);
         let rot = self.pose_head("fc_rotation", pooled, &model.fc_rotation);
         let c = &model.config;
-        let out = self.graph.f32_tensor("pose", 7);
+        let out = self.graph.always_f32_tensor("pose", 7);
         let (m, s) = (c.position_mean, c.position_std);
         let p = PoseParams {
             batch: 0,

@@ -7,10 +7,10 @@ use super::cache::{default_dir, Entry, Identity, TimingCache};
 use super::{key, run_trial, PickSource, Trial, TuneMode, TuneRecord, TuneReport, TuningOptions};
 use crate::context::GpuContext;
 use crate::graph::{Arg, Graph};
-use crate::kernels::{Batch, Capabilities, KernelOp};
+use crate::kernels::{Batch, Capabilities, KernelOp, VariantPolicy};
 use crate::picks::Picks;
 use crate::pipeline::TexelInput;
-use crate::runtime::GpuEngine;
+use crate::runtime::Runtime;
 use crate::texels::Texels;
 use crate::Precision;
 use std::path::PathBuf;
@@ -70,6 +70,7 @@ pub(crate) fn select(
     ctx: &GpuContext,
     batch: Batch,
     precision: Precision,
+    policy: &VariantPolicy,
     options: &TuningOptions,
 ) -> (Picks, Option<Tuner>) {
     let mut picks = Picks::fixed(graph);
@@ -78,7 +79,7 @@ pub(crate) fn select(
     }
     let dir = options.cache_dir.clone().or_else(default_dir);
     if let Some(dir) = &dir {
-        ctx.open_pipeline_cache(dir);
+        ctx.open_driver_cache(dir);
     }
     let identity = Identity::of(ctx);
     let cache_file = dir.map(|d| identity.file(&d));
@@ -100,6 +101,10 @@ pub(crate) fn select(
     };
     for (i, op) in graph.ops.iter().enumerate() {
         let mut candidates = op.kernel.candidates(caps);
+        // A family whose variant the environment forced is not tuned: the forced one runs.
+        if policy.forces(op.kernel.family()) {
+            candidates.clear();
+        }
         // A kernel whose texture would not fit this batch is not offered.
         candidates.retain(|c| {
             graph.texel_vec4s_per_image(i, c.as_ref()) * batch.images as u64 <= max_texels
@@ -156,7 +161,7 @@ impl Tuner {
     /// fixed policy and are tuned by a later build. Returns `picks` with the measured choices.
     pub(crate) fn measure(
         mut self,
-        engine: &GpuEngine,
+        engine: &Runtime,
         mut picks: Picks,
         options: &TuningOptions,
     ) -> Result<(Picks, TuneReport)> {

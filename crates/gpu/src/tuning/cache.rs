@@ -104,9 +104,8 @@ impl TimingCache {
             entries: BTreeMap::new(),
         };
         let unreadable = |why: String| {
-            eprintln!(
-                "thermalloc: warning: the timing cache {} is unreadable ({why}): ignored, \
-                 and rewritten after tuning",
+            log::warn!(
+                "the timing cache {} is unreadable ({why}): ignored, and rewritten after tuning",
                 file.display()
             );
             empty()
@@ -123,9 +122,9 @@ impl TimingCache {
         match serde_json::from_str::<TimingCache>(&text) {
             Ok(c) if c.identity.as_ref() == Some(identity) => c,
             Ok(_) => {
-                eprintln!(
-                    "thermalloc: warning: the timing cache {} is for another driver, wgpu, \
-                     thermalloc or shader version: ignored, and rewritten after tuning",
+                log::warn!(
+                    "the timing cache {} is for another driver, wgpu, thermalloc or shader \
+                     version: ignored, and rewritten after tuning",
                     file.display()
                 );
                 empty()

@@ -332,8 +332,8 @@ pub fn run_trial(
             Some(want) => {
                 let e = max_rel_error(&out, want);
                 if e > tolerance {
-                    eprintln!(
-                        "thermalloc: warning: kernel variant {} disagrees with {} on {} \
+                    log::warn!(
+                        "kernel variant {} disagrees with {} on {} \
                          (max relative error {e:.2e} on {}): dropped",
                         name(op.as_ref()),
                         name(trial.candidates[0].0.as_ref()),
