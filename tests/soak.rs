@@ -5,33 +5,18 @@
 
 use crate::common;
 
-use common::fixtures_dir;
+use common::{fixtures_dir, resident_kib};
 use thermalloc::data::frame::synthetic_frame;
 use thermalloc::{Engine, EngineOptions, Frame};
-
-fn resident_kib() -> u64 {
-    let status = std::fs::read_to_string("/proc/self/status").expect("Linux /proc");
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        .expect("VmRSS in /proc/self/status")
-}
 
 /// The soak in a process of its own: the suite's other tests, running beside it, would move
 /// the resident memory it measures.
 #[test]
 fn memory_stays_flat_and_poses_stay_exact() {
-    let out = std::process::Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "soak::soak_alone", "--ignored", "--nocapture"])
-        .output()
-        .unwrap();
-    let said = String::from_utf8_lossy(&out.stdout) + String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{said}");
+    let said = common::run_alone("soak::soak_alone", &[]);
     for line in said.lines().filter(|l| l.starts_with("soak:")) {
         eprintln!("{line}");
     }
-    assert!(said.contains("1 passed"), "the soak did not run: {said}");
 }
 
 #[test]

@@ -125,14 +125,10 @@ fn a_bag_frame_s_reference_loads_in_a_fresh_process_from_its_json() {
     // What another process gets: the JSON alone, loaded by a new binary's run.
     let json = refs[3].to_json();
     assert_eq!(FrameRef::from_json(&json).unwrap(), refs[3]);
-    let out = std::process::Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "sources::load_the_reference_given", "--ignored"])
-        .args(["--nocapture"])
-        .env("THERMALLOC_TEST_REF", &json)
-        .output()
-        .unwrap();
-    let said = String::from_utf8_lossy(&out.stdout) + String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success() && said.contains("1 passed"), "{said}");
+    let said = run_alone(
+        "sources::load_the_reference_given",
+        &[("THERMALLOC_TEST_REF", &json)],
+    );
     let Pixels::Sixteen(pixels) = &want[3].pixels else {
         unreachable!()
     };
@@ -156,29 +152,10 @@ fn load_the_reference_given() {
     println!("loaded {}x{}, sum {sum}", frame.width, frame.height);
 }
 
-fn resident_kib() -> u64 {
-    let status = std::fs::read_to_string("/proc/self/status").expect("Linux /proc");
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        .expect("VmRSS in /proc/self/status")
-}
-
 /// Memory in a process of its own: the suite's other tests would move it.
 #[test]
 fn memory_after_reading_twenty_bags_stays_flat() {
-    let out = std::process::Command::new(std::env::current_exe().unwrap())
-        .args([
-            "--exact",
-            "sources::twenty_bags_alone",
-            "--ignored",
-            "--nocapture",
-        ])
-        .output()
-        .unwrap();
-    let said = String::from_utf8_lossy(&out.stdout) + String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success() && said.contains("1 passed"), "{said}");
+    let said = run_alone("sources::twenty_bags_alone", &[]);
     for line in said.lines().filter(|l| l.starts_with("bags:")) {
         eprintln!("{line}");
     }

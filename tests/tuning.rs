@@ -377,7 +377,8 @@ fn tuning_picks_kernels_without_changing_the_lowered_graph() {
     options.slow_variant = Some("depthwise/vec4".into());
     let ctx = gpu();
     let lowered = build_graph(&model, VariantPolicy::for_adapter(&ctx).unwrap()).graph;
-    let mut engine = Runtime::build(ctx, &model, BATCH, &[], Precision::F32, &options).unwrap();
+    let (mut engine, _) =
+        Runtime::build(ctx, &model, BATCH, &[], Precision::F32, &options).unwrap();
     let ran: Vec<(String, &str, &str)> = (engine.variants().into_iter())
         .map(|(label, family, variant)| (label.to_string(), family, variant))
         .collect();

@@ -190,3 +190,28 @@ pub fn parse_poses(csv: &str) -> Vec<[f64; 7]> {
         })
         .collect()
 }
+
+/// This process's resident memory, in KiB.
+pub fn resident_kib() -> u64 {
+    let status = std::fs::read_to_string("/proc/self/status").expect("Linux /proc");
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .expect("VmRSS in /proc/self/status")
+}
+
+/// Runs one ignored test of this binary in a process of its own (where the suite's other
+/// tests cannot move what it measures), with `env` set: what it printed, once it passed.
+#[track_caller]
+pub fn run_alone(test: &str, env: &[(&str, &str)]) -> String {
+    let out = std::process::Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", test, "--ignored", "--nocapture"])
+        .envs(env.iter().copied())
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stdout) + String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{said}");
+    assert!(said.contains("1 passed"), "{test} did not run: {said}");
+    said.into_owned()
+}

@@ -6,13 +6,15 @@
 //! runs).
 
 use crate::context::GpuContext;
+use crate::graph::{Plan, TensorId};
 use crate::kernels::{Batch, VariantPolicy, GEMM_VARIANT_ENV};
 use crate::lowering::{build_graph, BuiltGraph};
+use crate::memory::MemoryFigures;
 use crate::picks::Picks;
 use crate::precision::Precision;
 use crate::runtime::{Planned, Runtime};
 use crate::texels::Texels;
-use crate::tuning::{self, TuneMode, TuningOptions};
+use crate::tuning::{self, TuneMode, TuneReport, TuningOptions};
 use thermalloc_core::error::{Error, Result};
 use thermalloc_core::frame::synthetic_frame;
 use thermalloc_core::model::Model;
@@ -34,11 +36,12 @@ impl Runtime {
             mode: TuneMode::Off,
             ..Default::default()
         };
-        Runtime::build(ctx, model, max_batch, keep, Precision::F32, &off)
+        Ok(Runtime::build(ctx, model, max_batch, keep, Precision::F32, &off)?.0)
     }
 
     /// Every stage: the model lowered for the adapter's policy, planned for up to `max_batch`
-    /// frames, its kernels selected and tuned as `tuning` asks, and allocated.
+    /// frames, its kernels selected and tuned as `tuning` asks, and allocated; with what
+    /// tuning measured (None with tuning off), which the runtime does not keep.
     pub fn build(
         ctx: GpuContext,
         model: &Model,
@@ -46,7 +49,7 @@ impl Runtime {
         keep: &[&str],
         precision: Precision,
         tuning: &TuningOptions,
-    ) -> Result<Runtime> {
+    ) -> Result<(Runtime, Option<TuneReport>)> {
         ctx.supports(precision)?;
         let policy = VariantPolicy::for_adapter(&ctx)?;
         let lowered = build_graph(model, policy);
@@ -55,6 +58,7 @@ impl Runtime {
         let (picks, tuner) =
             tuning::select(&planned.graph, &ctx, batch, precision, &policy, tuning);
         let mut engine = Runtime::allocate(ctx, planned, picks)?;
+        let mut report = None;
         if let Some(tuner) = tuner {
             let count = tuner.to_measure(tuning);
             if count > 0 {
@@ -74,14 +78,42 @@ impl Runtime {
                 engine.infer(&frames)?;
             }
             let current = engine.take_picks();
-            let (picks, report) = tuner.measure(&engine, current, tuning)?;
+            let (picks, measured) = tuner.measure(&engine, current, tuning)?;
             engine.adopt(picks)?;
-            engine.tuning = Some(report);
+            report = Some(measured);
         }
         engine.ctx.save_driver_cache()?;
         engine.ctx.check()?;
-        Ok(engine)
+        Ok((engine, report))
     }
+}
+
+/// The memory of the graph `policy` lowers the model to, planned as an engine plans it: the
+/// stages `lower` and `plan`'s slots, with no device (what `info` reports).
+pub fn memory_figures(model: &Model, policy: VariantPolicy, precision: Precision) -> MemoryFigures {
+    let built = build_graph(model, policy);
+    let (kept, plan) = slots(&built, &[], precision).expect("no kept tensor to look up");
+    debug_assert_eq!(kept, [built.pose]);
+    let picks = Picks::fixed(&built.graph);
+    let stored = built
+        .graph
+        .weight_precisions(&picks, built.weights.len(), precision);
+    let texels = built.graph.texel_vec4s(&picks);
+    MemoryFigures::of(&plan, texels, &built.weights, &stored, &model.config)
+}
+
+/// The tensors kept out of slot reuse (the poses and those named) and the slots of the rest.
+fn slots(
+    lowered: &BuiltGraph,
+    keep: &[&str],
+    precision: Precision,
+) -> Result<(Vec<TensorId>, Plan)> {
+    let mut kept = vec![lowered.pose];
+    for label in keep {
+        kept.push(lowered.graph.tensor_id(label)?);
+    }
+    let plan = lowered.graph.plan(&kept, precision);
+    Ok((kept, plan))
 }
 
 /// Stage `plan`: which slot holds each tensor (the kept ones and the poses never reused), the
@@ -95,16 +127,12 @@ fn plan(
     keep: &[&str],
     precision: Precision,
 ) -> Result<Planned> {
+    let (kept, plan) = slots(&lowered, keep, precision)?;
     let BuiltGraph {
         graph,
         weights,
         pose,
     } = lowered;
-    let mut kept = vec![pose];
-    for label in keep {
-        kept.push(graph.tensor_id(label)?);
-    }
-    let plan = graph.plan(&kept, precision);
     let limit = ctx.max_binding_bytes();
     let c = &model.config;
     let per_frame = plan.largest_buffer_per_frame(c.input_height * c.input_width);

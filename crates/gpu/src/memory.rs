@@ -1,13 +1,10 @@
 //! GPU memory a model needs, from a planned graph: an engine's own (`Engine::memory_figures`),
-//! or, with no device, the plan an adapter's policy makes (what `info` reports).
+//! or, with no device, the plan an adapter's policy makes (`build::memory_figures`, what
+//! `info` reports).
 
 use crate::graph::Plan;
-use crate::kernels::VariantPolicy;
-use crate::lowering::build_graph;
-use crate::picks::Picks;
 use crate::precision::Precision;
 use thermalloc_core::model::config::Config;
-use thermalloc_core::model::Model;
 
 /// GPU memory of one planned graph.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
@@ -41,16 +38,4 @@ impl MemoryFigures {
                 .sum(),
         }
     }
-}
-
-/// The figures of the graph `policy` lowers the model to, planned as an engine plans it.
-pub fn memory_figures(model: &Model, policy: VariantPolicy, precision: Precision) -> MemoryFigures {
-    let built = build_graph(model, policy);
-    let plan = built.graph.plan(&[built.pose], precision);
-    let picks = Picks::fixed(&built.graph);
-    let stored = built
-        .graph
-        .weight_precisions(&picks, built.weights.len(), precision);
-    let texels = built.graph.texel_vec4s(&picks);
-    MemoryFigures::of(&plan, texels, &built.weights, &stored, &model.config)
 }

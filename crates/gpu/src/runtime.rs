@@ -11,7 +11,6 @@ use crate::picks::Picks;
 use crate::pipeline::{Bound, Pipeline, Pipelines, TexelInput};
 use crate::precision::Precision;
 use crate::texels::Texels;
-use crate::tuning::TuneReport;
 use std::collections::HashMap;
 use std::ops::Range;
 use std::sync::Arc;
@@ -87,8 +86,6 @@ pub struct Runtime {
     staging: [wgpu::Buffer; 2],
     next_staging: usize,
     pub(crate) prepared: HashMap<usize, Prepared>,
-    /// What tuning did at build; None with tuning off.
-    pub tuning: Option<TuneReport>,
     /// Reused host-side staging of raw pixels.
     pub(crate) upload: Vec<f32>,
     pub(crate) infos: Vec<FrameInfo>,
@@ -141,7 +138,6 @@ impl Runtime {
             cache: Pipelines::default(),
             pipelines: Vec::new(),
             picks: Picks::default(),
-            tuning: None,
             config,
             precision,
             graph,

@@ -43,7 +43,7 @@ impl std::str::FromStr for Backend {
 pub struct EngineOptions {
     pub backend: Backend,
     /// Frames per GPU submission (fewer if the adapter's limits require), and frames decoded at
-    /// a time by [`Engine::infer_files`].
+    /// a time by [`Engine::infer_refs`].
     pub max_batch: usize,
     /// A substring of the adapter name; else `THERMALLOC_ADAPTER`, else the fastest adapter.
     pub adapter: Option<String>,
@@ -87,6 +87,8 @@ pub struct Engine {
     model: Model,
     runner: Runner,
     max_batch: usize,
+    /// What tuning measured when the GPU engine was built.
+    tuning: Option<TuneReport>,
 }
 
 /// An adapter as `info` reports it.
@@ -124,7 +126,7 @@ pub fn memory_figures(
     adapter: Option<&AdapterReport>,
 ) -> MemoryFigures {
     let policy = adapter.map(|a| a.policy).unwrap_or_default();
-    thermalloc_gpu::memory::memory_figures(model, policy, precision)
+    thermalloc_gpu::build::memory_figures(model, policy, precision)
 }
 
 /// §4 steps 1–3 as the reference computes them: the sharpened frame on the 8-bit scale at the
@@ -142,6 +144,7 @@ impl Engine {
     }
 
     pub fn from_model(model: Model, options: &EngineOptions) -> Result<Engine> {
+        let mut tuned = None;
         let runner = match options.backend {
             Backend::Cpu if options.precision != Precision::F32 => {
                 return Err(Error::Unsupported(format!(
@@ -157,7 +160,7 @@ impl Engine {
                     None => TuningOptions::from_env()?,
                 };
                 let ctx = GpuContext::new(options.adapter.as_deref(), options.adapter_index)?;
-                let engine = Runtime::build(
+                let (engine, report) = Runtime::build(
                     ctx,
                     &model,
                     options.max_batch,
@@ -165,6 +168,7 @@ impl Engine {
                     options.precision,
                     &tuning,
                 )?;
+                tuned = report;
                 Runner::Gpu(Box::new(engine))
             }
         };
@@ -172,6 +176,7 @@ impl Engine {
             model,
             runner,
             max_batch: options.max_batch.max(1),
+            tuning: tuned,
         })
     }
 
@@ -241,10 +246,7 @@ impl Engine {
 
     /// What tuning did when the engine was built; None on the CPU or with tuning off.
     pub fn tuning_report(&self) -> Option<&TuneReport> {
-        match &self.runner {
-            Runner::Gpu(g) => g.tuning.as_ref(),
-            Runner::Cpu => None,
-        }
+        self.tuning.as_ref()
     }
 
     /// The pose of each frame, in order.
