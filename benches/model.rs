@@ -12,7 +12,7 @@ fn model(c: &mut Criterion) {
         for batch in [1usize, 8] {
             let options = EngineOptions {
                 max_batch: batch,
-                ..Default::default()
+                ..EngineOptions::from_env().expect("THERMALLOC_* variables that mean something")
             };
             let mut engine = Engine::from_model(random_model(&config, 1), &options)
                 .expect("a GPU adapter (apt-get install mesa-vulkan-drivers)");

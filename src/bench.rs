@@ -190,7 +190,7 @@ pub struct StreamBench {
 fn measure_stream(model: Model, a: &Args) -> Result<StreamBench> {
     let c = model.config.clone();
     let gflop = flops_per_frame(&c) as f64 * 1e-9;
-    let mut engine = Engine::from_model(model, &a.engine.options())?;
+    let mut engine = Engine::from_model(model, &a.engine.options()?)?;
     let batch = engine.capacity();
     let pool: Vec<Frame> = (0..2 * batch)
         .map(|i| synthetic_frame(c.input_width, c.input_height, true, 1000 + i as u64))
@@ -381,7 +381,7 @@ fn summarise(timings: &[OpTiming], batch: usize) -> Profile {
 fn measure(model: Model, a: &Args) -> Result<BenchReport> {
     let c = model.config.clone();
     let gflop = flops_per_frame(&c) as f64 * 1e-9;
-    let mut engine = Engine::from_model(model, &a.engine.options())?;
+    let mut engine = Engine::from_model(model, &a.engine.options()?)?;
     let gpu = engine.backend() == Backend::Gpu;
     // Each timed call is one submission: the batch the engine runs, not the one asked for.
     let batch = engine.capacity();

@@ -38,7 +38,7 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
         &a.weights,
         &[sequence],
         &a.out,
-        &EngineOptions::default(),
+        &EngineOptions::from_env()?,
         DEFAULT_TOLERANCE_S,
         None,
         &Default::default(),

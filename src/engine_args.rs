@@ -17,12 +17,13 @@ pub struct EngineArgs {
 }
 
 impl EngineArgs {
-    pub fn options(&self) -> EngineOptions {
-        EngineOptions {
+    /// The environment's options, these flags over them.
+    pub fn options(&self) -> thermalloc::Result<EngineOptions> {
+        Ok(EngineOptions {
             backend: self.backend,
             max_batch: self.batch as usize,
             precision: self.precision,
-            ..Default::default()
-        }
+            ..EngineOptions::from_env()?
+        })
     }
 }

@@ -52,7 +52,7 @@ pub fn run(a: Args) -> Result<()> {
         &a.weights,
         &a.datasets,
         &a.out,
-        &a.engine.options(),
+        &a.engine.options()?,
         a.tolerance,
         Some(&a.filter),
         &a.topics,

@@ -7,7 +7,7 @@ use thermalloc::model::cost::{flops_per_frame, parameter_counts};
 use thermalloc::model::weights::TensorStore;
 use thermalloc::{
     list_adapters, memory_figures, probe_adapter, AdapterReport, Engine, EngineOptions, Model,
-    PickSource, Precision, TuningOptions,
+    PickSource, Precision,
 };
 
 #[derive(clap::Args)]
@@ -23,7 +23,8 @@ pub struct Args {
 
 pub fn run(a: Args) -> thermalloc::Result<()> {
     let size = a.size.get();
-    let adapter = probe_adapter(None).map_err(|e| e.to_string());
+    let options = EngineOptions::from_env()?;
+    let adapter = probe_adapter(&options).map_err(|e| e.to_string());
     let has_adapter = adapter.is_ok();
     print!("{}", report(&a.weights, size, adapter, a.verbose)?);
     let listed = list_adapters();
@@ -37,20 +38,15 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
         }
     }
     if has_adapter {
-        print!("{}", variants(a.size.load(&a.weights)?)?);
+        print!("{}", variants(a.size.load(&a.weights)?, options)?);
     }
     Ok(())
 }
 
 /// The kernel variant of each family an engine would run at batch 8, and where the picks come
 /// from; nothing is timed (a budget of 0).
-fn variants(model: Model) -> thermalloc::Result<String> {
-    let mut tuning = TuningOptions::from_env()?;
-    tuning.budget = Some(std::time::Duration::ZERO);
-    let options = EngineOptions {
-        tuning: Some(tuning),
-        ..Default::default()
-    };
+fn variants(model: Model, mut options: EngineOptions) -> thermalloc::Result<String> {
+    options.tuning.budget = Some(std::time::Duration::ZERO);
     let engine = Engine::from_model(model, &options)?;
     let source = match engine.tuning_report() {
         None => "the fixed policy (THERMALLOC_TUNE=off)".to_string(),

@@ -163,7 +163,7 @@ fn captured_at(latency: std::time::Duration) -> bag::Stamp {
 
 pub fn run(a: Args) -> Result<()> {
     let (frames, what, warm_up, stamps) = source(&a)?;
-    let mut engine = Engine::new(&a.weights, &a.engine.options())?;
+    let mut engine = Engine::new(&a.weights, &a.engine.options()?)?;
     // One frame of the stream's size first, so the camera's first frame does not pay for the
     // first submission (llvmpipe: 0.46 s against 0.17 s after, the tiny model).
     engine.infer(&[warm_up])?;

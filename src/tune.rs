@@ -3,7 +3,7 @@
 
 use crate::input_size::InputSize;
 use std::path::PathBuf;
-use thermalloc::{Engine, EngineOptions, PickSource, Precision, TuneMode, TuningOptions};
+use thermalloc::{Engine, EngineOptions, PickSource, Precision, TuneMode};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -24,7 +24,12 @@ pub struct Args {
 
 pub fn run(a: Args) -> thermalloc::Result<()> {
     let model = a.size.load(&a.weights)?;
-    let mut tuning = TuningOptions::from_env()?;
+    let mut options = EngineOptions {
+        max_batch: a.batch as usize,
+        precision: a.precision,
+        ..EngineOptions::from_env()?
+    };
+    let tuning = &mut options.tuning;
     if a.full {
         tuning.mode = TuneMode::Full;
     }
@@ -32,12 +37,6 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
         tuning.mode = TuneMode::Cached;
     }
     tuning.budget = None;
-    let options = EngineOptions {
-        max_batch: a.batch as usize,
-        precision: a.precision,
-        tuning: Some(tuning),
-        ..Default::default()
-    };
     let engine = Engine::from_model(model, &options)?;
     let report = engine.tuning_report().expect("a GPU engine that tuned");
     println!(

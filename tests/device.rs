@@ -151,7 +151,13 @@ fn f16_needs_shader_f16_and_the_gpu() {
     // An adapter without the feature, as the engine sees one.
     let mut ctx = gpu();
     ctx.features.remove(wgpu::Features::SHADER_F16);
-    let msg = Runtime::build(ctx, &model, 1, &[], Precision::F16, &off)
+    let f16 = thermalloc_gpu::build::BuildOptions {
+        max_batch: 1,
+        precision: Precision::F16,
+        tuning: off,
+        ..Default::default()
+    };
+    let msg = Runtime::build(ctx, &model, &f16)
         .err()
         .expect("f16 without SHADER_F16")
         .to_string();

@@ -144,3 +144,27 @@ fn no_source_file_is_over_600_lines() {
         assert!(lines <= 600, "{} has {lines} lines", path.display());
     }
 }
+
+/// The front door is the one reader of the environment (`EngineOptions::from_env`): the core,
+/// data, CPU and GPU crates take what they need as options, so a library user's settings are
+/// never overridden behind their back. (Applications and tests read what they like.)
+#[test]
+fn only_the_front_door_reads_the_environment() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("crates");
+    let mut files = Vec::new();
+    for part in ["core", "data", "cpu", "gpu/src", "fixtures"] {
+        rust_files(&root.join(part), &mut files);
+    }
+    assert!(files.len() > 50, "{} Rust files found", files.len());
+    for path in files {
+        let text = std::fs::read_to_string(&path).unwrap();
+        for reader in ["env::var", "env::vars", "option_env!"] {
+            assert!(
+                !text.contains(reader),
+                "{} reads the environment ({reader}): take it as an option from \
+                 thermalloc::EngineOptions::from_env instead",
+                path.display()
+            );
+        }
+    }
+}

@@ -38,7 +38,7 @@ fn run(options: TuningOptions) -> (Vec<Pose>, TuneReport) {
     let mut engine = Engine::from_model(
         model,
         &EngineOptions {
-            tuning: Some(options),
+            tuning: options,
             max_batch: BATCH,
             ..Default::default()
         },
@@ -179,7 +179,7 @@ fn a_spent_budget_keeps_the_policy_and_a_later_build_goes_on() {
 }
 
 fn identity() -> Identity {
-    Identity::of(&gpu())
+    Identity::of(&gpu().info)
 }
 
 #[test]
@@ -255,7 +255,7 @@ fn poses_agree_with_tuning_off_cached_and_full() {
     let off = {
         let model = random_model(&tiny_config(), TINY_SEED);
         let options = EngineOptions {
-            tuning: Some(tuning(TuneMode::Off, &dir)),
+            tuning: tuning(TuneMode::Off, &dir),
             max_batch: BATCH,
             ..Default::default()
         };
@@ -338,7 +338,7 @@ fn tuning_records_count_the_bytes_of_the_stored_precision() {
         let engine = Engine::from_model(
             random_model(&tiny_config(), TINY_SEED),
             &EngineOptions {
-                tuning: Some(spent),
+                tuning: spent,
                 precision,
                 max_batch: BATCH,
                 ..Default::default()
@@ -368,6 +368,7 @@ fn tuning_records_count_the_bytes_of_the_stored_precision() {
 /// lowering made it (before, the tuner swapped kernels inside the planned graph).
 #[test]
 fn tuning_picks_kernels_without_changing_the_lowered_graph() {
+    use thermalloc_gpu::build::BuildOptions;
     use thermalloc_gpu::kernels::VariantPolicy;
     use thermalloc_gpu::lowering::build_graph;
     use thermalloc_gpu::{Precision, Runtime};
@@ -376,9 +377,22 @@ fn tuning_picks_kernels_without_changing_the_lowered_graph() {
     let mut options = tuning(TuneMode::Full, &dir);
     options.slow_variant = Some("depthwise/vec4".into());
     let ctx = gpu();
-    let lowered = build_graph(&model, VariantPolicy::for_adapter(&ctx).unwrap()).graph;
-    let (mut engine, _) =
-        Runtime::build(ctx, &model, BATCH, &[], Precision::F32, &options).unwrap();
+    let lowered = build_graph(
+        &model,
+        VariantPolicy::for_adapter(&ctx, &Default::default()).unwrap(),
+    )
+    .graph;
+    let (mut engine, _) = Runtime::build(
+        ctx,
+        &model,
+        &BuildOptions {
+            max_batch: BATCH,
+            precision: Precision::F32,
+            tuning: options,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     let ran: Vec<(String, &str, &str)> = (engine.variants().into_iter())
         .map(|(label, family, variant)| (label.to_string(), family, variant))
         .collect();

@@ -57,7 +57,7 @@ fn the_tuner_times_it_and_checks_it() {
         let engine = Engine::from_model(
             model,
             &EngineOptions {
-                tuning: Some(options),
+                tuning: options,
                 ..Default::default()
             },
         )

@@ -278,13 +278,16 @@ impl Engine {
         if max_batch == 0 {
             return Err(PyValueError::new_err("max_batch 0: expected at least 1"));
         }
+        let defaults = EngineOptions::from_env().map_err(engine_error)?;
+        // THERMALLOC_ADAPTER names an adapter only where the caller names none by index.
+        let defaults_adapter = defaults.adapter.clone().filter(|_| adapter_index.is_none());
         let options = EngineOptions {
             backend,
             max_batch,
-            adapter,
+            adapter: adapter.or(defaults_adapter),
             adapter_index,
-            tuning: None,
             precision,
+            ..defaults
         };
         let engine = py
             .detach(|| thermalloc::Engine::new(&weights, &options))

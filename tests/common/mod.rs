@@ -92,10 +92,10 @@ pub fn thermalloc() -> std::process::Command {
 /// engine a test builds (the tuning tests give their own options).
 pub fn untuned() -> thermalloc::EngineOptions {
     thermalloc::EngineOptions {
-        tuning: Some(thermalloc::TuningOptions {
+        tuning: thermalloc::TuningOptions {
             mode: thermalloc::TuneMode::Off,
             ..Default::default()
-        }),
+        },
         ..Default::default()
     }
 }

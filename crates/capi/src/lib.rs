@@ -148,7 +148,7 @@ unsafe fn text<'a>(s: *const c_char, what: &str) -> Result<Option<&'a str>, Fail
 /// # Safety
 /// `o` is NULL or points to `o->struct_size` readable bytes laid out as `thermalloc_options`.
 unsafe fn engine_options(o: *const thermalloc_options) -> Result<EngineOptions, Failure> {
-    let mut options = EngineOptions::default();
+    let mut options = EngineOptions::from_env().map_err(Failure::from)?;
     if o.is_null() {
         return Ok(options);
     }

@@ -140,7 +140,7 @@ fn poses_through_the_c_abi_equal_the_library_s() {
     let frames = fixture_frames();
     let mut library = thermalloc::Engine::new(
         &fixtures_dir().join("tiny.safetensors"),
-        &thermalloc::EngineOptions::default(),
+        &thermalloc::EngineOptions::from_env().unwrap(),
     )
     .unwrap();
     let want = library.infer(&frames).unwrap();

@@ -7,17 +7,32 @@
 
 use crate::context::GpuContext;
 use crate::graph::{Plan, TensorId};
-use crate::kernels::{Batch, VariantPolicy, GEMM_VARIANT_ENV};
+use crate::kernels::{Batch, Capabilities, VariantOverrides, VariantPolicy, GEMM_VARIANT_ENV};
 use crate::lowering::{build_graph, BuiltGraph};
 use crate::memory::MemoryFigures;
 use crate::picks::Picks;
 use crate::precision::Precision;
 use crate::runtime::{Planned, Runtime};
 use crate::texels::Texels;
-use crate::tuning::{self, TuneMode, TuneReport, TuningOptions};
+use crate::trials::RuntimeTrials;
+use crate::tuning::cache::Identity;
+use crate::tuning::{self, AdapterFacts, TuneMode, TuneReport, TuningOptions};
 use thermalloc_core::error::{Error, Result};
 use thermalloc_core::frame::synthetic_frame;
 use thermalloc_core::model::Model;
+
+/// What an engine build is asked for, beside the device and the model.
+#[derive(Clone, Debug, Default)]
+pub struct BuildOptions {
+    /// Frames per submission at most: fewer where the adapter's limits say so (at least 1).
+    pub max_batch: usize,
+    /// Tensors kept out of slot reuse, so that `read_tensor` can see them after a run.
+    pub keep: Vec<String>,
+    pub precision: Precision,
+    pub tuning: TuningOptions,
+    /// Variants the user forced over the adapter's policy and the tuner.
+    pub variants: VariantOverrides,
+}
 
 impl Runtime {
     /// An engine with the fixed variant policy (no tuning): what tests compare bit for bit.
@@ -32,11 +47,16 @@ impl Runtime {
         max_batch: usize,
         keep: &[&str],
     ) -> Result<Runtime> {
-        let off = TuningOptions {
-            mode: TuneMode::Off,
+        let options = BuildOptions {
+            max_batch,
+            keep: keep.iter().map(|k| k.to_string()).collect(),
+            tuning: TuningOptions {
+                mode: TuneMode::Off,
+                ..Default::default()
+            },
             ..Default::default()
         };
-        Ok(Runtime::build(ctx, model, max_batch, keep, Precision::F32, &off)?.0)
+        Ok(Runtime::build(ctx, model, &options)?.0)
     }
 
     /// Every stage: the model lowered for the adapter's policy, planned for up to `max_batch`
@@ -45,18 +65,25 @@ impl Runtime {
     pub fn build(
         ctx: GpuContext,
         model: &Model,
-        max_batch: usize,
-        keep: &[&str],
-        precision: Precision,
-        tuning: &TuningOptions,
+        options: &BuildOptions,
     ) -> Result<(Runtime, Option<TuneReport>)> {
+        let (precision, tuning) = (options.precision, &options.tuning);
         ctx.supports(precision)?;
-        let policy = VariantPolicy::for_adapter(&ctx)?;
+        let policy = VariantPolicy::for_adapter(&ctx, &options.variants)?;
         let lowered = build_graph(model, policy);
-        let planned = plan(&ctx, lowered, model, max_batch, keep, precision)?;
+        let keep: Vec<&str> = options.keep.iter().map(String::as_str).collect();
+        let planned = plan(&ctx, lowered, model, options.max_batch, &keep, precision)?;
         let batch = Batch::of(planned.capacity as u32);
+        if let (Some(dir), true) = (&tuning.cache_dir, tuning.mode != TuneMode::Off) {
+            ctx.open_driver_cache(dir);
+        }
+        let adapter = AdapterFacts {
+            identity: Identity::of(&ctx.info),
+            caps: Capabilities::of(&ctx),
+            max_texels: Texels::max_vec4s(&ctx.limits),
+        };
         let (picks, tuner) =
-            tuning::select(&planned.graph, &ctx, batch, precision, &policy, tuning);
+            tuning::select(&planned.graph, &adapter, batch, precision, &policy, tuning);
         let mut engine = Runtime::allocate(ctx, planned, picks)?;
         let mut report = None;
         if let Some(tuner) = tuner {
@@ -78,7 +105,11 @@ impl Runtime {
                 engine.infer(&frames)?;
             }
             let current = engine.take_picks();
-            let (picks, measured) = tuner.measure(&engine, current, tuning)?;
+            let measured = {
+                let mut trials = RuntimeTrials::new(&engine, tuner.ops_to_measure());
+                tuner.measure(&mut trials, current, tuning)?
+            };
+            let (picks, measured) = measured;
             engine.adopt(picks)?;
             report = Some(measured);
         }

@@ -6,30 +6,32 @@ use std::sync::{Arc, Mutex, OnceLock};
 use thermalloc_core::error::{Error, Result};
 use wgpu::util::DeviceExt;
 
-/// The environment variable that picks an adapter by a substring of its name.
-pub const ADAPTER_ENV: &str = "THERMALLOC_ADAPTER";
-/// Bytes: lowers the storage-binding and buffer-size limits the engine plans with below the
-/// adapter's, so that how batches are capped and split can be seen (and tested) cheaply on
-/// any adapter.
-pub const MAX_BINDING_ENV: &str = "THERMALLOC_MAX_BINDING_BYTES";
+/// Which adapter to open, and the limits to plan with on it.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct DeviceRequest {
+    /// A substring of the adapter's name (any case); None: the highest-performance adapter.
+    pub adapter: Option<String>,
+    /// The adapter at this position of [`list_adapters`]; not with `adapter`.
+    pub adapter_index: Option<usize>,
+    /// Bytes: lowers the storage-binding and buffer-size limits the engine plans with below the
+    /// adapter's, so that how batches are capped and split can be seen (and tested) cheaply on
+    /// any adapter. At least 256.
+    pub max_binding_bytes: Option<u64>,
+}
 
-/// The adapter's limits, the binding and buffer sizes lowered to `THERMALLOC_MAX_BINDING_BYTES`
-/// where it is set.
-fn limits_with_env(mut limits: wgpu::Limits) -> Result<wgpu::Limits> {
-    let Some(text) = std::env::var(MAX_BINDING_ENV)
-        .ok()
-        .filter(|s| !s.is_empty())
-    else {
+/// The adapter's limits, the binding and buffer sizes lowered to `max_binding_bytes`.
+fn lowered_limits(
+    mut limits: wgpu::Limits,
+    max_binding_bytes: Option<u64>,
+) -> Result<wgpu::Limits> {
+    let Some(bytes) = max_binding_bytes else {
         return Ok(limits);
     };
-    let bytes: u64 = match text.parse() {
-        Ok(b) if b >= 256 => b,
-        _ => {
-            return Err(Error::Invalid(format!(
-                "{MAX_BINDING_ENV}={text:?}: expected a number of bytes, at least 256"
-            )))
-        }
-    };
+    if bytes < 256 {
+        return Err(Error::Invalid(format!(
+            "a binding limit of {bytes} bytes: expected at least 256"
+        )));
+    }
     // A binding's size is a multiple of 4.
     limits.max_storage_buffer_binding_size = bytes.min(limits.max_storage_buffer_binding_size) & !3;
     limits.max_buffer_size = limits.max_buffer_size.min(bytes);
@@ -143,13 +145,19 @@ fn pick_adapter(
 
 impl GpuContext {
     /// Opens the adapter named by `wanted` (a substring), or the `index`-th of
-    /// [`list_adapters`], else `THERMALLOC_ADAPTER`, else the highest-performance one.
+    /// [`list_adapters`], else the highest-performance one, with its own limits.
     pub fn new(wanted: Option<&str>, index: Option<usize>) -> Result<GpuContext> {
+        GpuContext::open(&DeviceRequest {
+            adapter: wanted.map(str::to_string),
+            adapter_index: index,
+            max_binding_bytes: None,
+        })
+    }
+
+    /// Opens the adapter `request` names, with the limits it asks for.
+    pub fn open(request: &DeviceRequest) -> Result<GpuContext> {
         let instance = instance();
-        let wanted = wanted.map(str::to_string).or_else(|| match index {
-            Some(_) => None,
-            None => std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty()),
-        });
+        let (wanted, index) = (&request.adapter, request.adapter_index);
         let adapter = match (&wanted, index) {
             (Some(name), Some(i)) => {
                 return Err(Error::Invalid(format!(
@@ -172,7 +180,7 @@ impl GpuContext {
                             .iter()
                             .position(|n| n.to_lowercase().contains(&wanted))
                     },
-                    |_| format!("no adapter matches {ADAPTER_ENV}={name:?}"),
+                    |_| format!("no adapter name contains {name:?}"),
                 )?
             }
             (None, Some(i)) => pick_adapter(
@@ -182,7 +190,7 @@ impl GpuContext {
             )?,
         };
         let info = adapter.get_info();
-        let limits = limits_with_env(adapter.limits())?;
+        let limits = lowered_limits(adapter.limits(), request.max_binding_bytes)?;
         // Timestamps where the adapter has them, for `bench --profile`; f16 for that precision.
         let features = adapter.features()
             & (wgpu::Features::TIMESTAMP_QUERY

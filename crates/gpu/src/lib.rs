@@ -18,6 +18,7 @@ pub mod precision;
 pub mod profile;
 pub mod runtime;
 pub mod texels;
+pub mod trials;
 pub mod tuning;
 
 pub use context::GpuContext;

@@ -6,9 +6,16 @@ use crate::error::{Error, Result};
 use crate::model::config::Config;
 use crate::model::Model;
 use crate::pose::Pose;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+use thermalloc_gpu::build::BuildOptions;
 pub use thermalloc_gpu::context::AdapterListing;
-use thermalloc_gpu::kernels::VariantPolicy;
+use thermalloc_gpu::context::DeviceRequest;
+pub use thermalloc_gpu::kernels::VariantOverrides;
+use thermalloc_gpu::kernels::{
+    VariantPolicy, ATTENTION_VARIANT_ENV, CONV_ENV, DEPTHWISE_VARIANT_ENV, GEMM_VARIANT_ENV,
+    POLICY_ENV,
+};
 use thermalloc_gpu::{GpuContext, Runtime};
 
 use crate::data::FrameRef;
@@ -39,20 +46,28 @@ impl std::str::FromStr for Backend {
     }
 }
 
+/// How to build an engine. `Default` reads nothing; [`EngineOptions::from_env`] is the
+/// defaults with the environment's `THERMALLOC_*` variables applied (what the command line, the
+/// C ABI and the Python package start from).
 #[derive(Clone, Debug)]
 pub struct EngineOptions {
     pub backend: Backend,
     /// Frames per GPU submission (fewer if the adapter's limits require), and frames decoded at
     /// a time by [`Engine::infer_refs`].
     pub max_batch: usize,
-    /// A substring of the adapter name; else `THERMALLOC_ADAPTER`, else the fastest adapter.
+    /// A substring of the adapter name; None: the fastest adapter.
     pub adapter: Option<String>,
     /// The adapter at this position of [`list_adapters`] (one GPU of several, as a Ray actor
     /// is given); not with `adapter`.
     pub adapter_index: Option<usize>,
-    /// How the GPU engine tunes its kernel variants; None: `THERMALLOC_TUNE` and
-    /// `THERMALLOC_TUNE_BUDGET`, else the cache with a 10 s budget.
-    pub tuning: Option<TuningOptions>,
+    /// Plan as if the adapter's storage-binding and buffer limits were this many bytes (at
+    /// least 256), to see how batches are capped and split.
+    pub max_binding_bytes: Option<u64>,
+    /// How the GPU engine tunes its kernel variants: by default the timing cache's picks, and
+    /// up to 10 s tuning what it lacks; with no `cache_dir`, nothing is kept after the engine.
+    pub tuning: TuningOptions,
+    /// Kernel variants forced over the adapter's policy and the tuner.
+    pub variants: VariantOverrides,
     /// How the GPU stores activations and weights (accumulation is f32 in both); f16 needs the
     /// adapter's `SHADER_F16`. The CPU reference is f64 and takes f32 only.
     pub precision: Precision,
@@ -65,8 +80,96 @@ impl Default for EngineOptions {
             max_batch: 8,
             adapter: None,
             adapter_index: None,
-            tuning: None,
+            max_binding_bytes: None,
+            tuning: TuningOptions::default(),
+            variants: VariantOverrides::default(),
             precision: Precision::F32,
+        }
+    }
+}
+
+/// `THERMALLOC_ADAPTER`: an adapter by a substring of its name.
+pub const ADAPTER_ENV: &str = "THERMALLOC_ADAPTER";
+/// `THERMALLOC_MAX_BINDING_BYTES`: [`EngineOptions::max_binding_bytes`].
+pub const MAX_BINDING_ENV: &str = "THERMALLOC_MAX_BINDING_BYTES";
+/// `THERMALLOC_TUNE`: off (the fixed policy), cached (tune what the cache lacks), full (retune).
+pub const TUNE_ENV: &str = "THERMALLOC_TUNE";
+/// `THERMALLOC_TUNE_BUDGET`: seconds an engine build may spend tuning.
+pub const BUDGET_ENV: &str = "THERMALLOC_TUNE_BUDGET";
+/// `THERMALLOC_CACHE_DIR`: where the timing and pipeline caches live instead of the default.
+pub const CACHE_DIR_ENV: &str = "THERMALLOC_CACHE_DIR";
+
+/// An environment variable's text, None where unset or empty.
+fn env_text(name: &str) -> Option<String> {
+    std::env::var(name).ok().filter(|v| !v.is_empty())
+}
+
+/// `$THERMALLOC_CACHE_DIR`, else `$XDG_CACHE_HOME/thermalloc`, else `~/.cache/thermalloc`.
+pub fn default_cache_dir() -> Option<PathBuf> {
+    let var = |name| env_text(name).map(PathBuf::from);
+    var(CACHE_DIR_ENV)
+        .or_else(|| var("XDG_CACHE_HOME").map(|d| d.join("thermalloc")))
+        .or_else(|| var("HOME").map(|d| d.join(".cache").join("thermalloc")))
+}
+
+impl EngineOptions {
+    /// The defaults with the environment applied: `THERMALLOC_ADAPTER`,
+    /// `THERMALLOC_MAX_BINDING_BYTES`, `THERMALLOC_TUNE` (off, cached, full),
+    /// `THERMALLOC_TUNE_BUDGET` (seconds), the cache folder ([`default_cache_dir`]) and the
+    /// forced variants (`THERMALLOC_GEMM`, `_DEPTHWISE`, `_ATTENTION`, `_CONV`, `_POLICY`,
+    /// whose names the engine build checks against the adapter). A value that cannot mean
+    /// anything is an error naming the variable.
+    pub fn from_env() -> Result<EngineOptions> {
+        let mut o = EngineOptions {
+            adapter: env_text(ADAPTER_ENV),
+            ..EngineOptions::default()
+        };
+        if let Some(text) = env_text(MAX_BINDING_ENV) {
+            o.max_binding_bytes = Some(match text.parse() {
+                Ok(bytes) if bytes >= 256 => bytes,
+                _ => {
+                    return Err(Error::Invalid(format!(
+                        "{MAX_BINDING_ENV}={text:?}: expected a number of bytes, at least 256"
+                    )))
+                }
+            });
+        }
+        match env_text(TUNE_ENV).as_deref() {
+            None | Some("cached") => {}
+            Some("off") => o.tuning.mode = TuneMode::Off,
+            Some("full") => o.tuning.mode = TuneMode::Full,
+            Some(other) => {
+                return Err(Error::Invalid(format!(
+                    "{TUNE_ENV}={other:?}: expected off, cached or full"
+                )))
+            }
+        }
+        if let Some(text) = env_text(BUDGET_ENV) {
+            let seconds: f64 = (text.parse().ok())
+                .filter(|s: &f64| s.is_finite() && *s >= 0.0)
+                .ok_or_else(|| {
+                    Error::Invalid(format!(
+                        "{BUDGET_ENV}={text:?}: expected a number of seconds ≥ 0"
+                    ))
+                })?;
+            o.tuning.budget = Some(Duration::from_secs_f64(seconds));
+        }
+        o.tuning.cache_dir = default_cache_dir();
+        o.variants = VariantOverrides {
+            gemm: env_text(GEMM_VARIANT_ENV),
+            depthwise: env_text(DEPTHWISE_VARIANT_ENV),
+            attention: env_text(ATTENTION_VARIANT_ENV),
+            conv: env_text(CONV_ENV),
+            policy: env_text(POLICY_ENV),
+        };
+        Ok(o)
+    }
+
+    fn device_request(&self) -> DeviceRequest {
+        DeviceRequest {
+            adapter: self.adapter.clone(),
+            adapter_index: self.adapter_index,
+            max_binding_bytes: self.max_binding_bytes,
         }
     }
 }
@@ -101,14 +204,13 @@ pub struct AdapterReport {
     pub policy: VariantPolicy,
 }
 
-/// Opens the adapter an engine would take (a substring of its name, else
-/// `THERMALLOC_ADAPTER`, else the fastest), to report it.
-pub fn probe_adapter(adapter: Option<&str>) -> Result<AdapterReport> {
-    let ctx = GpuContext::new(adapter, None)?;
+/// Opens the adapter an engine built with `options` would take, to report it.
+pub fn probe_adapter(options: &EngineOptions) -> Result<AdapterReport> {
+    let ctx = GpuContext::open(&options.device_request())?;
     Ok(AdapterReport {
         name: ctx.adapter_name(),
         limits: ctx.limits.clone(),
-        policy: VariantPolicy::for_adapter(&ctx)?,
+        policy: VariantPolicy::for_adapter(&ctx, &options.variants)?,
     })
 }
 
@@ -155,19 +257,15 @@ impl Engine {
             }
             Backend::Cpu => Runner::Cpu,
             Backend::Gpu => {
-                let tuning = match &options.tuning {
-                    Some(t) => t.clone(),
-                    None => TuningOptions::from_env()?,
+                let ctx = GpuContext::open(&options.device_request())?;
+                let build = BuildOptions {
+                    max_batch: options.max_batch,
+                    keep: Vec::new(),
+                    precision: options.precision,
+                    tuning: options.tuning.clone(),
+                    variants: options.variants.clone(),
                 };
-                let ctx = GpuContext::new(options.adapter.as_deref(), options.adapter_index)?;
-                let (engine, report) = Runtime::build(
-                    ctx,
-                    &model,
-                    options.max_batch,
-                    &[],
-                    options.precision,
-                    &tuning,
-                )?;
+                let (engine, report) = Runtime::build(ctx, &model, &build)?;
                 tuned = report;
                 Runner::Gpu(Box::new(engine))
             }

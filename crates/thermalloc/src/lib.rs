@@ -16,9 +16,9 @@ pub use thermalloc_data as data;
 pub use data::frame::{Frame, FrameFile};
 pub use data::{FrameRef, OpenOptions};
 pub use engine::{
-    list_adapters, memory_figures, probe_adapter, sharpened_8bit, AdapterListing, AdapterReport,
-    Backend, Engine, EngineOptions, MemoryFigures, OpTiming, PickSource, Precision, TuneMode,
-    TuneRecord, TuneReport, TuningOptions,
+    default_cache_dir, list_adapters, memory_figures, probe_adapter, sharpened_8bit,
+    AdapterListing, AdapterReport, Backend, Engine, EngineOptions, MemoryFigures, OpTiming,
+    PickSource, Precision, TuneMode, TuneRecord, TuneReport, TuningOptions, VariantOverrides,
 };
 pub use error::{Error, Result};
 pub use model::config::Config;

@@ -232,21 +232,31 @@ impl Act {
     }
 }
 
-/// The environment variable that forces one GEMM variant (a name of [`gemm::GEMM_KERNELS`]:
-/// `scalar`, `vec4_narrow`, `vec4_wide`, `subgroup`, `tiled`, `texture`, `subgroup_texture`)
-/// wherever the shape allows it
-/// (`vec4_wide` falls back to `vec4_narrow` where n/4 is not a multiple of 4).
+/// The variants a user forces, by name, each where the shape allows it; None: the adapter's
+/// policy (and the tuner) choose. The front door fills them from the environment variables
+/// that name them in error messages.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct VariantOverrides {
+    /// A name of [`gemm::GEMM_KERNELS`] (`vec4_wide` falls back to `vec4_narrow` where n/4 is
+    /// not a multiple of 4): `THERMALLOC_GEMM`.
+    pub gemm: Option<String>,
+    /// A name of [`depthwise::DEPTHWISE_KERNELS`]: `THERMALLOC_DEPTHWISE`.
+    pub depthwise: Option<String>,
+    /// A name of [`attention::ATTENTION_KERNELS`]: `THERMALLOC_ATTENTION`.
+    pub attention: Option<String>,
+    /// `implicit` or `im2col`: how dense convs run (see [`VariantPolicy::implicit_conv`]):
+    /// `THERMALLOC_CONV`.
+    pub conv: Option<String>,
+    /// `gpu` or `cpu`: the fixed policy of that kind of adapter whatever this one is (so a CPU
+    /// rasteriser can run, and test, every GPU choice at once): `THERMALLOC_POLICY`.
+    pub policy: Option<String>,
+}
+
+/// The names the environment gives [`VariantOverrides`]' fields, in the order they are listed.
 pub const GEMM_VARIANT_ENV: &str = "THERMALLOC_GEMM";
-/// The same for depthwise (a name of [`depthwise::DEPTHWISE_KERNELS`]: `scalar`, `vec4`,
-/// `tiled`).
 pub const DEPTHWISE_VARIANT_ENV: &str = "THERMALLOC_DEPTHWISE";
-/// The same for attention (a name of [`attention::ATTENTION_KERNELS`]: `scalar`, `vec4`,
-/// `subgroup`, `tiled`).
 pub const ATTENTION_VARIANT_ENV: &str = "THERMALLOC_ATTENTION";
-/// `implicit` or `im2col`: how dense convs run (see [`VariantPolicy::implicit_conv`]).
 pub const CONV_ENV: &str = "THERMALLOC_CONV";
-/// `gpu` or `cpu`: the fixed policy of that kind of adapter whatever this one is (so a CPU
-/// rasteriser can run, and test, every GPU choice at once).
 pub const POLICY_ENV: &str = "THERMALLOC_POLICY";
 
 /// How kernel variants are picked for an adapter: from its properties, unless forced.
@@ -286,15 +296,16 @@ impl VariantPolicy {
     }
 }
 
-/// The variant `var` names among `(name, variant)`, None when unset; an unknown name, or
-/// one the adapter cannot run, is an error listing the valid names.
+/// The variant `name` (the override `var`) names among `(name, variant)`, None when unset; an
+/// unknown name, or one the adapter cannot run, is an error listing the valid names.
 fn forced<V: Copy>(
     var: &str,
+    name: &Option<String>,
     choices: &[(&str, V)],
     unsupported: &[&str],
     adapter: &str,
 ) -> thermalloc_core::Result<Option<V>> {
-    let Some(name) = std::env::var(var).ok().filter(|v| !v.is_empty()) else {
+    let Some(name) = name.as_deref() else {
         return Ok(None);
     };
     match choices.iter().find(|(n, _)| *n == name) {
@@ -333,14 +344,23 @@ fn table_choices<V>(
 }
 
 impl VariantPolicy {
-    /// The policy for this adapter, `THERMALLOC_GEMM`, `THERMALLOC_DEPTHWISE` and
-    /// `THERMALLOC_ATTENTION` applied.
-    pub fn for_adapter(ctx: &GpuContext) -> thermalloc_core::Result<VariantPolicy> {
+    /// The policy for this adapter, with the variants `overrides` force.
+    pub fn for_adapter(
+        ctx: &GpuContext,
+        overrides: &VariantOverrides,
+    ) -> thermalloc_core::Result<VariantPolicy> {
+        let o = overrides;
         let has8 = ctx.has_subgroups_of(8);
         let adapter = ctx.adapter_name();
         let (gemm_names, gemm_unsupported) =
             table_choices(gemm::GemmVariant::all().map(|v| (&v.kernel().row, v)), has8);
-        let forced_gemm = forced(GEMM_VARIANT_ENV, &gemm_names, &gemm_unsupported, &adapter)?;
+        let forced_gemm = forced(
+            GEMM_VARIANT_ENV,
+            &o.gemm,
+            &gemm_names,
+            &gemm_unsupported,
+            &adapter,
+        )?;
         let (depthwise_names, depthwise_unsupported) = table_choices(
             (depthwise::DEPTHWISE_KERNELS.iter()).map(|k| (&k.row, k.variant)),
             has8,
@@ -353,16 +373,19 @@ impl VariantPolicy {
             ("gpu", wgpu::DeviceType::DiscreteGpu),
             ("cpu", wgpu::DeviceType::Cpu),
         ];
-        let device = forced(POLICY_ENV, &kinds, &[], &adapter)?.unwrap_or(ctx.info.device_type);
+        let device =
+            forced(POLICY_ENV, &o.policy, &kinds, &[], &adapter)?.unwrap_or(ctx.info.device_type);
         Ok(VariantPolicy {
             forced_depthwise: forced(
                 DEPTHWISE_VARIANT_ENV,
+                &o.depthwise,
                 &depthwise_names,
                 &depthwise_unsupported,
                 &adapter,
             )?,
             implicit_conv: forced(
                 CONV_ENV,
+                &o.conv,
                 &[("implicit", true), ("im2col", false)],
                 &[],
                 &adapter,
@@ -370,6 +393,7 @@ impl VariantPolicy {
             .unwrap_or(false),
             forced_attention: forced(
                 ATTENTION_VARIANT_ENV,
+                &o.attention,
                 &attention_names,
                 &attention_unsupported,
                 &adapter,

@@ -3,7 +3,6 @@
 //! hash of every shader) is checked on load: a stale, corrupt or truncated file is ignored with
 //! one warning and rewritten, never trusted. Written atomically.
 
-use crate::context::GpuContext;
 use crate::kernels::shaders;
 use crate::precision::Precision;
 use serde::{Deserialize, Serialize};
@@ -11,22 +10,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use thermalloc_core::files::write_atomically;
 
-/// `THERMALLOC_CACHE_DIR`: where the caches live instead of the default.
-pub const CACHE_DIR_ENV: &str = "THERMALLOC_CACHE_DIR";
 /// The wgpu the crate is built with (Cargo.toml pins it; `tests/tuning.rs` checks the lock).
 pub const WGPU_VERSION: &str = "30.0.2";
-
-/// `$THERMALLOC_CACHE_DIR`, else `$XDG_CACHE_HOME/thermalloc`, else `~/.cache/thermalloc`.
-pub fn default_dir() -> Option<PathBuf> {
-    let var = |name| {
-        std::env::var_os(name)
-            .filter(|v| !v.is_empty())
-            .map(PathBuf::from)
-    };
-    var(CACHE_DIR_ENV)
-        .or_else(|| var("XDG_CACHE_HOME").map(|d| d.join("thermalloc")))
-        .or_else(|| var("HOME").map(|d| d.join(".cache").join("thermalloc")))
-}
 
 /// FNV-1a, 64 bits: stable across builds and platforms, unlike the std hasher.
 pub fn fnv1a(bytes: &[u8]) -> u64 {
@@ -51,8 +36,7 @@ pub struct Identity {
 }
 
 impl Identity {
-    pub fn of(ctx: &GpuContext) -> Identity {
-        let i = &ctx.info;
+    pub fn of(i: &wgpu::AdapterInfo) -> Identity {
         let mut all = String::new();
         for s in shaders() {
             all.push_str(&s.text(Precision::F32));

@@ -7,20 +7,15 @@
 mod apply;
 pub mod cache;
 
-pub(crate) use apply::select;
+pub use apply::{select, AdapterFacts, Tuner};
 
-use crate::context::GpuContext;
 use crate::kernels::{Batch, KernelOp};
-use crate::pipeline::{Bound, Grid, Pipeline};
+use crate::pipeline::Grid;
 use crate::precision::Precision;
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
-use thermalloc_core::error::{Error, Result};
+use std::time::Duration;
+use thermalloc_core::error::Result;
 
-/// `THERMALLOC_TUNE`: off (the fixed policy), cached (tune what the cache lacks), full (retune).
-pub const TUNE_ENV: &str = "THERMALLOC_TUNE";
-/// `THERMALLOC_TUNE_BUDGET`: seconds an engine build may spend tuning.
-pub const BUDGET_ENV: &str = "THERMALLOC_TUNE_BUDGET";
 /// The budget when none is given: what a first `infer` may wait on llvmpipe.
 pub const DEFAULT_BUDGET: Duration = Duration::from_secs(10);
 
@@ -63,7 +58,9 @@ pub struct TuningOptions {
     /// The most an engine build spends timing; None: no limit (`thermalloc tune`). It is
     /// checked before each op's trial, so a build overruns it by at most one op's trial.
     pub budget: Option<Duration>,
-    /// Where the timing cache and the pipeline cache live; None: [`cache::default_dir`].
+    /// Where the timing cache and the driver's pipeline cache live; None: nowhere (what is
+    /// measured lasts as long as the engine). The front door's default is the user's cache
+    /// folder.
     pub cache_dir: Option<PathBuf>,
     /// Test knob: this variant ("family/variant") is timed as if 1000× slower.
     #[doc(hidden)]
@@ -87,36 +84,6 @@ impl Default for TuningOptions {
             wrong_variant: None,
             partial_variant: None,
         }
-    }
-}
-
-impl TuningOptions {
-    /// The defaults with `THERMALLOC_TUNE` and `THERMALLOC_TUNE_BUDGET` applied.
-    pub fn from_env() -> Result<TuningOptions> {
-        let mut o = TuningOptions::default();
-        match std::env::var(TUNE_ENV).ok().as_deref() {
-            None | Some("") | Some("cached") => {}
-            Some("off") => o.mode = TuneMode::Off,
-            Some("full") => o.mode = TuneMode::Full,
-            Some(other) => {
-                return Err(Error::Invalid(format!(
-                    "{TUNE_ENV}={other:?}: expected off, cached or full"
-                )))
-            }
-        }
-        if let Some(text) = std::env::var(BUDGET_ENV).ok().filter(|s| !s.is_empty()) {
-            let seconds: f64 = text
-                .parse()
-                .ok()
-                .filter(|s: &f64| s.is_finite() && *s >= 0.0)
-                .ok_or_else(|| {
-                    Error::Invalid(format!(
-                        "{BUDGET_ENV}={text:?}: expected a number of seconds ≥ 0"
-                    ))
-                })?;
-            o.budget = Some(Duration::from_secs_f64(seconds));
-        }
-        Ok(o)
     }
 }
 
@@ -166,17 +133,20 @@ pub struct TuneReport {
     pub seconds: f64,
 }
 
-/// One tunable op as the runtime gives it: its candidates (the reference first), the batch it
-/// runs for, and what each candidate needs to run: a pipeline and a bind group writing into a
-/// scratch output.
-pub struct Trial<'a> {
-    pub op: &'a str,
-    pub batch: Batch,
-    pub candidates: Vec<(Box<dyn KernelOp>, std::sync::Arc<Pipeline>, Bound)>,
-    pub scratch: &'a wgpu::Buffer,
-    pub output_floats: usize,
-    /// How the output is stored.
-    pub precision: Precision,
+/// What the tuner asks of whatever runs the kernels: one op's candidates run on that op's
+/// real operands, each writing a scratch output. The runtime implements it on its own buffers
+/// ([`crate::trials`]); the tuner sees only candidates, seconds and numbers.
+pub trait TrialRunner {
+    /// Makes op `op`'s candidates ready to run for the batch being tuned.
+    fn prepare(&mut self, op: usize, candidates: &[Box<dyn KernelOp>]) -> Result<()>;
+    /// Fills the scratch output with NaN, so that a candidate that leaves part of it unwritten
+    /// does not inherit the numbers of the one before, then dispatches candidate `candidate`
+    /// over `grid` `runs` times: the median GPU seconds of one dispatch.
+    fn time(&mut self, candidate: usize, grid: Grid, runs: usize) -> Result<f64>;
+    /// The scratch output as the last dispatch left it, widened to f32.
+    fn output(&mut self) -> Result<Vec<f32>>;
+    /// The adapter's name, for warnings.
+    fn adapter(&self) -> String;
 }
 
 /// The key of an op in the timing cache.
@@ -196,58 +166,6 @@ pub fn key(
         Precision::F32 => format!("{}|{hex}|{constants:?}", op.family()),
         Precision::F16 => format!("{}|{hex}|{constants:?}|f16", op.family()),
     }
-}
-
-/// Median GPU seconds of one dispatch over `runs` runs: timestamps around each dispatch
-/// where the adapter has them, else wall time around each submission.
-fn time_dispatch(
-    ctx: &GpuContext,
-    p: &Pipeline,
-    bg: &Bound,
-    grid: Grid,
-    runs: usize,
-) -> Result<f64> {
-    let run = |timestamps: Option<&wgpu::QuerySet>, n: usize| -> wgpu::SubmissionIndex {
-        let mut enc = ctx.device.create_command_encoder(&Default::default());
-        {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            for i in 0..n {
-                if let Some(q) = timestamps {
-                    pass.write_timestamp(q, 2 * i as u32);
-                }
-                p.encode(&mut pass, bg, grid);
-                if let Some(q) = timestamps {
-                    pass.write_timestamp(q, 2 * i as u32 + 1);
-                }
-            }
-        }
-        ctx.queue.submit([enc.finish()])
-    };
-    let wait = |s| ctx.wait_for(s);
-    let mut seconds: Vec<f64> = if ctx.has_timestamps() {
-        let queries = ctx.device.create_query_set(&wgpu::QuerySetDescriptor {
-            label: Some("tuning"),
-            ty: wgpu::QueryType::Timestamp,
-            count: 2 * runs as u32,
-        });
-        wait(run(Some(&queries), runs))?;
-        let ticks = ctx.read_timestamps(&queries, 2 * runs)?;
-        let period = ctx.queue.get_timestamp_period() as f64 * 1e-9;
-        ticks
-            .chunks_exact(2)
-            .map(|t| t[1].saturating_sub(t[0]) as f64 * period)
-            .collect()
-    } else {
-        let mut wall = Vec::with_capacity(runs);
-        for _ in 0..runs {
-            let start = Instant::now();
-            wait(run(None, 1))?;
-            wall.push(start.elapsed().as_secs_f64());
-        }
-        wall
-    };
-    seconds.sort_by(f64::total_cmp);
-    Ok(seconds[runs / 2])
 }
 
 /// Largest error of `got` against `want`, relative to max(|want|, RMS of want).
@@ -275,8 +193,11 @@ fn max_rel_error(got: &[f32], want: &[f32]) -> f64 {
 /// far are timed [`RUNS`] more times. The reference goes first, for its output, and is timed
 /// in full last, if it is still in the running.
 pub fn run_trial(
-    ctx: &GpuContext,
-    trial: &Trial<'_>,
+    runner: &mut dyn TrialRunner,
+    op_label: &str,
+    candidates: &[Box<dyn KernelOp>],
+    batch: Batch,
+    precision: Precision,
     options: &TuningOptions,
 ) -> Result<(usize, Vec<VariantTime>)> {
     let name = |op: &dyn KernelOp| format!("{}/{}", op.family(), op.variant());
@@ -288,42 +209,32 @@ pub fn run_trial(
             s
         }
     };
-    let tolerance = match trial.precision {
+    let tolerance = match precision {
         Precision::F32 => TOLERANCE,
         Precision::F16 => F16_TOLERANCE,
     };
     let mut reference: Option<Vec<f32>> = None;
     let mut times = Vec::new();
     let mut best: Option<(usize, f64)> = None;
-    for (i, (op, pipeline, bg)) in trial.candidates.iter().enumerate() {
+    for (i, op) in candidates.iter().enumerate() {
         let grid = match options.partial_variant.as_deref() == Some(name(op.as_ref()).as_str()) {
-            true => op.grid(trial.batch).first_row(),
-            false => op.grid(trial.batch),
-        };
-        // NaN in every element first: a candidate that leaves any of its output unwritten
-        // must not inherit the values of the one before it.
-        ctx.poison(trial.scratch);
-        let time = |runs| -> Result<f64> {
-            Ok(slowed(
-                op.as_ref(),
-                time_dispatch(ctx, pipeline, bg, grid, runs)?,
-            ))
+            true => op.grid(batch).first_row(),
+            false => op.grid(batch),
         };
         // An untimed run first: drivers (llvmpipe among them) compile a pipeline on first use.
-        time_dispatch(ctx, pipeline, bg, grid, 1)?;
-        let first = time(1)?;
+        runner.time(i, grid, 1)?;
+        let first = slowed(op.as_ref(), runner.time(i, grid, 1)?);
         let in_running =
             |best: Option<(usize, f64)>| best.is_none_or(|(_, b)| first < HOPELESS * b);
         let seconds = if i > 0 && in_running(best) {
-            time(RUNS)?
+            slowed(op.as_ref(), runner.time(i, grid, RUNS)?)
         } else {
             first
         };
+        let mut out = runner.output()?;
         if options.wrong_variant.as_deref() == Some(name(op.as_ref()).as_str()) {
-            ctx.queue
-                .write_buffer(trial.scratch, 0, bytemuck::cast_slice(&[f32::NAN; 4]));
+            out.iter_mut().take(4).for_each(|v| *v = f32::NAN);
         }
-        let out = ctx.read_as(trial.scratch, trial.output_floats, trial.precision)?;
         let agrees = match &reference {
             None => {
                 reference = Some(out);
@@ -336,9 +247,9 @@ pub fn run_trial(
                         "kernel variant {} disagrees with {} on {} \
                          (max relative error {e:.2e} on {}): dropped",
                         name(op.as_ref()),
-                        name(trial.candidates[0].0.as_ref()),
-                        trial.op,
-                        ctx.adapter_name()
+                        name(candidates[0].as_ref()),
+                        op_label,
+                        runner.adapter()
                     );
                 }
                 e <= tolerance
@@ -362,11 +273,10 @@ pub fn run_trial(
             agrees,
         });
     }
-    let (op, pipeline, bg) = &trial.candidates[0];
+    let op = candidates[0].as_ref();
     let first = times[0].seconds.expect("the reference agrees with itself");
     if best.is_none_or(|(_, b)| first < HOPELESS * b) {
-        let grid = op.grid(trial.batch);
-        let seconds = slowed(op.as_ref(), time_dispatch(ctx, pipeline, bg, grid, RUNS)?);
+        let seconds = slowed(op, runner.time(0, op.grid(batch), RUNS)?);
         times[0].seconds = Some(seconds);
         if best.is_none_or(|(_, b)| seconds < b) {
             best = Some((0, seconds));
