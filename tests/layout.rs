@@ -168,3 +168,63 @@ fn only_the_front_door_reads_the_environment() {
         }
     }
 }
+
+/// Inside the GPU crate, what each module may name of the others (`crate::x` outside comments):
+/// the stages' order (ARCHITECTURE.md). Pipelines know plain data, never a kernel; the tuner
+/// knows problems and a trial interface, never the device or the runtime.
+const GPU_MODULES: &[(&str, &[&str])] = &[
+    ("spec.rs", &["precision"]),
+    ("precision.rs", &[]),
+    ("context.rs", &["precision"]),
+    ("texels.rs", &["context", "spec"]),
+    ("pipeline.rs", &["context", "precision", "spec", "texels"]),
+    (
+        "tuning/",
+        &[
+            "graph",
+            "kernels",
+            "picks",
+            "precision",
+            "spec",
+            "Precision",
+        ],
+    ),
+    ("lowering/", &["graph", "kernels"]),
+];
+
+#[test]
+fn gpu_modules_name_only_the_modules_below_them() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/gpu/src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    let mut checked = 0;
+    for path in files {
+        let name = path
+            .strip_prefix(&src)
+            .unwrap()
+            .to_string_lossy()
+            .replace('\\', "/");
+        let Some((_, allowed)) = GPU_MODULES
+            .iter()
+            .find(|(m, _)| name == *m || (m.ends_with('/') && name.starts_with(m)))
+        else {
+            continue;
+        };
+        checked += 1;
+        let text = std::fs::read_to_string(&path).unwrap();
+        let code = text.lines().filter(|l| !l.trim_start().starts_with("//"));
+        for line in code {
+            for (at, _) in line.match_indices("crate::") {
+                let named: String = line[at + 7..]
+                    .chars()
+                    .take_while(|c| c.is_alphanumeric() || *c == '_')
+                    .collect();
+                assert!(
+                    allowed.contains(&named.as_str()),
+                    "crates/gpu/src/{name} names crate::{named}: {line:?}"
+                );
+            }
+        }
+    }
+    assert!(checked >= 10, "{checked} GPU modules checked");
+}

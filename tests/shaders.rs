@@ -6,7 +6,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use thermalloc_gpu::kernels::preprocess::FrameInfo;
 use thermalloc_gpu::kernels::{catalogue, shaders, Interface, ParamsLayout};
-use thermalloc_gpu::pipeline::Access;
+use thermalloc_gpu::spec::Access;
 use thermalloc_gpu::Precision;
 
 const PRECISIONS: [Precision; 2] = [Precision::F32, Precision::F16];
@@ -74,7 +74,7 @@ fn every_shader_file_is_part_of_a_module_that_validates() {
         let path = entry.unwrap().path();
         let text = std::fs::read_to_string(&path).unwrap();
         assert!(
-            text == thermalloc_gpu::pipeline::COMMON || parts.contains(&text.as_str()),
+            text == thermalloc_gpu::spec::COMMON || parts.contains(&text.as_str()),
             "{} is in no module the kernels compile",
             path.display()
         );

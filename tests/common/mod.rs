@@ -143,7 +143,7 @@ impl Store<'_> {
         self.input("poisoned", &vec![f32::NAN; count])
     }
 
-    /// Runs one op on its own in this precision (see `Pipelines::run`).
+    /// Runs one op on its own in this precision (see `kernels::run_alone`).
     pub fn run(
         &self,
         cache: &thermalloc_gpu::pipeline::Pipelines,
@@ -151,8 +151,7 @@ impl Store<'_> {
         batch: thermalloc_gpu::kernels::Batch,
         buffers: &[&wgpu::Buffer],
     ) {
-        cache
-            .run(self.ctx, self.precision, op, batch, buffers)
+        thermalloc_gpu::kernels::run_alone(cache, self.ctx, self.precision, op, batch, buffers)
             .unwrap()
     }
 

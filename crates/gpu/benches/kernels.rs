@@ -15,8 +15,12 @@ use thermalloc_gpu::kernels::pose::{PoseOp, PoseParams};
 use thermalloc_gpu::kernels::preprocess::{FrameInfo, PreOp, PreParams, PreStage};
 use thermalloc_gpu::kernels::squeeze_excite::{SeOp, SeParams, SeStage};
 use thermalloc_gpu::kernels::stem::{StemOp, StemParams};
-use thermalloc_gpu::kernels::{Act, Batch, Capabilities, KernelOp, VariantPolicy};
-use thermalloc_gpu::pipeline::{texels_for, Pipelines, TexelInput};
+use thermalloc_gpu::kernels::texels::{texel_input, texels_for};
+use thermalloc_gpu::kernels::{
+    Act, Batch, Capabilities, KernelOp, VariantOverrides, VariantPolicy, ATTENTION_VARIANT_ENV,
+    CONV_ENV, DEPTHWISE_VARIANT_ENV, GEMM_VARIANT_ENV, POLICY_ENV,
+};
+use thermalloc_gpu::pipeline::Pipelines;
 use thermalloc_gpu::{GpuContext, Precision};
 
 const BATCH: u32 = 8;
@@ -38,10 +42,8 @@ fn time(c: &mut Criterion, ctx: &GpuContext, cache: &Pipelines, case: Case) {
     let refs: Vec<&wgpu::Buffer> = case.buffers.iter().collect();
     // A kernel that reads its A through a texture is timed with the copy into it.
     let texels = texels_for(ctx, &pipeline, &refs, Precision::F32).unwrap();
-    let input = (texels.as_ref()).map(|(texels, vec4s)| TexelInput {
-        texels,
-        vec4s: *vec4s,
-    });
+    let input = (texels.as_ref())
+        .map(|(texels, vec4s)| texel_input(ctx, cache, texels, *vec4s, Precision::F32));
     let bind_group = pipeline.bind(ctx, &uniform, &refs, input);
     let grid = op.grid(case.batch);
     let flops = op.flops_per_image() * case.batch.images as u64;
@@ -80,10 +82,20 @@ fn time(c: &mut Criterion, ctx: &GpuContext, cache: &Pipelines, case: Case) {
 }
 
 fn kernels(c: &mut Criterion) {
-    let ctx =
-        GpuContext::new(None, None).expect("a GPU adapter (apt-get install mesa-vulkan-drivers)");
+    // The bench sits below the front door, so it reads the variables `EngineOptions::from_env`
+    // reads for an engine itself.
+    let var = |name| std::env::var(name).ok().filter(|v: &String| !v.is_empty());
+    let ctx = GpuContext::new(var("THERMALLOC_ADAPTER").as_deref(), None)
+        .expect("a GPU adapter (apt-get install mesa-vulkan-drivers)");
     let cache = Pipelines::default();
-    let policy = VariantPolicy::for_adapter(&ctx).unwrap();
+    let overrides = VariantOverrides {
+        gemm: var(GEMM_VARIANT_ENV),
+        depthwise: var(DEPTHWISE_VARIANT_ENV),
+        attention: var(ATTENTION_VARIANT_ENV),
+        conv: var(CONV_ENV),
+        policy: var(POLICY_ENV),
+    };
+    let policy = VariantPolicy::for_adapter(&ctx, &overrides).unwrap();
     let caps = Capabilities::of(&ctx);
     let buf = |n: usize| ctx.storage("bench", &vec![0.1f32; n]);
     let b = BATCH as usize;

@@ -4,8 +4,8 @@
 
 use crate::kernels::KernelOp;
 use crate::picks::Picks;
-use crate::pipeline::{texel_binding, Access};
 use crate::precision::Precision;
+use crate::spec::{texel_binding, Access};
 
 pub type TensorId = usize;
 

@@ -17,6 +17,7 @@ pub mod pipeline;
 pub mod precision;
 pub mod profile;
 pub mod runtime;
+pub mod spec;
 pub mod texels;
 pub mod trials;
 pub mod tuning;

@@ -5,6 +5,7 @@
 use crate::context::GpuContext;
 use crate::graph::{Arg, Graph, IoBuffer, Plan, TensorId};
 use crate::kernels::preprocess::FrameInfo;
+use crate::kernels::texels::texel_input;
 use crate::kernels::{Batch, KernelOp};
 use crate::memory::MemoryFigures;
 use crate::picks::Picks;
@@ -231,9 +232,14 @@ impl Runtime {
         batch: Batch,
     ) -> Option<TexelInput<'_>> {
         let per_image = self.graph.texel_vec4s_per_image(op, kernel);
-        (per_image > 0).then(|| TexelInput {
-            texels: self.texels.as_ref().expect("adopt sizes the texture"),
-            vec4s: (per_image * batch.images as u64) as u32,
+        (per_image > 0).then(|| {
+            texel_input(
+                &self.ctx,
+                &self.cache,
+                self.texels.as_ref().expect("adopt sizes the texture"),
+                (per_image * batch.images as u64) as u32,
+                self.precision,
+            )
         })
     }
 

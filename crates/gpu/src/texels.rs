@@ -1,5 +1,5 @@
 //! The texture an entry point that reads an operand through `textureLoad` binds
-//! ([`Access::Texels`](crate::pipeline::Access::Texels)): rgba32float, [`TEXEL_ROW`]
+//! ([`Access::Texels`](crate::spec::Access::Texels)): rgba32float, [`TEXEL_ROW`]
 //! texels wide, vec4 i of the operand at column i % TEXEL_ROW of row i / TEXEL_ROW
 //! (`texel_at` in `shaders/common.wgsl`). One is shared by every such op of an engine: each
 //! op's copy fills it right before the op reads it.

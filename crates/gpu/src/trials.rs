@@ -4,9 +4,11 @@
 
 use crate::context::GpuContext;
 use crate::graph::Arg;
+use crate::kernels::texels::texel_input;
 use crate::kernels::{Batch, KernelOp};
-use crate::pipeline::{Bound, Grid, Pipeline, TexelInput};
+use crate::pipeline::{Bound, Pipeline};
 use crate::runtime::Runtime;
+use crate::spec::Grid;
 use crate::texels::Texels;
 use crate::tuning::TrialRunner;
 use std::sync::Arc;
@@ -83,10 +85,7 @@ impl TrialRunner for RuntimeTrials<'_> {
             let vec4s = texel_vec4s(cand.as_ref());
             let input = (texels.as_ref())
                 .filter(|_| vec4s > 0)
-                .map(|texels| TexelInput {
-                    texels,
-                    vec4s: vec4s as u32,
-                });
+                .map(|t| texel_input(ctx, &rt.cache, t, vec4s as u32, rt.precision));
             let bound = pipeline.bind(ctx, &uniform, &buffers, input);
             uniforms.push(uniform);
             ready.push((pipeline, bound));

@@ -1,7 +1,7 @@
 //! `shaders/atloc.wgsl`: AtLoc's attention core, softmax(φ·θᵀ)·g on one vector per image.
 
 use super::{bytes, f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
-use crate::pipeline::{Access, Grid, PipelineSpec, Shader};
+use crate::spec::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
     name: "atloc",

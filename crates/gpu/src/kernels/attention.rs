@@ -5,7 +5,7 @@ use super::{
     bytes, f32_bytes, params, Batch, Capabilities, Interface, KernelOp, ParamsLayout,
     VariantPolicy, VariantRow,
 };
-use crate::pipeline::{Access, Grid, PipelineSpec, Shader};
+use crate::spec::{Access, Grid, PipelineSpec, Shader};
 
 const ATTENTION_WGSL: &str = include_str!("../../shaders/attention.wgsl");
 

@@ -4,7 +4,7 @@
 use super::{
     bytes, f32_bytes, params, Act, Batch, Capabilities, Interface, KernelOp, ParamsLayout,
 };
-use crate::pipeline::{Access, Grid, PipelineSpec, Shader};
+use crate::spec::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
     name: "conv",

@@ -5,7 +5,7 @@ use super::{
     bytes, f32_bytes, params, Act, Batch, Capabilities, Interface, KernelOp, ParamsLayout,
     VariantPolicy, VariantRow,
 };
-use crate::pipeline::{texel_binding, Access, Grid, PipelineSpec, Shader};
+use crate::spec::{texel_binding, Access, Grid, PipelineSpec, Shader};
 use crate::Precision;
 
 const GEMM_WGSL: &str = include_str!("../../shaders/gemm.wgsl");

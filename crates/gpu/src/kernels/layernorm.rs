@@ -1,7 +1,7 @@
 //! `shaders/layernorm.wgsl`: LayerNorm over token rows (eps 1e-5, weight and bias).
 
 use super::{bytes, f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
-use crate::pipeline::{Access, Grid, PipelineSpec, Shader};
+use crate::spec::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
     name: "layernorm",

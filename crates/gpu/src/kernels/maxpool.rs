@@ -1,7 +1,7 @@
 //! `shaders/maxpool.wgsl`: max-pool with stride and padding (the ResNet stem's 3×3/2 pad 1).
 
 use super::{bytes, f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
-use crate::pipeline::{Access, Grid, PipelineSpec, Shader};
+use crate::spec::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
     name: "maxpool",

@@ -21,25 +21,10 @@ pub mod stem;
 pub mod texels;
 
 use crate::context::GpuContext;
-use crate::pipeline::{Access, Grid, PipelineSpec, Shader};
+use crate::pipeline::Pipelines;
+pub use crate::spec::Batch;
+use crate::spec::{Access, Grid, PipelineSpec, Shader};
 use crate::Precision;
-
-/// The batch an op is dispatched for.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct Batch {
-    pub images: u32,
-    /// Pixels of the largest raw frame (preprocessing runs at the frames' own sizes).
-    pub max_pixels: u32,
-}
-
-impl Batch {
-    pub fn of(images: u32) -> Batch {
-        Batch {
-            images,
-            max_pixels: 0,
-        }
-    }
-}
 
 /// One op of the graph as its kernel family describes it. Params hold per-image shapes; the
 /// batch size comes in when the uniform and grid are made.
@@ -422,6 +407,32 @@ impl VariantPolicy {
             implicit_conv: false,
         }
     }
+}
+
+/// Runs one op on its own for `batch`, buffers in its binding order and stored in `precision`:
+/// the plain path that kernel tests and benchmarks use (a uniform, a bind group and any texture
+/// made per call).
+pub fn run_alone(
+    pipelines: &Pipelines,
+    ctx: &GpuContext,
+    precision: Precision,
+    op: &dyn KernelOp,
+    batch: Batch,
+    buffers: &[&wgpu::Buffer],
+) -> thermalloc_core::Result<()> {
+    let pipeline = pipelines.get(ctx, &op.pipeline(), precision);
+    let uniform = ctx.uniform(pipeline.label, &op.uniform(batch));
+    let texels = texels::texels_for(ctx, &pipeline, buffers, precision)?;
+    let input = (texels.as_ref())
+        .map(|(t, vec4s)| texels::texel_input(ctx, pipelines, t, *vec4s, precision));
+    let bound = pipeline.bind(ctx, &uniform, buffers, input);
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    {
+        let mut pass = enc.begin_compute_pass(&Default::default());
+        pipeline.encode(&mut pass, &bound, op.grid(batch));
+    }
+    ctx.queue.submit([enc.finish()]);
+    ctx.check()
 }
 
 /// A params struct's uniform bytes.

@@ -1,7 +1,7 @@
 //! `shaders/patches.wgsl`: Patch-First's rearrangement of the feature map into patch tokens.
 
 use super::{bytes, f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
-use crate::pipeline::{Access, Grid, PipelineSpec, Shader};
+use crate::spec::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
     name: "patches",

@@ -1,7 +1,7 @@
 //! `shaders/pose.wgsl`: the head outputs to the final [B, 7] poses (§3's output pose).
 
 use super::{bytes, f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
-use crate::pipeline::{Access, Grid, PipelineSpec, Shader};
+use crate::spec::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
     name: "pose",

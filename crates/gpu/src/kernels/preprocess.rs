@@ -2,7 +2,7 @@
 //! point per step.
 
 use super::{bytes, f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
-use crate::pipeline::{Access, Grid, PipelineSpec, Shader};
+use crate::spec::{Access, Grid, PipelineSpec, Shader};
 use thermalloc_core::model::config::{Config, RawRange};
 
 pub static SHADER: Shader = Shader {

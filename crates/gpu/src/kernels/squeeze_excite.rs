@@ -3,7 +3,7 @@
 //! squeeze width fits in workgroup memory.
 
 use super::{bytes, f32_bytes, params, Batch, Interface, KernelOp, ParamsLayout};
-use crate::pipeline::{Access, Grid, PipelineSpec, Shader};
+use crate::spec::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
     name: "squeeze_excite",

@@ -2,7 +2,7 @@
 //! pipeline's activation.
 
 use super::{bytes, f32_bytes, params, Act, Batch, Interface, KernelOp, ParamsLayout};
-use crate::pipeline::{Access, Grid, PipelineSpec, Shader};
+use crate::spec::{Access, Grid, PipelineSpec, Shader};
 
 pub static SHADER: Shader = Shader {
     name: "stem",

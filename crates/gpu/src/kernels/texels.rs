@@ -1,9 +1,12 @@
 //! `shaders/texels.wgsl`: a buffer of vec4s copied into a texture, vec4 i to `texel_at(i)`, for
 //! an entry point that reads its operand through `textureLoad` ([`Access::Texels`]). The
-//! pipeline cache compiles it beside any such entry point, and binding one runs it first.
+//! copy is bound with such an entry point ([`texel_input`]) and dispatched right before it.
 
 use super::{bytes, params, Batch, Interface, KernelOp, ParamsLayout};
-use crate::pipeline::{Access, Grid, PipelineSpec, Shader};
+use crate::context::GpuContext;
+use crate::pipeline::{Pipeline, Pipelines, TexelInput};
+use crate::spec::{Access, Grid, PipelineSpec, Shader};
+use crate::texels::Texels;
 use crate::Precision;
 
 pub static SHADER: Shader = Shader {
@@ -68,4 +71,38 @@ pub fn catalogue() -> Vec<Interface> {
         spec: TexelCopyOp { vec4s: 0 }.pipeline(),
         params: ParamsLayout::of::<TexelParams>(),
     }]
+}
+
+/// The copy of the first `vec4s` vec4s of a buffer stored in `precision` into `texels`, for a
+/// pipeline that reads that buffer through them.
+pub fn texel_input<'a>(
+    ctx: &GpuContext,
+    pipelines: &Pipelines,
+    texels: &'a Texels,
+    vec4s: u32,
+    precision: Precision,
+) -> TexelInput<'a> {
+    assert!(vec4s as u64 <= texels.vec4s, "texels too small");
+    let op = TexelCopyOp { vec4s };
+    TexelInput {
+        texels,
+        copy: pipelines.get(ctx, &op.pipeline(), precision),
+        params: ctx.uniform("texels", &op.uniform(Batch::of(1))),
+        grid: op.grid(Batch::of(1)),
+    }
+}
+
+/// A texture for the whole buffer `pipeline` reads through one (`precision` numbers), and how
+/// many vec4s that is; None for a pipeline that reads none.
+pub fn texels_for(
+    ctx: &GpuContext,
+    pipeline: &Pipeline,
+    buffers: &[&wgpu::Buffer],
+    precision: Precision,
+) -> thermalloc_core::Result<Option<(Texels, u32)>> {
+    let Some(i) = pipeline.texel_binding() else {
+        return Ok(None);
+    };
+    let vec4s = buffers[i].size() / (4 * precision.bytes() as u64);
+    Ok(Some((Texels::new(ctx, vec4s)?, vec4s as u32)))
 }

@@ -10,8 +10,8 @@ pub mod cache;
 pub use apply::{select, AdapterFacts, Tuner};
 
 use crate::kernels::{Batch, KernelOp};
-use crate::pipeline::Grid;
 use crate::precision::Precision;
+use crate::spec::Grid;
 use std::path::PathBuf;
 use std::time::Duration;
 use thermalloc_core::error::Result;
