@@ -1,6 +1,9 @@
-//! Self-tuning: picks come from measurements and are kept in the timing cache; a slower
-//! variant loses, a wrong one is dropped, the cache round-trips and refuses stale or corrupt
-//! files, and the poses are the reference's whatever the tuning.
+//! Self-tuning on the adapter, through the runtime's own trials: picks come from measurements
+//! and are kept in the timing cache; a variant that writes part of its output is dropped; the
+//! cache round-trips and refuses stale or corrupt files; a forced variant runs; and the poses
+//! are the reference's whatever the tuning. How the tuner chooses (the fastest that agrees, a
+//! slowed or wrong variant, the budget, one trial per shape) is tested without a device in
+//! `thermalloc-gpu`'s `tuning::tests`.
 
 use crate::common;
 
@@ -52,14 +55,24 @@ fn reference() -> Vec<Pose> {
     thermalloc_cpu::infer(&random_model(&tiny_config(), TINY_SEED), &frames())
 }
 
-fn pick<'a>(report: &'a TuneReport, op: &str) -> &'a thermalloc::TuneRecord {
-    report.records.iter().find(|r| r.op == op).unwrap()
-}
-
+/// The tuner's choices are tested on a fake runner (`thermalloc-gpu`'s `tuning::tests`); here
+/// the runtime's own runner, end to end: a full tuning on the adapter fills the cache, a later
+/// build takes every pick from it, and the poses are those of tuning off and the reference.
 #[test]
-fn tuning_fills_the_cache_and_a_later_build_times_nothing() {
+fn tuning_fills_the_cache_a_later_build_times_nothing_and_the_poses_stay() {
     let dir = temp_dir("tune-cache");
-    let (first, report) = run(tuning(TuneMode::Cached, &dir));
+    let off = {
+        let model = random_model(&tiny_config(), TINY_SEED);
+        let options = EngineOptions {
+            tuning: tuning(TuneMode::Off, &dir),
+            max_batch: BATCH,
+            ..Default::default()
+        };
+        let mut engine = Engine::from_model(model, &options).unwrap();
+        assert!(engine.tuning_report().is_none());
+        engine.infer(&frames()).unwrap()
+    };
+    let (first, report) = run(tuning(TuneMode::Full, &dir));
     assert!(!report.from_cache);
     assert!(report
         .records
@@ -78,57 +91,8 @@ fn tuning_fills_the_cache_and_a_later_build_times_nothing() {
     let picks = |r: &TuneReport| r.records.iter().map(|x| x.pick).collect::<Vec<_>>();
     assert_eq!(picks(&report), picks(&again));
     assert_eq!(first, second, "the same picks give the same poses");
+    assert_poses_close("tuned against off", &first, &off, 1e-5);
     assert_poses_close("tuned against the reference", &first, &reference(), 1e-4);
-    // Full retunes everything, cache or not.
-    let (_, full) = run(tuning(TuneMode::Full, &dir));
-    assert!(full
-        .records
-        .iter()
-        .all(|r| r.source == PickSource::Measured));
-}
-
-#[test]
-fn the_tuner_picks_the_faster_variant() {
-    let dir = temp_dir("tune-slow");
-    let (_, plain) = run(tuning(TuneMode::Full, &dir));
-    // On llvmpipe the vec4 depthwise is several times the scalar one: the measurement says so.
-    assert_eq!(pick(&plain, "block1.depthwise").pick, "vec4");
-    let mut slow = tuning(TuneMode::Full, &dir);
-    slow.slow_variant = Some("depthwise/vec4".into());
-    let (poses, slowed) = run(slow);
-    for r in slowed.records.iter().filter(|r| r.family == "depthwise") {
-        assert_eq!(r.pick, "scalar", "{} kept the slowed variant", r.op);
-    }
-    assert_poses_close("slowed depthwise", &poses, &reference(), 1e-4);
-}
-
-#[test]
-fn a_variant_that_disagrees_is_dropped() {
-    let dir = temp_dir("tune-wrong");
-    let mut wrong = tuning(TuneMode::Full, &dir);
-    wrong.wrong_variant = Some("gemm/vec4_narrow".into());
-    let (poses, report) = run(wrong);
-    let gemms: Vec<_> = report
-        .records
-        .iter()
-        .filter(|r| r.family == "gemm")
-        .collect();
-    assert!(!gemms.is_empty());
-    let mut dropped = 0;
-    for r in gemms {
-        assert_ne!(r.pick, "vec4_narrow", "{}", r.op);
-        // Ops of a shape measured before in the build show that op's agreeing times only.
-        if let Some(narrow) = r.times.iter().find(|v| v.variant == "vec4_narrow") {
-            assert!(
-                !narrow.agrees && narrow.seconds.is_none(),
-                "{}: {narrow:?}",
-                r.op
-            );
-            dropped += 1;
-        }
-    }
-    assert!(dropped > 10, "{dropped} ops showed the dropped variant");
-    assert_poses_close("a wrong variant dropped", &poses, &reference(), 1e-4);
 }
 
 /// A variant that writes only the first row of its grid must not pass on the values the
@@ -157,25 +121,6 @@ fn a_variant_that_writes_part_of_its_output_is_dropped() {
         assert_ne!(r.pick, "vec4_narrow", "{}", r.op);
     }
     assert_poses_close("a partial variant dropped", &poses, &reference(), 1e-4);
-}
-
-#[test]
-fn a_spent_budget_keeps_the_policy_and_a_later_build_goes_on() {
-    let dir = temp_dir("tune-budget");
-    let mut none = tuning(TuneMode::Cached, &dir);
-    none.budget = Some(std::time::Duration::ZERO);
-    let (poses, report) = run(none);
-    assert!(report
-        .records
-        .iter()
-        .all(|r| r.source == PickSource::Policy));
-    assert!(!report.from_cache);
-    assert_poses_close("the fixed policy", &poses, &reference(), 1e-4);
-    let (_, later) = run(tuning(TuneMode::Cached, &dir));
-    assert!(later
-        .records
-        .iter()
-        .all(|r| r.source == PickSource::Measured));
 }
 
 fn identity() -> Identity {
@@ -218,18 +163,10 @@ fn the_cache_round_trips_and_refuses_stale_and_corrupt_files() {
         ..id.clone()
     };
     assert!(TimingCache::load(&file, &shaders).entries.is_empty());
-    // Truncated: empty, and an engine built over it is right and rewrites it whole.
+    // Truncated: empty (the tuner rewrites it whole after measuring: `tuning::tests`).
     let text = std::fs::read_to_string(&file).unwrap();
     std::fs::write(&file, &text[..text.len() / 2]).unwrap();
     assert!(TimingCache::load(&file, &id).entries.is_empty());
-    let (poses, report) = run(tuning(TuneMode::Cached, &dir));
-    assert_eq!(report.cache_file.as_deref(), Some(file.as_path()));
-    assert!(report
-        .records
-        .iter()
-        .all(|r| r.source == PickSource::Measured));
-    assert_poses_close("over a corrupt cache", &poses, &reference(), 1e-4);
-    assert!(!TimingCache::load(&file, &id).entries.is_empty());
     // Bytes that are not UTF-8 are as unreadable as bad JSON: ignored, with a warning.
     std::fs::write(&file, [0xff, 0xfe, b'{', 0x80]).unwrap();
     let out = thermalloc()
@@ -247,28 +184,6 @@ fn the_cache_round_trips_and_refuses_stale_and_corrupt_files() {
         said.contains("unreadable (not UTF-8") && said.contains(&file.display().to_string()),
         "{said}"
     );
-}
-
-#[test]
-fn poses_agree_with_tuning_off_cached_and_full() {
-    let dir = temp_dir("tune-modes");
-    let off = {
-        let model = random_model(&tiny_config(), TINY_SEED);
-        let options = EngineOptions {
-            tuning: tuning(TuneMode::Off, &dir),
-            max_batch: BATCH,
-            ..Default::default()
-        };
-        let mut engine = Engine::from_model(model, &options).unwrap();
-        assert!(engine.tuning_report().is_none());
-        engine.infer(&frames()).unwrap()
-    };
-    let (full, _) = run(tuning(TuneMode::Full, &dir));
-    let (cached, report) = run(tuning(TuneMode::Cached, &dir));
-    assert!(report.from_cache);
-    assert_poses_close("full against off", &full, &off, 1e-5);
-    assert_poses_close("cached against off", &cached, &off, 1e-5);
-    assert_eq!(full, cached);
 }
 
 #[test]

@@ -6,6 +6,8 @@
 
 mod apply;
 pub mod cache;
+#[cfg(test)]
+mod tests;
 
 pub use apply::{select, AdapterFacts, Tuner};
 
@@ -189,9 +191,9 @@ fn max_rel_error(got: &[f32], want: &[f32]) -> f64 {
 /// Checks and times every candidate of a trial; the index of the fastest that agrees with
 /// the reference (candidate 0, which is always kept), and each one's showing. Each candidate
 /// runs twice (the first untimed; the second's output checked and its time taken); those not
-/// [`HOPELESS`] against the best so
-/// far are timed [`RUNS`] more times. The reference goes first, for its output, and is timed
-/// in full last, if it is still in the running.
+/// [`HOPELESS`] against the fastest of those times so far (the reference's included) are timed
+/// [`RUNS`] more times. The reference goes first, for its output, and is timed in full last, if
+/// it is still in the running.
 pub fn run_trial(
     runner: &mut dyn TrialRunner,
     op_label: &str,
@@ -224,9 +226,11 @@ pub fn run_trial(
         // An untimed run first: drivers (llvmpipe among them) compile a pipeline on first use.
         runner.time(i, grid, 1)?;
         let first = slowed(op.as_ref(), runner.time(i, grid, 1)?);
-        let in_running =
-            |best: Option<(usize, f64)>| best.is_none_or(|(_, b)| first < HOPELESS * b);
-        let seconds = if i > 0 && in_running(best) {
+        // Against the fastest first run yet, the reference's included.
+        let bar = (best.map(|(_, b)| b).into_iter())
+            .chain(times.first().and_then(|t: &VariantTime| t.seconds))
+            .fold(f64::INFINITY, f64::min);
+        let seconds = if i > 0 && first < HOPELESS * bar {
             slowed(op.as_ref(), runner.time(i, grid, RUNS)?)
         } else {
             first
