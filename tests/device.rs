@@ -31,12 +31,12 @@ fn an_input_too_large_for_the_adapter_names_the_limit() {
 fn a_lost_device_is_an_error_and_a_new_engine_works() {
     let model = random_model(&tiny_config(), TINY_SEED);
     let frames = vec![synthetic_frame(96, 64, true, 3)];
-    let mut engine = Runtime::new(gpu(), &model, 1).unwrap();
+    let mut engine = Runtime::new(own_gpu(), &model, 1).unwrap();
     let before = engine.infer(&frames).unwrap();
     engine.ctx.device.destroy();
     let msg = engine.infer(&frames).unwrap_err().to_string();
     assert!(msg.contains("lost"), "{msg}");
-    let again = Runtime::new(gpu(), &model, 1)
+    let again = Runtime::new(own_gpu(), &model, 1)
         .unwrap()
         .infer(&frames)
         .unwrap();
@@ -149,7 +149,7 @@ fn f16_needs_shader_f16_and_the_gpu() {
         ..Default::default()
     };
     // An adapter without the feature, as the engine sees one.
-    let mut ctx = gpu();
+    let mut ctx = own_gpu();
     ctx.features.remove(wgpu::Features::SHADER_F16);
     let f16 = thermalloc_gpu::build::BuildOptions {
         max_batch: 1,

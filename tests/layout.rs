@@ -204,6 +204,10 @@ fn gpu_modules_name_only_the_modules_below_them() {
             .unwrap()
             .to_string_lossy()
             .replace('\\', "/");
+        // A module's unit tests build what they test from anything.
+        if name.ends_with("tests.rs") {
+            continue;
+        }
         let Some((_, allowed)) = GPU_MODULES
             .iter()
             .find(|(m, _)| name == *m || (m.ends_with('/') && name.starts_with(m)))

@@ -201,7 +201,8 @@ fn activation_slots_are_reused() {
 #[test]
 fn running_frames_creates_no_gpu_objects() {
     let model = random_model(&tiny_config(), TINY_SEED);
-    let mut engine = Runtime::new(gpu(), &model, 4).unwrap();
+    // Its own context: another test's objects must not count.
+    let mut engine = Runtime::new(own_gpu(), &model, 4).unwrap();
     let frames: Vec<Frame> = (0..4)
         .map(|i| synthetic_frame(96, 64, i % 2 == 1, 60 + i as u64))
         .collect();

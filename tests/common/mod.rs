@@ -7,8 +7,16 @@ pub use thermalloc_fixtures::compare::*;
 pub use thermalloc_fixtures::{committed_frames as fixture_frames, dir as fixtures_dir};
 use thermalloc_gpu::GpuContext;
 
-/// Mesa's lavapipe in CI; any adapter elsewhere.
-pub fn gpu() -> GpuContext {
+/// Mesa's lavapipe in CI; any adapter elsewhere: the context this test process shares, as the
+/// engines it builds through the front door do, so that each pipeline is compiled once.
+pub fn gpu() -> std::sync::Arc<GpuContext> {
+    GpuContext::shared(&Default::default())
+        .expect("a GPU adapter (apt-get install mesa-vulkan-drivers)")
+}
+
+/// A context of the test's own, for a test that loses its device, changes its features or
+/// counts the objects made on it.
+pub fn own_gpu() -> GpuContext {
     GpuContext::new(None, None).expect("a GPU adapter (apt-get install mesa-vulkan-drivers)")
 }
 

@@ -17,6 +17,7 @@ use crate::texels::Texels;
 use crate::trials::RuntimeTrials;
 use crate::tuning::cache::Identity;
 use crate::tuning::{self, AdapterFacts, TuneMode, TuneReport, TuningOptions};
+use std::sync::Arc;
 use thermalloc_core::error::{Error, Result};
 use thermalloc_core::frame::synthetic_frame;
 use thermalloc_core::model::Model;
@@ -36,13 +37,17 @@ pub struct BuildOptions {
 
 impl Runtime {
     /// An engine with the fixed variant policy (no tuning): what tests compare bit for bit.
-    pub fn new(ctx: GpuContext, model: &Model, max_batch: usize) -> Result<Runtime> {
+    pub fn new(
+        ctx: impl Into<Arc<GpuContext>>,
+        model: &Model,
+        max_batch: usize,
+    ) -> Result<Runtime> {
         Runtime::new_keeping(ctx, model, max_batch, &[])
     }
 
     /// As `new`, with the named tensors kept out of slot reuse so `read_tensor` can see them.
     pub fn new_keeping(
-        ctx: GpuContext,
+        ctx: impl Into<Arc<GpuContext>>,
         model: &Model,
         max_batch: usize,
         keep: &[&str],
@@ -63,10 +68,11 @@ impl Runtime {
     /// frames, its kernels selected and tuned as `tuning` asks, and allocated; with what
     /// tuning measured (None with tuning off), which the runtime does not keep.
     pub fn build(
-        ctx: GpuContext,
+        ctx: impl Into<Arc<GpuContext>>,
         model: &Model,
         options: &BuildOptions,
     ) -> Result<(Runtime, Option<TuneReport>)> {
+        let ctx: Arc<GpuContext> = ctx.into();
         let (precision, tuning) = (options.precision, &options.tuning);
         ctx.supports(precision)?;
         let policy = VariantPolicy::for_adapter(&ctx, &options.variants)?;

@@ -2,7 +2,7 @@
 
 use crate::precision::Precision;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::{Arc, Mutex, OnceLock, Weak};
 use thermalloc_core::error::{Error, Result};
 use wgpu::util::DeviceExt;
 
@@ -152,6 +152,25 @@ impl GpuContext {
             adapter_index: index,
             max_binding_bytes: None,
         })
+    }
+
+    /// The context of this process for `request`: the one already open while any engine holds
+    /// it (and its device is not lost), else a new one. Engines on one context share its device
+    /// and its pipelines; they also share its error reports, so an out-of-memory error that one
+    /// engine's work raised may fail another's next call.
+    pub fn shared(request: &DeviceRequest) -> Result<Arc<GpuContext>> {
+        static OPEN: Mutex<Vec<(DeviceRequest, Weak<GpuContext>)>> = Mutex::new(Vec::new());
+        let mut open = OPEN.lock().unwrap_or_else(|p| p.into_inner());
+        open.retain(|(_, c)| c.upgrade().is_some_and(|c| c.check_alive().is_ok()));
+        if let Some(ctx) = (open.iter())
+            .find(|(r, _)| r == request)
+            .and_then(|(_, c)| c.upgrade())
+        {
+            return Ok(ctx);
+        }
+        let ctx = Arc::new(GpuContext::open(request)?);
+        open.push((request.clone(), Arc::downgrade(&ctx)));
+        Ok(ctx)
     }
 
     /// Opens the adapter `request` names, with the limits it asks for.

@@ -11,7 +11,7 @@ use crate::precision::Precision;
 use crate::spec::{texel_binding, Access, Grid, PipelineSpec};
 use crate::texels::Texels;
 use std::collections::HashMap;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, Weak};
 
 /// A compiled compute pipeline with its bind-group layout.
 pub struct Pipeline {
@@ -220,7 +220,25 @@ pub struct Pipelines {
     compiled: Mutex<HashMap<Key, Arc<Pipeline>>>,
 }
 
+/// The pipelines of each context alive in this process.
+static OF_CONTEXT: Mutex<Vec<(Weak<GpuContext>, Weak<Pipelines>)>> = Mutex::new(Vec::new());
+
 impl Pipelines {
+    /// The one set of pipelines of `ctx`, shared by every runtime on it: a pipeline compiled
+    /// for one engine is not compiled again for the next. It lives as long as a runtime holds it.
+    pub fn of(ctx: &Arc<GpuContext>) -> Arc<Pipelines> {
+        let mut all = OF_CONTEXT.lock().unwrap_or_else(|p| p.into_inner());
+        all.retain(|(c, p)| c.strong_count() > 0 && p.strong_count() > 0);
+        let found = (all.iter())
+            .find(|(c, _)| c.upgrade().is_some_and(|c| Arc::ptr_eq(&c, ctx)))
+            .and_then(|(_, p)| p.upgrade());
+        found.unwrap_or_else(|| {
+            let made = Arc::new(Pipelines::default());
+            all.push((Arc::downgrade(ctx), Arc::downgrade(&made)));
+            made
+        })
+    }
+
     pub fn get(
         &self,
         ctx: &GpuContext,

@@ -59,8 +59,9 @@ pub(crate) struct Planned {
 }
 
 pub struct Runtime {
-    pub ctx: GpuContext,
-    pub(crate) cache: Pipelines,
+    pub ctx: Arc<GpuContext>,
+    /// The context's pipelines, which other runtimes on it share.
+    pub(crate) cache: Arc<Pipelines>,
     /// Each op's pipeline, in graph order.
     pub(crate) pipelines: Vec<Arc<Pipeline>>,
     /// The kernel each op runs.
@@ -96,7 +97,11 @@ impl Runtime {
     /// Stage `allocate`: the planned slots for `capacity` frames, the weights (each stored as
     /// its picked kernel binds it), the preprocessing buffers, and each op's pipeline as `picks`
     /// choose it, compiled now rather than on a first frame.
-    pub(crate) fn allocate(ctx: GpuContext, planned: Planned, picks: Picks) -> Result<Runtime> {
+    pub(crate) fn allocate(
+        ctx: Arc<GpuContext>,
+        planned: Planned,
+        picks: Picks,
+    ) -> Result<Runtime> {
         let Planned {
             graph,
             weights: weight_data,
@@ -136,7 +141,7 @@ impl Runtime {
             texels: None,
             staging: [0, 1].map(|_| ctx.readback_buffer("poses", 7 * capacity)),
             next_staging: 0,
-            cache: Pipelines::default(),
+            cache: Pipelines::of(&ctx),
             pipelines: Vec::new(),
             picks: Picks::default(),
             config,

@@ -257,7 +257,7 @@ impl Engine {
             }
             Backend::Cpu => Runner::Cpu,
             Backend::Gpu => {
-                let ctx = GpuContext::open(&options.device_request())?;
+                let ctx = GpuContext::shared(&options.device_request())?;
                 let build = BuildOptions {
                     max_batch: options.max_batch,
                     keep: Vec::new(),
