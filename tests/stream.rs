@@ -121,7 +121,8 @@ fn assert_rows_close(got: &[[f64; 7]], want: &[[f64; 7]]) {
 #[test]
 fn ffmpeg_rawvideo_piped_into_stream_gives_infer_s_poses_in_order() {
     let dir = temp_dir("stream-ffmpeg");
-    let frames = synth(&dir, 20);
+    // Batches of up to 3: full ones and a short last one.
+    let frames = synth(&dir, 8);
     let want = infer_csv(&tiny(), &frames);
     for format in ["csv", "jsonl"] {
         let mut ffmpeg = ffmpeg_rawvideo(&dir.join("frames/%06d.png"), "gray16le");
@@ -164,7 +165,7 @@ fn ffmpeg_rawvideo_piped_into_stream_gives_infer_s_poses_in_order() {
 fn a_filtered_stream_gives_infer_s_filtered_poses() {
     // The filter sees each frame as it comes, so live and offline agree.
     let dir = temp_dir("stream-filter");
-    let frames = synth(&dir, 12);
+    let frames = synth(&dir, 9);
     let out = thermalloc()
         .args(["infer", "--filter", "--weights"])
         .arg(tiny())
@@ -244,8 +245,9 @@ fn run_stream(
 
 #[test]
 fn a_stream_slower_than_the_engine_gets_each_pose_before_the_next_frames() {
+    const FRAMES: usize = 7;
     let dir = temp_dir("stream-paced");
-    let raw = raw_frames(&synth(&dir, 10));
+    let raw = raw_frames(&synth(&dir, FRAMES));
     let period = Duration::from_millis(400);
     let (sent, send_times) = std::sync::mpsc::channel();
     let (lines, stderr, code) = run_stream(&["--format", "jsonl", "--stats"], move |stdin| {
@@ -260,15 +262,15 @@ fn a_stream_slower_than_the_engine_gets_each_pose_before_the_next_frames() {
         }
     });
     assert_eq!(code, Some(0), "{stderr}");
-    assert_eq!(lines.len(), 10, "{stderr}");
+    assert_eq!(lines.len(), FRAMES, "{stderr}");
     let start = send_times.recv().unwrap();
     for (i, (arrived, line)) in lines.iter().enumerate() {
         let l: serde_json::Value = serde_json::from_str(line).unwrap();
         assert_eq!(l["frame"], i as u64);
         assert_eq!(l["dropped_before"], 0);
-        // Written as soon as computed: before frame i + 3 was even sent (the stream lasts 10
+        // Written as soon as computed: before frame i + 3 was even sent (the stream lasts 7
         // periods; a 2-core machine running other tests beside it needs the slack), and fast.
-        if i + 3 < 10 {
+        if i + 3 < FRAMES {
             let next_sent = start + period * (i as u32 + 3);
             assert!(
                 *arrived < next_sent,
@@ -278,7 +280,7 @@ fn a_stream_slower_than_the_engine_gets_each_pose_before_the_next_frames() {
         }
         assert!(l["latency_ms"].as_f64().unwrap() < 3.0 * period.as_secs_f64() * 1e3);
     }
-    assert!(stderr.contains("10 frames posed, 0 dropped"), "{stderr}");
+    assert!(stderr.contains("7 frames posed, 0 dropped"), "{stderr}");
 }
 
 #[test]

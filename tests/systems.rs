@@ -9,7 +9,7 @@ use common::*;
 use thermalloc::data::frame::synthetic_frame;
 use thermalloc::model::config::{Architecture, BackboneKind, Bridge, Rotation};
 use thermalloc::model::{Naming, Neck};
-use thermalloc::{Config, FrameFile, Model};
+use thermalloc::{Config, Model};
 use thermalloc_cpu as cpu;
 use thermalloc_fixtures::{random_model, save, state_dict, tiny_config};
 use thermalloc_gpu::Runtime;
@@ -219,74 +219,45 @@ fn system_errors_name_their_field() {
     assert!(err.contains("9×15") && err.contains("[2, 4]"), "{err}");
 }
 
-/// Poses of `thermalloc infer` as rows of 7 numbers.
-fn infer_cli(
-    weights: &std::path::Path,
-    frames: &[std::path::PathBuf],
-    args: &[&str],
-    env: &[(&str, &str)],
-) -> Vec<[f64; 7]> {
-    let out = thermalloc()
-        .arg("infer")
-        .arg("--weights")
-        .arg(weights)
-        .args(args)
-        .args(frames)
-        .envs(env.iter().copied())
-        .output()
-        .unwrap();
-    assert_succeeded(&out);
-    parse_poses(&String::from_utf8(out.stdout).unwrap())
-}
-
 /// Every GPU choice at once (tiled GEMMs, fusion), the implicit-GEMM conv kernels, and f16, on
-/// the systems with new kernels, against the CPU reference through the command line.
+/// the systems with new kernels, against the CPU reference (in process: the engines share the
+/// process's pipelines; the command line's options are tested in `cli`).
 #[test]
 fn every_kernel_choice_runs_each_system() {
-    let dir = temp_dir("system-choices");
+    use thermalloc::{Engine, EngineOptions, Precision, VariantOverrides};
     let with_new_kernels = ["resnet18", "patch_first", "pooled", "atloc"];
     let chosen: Vec<_> = (systems().into_iter().enumerate())
         .filter(|(_, (name, _))| with_new_kernels.contains(name))
         .collect();
     let names: Vec<&str> = chosen.iter().map(|(_, (name, _))| *name).collect();
     assert_eq!(names, with_new_kernels, "systems() lost one of them");
+    let rows = |poses: &[thermalloc::Pose]| -> Vec<[f64; 7]> {
+        (poses.iter())
+            .map(|p| p.to_array().map(|v| v as f64))
+            .collect()
+    };
     for (i, (name, config)) in chosen {
-        let path = dir.join(format!("{i}.safetensors"));
         let model = random_model(&config, 400 + i as u64);
-        save(
-            &path,
-            &state_dict(&model, Naming::Torchvision),
-            Some(&config),
-        )
-        .unwrap();
-        let frames: Vec<_> = frames(&config)
-            .iter()
-            .enumerate()
-            .map(|(j, f)| {
-                let p = dir.join(format!("{i}-{j}.png"));
-                f.save(&p).unwrap();
-                p
-            })
-            .collect();
-        let want = infer_cli(&path, &frames, &["--backend", "cpu"], &[]);
-        for (what, args, env, bound) in [
-            (
-                "GPU policy",
-                vec![],
-                vec![("THERMALLOC_POLICY", "gpu")],
-                1e-4,
-            ),
-            (
-                "implicit conv",
-                vec![],
-                vec![("THERMALLOC_CONV", "implicit")],
-                1e-4,
-            ),
-            ("f16", vec!["--precision", "f16"], vec![], 5e-3),
+        let frames = frames(&config);
+        let want = rows(&cpu::infer(&model, &frames));
+        let overrides = |policy: Option<&str>, conv: Option<&str>| VariantOverrides {
+            policy: policy.map(str::to_string),
+            conv: conv.map(str::to_string),
+            ..Default::default()
+        };
+        for (what, variants, precision, bound) in [
+            ("GPU policy", overrides(Some("gpu"), None), Precision::F32, 1e-4),
+            ("implicit conv", overrides(None, Some("implicit")), Precision::F32, 1e-4),
+            ("f16", overrides(None, None), Precision::F16, 5e-3),
         ] {
-            let mut args = args;
-            args.extend(["--backend", "gpu"]);
-            let got = infer_cli(&path, &frames, &args, &env);
+            let options = EngineOptions {
+                max_batch: 2,
+                variants,
+                precision,
+                ..untuned()
+            };
+            let mut engine = Engine::from_model(model.clone(), &options).unwrap();
+            let got = rows(&engine.infer(&frames).unwrap());
             let (position, rotation) = rows_error(&got, &want, config.position_std);
             let worst = position.max(rotation);
             eprintln!("{name} {what}: {worst:.2e}");

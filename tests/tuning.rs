@@ -290,7 +290,8 @@ fn tuning_picks_kernels_without_changing_the_lowered_graph() {
     let dir = temp_dir("tune-stages");
     let model = random_model(&tiny_config(), TINY_SEED);
     let mut options = tuning(TuneMode::Full, &dir);
-    options.slow_variant = Some("depthwise/vec4".into());
+    // Wrong rather than slowed: timings on a busy machine decide nothing here.
+    options.wrong_variant = Some("depthwise/vec4".into());
     let ctx = gpu();
     let lowered = build_graph(
         &model,
@@ -313,7 +314,7 @@ fn tuning_picks_kernels_without_changing_the_lowered_graph() {
         .collect();
     assert_eq!(engine.graph.ops.len(), lowered.ops.len());
     assert_eq!(ran.len(), lowered.ops.len());
-    let mut slowed = 0;
+    let mut dropped = 0;
     for ((op, fresh), (label, family, variant)) in
         engine.graph.ops.iter().zip(&lowered.ops).zip(&ran)
     {
@@ -321,11 +322,11 @@ fn tuning_picks_kernels_without_changing_the_lowered_graph() {
         assert_eq!((op.label.as_str(), op.kernel.variant()), lowered_as);
         assert_eq!(label, &op.label);
         if *family == "depthwise" && op.kernel.variant() == "vec4" {
-            assert_eq!(*variant, "scalar", "{label} runs the slowed vec4");
-            slowed += 1;
+            assert_eq!(*variant, "scalar", "{label} runs the dropped vec4");
+            dropped += 1;
         }
     }
-    assert!(slowed > 0, "the tiny model lowers no vec4 depthwise");
+    assert!(dropped > 0, "the tiny model lowers no vec4 depthwise");
     let poses = engine.infer(&frames()).unwrap();
     assert_poses_close("tuned runtime", &poses, &reference(), 1e-4);
 }

@@ -10,8 +10,14 @@ use thermalloc_gpu::GpuContext;
 /// Mesa's lavapipe in CI; any adapter elsewhere: the context this test process shares, as the
 /// engines it builds through the front door do, so that each pipeline is compiled once.
 pub fn gpu() -> std::sync::Arc<GpuContext> {
-    GpuContext::shared(&Default::default())
-        .expect("a GPU adapter (apt-get install mesa-vulkan-drivers)")
+    // Held for the whole process, so that the pipelines outlive each test.
+    static SHARED: std::sync::OnceLock<std::sync::Arc<GpuContext>> = std::sync::OnceLock::new();
+    SHARED
+        .get_or_init(|| {
+            GpuContext::shared(&Default::default())
+                .expect("a GPU adapter (apt-get install mesa-vulkan-drivers)")
+        })
+        .clone()
 }
 
 /// A context of the test's own, for a test that loses its device, changes its features or

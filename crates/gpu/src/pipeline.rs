@@ -220,23 +220,25 @@ pub struct Pipelines {
     compiled: Mutex<HashMap<Key, Arc<Pipeline>>>,
 }
 
-/// The pipelines of each context alive in this process.
-static OF_CONTEXT: Mutex<Vec<(Weak<GpuContext>, Weak<Pipelines>)>> = Mutex::new(Vec::new());
+/// The pipelines of each context alive in this process (those of a context gone are dropped at
+/// the next call).
+static OF_CONTEXT: Mutex<Vec<(Weak<GpuContext>, Arc<Pipelines>)>> = Mutex::new(Vec::new());
 
 impl Pipelines {
-    /// The one set of pipelines of `ctx`, shared by every runtime on it: a pipeline compiled
-    /// for one engine is not compiled again for the next. It lives as long as a runtime holds it.
+    /// The one set of pipelines of `ctx`, shared by every runtime on it and kept as long as
+    /// the context: a pipeline compiled for one engine is not compiled again for the next.
     pub fn of(ctx: &Arc<GpuContext>) -> Arc<Pipelines> {
         let mut all = OF_CONTEXT.lock().unwrap_or_else(|p| p.into_inner());
-        all.retain(|(c, p)| c.strong_count() > 0 && p.strong_count() > 0);
-        let found = (all.iter())
-            .find(|(c, _)| c.upgrade().is_some_and(|c| Arc::ptr_eq(&c, ctx)))
-            .and_then(|(_, p)| p.upgrade());
-        found.unwrap_or_else(|| {
-            let made = Arc::new(Pipelines::default());
-            all.push((Arc::downgrade(ctx), Arc::downgrade(&made)));
-            made
-        })
+        all.retain(|(c, _)| c.strong_count() > 0);
+        let found = (all.iter()).find(|(c, _)| std::ptr::eq(c.as_ptr(), Arc::as_ptr(ctx)));
+        match found {
+            Some((_, p)) => p.clone(),
+            None => {
+                let made = Arc::new(Pipelines::default());
+                all.push((Arc::downgrade(ctx), made.clone()));
+                made
+            }
+        }
     }
 
     pub fn get(
