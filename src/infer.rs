@@ -4,10 +4,7 @@ use crate::engine_args::EngineArgs;
 use crate::filter_args::FilterArgs;
 use std::io::Write;
 use std::path::PathBuf;
-use thermalloc::data::bag::{poses_mcap, Stamp};
-use thermalloc::data::dataset::poses_csv;
-use thermalloc::data::tum::tum_trajectory;
-use thermalloc::data::{open, FrameRef, OpenOptions, Origin};
+use thermalloc::data::{open, OpenOptions, Posed};
 use thermalloc::files::write_atomically;
 use thermalloc::pose::filter::filter_with_gaps;
 use thermalloc::Engine;
@@ -90,53 +87,20 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
         // Frames in order, a skipped one a gap.
         filter_with_gaps(options, &mut poses)?;
     }
+    let posed = Posed::new(&refs, &poses)?;
     let to_mcap = (a.out.as_ref()).is_some_and(|p| p.extension().is_some_and(|e| e == "mcap"));
     if to_mcap {
-        let rows: Vec<(Stamp, thermalloc::Pose)> = (refs.iter().enumerate())
-            .filter_map(|(i, r)| Some((stamp_of(r, i), poses[i]?)))
-            .collect();
-        let bytes = poses_mcap(&[(a.pose_out_topic.as_str(), rows)], &a.frame_id)?;
+        let bytes = posed.mcap(&a.pose_out_topic, &a.frame_id)?;
         return write_atomically(a.out.as_ref().expect("checked"), &bytes);
     }
-    let names: Vec<String> = match a.format {
-        Format::Csv => refs.iter().map(|r| r.name.clone()).collect(),
-        Format::Tum => (refs.iter().enumerate())
-            .map(|(i, r)| tum_time(r, i))
-            .collect(),
-    };
-    let rows = names
-        .iter()
-        .zip(&poses)
-        .filter_map(|(name, pose)| Some((name.as_str(), (*pose)?)));
     let text = match a.format {
-        Format::Csv => poses_csv(rows),
-        Format::Tum => tum_trajectory(rows),
+        Format::Csv => posed.csv(),
+        Format::Tum => posed.tum(),
     };
     match &a.out {
         Some(path) => write_atomically(path, text.as_bytes()),
         None => std::io::stdout()
             .write_all(text.as_bytes())
             .map_err(|e| thermalloc::Error::Invalid(format!("standard output: {e}"))),
-    }
-}
-
-/// A frame's stamp: its own (a bag frame's header stamp, or the time its name gives), else
-/// its index in seconds.
-fn stamp_of(frame: &FrameRef, index: usize) -> Stamp {
-    frame
-        .stamp
-        .unwrap_or_else(|| Stamp::from_seconds(index as f64))
-}
-
-/// A frame's TUM timestamp: a file's name where it is a time (as written), a bag frame's
-/// header stamp, else its index.
-fn tum_time(frame: &FrameRef, index: usize) -> String {
-    match (&frame.origin, frame.stamp) {
-        (Origin::File { path }, Some(_)) => path
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_else(|| index.to_string()),
-        (Origin::Bag(_), Some(s)) => format!("{}.{:09}", s.sec, s.nanosec),
-        _ => index.to_string(),
     }
 }

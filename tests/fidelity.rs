@@ -75,7 +75,13 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
         policy: Some("gpu".into()),
         ..Default::default()
     };
-    assert_within("GPU policy", &infer(gpu_policy, Precision::F32), &want, &c, BOUND);
+    assert_within(
+        "GPU policy",
+        &infer(gpu_policy, Precision::F32),
+        &want,
+        &c,
+        BOUND,
+    );
     // f16 storage (f32 accumulation), on the adapter's f16 kernels.
     let f16 = infer(Default::default(), Precision::F16);
     assert_within("f16", &f16, &want, &c, F16_BOUND);

@@ -246,8 +246,18 @@ fn every_kernel_choice_runs_each_system() {
             ..Default::default()
         };
         for (what, variants, precision, bound) in [
-            ("GPU policy", overrides(Some("gpu"), None), Precision::F32, 1e-4),
-            ("implicit conv", overrides(None, Some("implicit")), Precision::F32, 1e-4),
+            (
+                "GPU policy",
+                overrides(Some("gpu"), None),
+                Precision::F32,
+                1e-4,
+            ),
+            (
+                "implicit conv",
+                overrides(None, Some("implicit")),
+                Precision::F32,
+                1e-4,
+            ),
             ("f16", overrides(None, None), Precision::F16, 5e-3),
         ] {
             let options = EngineOptions {
