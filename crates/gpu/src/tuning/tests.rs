@@ -233,8 +233,10 @@ fn a_slowed_wrong_or_partial_variant_loses_and_the_reference_is_always_kept() {
         assert!(dropped > 0, "{knob}: vec4_narrow was never tried");
     }
     // Every variant but the reference wrong: the reference runs.
-    let mut fake = Fake::default();
-    fake.wrong = ["vec4", "tiled"].map(|v| format!("depthwise/{v}")).to_vec();
+    let mut fake = Fake {
+        wrong: ["vec4", "tiled"].map(|v| format!("depthwise/{v}")).to_vec(),
+        ..Default::default()
+    };
     let (report, _) = tune(&mut fake, &options(TuneMode::Full, None));
     for r in records(&report, "depthwise") {
         assert_eq!(r.pick, "scalar", "{}", r.op);
