@@ -193,3 +193,46 @@ fn twenty_bags_alone() {
         "resident memory grew from {after_one} to {after_all} KiB over 20 bags"
     );
 }
+
+fn file_ref(name: &str, stamp: Option<f64>) -> FrameRef {
+    use thermalloc::data::bag::Stamp;
+    FrameRef {
+        origin: Origin::File {
+            path: PathBuf::from(format!("/seq/{name}.png")),
+        },
+        name: format!("{name}.png"),
+        stamp: stamp.map(Stamp::from_seconds),
+    }
+}
+
+/// What `infer` writes: frames named and timed by their references, a skipped frame left out.
+#[test]
+fn a_skipped_frame_is_left_out_and_the_others_keep_their_names_and_times() {
+    use thermalloc::data::Posed;
+    use thermalloc::Pose;
+    let frames = [
+        file_ref("1000.5", Some(1000.5)),
+        file_ref("a", None),
+        file_ref("b", None),
+    ];
+    let pose = |x: f32| Some(Pose::from_array([x, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]));
+    let poses = [pose(1.0), None, pose(3.0)];
+    let posed = Posed::new(&frames, &poses).unwrap();
+    let csv = posed.csv();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 3, "{csv}");
+    assert!(lines[1].starts_with("1000.5.png,1,"), "{csv}");
+    assert!(lines[2].starts_with("b.png,3,"), "{csv}");
+    // TUM: the name where it is a time, else the index (2, not 1: the skipped frame counts).
+    let tum = posed.tum();
+    let times: Vec<&str> = (tum.lines().skip(1))
+        .map(|l| l.split(' ').next().unwrap())
+        .collect();
+    assert_eq!(times, ["1000.5", "2"], "{tum}");
+    assert!(posed
+        .mcap("/pose", "map")
+        .unwrap()
+        .starts_with(b"\x89MCAP0\r\n"));
+    let err = Posed::new(&frames, &poses[..2]).err().unwrap().to_string();
+    assert!(err.contains("2 poses for 3 frames"), "{err}");
+}
