@@ -280,7 +280,5 @@ pub fn write_outputs(report: &Report, out: &Path) -> Result<()> {
         }
         write("poses.mcap", &bag::poses_mcap(&topics, "map")?)?;
     }
-    let tmp = out.join(format!("trajectory.png.partial-{}.png", std::process::id()));
-    plot_trajectories(report, &tmp, PLOT_PANEL)?;
-    std::fs::rename(&tmp, out.join("trajectory.png")).map_err(|e| Error::io(out, e))
+    plot_trajectories(report, &out.join("trajectory.png"), PLOT_PANEL)
 }

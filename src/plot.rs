@@ -7,8 +7,18 @@ use thermalloc::{Error, Pose, Result};
 /// The size of one panel of the trajectory plot; panels stand side by side.
 pub const PLOT_PANEL: (u32, u32) = (640, 600);
 
-/// Top-down view (x, y in metres): ground truth black, prediction red, start and end marked.
+/// Top-down view (x, y in metres): ground truth black, prediction red, start and end marked;
+/// written to `path` whole or not at all.
 pub fn plot_trajectories(report: &Report, path: &Path, panel: (u32, u32)) -> Result<()> {
+    let (width, height) = (panel.0 * report.results.len().max(1) as u32, panel.1);
+    let mut rgb = vec![0u8; 3 * width as usize * height as usize];
+    draw(report, path, panel, &mut rgb)?;
+    let png = thermalloc::data::frame::rgb_png(width, height, rgb)?;
+    thermalloc::files::write_atomically(path, &png)
+}
+
+/// The plot drawn into an RGB buffer of its size.
+fn draw(report: &Report, path: &Path, panel: (u32, u32), rgb: &mut [u8]) -> Result<()> {
     use plotters::prelude::*;
     // A font shipped in the binary, so the plot needs none on the machine.
     let _ =
@@ -17,7 +27,7 @@ pub fn plot_trajectories(report: &Report, path: &Path, panel: (u32, u32)) -> Res
     let fail = |e: &dyn std::fmt::Display| {
         Error::Invalid(format!("{}: cannot draw the plot: {e}", path.display()))
     };
-    let root = BitMapBackend::new(path, (panel.0 * n, panel.1)).into_drawing_area();
+    let root = BitMapBackend::with_buffer(rgb, (panel.0 * n, panel.1)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| fail(&e))?;
     for (area, r) in root
         .split_evenly((1, n as usize))

@@ -96,6 +96,21 @@ impl FrameFile for Frame {
     }
 }
 
+/// An RGB image, 8 bits a channel and rows top to bottom, as PNG bytes (the plots).
+pub fn rgb_png(width: u32, height: u32, rgb: Vec<u8>) -> Result<Vec<u8>> {
+    let size = rgb.len();
+    let image = image::RgbImage::from_raw(width, height, rgb).ok_or_else(|| {
+        Error::Invalid(format!(
+            "{size} bytes of RGB for a {width}×{height} image: expected {}",
+            3 * width as u64 * height as u64
+        ))
+    })?;
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    (image.write_to(&mut bytes, image::ImageFormat::Png))
+        .map_err(|e| Error::Invalid(format!("cannot encode a PNG: {e}")))?;
+    Ok(bytes.into_inner())
+}
+
 fn is_tiff(path: &Path) -> bool {
     path.extension()
         .is_some_and(|x| x.eq_ignore_ascii_case("tif") || x.eq_ignore_ascii_case("tiff"))
