@@ -74,9 +74,15 @@ fn the_engine_can_be_shared_behind_a_lock() {
 #[test]
 fn batches_past_the_binding_limit_are_split_and_a_frame_past_it_is_refused() {
     let model = random_model(&tiny_config(), TINY_SEED);
-    let mut engine = Runtime::new(gpu(), &model, 8).unwrap();
+    // A 2 MiB binding limit (lavapipe's own is 128 MiB): the same splits at 1/64 of the pixels.
+    let small = thermalloc_gpu::context::DeviceRequest {
+        max_binding_bytes: Some(2 << 20),
+        ..Default::default()
+    };
+    let ctx = thermalloc_gpu::GpuContext::open(&small).unwrap();
+    let mut engine = Runtime::new(ctx, &model, 8).unwrap();
     let limit = engine.ctx.max_binding_bytes() as usize / 4;
-    // Two frames that each fit the limit but not together (lavapipe: 128 MiB, 33.5M floats).
+    // Two frames that each fit the limit but not together.
     let (w, h) = (6000, limit / 6000 * 3 / 5);
     let big: Vec<Frame> = (0..2)
         .map(|i| synthetic_frame(w, h, true, 70 + i))

@@ -101,7 +101,7 @@ fn check_gemm_variants(
 #[test]
 fn gemm_as_conv1x1_matches_conv2d_bn() {
     let ctx = gpu();
-    let cache = Pipelines::default();
+    let cache = Pipelines::of(&ctx);
     for s in stores(&ctx) {
         let mut r = rng(1);
         for &(n, h, w, cin, cout, act) in &[
@@ -182,7 +182,7 @@ fn gemm_as_conv1x1_matches_conv2d_bn() {
 #[test]
 fn gemm_epilogues_match_linear() {
     let ctx = gpu();
-    let cache = Pipelines::default();
+    let cache = Pipelines::of(&ctx);
     for s in stores(&ctx) {
         let mut r = rng(2);
         for &(images, rows, inp, outp) in &[
@@ -307,7 +307,7 @@ fn gemm_epilogues_match_linear() {
 #[test]
 fn depthwise_matches_grouped_conv2d_bn_and_activation() {
     let ctx = gpu();
-    let cache = Pipelines::default();
+    let cache = Pipelines::of(&ctx);
     for s in stores(&ctx) {
         let mut r = rng(3);
         for &(n, c, h, w, kernel, stride, padding) in &[
@@ -384,7 +384,7 @@ fn depthwise_matches_grouped_conv2d_bn_and_activation() {
 #[test]
 fn stem_matches_conv2d_bn_silu() {
     let ctx = gpu();
-    let cache = Pipelines::default();
+    let cache = Pipelines::of(&ctx);
     for s in stores(&ctx) {
         let mut r = rng(4);
         for &(n, h, w, padding) in &[
@@ -439,7 +439,7 @@ fn stem_matches_conv2d_bn_silu() {
 #[test]
 fn squeeze_excite_gate_matches_reference() {
     let ctx = gpu();
-    let cache = Pipelines::default();
+    let cache = Pipelines::of(&ctx);
     for s in stores(&ctx) {
         let mut r = rng(5);
         for &(n, c, h, w, sq) in &[
@@ -527,7 +527,7 @@ fn squeeze_excite_gate_matches_reference() {
 #[test]
 fn squeeze_excite_mean_of_many_pixels_keeps_f32_precision() {
     let ctx = gpu();
-    let cache = Pipelines::default();
+    let cache = Pipelines::of(&ctx);
     let s = Store {
         ctx: &ctx,
         precision: thermalloc_gpu::Precision::F32,
@@ -563,7 +563,7 @@ fn squeeze_excite_mean_of_many_pixels_keeps_f32_precision() {
 #[test]
 fn layernorm_matches_reference() {
     let ctx = gpu();
-    let cache = Pipelines::default();
+    let cache = Pipelines::of(&ctx);
     for s in stores(&ctx) {
         let mut r = rng(6);
         for &(rows, dim) in &[(1, 3), (7, 32), (130, 67), (65, 512)] {
@@ -606,7 +606,7 @@ fn layernorm_matches_reference() {
 #[test]
 fn attention_matches_reference() {
     let ctx = gpu();
-    let cache = Pipelines::default();
+    let cache = Pipelines::of(&ctx);
     for s in stores(&ctx) {
         let mut r = rng(7);
         for &(batch, tokens, heads, dim_head, scale) in &[
@@ -670,7 +670,7 @@ fn attention_matches_reference() {
 #[test]
 fn token_mean_matches_reference() {
     let ctx = gpu();
-    let cache = Pipelines::default();
+    let cache = Pipelines::of(&ctx);
     for s in stores(&ctx) {
         let mut r = rng(8);
         for &(batch, tokens, dim) in &[(1, 1, 1), (2, 6, 32), (3, 135, 17), (9, 7, 65)] {
@@ -704,7 +704,7 @@ fn token_mean_matches_reference() {
 fn pose_matches_reference_for_both_rotation_kinds() {
     use thermalloc::model::config::{Config, Rotation};
     let ctx = gpu();
-    let cache = Pipelines::default();
+    let cache = Pipelines::of(&ctx);
     for s in stores(&ctx) {
         let mut r = rng(9);
         for rotation in [Rotation::Quaternion, Rotation::LogQuaternion] {

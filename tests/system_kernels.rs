@@ -39,7 +39,7 @@ fn nhwc(t: &Tensor4) -> Vec<f64> {
 #[test]
 fn conv_matches_conv2d_bn_residual_and_activation() {
     let ctx = gpu();
-    let cache = Pipelines::default();
+    let cache = Pipelines::of(&ctx);
     for s in stores(&ctx) {
         let mut r = rng(11);
         // (batch, in, out, h, w, kernel, stride): the ResNet stem, 3×3 and 1×1 downsamples, and
@@ -196,7 +196,7 @@ fn conv_matches_conv2d_bn_residual_and_activation() {
 #[test]
 fn max_pool_matches_reference_and_ignores_padding() {
     let ctx = gpu();
-    let cache = Pipelines::default();
+    let cache = Pipelines::of(&ctx);
     for s in stores(&ctx) {
         let mut r = rng(12);
         for &(n, c, h, w) in &[(1, 3, 7, 9), (2, 64, 13, 6), (1, 5, 1, 1), (3, 8, 2, 5)] {
@@ -238,7 +238,7 @@ fn max_pool_matches_reference_and_ignores_padding() {
 #[test]
 fn patches_match_vit_rearrange() {
     let ctx = gpu();
-    let cache = Pipelines::default();
+    let cache = Pipelines::of(&ctx);
     for s in stores(&ctx) {
         let mut r = rng(13);
         for &(n, c, h, w, p1, p2) in &[
@@ -270,7 +270,7 @@ fn patches_match_vit_rearrange() {
 #[test]
 fn atloc_attention_matches_reference() {
     let ctx = gpu();
-    let cache = Pipelines::default();
+    let cache = Pipelines::of(&ctx);
     for s in stores(&ctx) {
         let mut r = rng(14);
         for &(n, d) in &[(1, 1), (3, 8), (2, 67), (5, 256)] {
@@ -307,7 +307,7 @@ fn atloc_attention_matches_reference() {
 #[test]
 fn layernorm_add_adds_the_per_image_table() {
     let ctx = gpu();
-    let cache = Pipelines::default();
+    let cache = Pipelines::of(&ctx);
     for s in stores(&ctx) {
         let mut r = rng(15);
         for &(images, rows, dim) in &[(1, 1, 3), (3, 4, 32), (2, 15, 67)] {

@@ -166,7 +166,8 @@ fn a_mapnet_checkpoint_loads_with_and_without_its_prefix() {
         .iter()
         .map(|(k, s, d)| (format!("mapnet.{k}"), s.clone(), d.clone()))
         .collect();
-    let frames = frames(&config);
+    // One frame: the two loads must give the same model, which one pose shows.
+    let frames = &frames(&config)[..1];
     let mut poses = Vec::new();
     for (name, d) in [("plain", &dict), ("mapnet", &prefixed)] {
         let path = dir.join(format!("{name}.safetensors"));
@@ -174,7 +175,7 @@ fn a_mapnet_checkpoint_loads_with_and_without_its_prefix() {
         let m = Model::load(&path).unwrap();
         assert!(m.unused_keys.is_empty(), "{name}: {:?}", m.unused_keys);
         assert!(matches!(m.neck, Neck::Baseline(_)));
-        poses.push(cpu::infer(&m, &frames));
+        poses.push(cpu::infer(&m, frames));
     }
     assert_eq!(poses[0], poses[1]);
     // A missing tensor names the key as the file has it.
@@ -238,8 +239,9 @@ fn every_kernel_choice_runs_each_system() {
     };
     for (i, (name, config)) in chosen {
         let model = random_model(&config, 400 + i as u64);
-        let frames = frames(&config);
-        let want = rows(&cpu::infer(&model, &frames));
+        // Two frames of two sizes: a batch, and the resize (the third adds nothing here).
+        let frames = &frames(&config)[..2];
+        let want = rows(&cpu::infer(&model, frames));
         let overrides = |policy: Option<&str>, conv: Option<&str>| VariantOverrides {
             policy: policy.map(str::to_string),
             conv: conv.map(str::to_string),
@@ -267,7 +269,7 @@ fn every_kernel_choice_runs_each_system() {
                 ..untuned()
             };
             let mut engine = Engine::from_model(model.clone(), &options).unwrap();
-            let got = rows(&engine.infer(&frames).unwrap());
+            let got = rows(&engine.infer(frames).unwrap());
             let (position, rotation) = rows_error(&got, &want, config.position_std);
             let worst = position.max(rotation);
             eprintln!("{name} {what}: {worst:.2e}");
