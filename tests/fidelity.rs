@@ -10,7 +10,7 @@ use crate::common;
 
 use common::*;
 use thermalloc::data::frame::synthetic_frame;
-use thermalloc::{Config, Engine, EngineOptions, Precision, VariantOverrides};
+use thermalloc::{Config, Precision, VariantOverrides};
 use thermalloc_fixtures::random_model;
 use thermalloc_gpu::kernels::attention::ATTENTION_KERNELS;
 use thermalloc_gpu::kernels::depthwise::DEPTHWISE_KERNELS;
@@ -28,22 +28,8 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
     };
     let model = random_model(&c, 99);
     let frames = [synthetic_frame(480, 270, true, 40)];
-    let rows = |poses: Vec<thermalloc::Pose>| -> Vec<[f64; 7]> {
-        (poses.iter())
-            .map(|p| p.to_array().map(|v| v as f64))
-            .collect()
-    };
-    let want = rows(thermalloc_cpu::infer(&model, &frames));
-    let infer = |variants: VariantOverrides, precision: Precision| {
-        let options = EngineOptions {
-            max_batch: 1,
-            variants,
-            precision,
-            ..untuned()
-        };
-        let mut engine = Engine::from_model(model.clone(), &options).unwrap();
-        rows(engine.infer(&frames).unwrap())
-    };
+    let want = pose_rows(&thermalloc_cpu::infer(&model, &frames));
+    let infer = |variants, precision| gpu_rows(&model, &frames, variants, precision);
     // Every GEMM, attention and depthwise variant of their tables the adapter can run, three at
     // a time: run i forces the i-th of each table (cycling the shorter ones), so each variant
     // is checked end to end within the bound in as few runs as the longest table has rows.

@@ -225,23 +225,18 @@ fn system_errors_name_their_field() {
 /// process's pipelines; the command line's options are tested in `cli`).
 #[test]
 fn every_kernel_choice_runs_each_system() {
-    use thermalloc::{Engine, EngineOptions, Precision, VariantOverrides};
+    use thermalloc::{Precision, VariantOverrides};
     let with_new_kernels = ["resnet18", "patch_first", "pooled", "atloc"];
     let chosen: Vec<_> = (systems().into_iter().enumerate())
         .filter(|(_, (name, _))| with_new_kernels.contains(name))
         .collect();
     let names: Vec<&str> = chosen.iter().map(|(_, (name, _))| *name).collect();
     assert_eq!(names, with_new_kernels, "systems() lost one of them");
-    let rows = |poses: &[thermalloc::Pose]| -> Vec<[f64; 7]> {
-        (poses.iter())
-            .map(|p| p.to_array().map(|v| v as f64))
-            .collect()
-    };
     for (i, (name, config)) in chosen {
         let model = random_model(&config, 400 + i as u64);
         // Two frames of two sizes: a batch, and the resize (the third adds nothing here).
         let frames = &frames(&config)[..2];
-        let want = rows(&cpu::infer(&model, frames));
+        let want = pose_rows(&cpu::infer(&model, frames));
         let overrides = |policy: Option<&str>, conv: Option<&str>| VariantOverrides {
             policy: policy.map(str::to_string),
             conv: conv.map(str::to_string),
@@ -262,14 +257,7 @@ fn every_kernel_choice_runs_each_system() {
             ),
             ("f16", overrides(None, None), Precision::F16, 5e-3),
         ] {
-            let options = EngineOptions {
-                max_batch: 2,
-                variants,
-                precision,
-                ..untuned()
-            };
-            let mut engine = Engine::from_model(model.clone(), &options).unwrap();
-            let got = rows(&engine.infer(frames).unwrap());
+            let got = gpu_rows(&model, frames, variants, precision);
             let (position, rotation) = rows_error(&got, &want, config.position_std);
             let worst = position.max(rotation);
             eprintln!("{name} {what}: {worst:.2e}");

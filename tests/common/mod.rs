@@ -114,6 +114,31 @@ pub fn untuned() -> thermalloc::EngineOptions {
     }
 }
 
+/// Poses as rows of 7 numbers (x, y, z, qw, qx, qy, qz), as `rows_error` compares them.
+pub fn pose_rows(poses: &[thermalloc::Pose]) -> Vec<[f64; 7]> {
+    (poses.iter())
+        .map(|p| p.to_array().map(|v| v as f64))
+        .collect()
+}
+
+/// The poses of `frames` from an untuned GPU engine of `model` with these variants forced and
+/// this precision, as rows: engines of one test process share their pipelines.
+pub fn gpu_rows(
+    model: &thermalloc::Model,
+    frames: &[thermalloc::Frame],
+    variants: thermalloc::VariantOverrides,
+    precision: thermalloc::Precision,
+) -> Vec<[f64; 7]> {
+    let options = thermalloc::EngineOptions {
+        max_batch: frames.len(),
+        variants,
+        precision,
+        ..untuned()
+    };
+    let mut engine = thermalloc::Engine::from_model(model.clone(), &options).unwrap();
+    pose_rows(&engine.infer(frames).unwrap())
+}
+
 /// `thermalloc infer` of the bundled frames on the tiny fixture with `var=value` set: its exit
 /// code and standard error (how a bad environment variable is refused).
 pub fn infer_tiny_with_env(var: &str, value: &str) -> (Option<i32>, String) {
