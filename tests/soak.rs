@@ -13,15 +13,14 @@ use thermalloc::{Engine, EngineOptions, Frame};
 /// the resident memory it measures.
 #[test]
 fn memory_stays_flat_and_poses_stay_exact() {
-    let said = common::run_alone("soak::soak_alone", &[]);
-    for line in said.lines().filter(|l| l.starts_with("soak:")) {
-        eprintln!("{line}");
+    const NAME: &str = "soak::memory_stays_flat_and_poses_stay_exact";
+    if !common::alone(NAME) {
+        let said = common::run_alone(NAME, &[]);
+        for line in said.lines().filter(|l| l.starts_with("soak:")) {
+            eprintln!("{line}");
+        }
+        return;
     }
-}
-
-#[test]
-#[ignore = "run by memory_stays_flat_and_poses_stay_exact, in a process of its own"]
-fn soak_alone() {
     let total: usize = std::env::var("THERMALLOC_SOAK_FRAMES")
         .ok()
         .and_then(|v| v.parse().ok())

@@ -113,6 +113,10 @@ fn a_bag_read_on_each_of_two_image_topics_gives_each_topic_s_frames() {
 
 #[test]
 fn a_bag_frame_s_reference_loads_in_a_fresh_process_from_its_json() {
+    const NAME: &str = "sources::a_bag_frame_s_reference_loads_in_a_fresh_process_from_its_json";
+    if alone(NAME) {
+        return load_the_reference_given();
+    }
     let dir = temp_dir("sources-json");
     let bag = dir.join("run.mcap");
     let want = frames(5, 40);
@@ -125,10 +129,7 @@ fn a_bag_frame_s_reference_loads_in_a_fresh_process_from_its_json() {
     // What another process gets: the JSON alone, loaded by a new binary's run.
     let json = refs[3].to_json();
     assert_eq!(FrameRef::from_json(&json).unwrap(), refs[3]);
-    let said = run_alone(
-        "sources::load_the_reference_given",
-        &[("THERMALLOC_TEST_REF", &json)],
-    );
+    let said = run_alone(NAME, &[("THERMALLOC_TEST_REF", &json)]);
     let Pixels::Sixteen(pixels) = &want[3].pixels else {
         unreachable!()
     };
@@ -140,8 +141,7 @@ fn a_bag_frame_s_reference_loads_in_a_fresh_process_from_its_json() {
     assert!(e.contains("not a frame reference"), "{e}");
 }
 
-#[test]
-#[ignore = "run by a_bag_frame_s_reference_loads_in_a_fresh_process_from_its_json"]
+/// What the fresh process does: the reference its JSON gives, loaded and summed.
 fn load_the_reference_given() {
     let json = std::env::var("THERMALLOC_TEST_REF").expect("THERMALLOC_TEST_REF");
     let frame = FrameRef::from_json(&json).unwrap().load().unwrap();
@@ -155,15 +155,14 @@ fn load_the_reference_given() {
 /// Memory in a process of its own: the suite's other tests would move it.
 #[test]
 fn memory_after_reading_twenty_bags_stays_flat() {
-    let said = run_alone("sources::twenty_bags_alone", &[]);
-    for line in said.lines().filter(|l| l.starts_with("bags:")) {
-        eprintln!("{line}");
+    const NAME: &str = "sources::memory_after_reading_twenty_bags_stays_flat";
+    if !alone(NAME) {
+        let said = run_alone(NAME, &[]);
+        for line in said.lines().filter(|l| l.starts_with("bags:")) {
+            eprintln!("{line}");
+        }
+        return;
     }
-}
-
-#[test]
-#[ignore = "run by memory_after_reading_twenty_bags_stays_flat, in a process of its own"]
-fn twenty_bags_alone() {
     let dir = temp_dir("sources-twenty-bags");
     // 20 bags of 12 frames of 320×240 16-bit: 1.8 MiB of pixels each, 37 MiB in all.
     let bags: Vec<PathBuf> = (0..20)

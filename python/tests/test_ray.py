@@ -372,14 +372,76 @@ def test_bad_input_401_and_413_are_answered_before_any_engine_work(service, sequ
     assert status == 400 and "expected uint16 or uint8" in answer["error"], answer
     status, answer = request(service, "POST", "/poses", b"[1, 2]")
     assert status == 400 and "frames[0]" in answer["error"], answer
+    before = request(service, "GET", "/healthz")[1]
     assert request(service, "POST", "/pose", png, token=None)[0] == 401
     assert request(service, "POST", "/pose", png, token="wrong")[0] == 401
+    headers = {"Authorization": f"Token {TOKEN}"}
+    assert request(service, "POST", "/pose", png, headers=headers, token=None)[0] == 401
+    # Refused unread: not a byte of those bodies was read.
+    assert request(service, "GET", "/healthz")[1]["bytes_read"] == before["bytes_read"]
     status, answer = request(service, "POST", "/pose", b"\0" * (2 << 20))
     assert status == 413 and "limit" in answer["error"], answer
     assert request(service, "GET", "/pose")[0] == 405
     assert request(service, "POST", "/nowhere", png)[0] == 404
-    status, answer = request(service, "GET", "/healthz", token=None)
-    assert status == 200 and answer["status"] == "ok" and answer["batch"] == 8, answer
+    # Nothing above reached the engine.
+    status, answer = request(service, "GET", "/healthz")
+    assert status == 200 and answer["batch"] == 8 and "device" in answer, answer
+    assert answer["frames_posed"] == before["frames_posed"], answer
+    # Without the token, /healthz says it is up and nothing more.
+    assert request(service, "GET", "/healthz", token=None) == (200, {"status": "ok"})
+    # The scheme in any case (RFC 7235).
+    headers = {"Authorization": f"bEaReR {TOKEN}"}
+    assert request(service, "POST", "/pose", png, headers=headers, token=None)[0] == 200
+
+
+def raw_exchange(port, head: bytes, chunks=(), timeout=60):
+    """Sends a request's head and then `chunks` as they are, as far as the server reads them:
+    the status line of its answer."""
+    with socket.create_connection(("127.0.0.1", port), timeout=timeout) as s:
+        s.sendall(head)
+        for chunk in chunks:
+            try:
+                s.sendall(chunk)
+            except (BrokenPipeError, ConnectionResetError):
+                break  # answered and closed before the rest
+        answer = b""
+        while b"\r\n" not in answer:
+            data = s.recv(4096)
+            if not data:
+                break
+            answer += data
+    return answer.split(b"\r\n")[0].decode()
+
+
+def test_a_streamed_body_over_the_limit_is_413(service):
+    # Chunked, with no length to refuse it by: counted as it comes.
+    head = (
+        f"POST /pose HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {TOKEN}\r\n"
+        "Transfer-Encoding: chunked\r\n\r\n"
+    ).encode()
+    piece = b"\0" * (256 << 10)
+    chunks = [b"%x\r\n" % len(piece) + piece + b"\r\n"] * 8 + [b"0\r\n\r\n"]
+    assert " 413 " in raw_exchange(service, head, chunks)
+
+
+def test_deeply_nested_json_and_bad_authorization_headers_are_refused():
+    with pytest.raises(tserve.BadRequest, match="nested too deeply") as e:
+        tserve.json_frames(b"[" * 100_000 + b"]" * 100_000)
+    assert e.value.status == 400
+    assert tserve.authorized("Bearer abc", "abc") and tserve.authorized("bearer  abc ", "abc")
+    assert tserve.authorized(None, None) and tserve.authorized("anything", None)
+    for header in (None, "", "abc", "Bearer", "Bearer abd", "Basic abc", "Bearerabc"):
+        assert not tserve.authorized(header, "abc"), header
+
+
+def test_the_serve_command_refuses_a_public_address_without_a_token():
+    run = subprocess.run(
+        [sys.executable, "-m", "thermalloc.serve", "--weights", str(WEIGHTS),
+         "--host", "0.0.0.0"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert run.returncode == 2, run.stderr
+    assert "--host 0.0.0.0 without a token" in run.stderr and "--insecure" in run.stderr
 
 
 def test_the_serve_command_serves_until_stopped(cluster, sequence):

@@ -239,12 +239,23 @@ pub fn resident_kib() -> u64 {
         .expect("VmRSS in /proc/self/status")
 }
 
-/// Runs one ignored test of this binary in a process of its own (where the suite's other
-/// tests cannot move what it measures), with `env` set: what it printed, once it passed.
+/// Set to a test's name in the process [`run_alone`] starts for it.
+const ALONE_ENV: &str = "THERMALLOC_TEST_ALONE";
+
+/// Whether this process is the one [`run_alone`] started for `test`: the test then does its
+/// work, where in the suite it starts that process. No test is ignored to run this way.
+pub fn alone(test: &str) -> bool {
+    std::env::var(ALONE_ENV).is_ok_and(|t| t == test)
+}
+
+/// Runs `test` of this binary in a process of its own (where the suite's other tests cannot
+/// move what it measures, and which has read nothing before), with `env` set: what it printed,
+/// once it passed. The test, seeing [`alone`], does its work there.
 #[track_caller]
 pub fn run_alone(test: &str, env: &[(&str, &str)]) -> String {
     let out = std::process::Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", test, "--ignored", "--nocapture"])
+        .args(["--exact", test, "--nocapture"])
+        .env(ALONE_ENV, test)
         .envs(env.iter().copied())
         .output()
         .unwrap();

@@ -237,6 +237,13 @@ fn every_error_path_returns_its_status_and_a_message() {
         THERMALLOC_NOT_FOUND,
         "/no/such/file.safetensors",
     );
+    // A weights path that is a folder: the read fails, neither missing nor invalid.
+    let folder = CString::new(std::env::temp_dir().to_str().unwrap()).unwrap();
+    expect(
+        create(folder.as_ptr(), defaults),
+        THERMALLOC_RUNTIME,
+        std::env::temp_dir().to_str().unwrap(),
+    );
     let (tpu, cpu, f64_name, f16) = (
         CString::new("tpu").unwrap(),
         CString::new("cpu").unwrap(),

@@ -8,9 +8,13 @@ Routes: ``POST /pose`` (a PNG or TIFF body, or raw pixels with ``?width=&height=
 uint8``) answers ``{"x": …, "qw": …, …, "batch": n}``, n the frames its engine call posed;
 ``POST /poses`` takes a multipart body (a PNG/TIFF a part) or a JSON list (base64 PNG/TIFF
 strings, or ``{"data": base64, "width":, "height":, "dtype":}`` raw) and answers a list;
-``GET /healthz``. Concurrent requests are batched by ``@serve.batch`` up to the engine's
-capacity. Bad input answers 400 with the engine's message, a body over ``max_body_bytes`` 413,
-and with a token set a request without ``Authorization: Bearer <token>`` 401, unread.
+``GET /healthz`` (``{"status": "ok"}`` to anyone; the device, batch, frames posed and body
+bytes read with the token). Concurrent requests are batched by ``@serve.batch`` up to the engine's capacity. Bad
+input answers 400 with the engine's message, a body over ``max_body_bytes`` 413, and with a
+token set a request without ``Authorization: Bearer <token>`` (the scheme in any case) 401,
+its body unread and no engine work done. Without a token anyone who reaches the port can use
+the engine: ``app`` warns, and the command refuses a non-loopback address unless told
+``--insecure``.
 Needs the ``ray`` extra: ``pip install "thermalloc[ray]"``.
 """
 
@@ -19,6 +23,7 @@ import base64
 import binascii
 import hmac
 import json
+import logging
 import os
 from email import policy
 from email.parser import BytesParser
@@ -30,6 +35,8 @@ from starlette.requests import Request
 from starlette.responses import JSONResponse
 
 import thermalloc
+
+log = logging.getLogger("thermalloc.serve")
 
 POSE_FIELDS = ("x", "y", "z", "qw", "qx", "qy", "qz")
 DEFAULT_MAX_BODY = 64 << 20
@@ -82,6 +89,8 @@ def json_frames(body: bytes) -> list:
         items = json.loads(body)
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise BadRequest(400, f"the body is not JSON: {e}")
+    except RecursionError:
+        raise BadRequest(400, "the body's JSON is nested too deeply: expected a list of frames")
     if not isinstance(items, list) or not items:
         raise BadRequest(400, "expected a non-empty JSON list of frames")
     frames = []
@@ -115,6 +124,17 @@ def multipart_frames(content_type: str, body: bytes) -> list:
     return frames
 
 
+def authorized(header: Optional[str], token: Optional[str]) -> bool:
+    """Whether an ``Authorization`` header gives the token (``Bearer``, in any case, as
+    RFC 7235 says of a scheme); anything goes without a token."""
+    if token is None:
+        return True
+    scheme, _, given = (header or "").strip().partition(" ")
+    return scheme.lower() == "bearer" and hmac.compare_digest(
+        given.strip().encode(), token.encode()
+    )
+
+
 def pose_json(pose, batch: int) -> dict:
     out = {name: float(v) for name, v in zip(POSE_FIELDS, pose)}
     out["batch"] = batch
@@ -144,6 +164,10 @@ class PoseServer:
         self.engine = thermalloc.Engine(weights, **engine)
         self.token = token
         self.max_body_bytes = max_body_bytes
+        # Frames the engine was given and body bytes read: what /healthz tells a caller with the
+        # token.
+        self.frames_posed = 0
+        self.bytes_read = 0
         self.pose_batch.set_max_batch_size(max_batch or self.engine.capacity)
         self.pose_batch.set_batch_wait_timeout_s(batch_wait_s)
 
@@ -152,6 +176,7 @@ class PoseServer:
         """Each frame's pose, or the error the engine gave for it (returned, not raised, so
         that it goes to that frame's request alone)."""
         # The engine releases the GIL: the event loop takes requests while it works.
+        self.frames_posed += len(frames)
         try:
             poses = await asyncio.to_thread(self.engine.infer, frames)
             return [pose_json(p, len(frames)) for p in poses]
@@ -169,10 +194,7 @@ class PoseServer:
         return answers
 
     def _authorized(self, request: Request) -> bool:
-        if self.token is None:
-            return True
-        given = request.headers.get("authorization", "")
-        return hmac.compare_digest(given.encode(), f"Bearer {self.token}".encode())
+        return authorized(request.headers.get("authorization"), self.token)
 
     async def _body(self, request: Request) -> bytes:
         """The body, refused with 413 as soon as it is known to exceed the limit."""
@@ -182,6 +204,7 @@ class PoseServer:
         chunks, size = [], 0
         async for chunk in request.stream():
             size += len(chunk)
+            self.bytes_read += len(chunk)
             if size > self.max_body_bytes:
                 raise BadRequest(413, f"a body over the limit of {self.max_body_bytes} bytes")
             chunks.append(chunk)
@@ -205,8 +228,16 @@ class PoseServer:
         route = "/" + request.url.path.strip("/")
         try:
             if route == "/healthz" and request.method == "GET":
+                if not self._authorized(request):
+                    return JSONResponse({"status": "ok"})
                 return JSONResponse(
-                    {"status": "ok", "device": self.engine.device, "batch": self.engine.capacity}
+                    {
+                        "status": "ok",
+                        "device": self.engine.device,
+                        "batch": self.engine.capacity,
+                        "frames_posed": self.frames_posed,
+                        "bytes_read": self.bytes_read,
+                    }
                 )
             if route not in ("/pose", "/poses"):
                 raise BadRequest(404, f"no route {route}: POST /pose, POST /poses, GET /healthz")
@@ -241,6 +272,11 @@ def app(
     """The Serve application: ``replicas`` engines, each batching up to ``max_batch`` requests
     (default: its capacity) waiting at most ``batch_wait_ms`` for a batch to fill."""
     weights = os.fspath(weights)
+    if token is None:
+        log.warning(
+            "serving without a token: anyone who can reach the port can use the engine "
+            "(give token=, or --token-env to the command)"
+        )
     if not os.path.isfile(weights):
         raise thermalloc.ThermallocError(f"weights file {weights}: no such file")
     if replicas < 1 or (max_batch is not None and max_batch < 1) or batch_wait_ms < 0:
@@ -265,4 +301,4 @@ def app(
     )
 
 
-__all__ = ["app", "PoseServer", "raw_frame", "json_frames", "multipart_frames"]
+__all__ = ["app", "authorized", "PoseServer", "raw_frame", "json_frames", "multipart_frames"]

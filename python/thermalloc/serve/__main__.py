@@ -2,8 +2,10 @@
 ``--address``), until interrupted."""
 
 import argparse
+import ipaddress
 import os
 import signal
+import socket
 import sys
 import time
 
@@ -19,6 +21,11 @@ def parse(argv):
     p.add_argument("--max-batch", type=int, help="requests per engine call (default: its capacity)")
     p.add_argument("--batch-wait-ms", type=float, default=10.0)
     p.add_argument("--token-env", help="the environment variable holding the bearer token")
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="serve a non-loopback address without a token (anyone who reaches it can use it)",
+    )
     p.add_argument("--max-body-mb", type=float, default=64.0)
     p.add_argument("--backend", choices=("gpu", "cpu"), default="gpu")
     p.add_argument("--precision", choices=("f32", "f16"), default="f32")
@@ -26,6 +33,15 @@ def parse(argv):
     p.add_argument("--gpus-per-replica", type=float, default=0)
     p.add_argument("--address", help="an existing Ray cluster (default: a local one)")
     return p.parse_args(argv)
+
+
+def loopback(host: str) -> bool:
+    """Whether every address `host` names is this machine's loopback."""
+    try:
+        infos = socket.getaddrinfo(host, None)
+    except socket.gaierror:
+        return False
+    return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
 
 
 def stop(signum, frame):
@@ -45,6 +61,13 @@ def main(argv=None):
         if not token:
             print(f"thermalloc.serve: error: ${a.token_env} is empty or unset", file=sys.stderr)
             return 2
+    if token is None and not a.insecure and not loopback(a.host):
+        print(
+            f"thermalloc.serve: error: --host {a.host} without a token would let anyone who "
+            "reaches it use the engine: give --token-env VAR, or --insecure",
+            file=sys.stderr,
+        )
+        return 2
     try:
         app = tserve.app(
             a.weights,
