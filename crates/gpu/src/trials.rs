@@ -19,7 +19,10 @@ use thermalloc_core::error::{Error, Result};
 pub(crate) struct RuntimeTrials<'a> {
     runtime: &'a Runtime,
     batch: Batch,
-    scratch: wgpu::Buffer,
+    /// Made at the first trial: a build that measures nothing (the cache had it all, or the
+    /// budget is spent) allocates nothing.
+    scratch: std::sync::OnceLock<wgpu::Buffer>,
+    scratch_floats: usize,
     /// The op being tried: how many numbers its output holds, and each candidate ready to run.
     output_floats: usize,
     candidates: Vec<(Arc<Pipeline>, Bound)>,
@@ -41,7 +44,8 @@ impl<'a> RuntimeTrials<'a> {
             .unwrap_or(0);
         RuntimeTrials {
             batch: Batch::of(runtime.capacity as u32),
-            scratch: (runtime.ctx).empty_storage("tuning scratch", most * runtime.capacity),
+            scratch: std::sync::OnceLock::new(),
+            scratch_floats: most * runtime.capacity,
             output_floats: 0,
             candidates: Vec::new(),
             _uniforms: Vec::new(),
@@ -52,6 +56,11 @@ impl<'a> RuntimeTrials<'a> {
 
     fn ctx(&self) -> &GpuContext {
         &self.runtime.ctx
+    }
+
+    fn scratch(&self) -> &wgpu::Buffer {
+        (self.scratch)
+            .get_or_init(|| (self.runtime.ctx).empty_storage("tuning scratch", self.scratch_floats))
     }
 }
 
@@ -81,7 +90,7 @@ impl TrialRunner for RuntimeTrials<'_> {
             let pipeline = (rt.cache).get(ctx, &cand.pipeline(), rt.precision);
             let uniform = ctx.uniform(&graph.ops[op].label, &cand.uniform(batch));
             let mut buffers: Vec<&wgpu::Buffer> = args.iter().map(|&a| rt.buffer(a)).collect();
-            *buffers.last_mut().expect("an output") = &self.scratch;
+            *buffers.last_mut().expect("an output") = self.scratch();
             let vec4s = texel_vec4s(cand.as_ref());
             let input = (texels.as_ref())
                 .filter(|_| vec4s > 0)
@@ -97,14 +106,14 @@ impl TrialRunner for RuntimeTrials<'_> {
     }
 
     fn time(&mut self, candidate: usize, grid: Grid, runs: usize) -> Result<f64> {
-        self.ctx().poison(&self.scratch);
+        self.ctx().poison(self.scratch());
         let (pipeline, bound) = &self.candidates[candidate];
         time_dispatch(self.ctx(), pipeline, bound, grid, runs)
     }
 
     fn output(&mut self) -> Result<Vec<f32>> {
         let precision = self.runtime.precision;
-        (self.ctx()).read_as(&self.scratch, self.output_floats, precision)
+        (self.ctx()).read_as(self.scratch(), self.output_floats, precision)
     }
 
     fn adapter(&self) -> String {
