@@ -44,8 +44,8 @@ pub struct Args {
     keep_going: bool,
     #[arg(long, value_enum, default_value = "csv")]
     format: Format,
-    /// PNG or TIFF frames, FLIR .fff or .seq recordings (every frame, in order), or directories
-    /// of them (taken in name order).
+    /// PNG or TIFF frames, FLIR .fff, .seq or .csq recordings (every frame, in order) and
+    /// radiometric .jpg files, bags, or directories of frames (taken in name order).
     #[arg(required = true)]
     frames: Vec<PathBuf>,
 }
@@ -83,6 +83,12 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
             String::new()
         }
     );
+    if done == 0 && !refs.is_empty() {
+        return Err(thermalloc::Error::Invalid(format!(
+            "every frame ({skipped}) was skipped: none could be read (the reasons are above), \
+             so no poses were written"
+        )));
+    }
     if let Some(options) = &filter {
         // Frames in order, a skipped one a gap.
         filter_with_gaps(options, &mut poses)?;

@@ -6,6 +6,7 @@ mod engine_args;
 mod eval;
 mod filter_args;
 mod fixtures;
+mod frames;
 mod infer;
 mod info;
 mod input_size;
@@ -52,6 +53,8 @@ enum Command {
     /// Poses of a live raw camera stream (gray16le or gray8 frames back to back, as ffmpeg or
     /// GStreamer write them), one line per frame as each is computed.
     Stream(stream::Args),
+    /// The frames the inputs hold, as the engine reads them (a line each; `--out`: as PNGs).
+    Frames(frames::Args),
     /// Write the deterministic fixtures (tiny weights and frames) into a directory.
     Fixtures(fixtures::Args),
     /// Time every kernel variant of the model's graph on this adapter and fill the timing cache.
@@ -88,6 +91,7 @@ fn main() -> ExitCode {
         Command::Preprocess(a) => preprocess::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Fixtures(a) => fixtures::run(a),
+        Command::Frames(a) => frames::run(a),
         Command::Tune(a) => tune::run(a),
         Command::Stream(a) => stream::run(a),
     };

@@ -6,9 +6,9 @@ use crate::filter_args::FilterArgs;
 use std::io::{Read, Write};
 use std::path::PathBuf;
 use std::time::Instant;
-use thermalloc::data::frame::synthetic_frame;
+use thermalloc::data::frame::{is_frame_file, synthetic_frame};
 use thermalloc::data::raw::{PixelFormat, RawFrames};
-use thermalloc::data::{bag, flir};
+use thermalloc::data::bag;
 use thermalloc::data::{open, OpenOptions};
 use thermalloc::files::write_atomically;
 use thermalloc::{Engine, Error, Frame, Result, Stream, StreamOptions, StreamPose, StreamStats};
@@ -115,9 +115,10 @@ type Source = (
     Vec<Option<bag::Stamp>>,
 );
 
-/// A bag or FLIR recording, replayed frame by frame; else a raw stream.
+/// A bag, a FLIR recording, frame files or a folder of them, replayed frame by frame; else a
+/// raw stream.
 fn source(a: &Args) -> Result<Source> {
-    if bag::is_bag(&a.input) || flir::is_flir_file(&a.input) {
+    if bag::is_bag(&a.input) || is_frame_file(&a.input) || a.input.is_dir() {
         let options = OpenOptions {
             image_topic: a.image_topic.clone(),
         };

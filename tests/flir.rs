@@ -237,3 +237,176 @@ fn infer_takes_every_frame_of_a_recording_and_keeps_going_past_a_cut() {
         "a recording's frames pose as PNGs of their counts"
     );
 }
+
+/// An FFF of [`fff`]'s layout (little-endian throughout) whose raw record holds `image` after
+/// its 32-byte header, with `subtype`.
+fn fff_with_image(width: u16, height: u16, subtype: u16, image: &[u8]) -> Vec<u8> {
+    let mut bytes = fff(width, height, &[], Order::Little, Order::Little, Order::Little);
+    bytes.extend(image);
+    // The raw record is the directory's second entry: its subtype at +2, its length at +0x10.
+    let entry = 64 + 32;
+    bytes[entry + 2..entry + 4].copy_from_slice(&subtype.to_le_bytes());
+    let length = 32 + image.len() as u32;
+    bytes[entry + 0x10..entry + 0x14].copy_from_slice(&length.to_le_bytes());
+    bytes
+}
+
+/// A JPEG-LS stream of the counts (lossless, 16-bit).
+fn jpeg_ls(counts: &[u16], width: u16, height: u16) -> Vec<u8> {
+    let mut out = Vec::new();
+    jpegls::encode(counts, width as u32, height as u32, &mut out).unwrap();
+    out
+}
+
+/// A 16-bit grayscale PNG of `samples` as they are.
+fn png16(width: u16, height: u16, samples: &[u16]) -> Vec<u8> {
+    let img = image::ImageBuffer::<image::Luma<u16>, _>::from_raw(
+        width as u32,
+        height as u32,
+        samples.to_vec(),
+    )
+    .unwrap();
+    let mut out = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut out, image::ImageFormat::Png).unwrap();
+    out.into_inner()
+}
+
+/// A JPEG: SOI, a JFIF APP0, the given APP1 bodies, a stand-in scan, EOI.
+fn jpeg_with_app1(bodies: &[Vec<u8>]) -> Vec<u8> {
+    let mut out = vec![0xFF, 0xD8];
+    let segment = |out: &mut Vec<u8>, marker: u8, body: &[u8]| {
+        out.extend([0xFF, marker]);
+        out.extend((2 + body.len() as u16).to_be_bytes());
+        out.extend(body);
+    };
+    segment(&mut out, 0xE0, b"JFIF\0\x01\x01\0\0\x01\0\x01\0\0");
+    for body in bodies {
+        segment(&mut out, 0xE1, body);
+    }
+    segment(&mut out, 0xDA, &[1, 1, 0, 0, 63, 0]);
+    out.extend([0x12, 0x34, 0xFF, 0xD9]);
+    out
+}
+
+/// The FLIR APP1 bodies of an FFF split in parts of `size` bytes, in the order `order` gives.
+fn flir_segments(fff: &[u8], size: usize, order: &[usize]) -> Vec<Vec<u8>> {
+    let parts: Vec<&[u8]> = fff.chunks(size).collect();
+    let last = parts.len() as u8 - 1;
+    (order.iter())
+        .map(|&i| [b"FLIR\0\x01".as_slice(), &[i as u8, last], parts[i]].concat())
+        .collect()
+}
+
+#[test]
+fn a_png_raw_record_gives_its_samples_byte_swapped_as_flir_stores_them() {
+    let (w, h) = (23, 17);
+    let want = counts(w, h, 31);
+    let swapped: Vec<u16> = want.iter().map(|c| c.swap_bytes()).collect();
+    let dir = temp_dir("flir-png");
+    let path = write(&dir, "png.fff", &fff_with_image(w, h, 3, &png16(w, h, &swapped)));
+    assert_eq!(
+        sixteen(&Frame::load(&path).unwrap()),
+        (w as usize, h as usize, want)
+    );
+    // An 8-bit PNG, or one of another size, is named as such.
+    let eight = image::GrayImage::new(w as u32, h as u32);
+    let mut png8 = std::io::Cursor::new(Vec::new());
+    eight.write_to(&mut png8, image::ImageFormat::Png).unwrap();
+    let path = write(&dir, "png8.fff", &fff_with_image(w, h, 3, png8.get_ref()));
+    let msg = Frame::load(&path).unwrap_err().to_string();
+    assert!(msg.contains("a 23×17 16-bit grayscale PNG was expected"), "{msg}");
+    let path = write(&dir, "none.fff", &fff_with_image(w, h, 3, &[0; 40]));
+    let msg = Frame::load(&path).unwrap_err().to_string();
+    assert!(msg.contains("subtype 3 (PNG) that holds no PNG"), "{msg}");
+}
+
+#[test]
+fn a_jpeg_ls_raw_record_is_checked_against_the_record_s_size() {
+    let (w, h) = (19u16, 11u16);
+    let want = counts(w, h, 32);
+    let stream = jpeg_ls(&want, w, h);
+    let dir = temp_dir("flir-jpeg-ls");
+    let path = write(&dir, "ok.fff", &fff_with_image(w, h, 4, &stream));
+    assert_eq!(
+        sixteen(&Frame::load(&path).unwrap()),
+        (w as usize, h as usize, want)
+    );
+    // The raw header says one size, the stream another: refused before decoding.
+    let mut wrong = fff_with_image(w, h, 4, &stream);
+    let raw = wrong.len() - stream.len() - 32;
+    wrong[raw + 2..raw + 4].copy_from_slice(&(w + 1).to_le_bytes());
+    let path = write(&dir, "wrong.fff", &wrong);
+    let msg = Frame::load(&path).unwrap_err().to_string();
+    assert!(
+        msg.contains("raw JPEG-LS image that is 19×11 with 1 component(s)")
+            && msg.contains("20×11, was expected"),
+        "{msg}"
+    );
+    // Cut anywhere, the stream is an error, never a panic.
+    for cut in [4, 20, stream.len() / 2, stream.len() - 2] {
+        let path = write(&dir, "cut.fff", &fff_with_image(w, h, 4, &stream[..cut]));
+        let msg = Frame::load(&path).unwrap_err().to_string();
+        assert!(msg.contains("raw JPEG-LS image that"), "cut at {cut}: {msg}");
+    }
+}
+
+#[test]
+fn a_radiometric_jpeg_reassembles_its_flir_segments_in_index_order() {
+    let (w, h) = (31, 21);
+    let want = counts(w, h, 33);
+    let fff = fff(w, h, &want, Order::Big, Order::Little, Order::Little);
+    let dir = temp_dir("flir-jpeg");
+    // Three segments, stored out of order: their indices say where each part goes.
+    let size = fff.len().div_ceil(3);
+    let path = write(
+        &dir,
+        "IR_0001.jpg",
+        &jpeg_with_app1(&flir_segments(&fff, size, &[1, 0, 2])),
+    );
+    assert_eq!(
+        sixteen(&Frame::load(&path).unwrap()),
+        (w as usize, h as usize, want.clone())
+    );
+    // The same bytes uploaded (no file name to go by) decode the same.
+    let bytes = std::fs::read(&path).unwrap();
+    let decoded = Frame::decode(&bytes, Path::new("upload")).unwrap();
+    assert_eq!(sixteen(&decoded), (w as usize, h as usize, want));
+    // A segment missing is named, not read as a shorter FFF.
+    let path = write(
+        &dir,
+        "gap.jpg",
+        &jpeg_with_app1(&flir_segments(&fff, size, &[0, 2])),
+    );
+    let msg = Frame::load(&path).unwrap_err().to_string();
+    assert!(msg.contains("numbered [0, 2] (last 2)"), "{msg}");
+    // A plain JPEG: no radiometric data, said so.
+    let path = write(&dir, "visible.jpg", &jpeg_with_app1(&[]));
+    let msg = Frame::load(&path).unwrap_err().to_string();
+    assert!(
+        msg.contains("visible.jpg") && msg.contains("holds no radiometric data"),
+        "{msg}"
+    );
+    // In a folder, a radiometric JPEG is a frame file.
+    let refs = open(&[dir.clone()], &OpenOptions::default()).unwrap();
+    let names: Vec<&str> = refs.iter().map(|r| r.name.as_str()).collect();
+    assert!(names.iter().any(|n| n.ends_with("IR_0001.jpg")), "{names:?}");
+}
+
+#[test]
+fn a_csq_finds_each_frame_past_the_bytes_between_them() {
+    let dir = temp_dir("flir-csq");
+    let frames: Vec<Vec<u16>> = (0..3).map(|i| counts(26, 14, 40 + i)).collect();
+    let mut csq = b"other record".to_vec();
+    for f in &frames {
+        let stream = jpeg_ls(f, 26, 14);
+        csq.extend(fff_with_image(26, 14, 4, &stream));
+        csq.extend([0u8; 11]);
+    }
+    let path = write(&dir, "rec.csq", &csq);
+    let refs = open(&[path.clone()], &OpenOptions::default()).unwrap();
+    assert_eq!(refs.len(), 3);
+    for (i, (r, want)) in refs.iter().zip(&frames).enumerate() {
+        assert_eq!(r.name, format!("{}#{i}", path.display()));
+        assert_eq!(sixteen(&r.load().unwrap()).2, *want, "frame {i}");
+    }
+}

@@ -35,12 +35,12 @@ fn bad_frames_say_what_was_expected() {
     image::RgbImage::new(4, 4).save(&rgb).unwrap();
     let msg = frame_error(&rgb);
     assert!(
-        msg.contains("single-channel") && msg.contains("Rgb8"),
+        msg.contains("single-channel") && msg.contains("an RGB PNG"),
         "{msg}"
     );
     let rgba = d.join("rgba.png");
     image::RgbaImage::new(4, 4).save(&rgba).unwrap();
-    assert!(frame_error(&rgba).contains("Rgba8"));
+    assert!(frame_error(&rgba).contains("an RGBA PNG"));
     let huge = d.join("huge.png");
     image::GrayImage::new(MAX_FRAME_SIDE as u32 + 1, 1)
         .save(&huge)

@@ -155,4 +155,62 @@ proptest! {
     ) {
         let _ = Frame::decode(&mutate(png_bytes(sixteen), &edits, cut), Path::new("fuzz.png"));
     }
+
+    #[test]
+    fn mutated_radiometric_jpegs_and_jpeg_ls_records_never_panic_the_decoder(
+        edits in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..6),
+        cut in proptest::option::of(any::<usize>()),
+    ) {
+        for seed in radiometric_seeds() {
+            let _ = Frame::decode(&mutate(seed.clone(), &edits, cut), Path::new("fuzz.jpg"));
+        }
+    }
+}
+
+/// A radiometric JPEG (its FFF in two FLIR segments) and an FFF whose raw record is JPEG-LS,
+/// small enough that a mutation lands in their headers as often as in their data.
+fn radiometric_seeds() -> &'static [Vec<u8>] {
+    static SEEDS: std::sync::OnceLock<Vec<Vec<u8>>> = std::sync::OnceLock::new();
+    SEEDS.get_or_init(|| {
+        let (w, h) = (9u16, 5u16);
+        let counts: Vec<u16> = (0..w * h).map(|i| 3000 + 37 * i).collect();
+        let mut stream = Vec::new();
+        jpegls::encode(&counts, w as u32, h as u32, &mut stream).unwrap();
+        let fff = |image: &[u8], subtype: u16| {
+            let mut out = b"FFF\0".to_vec();
+            out.resize(0x14, 0);
+            for v in [100u32, 64, 1] {
+                out.extend(v.to_le_bytes());
+            }
+            out.resize(64, 0);
+            out.extend(1u16.to_le_bytes());
+            out.extend(subtype.to_le_bytes());
+            out.extend([0; 8]);
+            out.extend(96u32.to_le_bytes());
+            out.extend((32 + image.len() as u32).to_le_bytes());
+            out.resize(96, 0);
+            out.extend(2u16.to_le_bytes());
+            out.extend(w.to_le_bytes());
+            out.extend(h.to_le_bytes());
+            out.resize(128, 0);
+            out.extend(image);
+            out
+        };
+        let raw: Vec<u8> = counts.iter().flat_map(|c| c.to_le_bytes()).collect();
+        let plain = fff(&raw, 2);
+        let half = plain.len() / 2;
+        let mut jpeg = vec![0xFF, 0xD8];
+        for (i, part) in [&plain[..half], &plain[half..]].iter().enumerate() {
+            let body = [b"FLIR\0\x01".as_slice(), &[i as u8, 1], part].concat();
+            jpeg.extend([0xFF, 0xE1]);
+            jpeg.extend((2 + body.len() as u16).to_be_bytes());
+            jpeg.extend(body);
+        }
+        jpeg.extend([0xFF, 0xD9]);
+        let seeds = vec![jpeg, fff(&stream, 4)];
+        for seed in &seeds {
+            Frame::decode(seed, Path::new("seed")).expect("the unmutated seed decodes");
+        }
+        seeds
+    })
 }

@@ -5,7 +5,7 @@
 use crate::error::{Error, Result};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// The largest frame side accepted; larger frames are refused, not resized.
 pub const MAX_FRAME_SIDE: usize = 16384;
@@ -24,33 +24,42 @@ pub struct Frame {
     pub pixels: Pixels,
 }
 
-pub fn check_size(origin: &Path, width: usize, height: usize, len: usize) -> Result<()> {
-    let bad = |msg: String| Error::Frame {
-        path: origin.to_path_buf(),
-        msg,
-    };
+/// What is wrong with a frame of `width × height` given `len` pixels, if anything.
+fn size_problem(width: usize, height: usize, len: usize) -> Option<String> {
     if width == 0 || height == 0 {
-        return Err(bad(format!("{width}×{height} has no pixels")));
+        return Some(format!("{width}×{height} has no pixels"));
     }
     if width > MAX_FRAME_SIDE || height > MAX_FRAME_SIDE {
-        return Err(bad(format!(
+        return Some(format!(
             "{width}×{height} exceeds the {MAX_FRAME_SIDE}-pixel side limit"
-        )));
+        ));
     }
-    if len != width * height {
-        return Err(bad(format!(
-            "{len} pixels given for a {width}×{height} frame"
-        )));
+    (len != width * height).then(|| format!("{len} pixels given for a {width}×{height} frame"))
+}
+
+/// A frame's size checked, its errors naming the file it came from.
+pub fn check_size(origin: &Path, width: usize, height: usize, len: usize) -> Result<()> {
+    match size_problem(width, height, len) {
+        Some(msg) => Err(Error::Frame {
+            path: origin.to_path_buf(),
+            msg,
+        }),
+        None => Ok(()),
     }
-    Ok(())
+}
+
+/// A frame's size checked where it comes from no file (a buffer, a decoded message): the
+/// caller's error names where it came from.
+fn check_buffer(width: usize, height: usize, len: usize) -> Result<()> {
+    match size_problem(width, height, len) {
+        Some(msg) => Err(Error::Invalid(format!("a frame of {msg}"))),
+        None => Ok(()),
+    }
 }
 
 /// The `width × height` pixels of a strided buffer, contiguous.
 fn rows<T: Copy>(pixels: &[T], width: usize, height: usize, stride: usize) -> Result<Vec<T>> {
-    let bad = |msg: String| Error::Frame {
-        path: PathBuf::from("<memory>"),
-        msg,
-    };
+    let bad = |msg: String| Error::Invalid(format!("a frame's buffer: {msg}"));
     if stride < width {
         return Err(bad(format!(
             "row stride {stride} is below the width {width}"
@@ -78,7 +87,7 @@ fn rows<T: Copy>(pixels: &[T], width: usize, height: usize, stride: usize) -> Re
 
 impl Frame {
     pub fn from_u8(width: usize, height: usize, pixels: Vec<u8>) -> Result<Frame> {
-        check_size(Path::new("<memory>"), width, height, pixels.len())?;
+        check_buffer(width, height, pixels.len())?;
         Ok(Frame {
             width,
             height,
@@ -87,7 +96,7 @@ impl Frame {
     }
 
     pub fn from_u16(width: usize, height: usize, pixels: Vec<u16>) -> Result<Frame> {
-        check_size(Path::new("<memory>"), width, height, pixels.len())?;
+        check_buffer(width, height, pixels.len())?;
         Ok(Frame {
             width,
             height,

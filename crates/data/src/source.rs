@@ -122,7 +122,7 @@ fn files(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
             if found.is_empty() {
                 return Err(Error::Frame {
                     path: input.clone(),
-                    msg: "directory holds no .png, .tiff, .fff or .seq frames".into(),
+                    msg: empty_folder(input),
                 });
             }
             out.extend(found);
@@ -131,4 +131,24 @@ fn files(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
         }
     }
     Ok(out)
+}
+
+/// Why a folder gives no frames: a ROS 2 bag without its `metadata.yaml` names its storage
+/// files, anything else what frames were looked for.
+fn empty_folder(folder: &Path) -> String {
+    let storage = bag::storage_files_without_metadata(folder);
+    if storage.is_empty() {
+        return "directory holds no .png, .tiff, .jpg (FLIR radiometric), .fff, .seq or .csq \
+                frames, and no metadata.yaml of a ROS 2 bag"
+            .into();
+    }
+    let names: Vec<String> = (storage.iter())
+        .filter_map(|f| Some(f.file_name()?.to_string_lossy().into_owned()))
+        .collect();
+    format!(
+        "a ROS 2 bag folder without its metadata.yaml: it holds {} but no metadata.yaml to say \
+         what they are; `ros2 bag reindex {}` writes one (or give a storage file itself)",
+        names.join(", "),
+        folder.display()
+    )
 }

@@ -187,22 +187,57 @@ pub(super) fn decode_image(data: &[u8], wire: Wire) -> std::result::Result<(Stam
     Ok((stamp, frame.map_err(|e| e.to_string())?))
 }
 
-/// A `sensor_msgs/CompressedImage` (PNG) as a frame.
+/// The 12-byte header image_transport's compressedDepth codec puts before its PNG: the
+/// compression format (an int32) and two float32 depth-quantisation parameters.
+const COMPRESSED_DEPTH_HEADER_BYTES: usize = 12;
+
+/// A `sensor_msgs/CompressedImage` as a frame: a PNG (image_transport's `compressed`), or
+/// image_transport's `compressedDepth` PNG of a 16UC1 image after its 12-byte header.
 pub(super) fn decode_compressed(
     data: &[u8],
     wire: Wire,
-    origin: &Path,
 ) -> std::result::Result<(Stamp, Frame), String> {
     let mut f = Fields::new(data, wire)?;
     let (stamp, _) = f.header()?;
     let format = f.string()?;
-    let bytes = f.bytes()?;
-    if !format.to_lowercase().contains("png") {
+    let mut bytes = f.bytes()?;
+    let lower = format.to_lowercase();
+    if lower.contains("compresseddepth") {
+        if lower.contains("rvl") {
+            return Err(format!(
+                "a CompressedImage of format {format:?}: compressedDepth's RVL codec is not \
+                 read; its PNG codec (`compressedDepth png`, the default) is"
+            ));
+        }
+        if !lower.starts_with("16uc1") && !lower.starts_with("mono16") {
+            return Err(format!(
+                "a CompressedImage of format {format:?}: compressedDepth PNG of a 16UC1 image \
+                 (its raw counts) is read; a 32FC1 one holds quantised inverse depth"
+            ));
+        }
+        bytes = bytes.get(COMPRESSED_DEPTH_HEADER_BYTES..).ok_or_else(|| {
+            format!(
+                "a compressedDepth image of {} bytes, shorter than its 12-byte header",
+                bytes.len()
+            )
+        })?;
+    } else if !lower.contains("png") {
         return Err(format!(
-            "a CompressedImage of format {format:?}: PNG (8- or 16-bit) is the one accepted"
+            "a CompressedImage of format {format:?}: PNG (8- or 16-bit grayscale) and \
+             compressedDepth PNG are the ones read"
         ));
     }
-    let frame = Frame::decode(bytes, origin).map_err(|e| e.to_string())?;
+    if !bytes.starts_with(b"\x89PNG") {
+        let head: Vec<String> = bytes.iter().take(8).map(|b| format!("{b:02x}")).collect();
+        return Err(format!(
+            "a CompressedImage of format {format:?} whose data is no PNG (it begins {})",
+            head.join(" ")
+        ));
+    }
+    let frame = Frame::decode(bytes, Path::new("")).map_err(|e| match e {
+        thermalloc_core::error::Error::Frame { msg, .. } => msg,
+        other => other.to_string(),
+    })?;
     Ok((stamp, frame))
 }
 

@@ -1,12 +1,15 @@
-//! Robot logs: ROS 2 bags (a folder with `metadata.yaml` and `.mcap` or `.db3` files, or a bare
-//! `.mcap`) and ROS 1 `.bag` files. Frames come from `sensor_msgs/Image` (mono16, 16UC1,
-//! mono8, 8UC1, either byte order, any row step) or `sensor_msgs/CompressedImage` (PNG) on one
-//! topic; ground truth from `geometry_msgs/PoseStamped`, `PoseWithCovarianceStamped` or
-//! `nav_msgs/Odometry`, by header stamp. Messages are decoded here: CDR (ROS 2, aligned,
-//! either byte order) and the ROS 1 serialisation (packed, little-endian). Poses are written
+//! Robot logs: ROS 2 bags (a folder with `metadata.yaml` and `.mcap` or `.db3` files, split
+//! or not, zstd-compressed per file or per message, or a bare `.mcap`), MCAP files of either
+//! profile, and ROS 1 `.bag` files. Frames come from `sensor_msgs/Image` (mono16, 16UC1,
+//! mono8, 8UC1, either byte order, any row step) or `sensor_msgs/CompressedImage` (PNG, and
+//! image_transport's compressedDepth PNG) on one topic; ground truth from
+//! `geometry_msgs/PoseStamped`, `PoseWithCovarianceStamped` or `nav_msgs/Odometry`, by header
+//! stamp. Messages are decoded here: CDR (ROS 2, aligned, either byte order) and the ROS 1
+//! serialisation (packed, little-endian), whichever each MCAP channel says. Poses are written
 //! back as an MCAP of `geometry_msgs/PoseStamped` that `ros2 bag` and Foxglove read.
 
 mod messages;
+mod rosbag2;
 mod storage;
 mod write;
 
@@ -18,7 +21,6 @@ use crate::frame::Frame;
 use crate::source::{indexed_name, FrameRef, Origin};
 use messages::{decode_compressed, decode_image, decode_pose, decode_stamp};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use storage::{read_contents, read_message, Contents};
 use thermalloc_core::error::{Error, Result};
@@ -64,7 +66,8 @@ fn bag_error(path: &Path, msg: String) -> Error {
     }
 }
 
-/// Whether a path is a bag: a ROS 2 bag folder, an `.mcap`, a `.db3` or a ROS 1 `.bag`.
+/// Whether a path is a bag: a ROS 2 bag folder, an `.mcap`, a `.db3` (either compressed whole,
+/// `.mcap.zstd`) or a ROS 1 `.bag`.
 pub fn is_bag(path: &Path) -> bool {
     if path.is_dir() {
         return path.join("metadata.yaml").is_file();
@@ -73,7 +76,13 @@ pub fn is_bag(path: &Path) -> bool {
         .extension()
         .and_then(|e| e.to_str())
         .map(str::to_lowercase);
-    matches!(ext.as_deref(), Some("mcap" | "db3" | "bag"))
+    ext.as_deref() == Some("bag") || storage::is_storage_file(path)
+}
+
+/// The storage files of a folder that is not a bag (it has no `metadata.yaml`), if it holds
+/// any: a ROS 2 bag whose metadata was lost, which `ros2 bag reindex` writes again.
+pub fn storage_files_without_metadata(folder: &Path) -> Vec<PathBuf> {
+    storage::storage_files_in(folder).unwrap_or_default()
 }
 
 /// One message of a bag's image topic: the storage file that holds it and where, so that it
@@ -92,16 +101,32 @@ pub struct BagMessage {
 
 fn pick_topic(
     path: &Path,
-    types: &BTreeMap<String, String>,
+    contents: &Contents,
     asked: Option<&str>,
     accepted: &[&str],
     what: &str,
     flag: &str,
 ) -> Result<String> {
+    let types = &contents.types;
     let listed = || {
-        let all: Vec<String> = types.iter().map(|(t, k)| format!("{t} ({k})")).collect();
-        all.join(", ")
+        let mut all: Vec<String> = types.iter().map(|(t, k)| format!("{t} ({k})")).collect();
+        all.extend((contents.unread.iter()).map(|(t, (k, encoding))| {
+            format!("{t} ({k}, encoded as {encoding}: not read)")
+        }));
+        match all.is_empty() {
+            true => "none".to_string(),
+            false => all.join(", "),
+        }
     };
+    if let Some((topic, (kind, encoding))) = asked.and_then(|t| contents.unread.get_key_value(t)) {
+        return Err(bag_error(
+            path,
+            format!(
+                "topic {topic} ({kind}) is encoded as {encoding:?}: thermalloc reads messages \
+                 encoded as cdr (ROS 2) or ros1"
+            ),
+        ));
+    }
     let candidates: Vec<&String> = (types.iter())
         .filter(|(_, k)| accepted.contains(&k.as_str()))
         .map(|(t, _)| t)
@@ -154,7 +179,7 @@ pub fn refs(path: &Path, topic: Option<&str>) -> Result<Vec<FrameRef>> {
 fn image_refs(path: &Path, contents: &Contents, topic: Option<&str>) -> Result<Vec<FrameRef>> {
     let topic = pick_topic(
         path,
-        &contents.types,
+        contents,
         topic,
         &[IMAGE, COMPRESSED],
         "image",
@@ -168,12 +193,12 @@ fn image_refs(path: &Path, contents: &Contents, topic: Option<&str>) -> Result<V
                 storage: contents.files[m.file].clone(),
                 topic: topic.clone(),
                 compressed,
-                wire: contents.wire,
+                wire: m.wire,
                 index,
                 at: m.at.clone(),
             }),
             name: indexed_name(path, index),
-            stamp: decode_stamp(&m.data, contents.wire).ok(),
+            stamp: decode_stamp(&m.data, m.wire).ok(),
         })
         .collect();
     if let Some(cut) = &contents.cut {
@@ -194,9 +219,16 @@ fn image_refs(path: &Path, contents: &Contents, topic: Option<&str>) -> Result<V
 
 /// Decodes one message of an image topic, reading only it.
 pub fn load(message: &BagMessage) -> Result<Frame> {
-    let data = read_message(&message.storage, &message.at)?;
+    let mut data = read_message(&message.storage, &message.at)?;
+    if message.wire == Wire::Cdr {
+        // Sniffed: a reference carries no metadata, and plain CDR never looks like zstd.
+        data = rosbag2::message_bytes(data, rosbag2::Compression::None).map_err(|msg| {
+            let at = format!("{} message {}", message.topic, message.index);
+            bag_error(&message.storage, format!("{at}: {msg}"))
+        })?;
+    }
     let decoded = match message.compressed {
-        true => decode_compressed(&data, message.wire, &message.storage),
+        true => decode_compressed(&data, message.wire),
         false => decode_image(&data, message.wire),
     };
     decoded.map(|(_, frame)| frame).map_err(|msg| {
@@ -218,7 +250,7 @@ pub fn sequence(
     let contents = read_contents(path)?;
     let topic = pick_topic(
         path,
-        &contents.types,
+        &contents,
         pose_topic,
         &POSE_TYPES,
         "pose",
@@ -232,7 +264,7 @@ pub fn sequence(
         .filter(|m| m.topic == topic)
         .enumerate()
     {
-        let (stamp, pose) = decode_pose(&m.data, contents.wire, &kind)
+        let (stamp, pose) = decode_pose(&m.data, m.wire, &kind)
             .map_err(|msg| bag_error(path, format!("{topic} message {i}: {msg}")))?;
         poses.push((stamp.seconds(), pose));
     }

@@ -1,6 +1,7 @@
 //! A bag's containers: MCAP, sqlite3 storage, ROS 1; each topic's type and its messages, each
 //! message with where it is in its storage file, so that it can be read again alone.
 
+use super::rosbag2::{self, decompressed, inner_name, is_compressed_file, Compression};
 use super::{bag_error, messages::Wire};
 use mcap::records::Record;
 use serde::{Deserialize, Serialize};
@@ -26,7 +27,9 @@ pub enum Locator {
 
 pub(super) struct Message {
     pub topic: String,
+    /// Decompressed, where rosbag2 compressed it.
     pub data: Vec<u8>,
+    pub wire: Wire,
     /// Which of [`Contents::files`] holds it, and where.
     pub file: usize,
     pub at: Locator,
@@ -34,9 +37,12 @@ pub(super) struct Message {
 
 /// What a bag holds: each topic's type, and its messages in log order.
 pub(super) struct Contents {
+    /// The topics whose messages are read, and their types.
     pub types: BTreeMap<String, String>,
+    /// The topics whose message encoding is not read (neither CDR nor ROS 1): type and
+    /// encoding, so that a listing names them and asking for one says why.
+    pub unread: BTreeMap<String, (String, String)>,
     pub messages: Vec<Message>,
-    pub wire: Wire,
     /// The storage files read, in order.
     pub files: Vec<PathBuf>,
     /// Where reading stopped early (a truncated chunk or record), if it did.
@@ -56,47 +62,76 @@ fn plain_type(t: &str) -> String {
     t.replace("/msg/", "/")
 }
 
-/// The storage files of a bag, in name order.
-fn storage_files(path: &Path) -> Result<Vec<PathBuf>> {
-    if !path.is_dir() {
-        return Ok(vec![path.to_path_buf()]);
-    }
-    let mut files: Vec<PathBuf> = std::fs::read_dir(path)
-        .map_err(|e| Error::io(path, e))?
+/// Whether a file is a ROS 2 bag's storage file: `.mcap` or `.db3`, or either compressed.
+pub(super) fn is_storage_file(file: &Path) -> bool {
+    let ext = inner_name(file).extension().map(|e| e.to_string_lossy().to_lowercase());
+    matches!(ext.as_deref(), Some("mcap" | "db3"))
+}
+
+/// The storage files in a folder, in name order.
+pub(super) fn storage_files_in(folder: &Path) -> Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(folder)
+        .map_err(|e| Error::io(folder, e))?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            let ext = p.extension().and_then(|e| e.to_str());
-            matches!(ext, Some("mcap" | "db3"))
-        })
+        .filter(|p| is_storage_file(p))
         .collect();
     files.sort();
-    if files.is_empty() {
-        return Err(bag_error(
-            path,
-            "a ROS 2 bag folder with no .mcap or .db3 file".into(),
-        ));
-    }
     Ok(files)
 }
 
+/// The storage files of a bag: those its `metadata.yaml` lists, in its order (else the
+/// folder's, in name order), or the one file given; and its compression.
+fn storage_files(path: &Path) -> Result<(Vec<PathBuf>, Compression)> {
+    if !path.is_dir() {
+        return Ok((vec![path.to_path_buf()], Compression::None));
+    }
+    let layout = rosbag2::layout(path)?;
+    let mut files = layout.files;
+    if files.is_empty() {
+        files = storage_files_in(path)?;
+    }
+    if files.is_empty() {
+        return Err(bag_error(
+            path,
+            "a ROS 2 bag folder whose metadata.yaml lists no storage file and that holds no \
+             .mcap or .db3 file (compressed or not)"
+                .into(),
+        ));
+    }
+    Ok((files, layout.compression))
+}
+
+/// The file to read a storage file's records from: itself, or its decompressed copy.
+pub(super) fn readable(file: &Path) -> Result<PathBuf> {
+    match is_compressed_file(file) {
+        true => decompressed(file),
+        false => Ok(file.to_path_buf()),
+    }
+}
+
 pub(super) fn read_contents(path: &Path) -> Result<Contents> {
+    let (files, compression) = storage_files(path)?;
     let mut all = Contents {
         types: BTreeMap::new(),
+        unread: BTreeMap::new(),
         messages: Vec::new(),
-        wire: Wire::Cdr,
         files: Vec::new(),
         cut: None,
     };
-    for file in storage_files(path)? {
+    for file in files {
         all.files.push(file.clone());
+        let at = readable(&file)?;
         match storage_kind(&file) {
-            Storage::Mcap => read_mcap(&file, &mut all)?,
-            Storage::Sqlite => read_sqlite(&file, &mut all)?,
-            Storage::Ros1 => {
-                all.wire = Wire::Ros1;
-                read_ros1(&file, &mut all)?;
-            }
+            Storage::Mcap => read_mcap(&at, &mut all)?,
+            Storage::Sqlite => read_sqlite(&at, &mut all)?,
+            Storage::Ros1 => read_ros1(&at, &mut all)?,
         }
+    }
+    for m in all.messages.iter_mut().filter(|m| m.wire == Wire::Cdr) {
+        m.data = rosbag2::message_bytes(std::mem::take(&mut m.data), compression).map_err(|e| {
+            let file = &all.files[m.file];
+            bag_error(file, format!("a message on {}: {e}", m.topic))
+        })?;
     }
     Ok(all)
 }
@@ -108,7 +143,8 @@ enum Storage {
 }
 
 fn storage_kind(file: &Path) -> Storage {
-    let ext = file.extension().and_then(|e| e.to_str()).unwrap_or("");
+    let inner = inner_name(file);
+    let ext = inner.extension().and_then(|e| e.to_str()).unwrap_or("");
     match ext.to_lowercase().as_str() {
         "mcap" => Storage::Mcap,
         "db3" => Storage::Sqlite,
@@ -116,8 +152,10 @@ fn storage_kind(file: &Path) -> Storage {
     }
 }
 
-/// The bytes of the one message at `at` in `file`, read without reading the rest.
+/// The bytes of the one message at `at` in `file` (decompressed where the file is compressed
+/// whole, not where the message is), read without reading the rest.
 pub(super) fn read_message(file: &Path, at: &Locator) -> Result<Vec<u8>> {
+    let file = &readable(file)?;
     let gone = |what: &str| bag_error(file, format!("{what}: the bag changed since it was opened"));
     match at {
         Locator::McapRecord { offset } => match read_record(file, *offset)? {
@@ -296,8 +334,8 @@ fn chunk_records(body: &[u8], whole: bool) -> std::result::Result<Vec<Record<'_>
 struct McapReader {
     file_index: usize,
     schemas: HashMap<u16, String>,
-    /// Channel id: topic, and whether its messages are CDR.
-    channels: HashMap<u16, (String, bool)>,
+    /// Channel id: topic, and how its messages are serialised where they are read.
+    channels: HashMap<u16, (String, Option<Wire>)>,
 }
 
 impl McapReader {
@@ -307,20 +345,30 @@ impl McapReader {
                 self.schemas.insert(header.id, header.name);
             }
             Record::Channel(c) => {
-                let cdr = c.message_encoding == "cdr";
-                if cdr {
-                    let schema = self.schemas.get(&c.schema_id).map(String::as_str);
-                    all.types
-                        .entry(c.topic.clone())
-                        .or_insert_with(|| plain_type(schema.unwrap_or("")));
+                let wire = match c.message_encoding.as_str() {
+                    "cdr" => Some(Wire::Cdr),
+                    "ros1" => Some(Wire::Ros1),
+                    _ => None,
+                };
+                let schema = self.schemas.get(&c.schema_id).map(String::as_str);
+                let kind = plain_type(schema.unwrap_or(""));
+                match wire {
+                    Some(_) => {
+                        all.types.entry(c.topic.clone()).or_insert(kind);
+                    }
+                    None => {
+                        let encoding = c.message_encoding.clone();
+                        all.unread.entry(c.topic.clone()).or_insert((kind, encoding));
+                    }
                 }
-                self.channels.insert(c.id, (c.topic, cdr));
+                self.channels.insert(c.id, (c.topic, wire));
             }
             Record::Message { header, data } => {
-                if let Some((topic, true)) = self.channels.get(&header.channel_id) {
+                if let Some((topic, Some(wire))) = self.channels.get(&header.channel_id) {
                     all.messages.push(Message {
                         topic: topic.clone(),
                         data: data.into_owned(),
+                        wire: *wire,
                         file: self.file_index,
                         at,
                     });
@@ -373,6 +421,7 @@ fn read_sqlite(file: &Path, all: &mut Contents) -> Result<()> {
             all.messages.push(Message {
                 topic: topic.clone(),
                 data,
+                wire: Wire::Cdr,
                 file: file_index,
                 at: Locator::Sqlite { id },
             });
@@ -427,6 +476,16 @@ fn open_ros1(file: &Path) -> Result<rosbag::RosBag> {
     .map_err(|e| Error::io(file, e))?;
     match ros1_index_pos(&head) {
         Some(at) if at > 0 && at <= len => {}
+        Some(0) => {
+            return Err(bag_error(
+                file,
+                format!(
+                    "a ROS 1 bag without an index: it was never closed (recording stopped before \
+                     the index was written; {len} bytes are there), and `rosbag reindex` \
+                     writes one"
+                ),
+            ))
+        }
         Some(at) => {
             return Err(bag_error(
                 file,
@@ -470,6 +529,7 @@ fn read_ros1(file: &Path, all: &mut Contents) -> Result<()> {
                         all.messages.push(Message {
                             topic: topic.clone(),
                             data: m.data.to_vec(),
+                            wire: Wire::Ros1,
                             file: file_index,
                             at: Locator::Ros1 {
                                 chunk: chunk_index as u32,
