@@ -51,6 +51,8 @@ fn bad_frames_say_what_was_expected() {
     assert!(msg.contains("0×5 has no pixels"), "{msg}");
     let msg = Frame::from_u16(3, 3, vec![0; 8]).unwrap_err().to_string();
     assert!(msg.contains("8 pixels given for a 3×3 frame"), "{msg}");
+    // A buffer's frame names no made-up file.
+    assert!(!msg.contains("<memory>") && !msg.starts_with("frame "), "{msg}");
 }
 
 #[test]

@@ -210,3 +210,21 @@ def test_a_csq_gives_each_frame_as_flirpy_and_charls_decode_it(flirpy, tmp_path)
     engine = thermalloc.Engine(str(WEIGHTS))
     pngs = [png_of(w, tmp_path / f"{i}.png") for i, w in enumerate(want)]
     np.testing.assert_array_equal(engine.infer_files([str(path)]), engine.infer_files(pngs))
+
+
+def test_stream_replays_a_csq_as_infer_poses_it(flirpy, tmp_path):
+    seq = data("test.seq").read_bytes()
+    first = seq[: seq.find(b"FFF\0", 4)]
+    path = tmp_path / "two.csq"
+    path.write_bytes(2 * with_raw_image(first, 4, imagecodecs.jpegls_encode))
+    env = dict(os.environ, THERMALLOC_TUNE="off")
+    out = subprocess.run([BIN, "stream", "--weights", str(WEIGHTS), "--input", str(path)],
+                         capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr
+    streamed = np.array([[float(v) for v in l.split(",")[1:]] for l in out.stdout.splitlines()[1:]])
+    infer = subprocess.run([BIN, "infer", "--weights", str(WEIGHTS), str(path)],
+                           capture_output=True, text=True, env=env)
+    assert infer.returncode == 0, infer.stderr
+    want = np.array([[float(v) for v in l.split(",")[1:]] for l in infer.stdout.splitlines()[1:]])
+    assert streamed.shape == want.shape == (2, 7)
+    np.testing.assert_allclose(streamed, want, rtol=1e-5, atol=1e-6)

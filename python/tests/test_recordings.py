@@ -296,3 +296,61 @@ def test_a_file_of_no_frame_format_is_named_for_what_it_is(tmp_path, name, conte
     err = run("frames", path, check=False).stderr
     assert says in err, err
     assert "cannot decode as PNG or TIFF" not in err, err
+
+
+def ros1_image_classes():
+    classes = generate_dynamic("sensor_msgs/Image", ROS1_IMAGE)
+    return classes["sensor_msgs/Image"], classes["std_msgs/Header"]
+
+
+def ros1_mcap(path, frames, compression):
+    Image1, Header1 = ros1_image_classes()
+    with open(path, "wb") as f:
+        w = Ros1McapWriter(f, compression=compression)
+        for i, px in enumerate(frames):
+            h = Header1(seq=i, stamp=Ros1Time(T0 + i, 250_000_000), frame_id="thermal")
+            m = Image1(header=h, height=px.shape[0], width=px.shape[1], encoding="mono16",
+                       is_bigendian=0, step=2 * px.shape[1], data=px.astype("<u2").tobytes())
+            w.write_message(TOPIC, m, log_time=(T0 + i) * 10**9)
+        w.finish()
+    return path
+
+
+@pytest.mark.parametrize("compression", ["NONE", "LZ4", "ZSTD"])
+def test_ros1_mcap_chunks_of_each_compression_read_as_their_frames(frames, tmp_path, compression):
+    from mcap.writer import CompressionType
+
+    path = ros1_mcap(tmp_path / "r.mcap", frames, getattr(CompressionType, compression))
+    assert_frames(path, frames, tmp_path)
+
+
+def test_an_mcap_chunk_of_an_unknown_compression_is_named(frames, tmp_path):
+    from mcap.writer import CompressionType
+
+    data = ros1_mcap(tmp_path / "z.mcap", frames, CompressionType.ZSTD).read_bytes()
+    # A chunk names its compression as a length-prefixed string: "zstd" becomes "brot".
+    renamed = data.replace(struct.pack("<I", 4) + b"zstd", struct.pack("<I", 4) + b"brot")
+    assert renamed != data
+    path = tmp_path / "brot.mcap"
+    path.write_bytes(renamed)
+    err = run("frames", path, check=False).stderr
+    assert "brot" in err and "byte offset" in err, err
+
+
+@pytest.mark.parametrize("compression", ["BZ2", "LZ4"])
+def test_ros1_bags_of_each_chunk_compression_read_as_their_frames(frames, tmp_path, compression):
+    path = tmp_path / f"{compression}.bag"
+    w = Writer1(path)
+    w.set_compression(getattr(Writer1.CompressionFormat, compression))
+    t = ROS1.types
+    with w:
+        conn = w.add_connection(TOPIC, IMAGE, typestore=ROS1)
+        for i, px in enumerate(frames):
+            header = t["std_msgs/msg/Header"](
+                seq=i, stamp=t["builtin_interfaces/msg/Time"](sec=T0 + i, nanosec=250_000_000),
+                frame_id="thermal")
+            m = t[IMAGE](header=header, height=px.shape[0], width=px.shape[1], encoding="mono16",
+                         is_bigendian=0, step=2 * px.shape[1],
+                         data=px.astype("<u2").view(np.uint8).reshape(-1))
+            w.write(conn, (T0 + i) * 10**9, ROS1.serialize_ros1(m, IMAGE))
+    assert_frames(path, frames, tmp_path)

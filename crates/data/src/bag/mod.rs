@@ -108,6 +108,11 @@ fn pick_topic(
     flag: &str,
 ) -> Result<String> {
     let types = &contents.types;
+    // Where the bag could not be read to its end, what is missing may be past that point.
+    let bag_error = |path: &Path, msg: String| match &contents.cut {
+        Some(Error::Frame { msg: cut, .. }) => bag_error(path, format!("{msg} ({cut})")),
+        _ => bag_error(path, msg),
+    };
     let listed = || {
         let mut all: Vec<String> = types.iter().map(|(t, k)| format!("{t} ({k})")).collect();
         all.extend((contents.unread.iter()).map(|(t, (k, encoding))| {
