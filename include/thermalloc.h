@@ -44,6 +44,10 @@ typedef enum thermalloc_status {
    `thermalloc_stream_pull`: the stream is closed and every pose was pulled.
    */
   THERMALLOC_END = 7,
+  /*
+   A frame of more pixels than `options.max_pixels` allows, refused before it is copied.
+   */
+  THERMALLOC_TOO_LARGE = 8,
 } thermalloc_status;
 
 /*
@@ -84,6 +88,11 @@ typedef struct thermalloc_options {
    "f32" or "f16" (GPU storage); NULL means "f32". Added after the first version.
    */
   const char *precision;
+  /*
+   The most pixels a frame may have (a larger one is `THERMALLOC_TOO_LARGE`); 0 means the
+   default, 4096 × 4096. Added after `precision`.
+   */
+  uint64_t max_pixels;
 } thermalloc_options;
 
 /*

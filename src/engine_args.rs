@@ -14,6 +14,10 @@ pub struct EngineArgs {
     /// adapter's SHADER_F16. f32 or f16.
     #[arg(long, default_value = "f32")]
     pub precision: Precision,
+    /// The most pixels a frame may have: a file whose header says more is refused before its
+    /// pixels are allocated.
+    #[arg(long, default_value_t = thermalloc::data::frame::DEFAULT_MAX_PIXELS)]
+    pub max_pixels: usize,
 }
 
 impl EngineArgs {
@@ -23,6 +27,7 @@ impl EngineArgs {
             backend: self.backend,
             max_batch: self.batch as usize,
             precision: self.precision,
+            max_pixels: self.max_pixels,
             ..EngineOptions::from_env()?
         })
     }

@@ -16,6 +16,9 @@ pub struct Args {
     /// A bag's image topic (default: its only image topic).
     #[arg(long)]
     image_topic: Option<String>,
+    /// The most pixels a frame may have (its header is checked before its pixels are read).
+    #[arg(long, default_value_t = thermalloc::data::frame::DEFAULT_MAX_PIXELS)]
+    max_pixels: usize,
     /// Frame files, FLIR recordings, radiometric JPEGs, bags, or folders of frames.
     #[arg(required = true)]
     inputs: Vec<PathBuf>,
@@ -31,7 +34,7 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
     }
     println!("index,frame,width,height,bits,stamp");
     for (index, r) in refs.iter().enumerate() {
-        let frame = r.load()?;
+        let frame = r.load_within(a.max_pixels)?;
         let bits = match frame.pixels {
             Pixels::Eight(_) => 8,
             Pixels::Sixteen(_) => 16,

@@ -6,9 +6,9 @@ use crate::filter_args::FilterArgs;
 use std::io::{Read, Write};
 use std::path::PathBuf;
 use std::time::Instant;
+use thermalloc::data::bag;
 use thermalloc::data::frame::{is_frame_file, synthetic_frame};
 use thermalloc::data::raw::{PixelFormat, RawFrames};
-use thermalloc::data::bag;
 use thermalloc::data::{open, OpenOptions};
 use thermalloc::files::write_atomically;
 use thermalloc::{Engine, Error, Frame, Result, Stream, StreamOptions, StreamPose, StreamStats};
@@ -123,12 +123,13 @@ fn source(a: &Args) -> Result<Source> {
             image_topic: a.image_topic.clone(),
         };
         let refs = open(std::slice::from_ref(&a.input), &options)?;
-        let first = refs.iter().find_map(|r| r.load().ok());
+        let max_pixels = a.engine.max_pixels;
+        let first = refs.iter().find_map(|r| r.load_within(max_pixels).ok());
         let first = first
             .ok_or_else(|| Error::Invalid(format!("{}: no readable frame", a.input.display())))?;
         let what = format!("the frames of {}", a.input.display());
         let stamps = refs.iter().map(|r| r.stamp).collect();
-        let frames = refs.into_iter().map(|r| r.load());
+        let frames = refs.into_iter().map(move |r| r.load_within(max_pixels));
         return Ok((Box::new(frames), what, first, stamps));
     }
     let (Some(width), Some(height)) = (a.width, a.height) else {
@@ -136,6 +137,7 @@ fn source(a: &Args) -> Result<Source> {
             "a raw stream needs --width and --height (its frames' size)".into(),
         ));
     };
+    thermalloc::data::frame::check_budget(&a.input, width, height, a.engine.max_pixels)?;
     let (input, origin): (Box<dyn Read + Send>, String) = match a.input.to_str() {
         Some("-") => (Box::new(std::io::stdin()), "standard input".into()),
         _ => {

@@ -241,7 +241,14 @@ fn infer_takes_every_frame_of_a_recording_and_keeps_going_past_a_cut() {
 /// An FFF of [`fff`]'s layout (little-endian throughout) whose raw record holds `image` after
 /// its 32-byte header, with `subtype`.
 fn fff_with_image(width: u16, height: u16, subtype: u16, image: &[u8]) -> Vec<u8> {
-    let mut bytes = fff(width, height, &[], Order::Little, Order::Little, Order::Little);
+    let mut bytes = fff(
+        width,
+        height,
+        &[],
+        Order::Little,
+        Order::Little,
+        Order::Little,
+    );
     bytes.extend(image);
     // The raw record is the directory's second entry: its subtype at +2, its length at +0x10.
     let entry = 64 + 32;
@@ -303,7 +310,11 @@ fn a_png_raw_record_gives_its_samples_byte_swapped_as_flir_stores_them() {
     let want = counts(w, h, 31);
     let swapped: Vec<u16> = want.iter().map(|c| c.swap_bytes()).collect();
     let dir = temp_dir("flir-png");
-    let path = write(&dir, "png.fff", &fff_with_image(w, h, 3, &png16(w, h, &swapped)));
+    let path = write(
+        &dir,
+        "png.fff",
+        &fff_with_image(w, h, 3, &png16(w, h, &swapped)),
+    );
     assert_eq!(
         sixteen(&Frame::load(&path).unwrap()),
         (w as usize, h as usize, want)
@@ -314,7 +325,10 @@ fn a_png_raw_record_gives_its_samples_byte_swapped_as_flir_stores_them() {
     eight.write_to(&mut png8, image::ImageFormat::Png).unwrap();
     let path = write(&dir, "png8.fff", &fff_with_image(w, h, 3, png8.get_ref()));
     let msg = Frame::load(&path).unwrap_err().to_string();
-    assert!(msg.contains("a 23×17 16-bit grayscale PNG was expected"), "{msg}");
+    assert!(
+        msg.contains("a 23×17 16-bit grayscale PNG was expected"),
+        "{msg}"
+    );
     let path = write(&dir, "none.fff", &fff_with_image(w, h, 3, &[0; 40]));
     let msg = Frame::load(&path).unwrap_err().to_string();
     assert!(msg.contains("subtype 3 (PNG) that holds no PNG"), "{msg}");
@@ -346,7 +360,10 @@ fn a_jpeg_ls_raw_record_is_checked_against_the_record_s_size() {
     for cut in [4, 20, stream.len() / 2, stream.len() - 2] {
         let path = write(&dir, "cut.fff", &fff_with_image(w, h, 4, &stream[..cut]));
         let msg = Frame::load(&path).unwrap_err().to_string();
-        assert!(msg.contains("raw JPEG-LS image that"), "cut at {cut}: {msg}");
+        assert!(
+            msg.contains("raw JPEG-LS image that"),
+            "cut at {cut}: {msg}"
+        );
     }
 }
 
@@ -387,9 +404,12 @@ fn a_radiometric_jpeg_reassembles_its_flir_segments_in_index_order() {
         "{msg}"
     );
     // In a folder, a radiometric JPEG is a frame file.
-    let refs = open(&[dir.clone()], &OpenOptions::default()).unwrap();
+    let refs = open(std::slice::from_ref(&dir), &OpenOptions::default()).unwrap();
     let names: Vec<&str> = refs.iter().map(|r| r.name.as_str()).collect();
-    assert!(names.iter().any(|n| n.ends_with("IR_0001.jpg")), "{names:?}");
+    assert!(
+        names.iter().any(|n| n.ends_with("IR_0001.jpg")),
+        "{names:?}"
+    );
 }
 
 #[test]
@@ -403,10 +423,27 @@ fn a_csq_finds_each_frame_past_the_bytes_between_them() {
         csq.extend([0u8; 11]);
     }
     let path = write(&dir, "rec.csq", &csq);
-    let refs = open(&[path.clone()], &OpenOptions::default()).unwrap();
+    let refs = open(std::slice::from_ref(&path), &OpenOptions::default()).unwrap();
     assert_eq!(refs.len(), 3);
     for (i, (r, want)) in refs.iter().zip(&frames).enumerate() {
         assert_eq!(r.name, format!("{}#{i}", path.display()));
         assert_eq!(sixteen(&r.load().unwrap()).2, *want, "frame {i}");
+    }
+}
+
+#[test]
+fn a_flir_frame_over_the_pixel_budget_is_refused_by_its_raw_header() {
+    let (w, h) = (40u16, 30u16);
+    let dir = temp_dir("flir-budget");
+    let plain = fff(w, h, &counts(w, h, 50), Order::Little, Order::Little, Order::Little);
+    let swapped: Vec<u16> = counts(w, h, 51).iter().map(|c| c.swap_bytes()).collect();
+    let png = fff_with_image(w, h, 3, &png16(w, h, &swapped));
+    let jls = fff_with_image(w, h, 4, &jpeg_ls(&counts(w, h, 52), w, h));
+    let jpeg = jpeg_with_app1(&flir_segments(&plain, 400, &[0, 1, 2, 3, 4, 5, 6]));
+    for (name, bytes) in [("plain.fff", plain), ("png.fff", png), ("jls.fff", jls), ("r.jpg", jpeg)] {
+        let path = write(&dir, name, &bytes);
+        let msg = Frame::load_within(&path, 1199).unwrap_err().to_string();
+        assert!(msg.contains("40×30 is 1200 pixels, over the budget of 1199"), "{name}: {msg}");
+        assert_eq!(Frame::load_within(&path, 1200).unwrap().width, 40, "{name}");
     }
 }

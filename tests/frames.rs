@@ -52,7 +52,10 @@ fn bad_frames_say_what_was_expected() {
     let msg = Frame::from_u16(3, 3, vec![0; 8]).unwrap_err().to_string();
     assert!(msg.contains("8 pixels given for a 3×3 frame"), "{msg}");
     // A buffer's frame names no made-up file.
-    assert!(!msg.contains("<memory>") && !msg.starts_with("frame "), "{msg}");
+    assert!(
+        !msg.contains("<memory>") && !msg.starts_with("frame "),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -201,4 +204,82 @@ fn writers_of_one_file_in_one_process_never_take_each_other_s_temporary() {
     assert!(last.iter().all(|&b| b == last[0]), "a torn file");
     let left: Vec<_> = std::fs::read_dir(&dir).unwrap().collect();
     assert_eq!(left.len(), 1, "temporary files left behind: {left:?}");
+}
+
+/// A PNG whose header says `width × height` 16-bit pixels, with a little of their data.
+fn crafted_png(width: u32, height: u32) -> Vec<u8> {
+    let chunk = |out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]| {
+        out.extend((data.len() as u32).to_be_bytes());
+        out.extend(kind);
+        out.extend(data);
+        let mut crc = crc32fast::Hasher::new();
+        crc.update(kind);
+        crc.update(data);
+        out.extend(crc.finalize().to_be_bytes());
+    };
+    let mut header = Vec::new();
+    header.extend(width.to_be_bytes());
+    header.extend(height.to_be_bytes());
+    header.extend([16, 0, 0, 0, 0]);
+    let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
+    chunk(&mut out, b"IHDR", &header);
+    // A stored (uncompressed) zlib block of zeros: the first row's start.
+    let mut idat = vec![0x78, 0x01, 0x01, 0x00, 0x04, 0xFF, 0xFB];
+    idat.extend([0u8; 1024]);
+    chunk(&mut out, b"IDAT", &idat);
+    chunk(&mut out, b"IEND", &[]);
+    out
+}
+
+#[test]
+fn a_frame_over_the_pixel_budget_is_refused_by_its_header() {
+    use thermalloc::data::frame::DEFAULT_MAX_PIXELS;
+    use thermalloc::Error;
+    let too_large = |e: Error| match e {
+        Error::FrameTooLarge {
+            width,
+            height,
+            max_pixels,
+            ..
+        } => (width, height, max_pixels),
+        other => panic!("not FrameTooLarge: {other}"),
+    };
+    // A 1 KiB file whose header says 512 MiB of pixels: refused, nothing allocated.
+    let bomb = crafted_png(16384, 16384);
+    assert!(bomb.len() < 2048);
+    let e = Frame::decode(&bomb, std::path::Path::new("bomb.png")).unwrap_err();
+    let msg = e.to_string();
+    assert_eq!(too_large(e), (16384, 16384, DEFAULT_MAX_PIXELS));
+    assert!(
+        msg.contains("bomb.png: 16384×16384 is 268435456 pixels, over the budget of 16777216"),
+        "{msg}"
+    );
+    // A smaller budget refuses a real frame of more pixels, and takes one of as many.
+    let d = temp_dir("budget");
+    let path = d.join("frame.png");
+    synthetic_frame(31, 17, true, 4).save(&path).unwrap();
+    let e = Frame::load_within(&path, 31 * 17 - 1).unwrap_err();
+    assert_eq!(too_large(e), (31, 17, 31 * 17 - 1));
+    assert_eq!(Frame::load_within(&path, 31 * 17).unwrap().width, 31);
+    // The engine refuses a buffer over its budget, and the CLI a file, naming the flag.
+    let options = thermalloc::EngineOptions {
+        backend: thermalloc::Backend::Cpu,
+        max_pixels: 100,
+        ..thermalloc::EngineOptions::default()
+    };
+    let weights = fixtures_dir().join("tiny.safetensors");
+    let mut engine = thermalloc::Engine::new(&weights, &options).unwrap();
+    let e = engine.infer(&[synthetic_frame(11, 10, true, 1)]).unwrap_err();
+    assert_eq!(too_large(e), (11, 10, 100));
+    let out = thermalloc()
+        .args(["infer", "--max-pixels", "500", "--weights"])
+        .arg(&weights)
+        .arg(&path)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("31×17 is 527 pixels, over the budget of 500 (max_pixels)"),
+        "{err}"
+    );
 }

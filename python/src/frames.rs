@@ -7,7 +7,7 @@ use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PySequence, PyString};
 use std::path::{Path, PathBuf};
-use thermalloc::data::frame::Pixels;
+use thermalloc::data::frame::{Pixels, DEFAULT_MAX_PIXELS};
 use thermalloc::FrameFile;
 use thermalloc::{Frame, OpenOptions, Pose};
 
@@ -190,13 +190,20 @@ fn frame_array<'py>(py: Python<'py>, frame: Frame) -> Bound<'py, PyAny> {
     }
 }
 
-/// `thermalloc.decode(data, name="<bytes>")`: the pixels of PNG or TIFF bytes, (H, W) uint8 or
-/// uint16; `name` names them in errors.
+/// `thermalloc.decode(data, name="<bytes>", max_pixels=DEFAULT_MAX_PIXELS)`: the pixels of
+/// PNG, TIFF, FFF or FLIR radiometric JPEG bytes, (H, W) uint8 or uint16; `name` names them in
+/// errors; a header of more than `max_pixels` raises `FrameTooLargeError` before any pixel is
+/// allocated.
 #[pyfunction]
-#[pyo3(signature = (data, name = "<bytes>"))]
-pub(crate) fn decode<'py>(py: Python<'py>, data: &[u8], name: &str) -> PyResult<Bound<'py, PyAny>> {
+#[pyo3(signature = (data, name = "<bytes>", max_pixels = DEFAULT_MAX_PIXELS))]
+pub(crate) fn decode<'py>(
+    py: Python<'py>,
+    data: &[u8],
+    name: &str,
+    max_pixels: usize,
+) -> PyResult<Bound<'py, PyAny>> {
     let frame = py
-        .detach(|| Frame::decode(data, Path::new(name)))
+        .detach(|| Frame::decode_within(data, Path::new(name), max_pixels))
         .map_err(engine_error)?;
     Ok(frame_array(py, frame))
 }
@@ -204,8 +211,11 @@ pub(crate) fn decode<'py>(py: Python<'py>, data: &[u8], name: &str) -> PyResult<
 /// `thermalloc.load(path)`: the pixels of a frame file (PNG, TIFF, a one-frame FLIR `.fff`),
 /// (H, W) uint8 or uint16; a recording's or a bag's frames are `thermalloc.open`'s.
 #[pyfunction]
-pub(crate) fn load(py: Python<'_>, path: PathBuf) -> PyResult<Bound<'_, PyAny>> {
-    let frame = py.detach(|| Frame::load(&path)).map_err(engine_error)?;
+#[pyo3(signature = (path, max_pixels = DEFAULT_MAX_PIXELS))]
+pub(crate) fn load(py: Python<'_>, path: PathBuf, max_pixels: usize) -> PyResult<Bound<'_, PyAny>> {
+    let frame = py
+        .detach(|| Frame::load_within(&path, max_pixels))
+        .map_err(engine_error)?;
     Ok(frame_array(py, frame))
 }
 
@@ -230,9 +240,12 @@ impl FrameRef {
         self.inner.stamp.map(|s| s.seconds())
     }
 
-    /// The pixels, (H, W) uint8 or uint16.
-    fn load<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        let frame = py.detach(|| self.inner.load()).map_err(engine_error)?;
+    /// The pixels, (H, W) uint8 or uint16, within `max_pixels`.
+    #[pyo3(signature = (max_pixels = DEFAULT_MAX_PIXELS))]
+    fn load<'py>(&self, py: Python<'py>, max_pixels: usize) -> PyResult<Bound<'py, PyAny>> {
+        let frame = py
+            .detach(|| self.inner.load_within(max_pixels))
+            .map_err(engine_error)?;
         Ok(frame_array(py, frame))
     }
 

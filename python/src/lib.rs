@@ -26,8 +26,18 @@ create_exception!(
     "An error of the engine: a bad weights file, frame or adapter, or a GPU failure."
 );
 
+create_exception!(
+    thermalloc,
+    FrameTooLargeError,
+    ThermallocError,
+    "A frame of more pixels than `max_pixels` allows, refused before its pixels are allocated."
+);
+
 fn engine_error(e: thermalloc::Error) -> PyErr {
-    ThermallocError::new_err(e.to_string())
+    match e {
+        thermalloc::Error::FrameTooLarge { .. } => FrameTooLargeError::new_err(e.to_string()),
+        e => ThermallocError::new_err(e.to_string()),
+    }
 }
 
 /// `thermalloc.Engine(weights, backend="gpu", adapter=None, max_batch=8)`.
@@ -262,8 +272,9 @@ impl Engine {
     #[new]
     #[pyo3(signature = (
         weights, backend = "gpu", adapter = None, max_batch = 8, precision = "f32",
-        adapter_index = None
+        adapter_index = None, max_pixels = None
     ))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
         weights: PathBuf,
@@ -272,6 +283,7 @@ impl Engine {
         max_batch: usize,
         precision: &str,
         adapter_index: Option<usize>,
+        max_pixels: Option<usize>,
     ) -> PyResult<Engine> {
         let precision: Precision = precision.parse().map_err(PyValueError::new_err)?;
         let backend: Backend = backend.parse().map_err(PyValueError::new_err)?;
@@ -287,6 +299,7 @@ impl Engine {
             adapter: adapter.or(defaults_adapter),
             adapter_index,
             precision,
+            max_pixels: max_pixels.unwrap_or(defaults.max_pixels),
             ..defaults
         };
         let engine = py
@@ -468,6 +481,8 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(adapters, m)?)?;
     m.add_class::<PoseStream>()?;
     m.add("ThermallocError", m.py().get_type::<ThermallocError>())?;
+    m.add("FrameTooLargeError", m.py().get_type::<FrameTooLargeError>())?;
+    m.add("DEFAULT_MAX_PIXELS", thermalloc::data::frame::DEFAULT_MAX_PIXELS)?;
     m.add("__version__", thermalloc::VERSION)?;
     Ok(())
 }

@@ -19,6 +19,7 @@ import sys
 import tempfile
 import threading
 import time
+import zlib
 
 import numpy as np
 import pytest
@@ -277,7 +278,7 @@ def service(cluster):
     serve.start(http_options={"host": "127.0.0.1", "port": port})
     app = tserve.app(
         WEIGHTS, max_batch=8, batch_wait_ms=100, token=TOKEN, max_body_bytes=1 << 20,
-        cpus_per_replica=0.5,
+        max_request_pixels=5 * 80 * 60, cpus_per_replica=0.5,
     )  # fmt: skip
     serve.run(app, name="thermalloc", route_prefix="/")
     yield port
@@ -424,6 +425,60 @@ def test_a_streamed_body_over_the_limit_is_413(service):
     assert " 413 " in raw_exchange(service, head, chunks)
 
 
+def crafted_png(width, height):
+    """A PNG whose header says width × height 16-bit pixels, with 1 MiB of their zeros."""
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    header = struct.pack(">IIBBBBB", width, height, 16, 0, 0, 0, 0)
+    rows = zlib.compress(b"\0" * (1 << 20), 9)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", rows) + chunk(b"IEND", b"")
+
+
+def test_a_png_whose_header_says_gigapixels_is_413_at_once_and_others_are_answered(service, sequence):
+    paths, want = sequence
+    bomb = crafted_png(16384, 16384)
+    assert len(bomb) < 8192
+    # Decoded, it would be 512 MiB: refused by its header in the library too.
+    with pytest.raises(thermalloc.FrameTooLargeError, match="over the budget of 16777216"):
+        thermalloc.decode(bomb)
+    before = request(service, "GET", "/healthz")[1]
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        bombs = [pool.submit(request, service, "POST", "/pose", bomb) for _ in range(3)]
+        good = pool.submit(request, service, "POST", "/pose", paths[0].read_bytes())
+        for b in bombs:
+            status, answer = b.result()
+            assert status == 413, answer
+            # The service's request budget (24000) is below a frame's: the smaller applies.
+            assert "16384×16384 is 268435456 pixels, over the budget of 24000" in answer["error"]
+        status, answer = good.result()
+    assert status == 200, answer
+    np.testing.assert_allclose(served_pose(answer), want[str(paths[0])], **CLOSE)
+    after = request(service, "GET", "/healthz")[1]
+    # The replica's peak memory did not move by the frame's 512 MiB (nor a tenth of it).
+    assert after["max_rss_bytes"] - before["max_rss_bytes"] < 48 << 20, (before, after)
+    assert after["frames_posed"] == before["frames_posed"] + 1
+
+
+def test_a_request_over_its_pixel_budget_is_413(service, sequence):
+    paths, _ = sequence
+    boundary = "thermalloc-boundary"
+    parts = b"".join(
+        f'--{boundary}\r\nContent-Disposition: form-data; name="frame"; filename="{p.name}"\r\n'
+        f"Content-Type: image/png\r\n\r\n".encode() + p.read_bytes() + b"\r\n"
+        for p in paths[:6]
+    )
+    headers = {"Content-Type": f"multipart/form-data; boundary={boundary}"}
+    before = request(service, "GET", "/healthz")[1]
+    status, answer = request(service, "POST", "/poses", parts + f"--{boundary}--\r\n".encode(), headers)
+    assert status == 413, answer
+    assert "more than its budget of 24000 pixels" in answer["error"], answer
+    assert request(service, "GET", "/healthz")[1]["frames_posed"] == before["frames_posed"]
+    status, answer = request(service, "POST", "/pose?width=5000&height=5000&dtype=uint8", b"\0" * 64)
+    assert status == 413 and "over the budget of" in answer["error"], answer
+
+
 def test_deeply_nested_json_and_bad_authorization_headers_are_refused():
     with pytest.raises(tserve.BadRequest, match="nested too deeply") as e:
         tserve.json_frames(b"[" * 100_000 + b"]" * 100_000)
@@ -474,3 +529,4 @@ def test_the_serve_command_serves_until_stopped(cluster, sequence):
     finally:
         proc.terminate()
         assert proc.wait(timeout=60) == 0
+

@@ -354,3 +354,10 @@ def test_ros1_bags_of_each_chunk_compression_read_as_their_frames(frames, tmp_pa
                          data=px.astype("<u2").view(np.uint8).reshape(-1))
             w.write(conn, (T0 + i) * 10**9, ROS1.serialize_ros1(m, IMAGE))
     assert_frames(path, frames, tmp_path)
+
+
+def test_a_bag_frame_over_the_pixel_budget_is_refused(frames, tmp_path):
+    bag = rosbags2(tmp_path / "budget", frames)
+    err = run("frames", "--max-pixels", "959", bag, check=False).stderr
+    assert "a 40×24 image is 960 pixels, over the budget of 959 (max_pixels)" in err, err
+    assert run("frames", "--max-pixels", "960", bag).returncode == 0

@@ -18,7 +18,9 @@ Data, ``thermalloc.serve.app`` serves many cameras on Ray Serve with dynamic bat
 """
 
 from ._native import (
+    DEFAULT_MAX_PIXELS,
     Engine,
+    FrameTooLargeError,
     FrameRef,
     PoseStream,
     ThermallocError,
@@ -31,7 +33,9 @@ from ._native import (
 )
 
 __all__ = [
+    "DEFAULT_MAX_PIXELS",
     "Engine",
+    "FrameTooLargeError",
     "FrameRef",
     "PoseStream",
     "ThermallocError",

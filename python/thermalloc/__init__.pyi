@@ -9,6 +9,11 @@ __version__: str
 class ThermallocError(RuntimeError):
     """An error of the engine: a bad weights file, frame or adapter, or a GPU failure."""
 
+class FrameTooLargeError(ThermallocError):
+    """A frame of more pixels than `max_pixels` allows, refused before its pixels are allocated."""
+
+DEFAULT_MAX_PIXELS: int
+
 Frames = Union[
     npt.NDArray[np.uint8],
     npt.NDArray[np.uint16],
@@ -25,8 +30,10 @@ class Engine:
         max_batch: int = 8,
         precision: str = "f32",
         adapter_index: Optional[int] = None,
+        max_pixels: Optional[int] = None,
     ) -> None:
-        """`adapter_index`: the adapter at that position of `adapters()` (not with `adapter`)."""
+        """`adapter_index`: the adapter at that position of `adapters()` (not with `adapter`);
+        `max_pixels`: the most pixels a frame may have (default `DEFAULT_MAX_PIXELS`)."""
     @property
     def capacity(self) -> int:
         """Frames per submission: `max_batch`, or fewer where the adapter's limits say so."""
@@ -56,14 +63,15 @@ class Engine:
         pose is ready; the engine is the stream's until it is exhausted or closed."""
 
 def decode(
-    data: bytes, name: str = "<bytes>"
+    data: bytes, name: str = "<bytes>", max_pixels: int = ...
 ) -> Union[npt.NDArray[np.uint8], npt.NDArray[np.uint16]]:
-    """The pixels of PNG or TIFF bytes, (H, W); `name` names them in errors."""
+    """The pixels of PNG, TIFF, FFF or FLIR radiometric JPEG bytes, (H, W); `name` names them
+    in errors; a header of more than `max_pixels` raises `FrameTooLargeError` at once."""
 
 def load(
-    path: Union[str, "os.PathLike[str]"],
+    path: Union[str, "os.PathLike[str]"], max_pixels: int = ...
 ) -> Union[npt.NDArray[np.uint8], npt.NDArray[np.uint16]]:
-    """The pixels of a frame file (PNG, TIFF, a one-frame FLIR `.fff`), (H, W)."""
+    """The pixels of a frame file (PNG, TIFF, a one-frame FLIR `.fff`, a radiometric JPEG)."""
 
 class FrameRef:
     """One frame not yet decoded: where it is, its name and stamp; pickles to another process."""
@@ -71,7 +79,7 @@ class FrameRef:
     def name(self) -> str: ...
     @property
     def stamp(self) -> Optional[float]: ...
-    def load(self) -> Union[npt.NDArray[np.uint8], npt.NDArray[np.uint16]]: ...
+    def load(self, max_pixels: int = ...) -> Union[npt.NDArray[np.uint8], npt.NDArray[np.uint16]]: ...
     def to_json(self) -> str: ...
     @staticmethod
     def from_json(text: str) -> "FrameRef": ...

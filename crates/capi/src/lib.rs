@@ -9,6 +9,7 @@ use std::ffi::{c_char, CStr, CString};
 use std::mem::{offset_of, size_of};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;
+use thermalloc::data::frame::check_budget;
 use thermalloc::error::Error;
 use thermalloc::pose::filter::FilterOptions;
 use thermalloc::stream::Polled;
@@ -33,6 +34,8 @@ pub enum thermalloc_status {
     THERMALLOC_NOT_READY = 6,
     /// `thermalloc_stream_pull`: the stream is closed and every pose was pulled.
     THERMALLOC_END = 7,
+    /// A frame of more pixels than `options.max_pixels` allows, refused before it is copied.
+    THERMALLOC_TOO_LARGE = 8,
 }
 
 use thermalloc_status::*;
@@ -53,6 +56,7 @@ impl From<Error> for Failure {
             Error::Io { .. } | Error::Gpu(_) => THERMALLOC_RUNTIME,
             Error::NoAdapter(_) => THERMALLOC_NO_ADAPTER,
             Error::Unsupported(_) => THERMALLOC_UNSUPPORTED,
+            Error::FrameTooLarge { .. } => THERMALLOC_TOO_LARGE,
             Error::WeightsFile { .. }
             | Error::MissingTensor { .. }
             | Error::ShapeMismatch { .. }
@@ -91,6 +95,9 @@ pub struct thermalloc_options {
     pub max_batch: u32,
     /// "f32" or "f16" (GPU storage); NULL means "f32". Added after the first version.
     pub precision: *const c_char,
+    /// The most pixels a frame may have (a larger one is `THERMALLOC_TOO_LARGE`); 0 means the
+    /// default, 4096 × 4096. Added after `precision`.
+    pub max_pixels: u64,
 }
 
 /// The size of the first `thermalloc_options`, which ended with `max_batch`.
@@ -180,6 +187,12 @@ unsafe fn engine_options(o: *const thermalloc_options) -> Result<EngineOptions, 
             options.precision = p.parse::<Precision>().map_err(invalid)?;
         }
     }
+    if size >= offset_of!(thermalloc_options, max_pixels) + size_of::<u64>() {
+        let max_pixels = std::ptr::addr_of!((*o).max_pixels).read();
+        if max_pixels > 0 {
+            options.max_pixels = usize::try_from(max_pixels).unwrap_or(usize::MAX);
+        }
+    }
     Ok(options)
 }
 
@@ -266,13 +279,11 @@ unsafe fn infer<T: Copy>(
     let count = n
         .checked_mul(height as usize * width as usize)
         .ok_or(invalid("n × height × width overflows"))?;
+    let engine = engine.engine.as_mut().ok_or_else(in_stream)?;
+    check_budget(Path::new("pixels"), width as usize, height as usize, engine.max_pixels())?;
     let pixels = std::slice::from_raw_parts(pixels, count);
     let frames = frames_of(pixels, n, height, width, make)?;
-    let got: Vec<Pose> = engine
-        .engine
-        .as_mut()
-        .ok_or_else(in_stream)?
-        .infer(&frames)?;
+    let got: Vec<Pose> = engine.infer(&frames)?;
     let out = std::slice::from_raw_parts_mut(poses, n * 7);
     for (chunk, pose) in out.chunks_exact_mut(7).zip(&got) {
         chunk.copy_from_slice(&pose.to_array());
@@ -335,6 +346,8 @@ pub struct thermalloc_stream {
     stream: Stream,
     /// The engine the stream borrows, given back by `thermalloc_stream_free`.
     owner: *mut thermalloc_engine,
+    /// The engine's pixel budget, checked before a pushed frame is copied.
+    max_pixels: usize,
 }
 
 /// Options of `thermalloc_stream_open`; NULL means every default.
@@ -405,10 +418,12 @@ pub unsafe extern "C" fn thermalloc_stream_open(
             }
         }
         let taken = engine.engine.take().ok_or_else(in_stream)?;
+        let max_pixels = taken.max_pixels();
         let opened = Stream::new(taken, o)?;
         *stream = Box::into_raw(Box::new(thermalloc_stream {
             stream: opened,
             owner,
+            max_pixels,
         }));
         Ok(())
     })
@@ -435,6 +450,7 @@ unsafe fn push<T: Copy>(
         )));
     }
     let (h, w) = (height as usize, width as usize);
+    check_budget(Path::new("pixels"), w, h, stream.max_pixels)?;
     let frame = make(std::slice::from_raw_parts(pixels, h * w), w, h, w)?;
     Ok(stream.stream.push(frame)?)
 }

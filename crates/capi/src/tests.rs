@@ -80,6 +80,7 @@ fn options(backend: *const c_char, adapter: *const c_char) -> thermalloc_options
         adapter,
         max_batch: 0,
         precision: std::ptr::null(),
+        max_pixels: 0,
     }
 }
 
@@ -428,5 +429,32 @@ fn a_stream_through_the_c_abi_poses_each_pushed_frame_in_order() {
         &want[..frames.len()],
         1e-5,
     );
+    unsafe { thermalloc_engine_free(engine) };
+}
+
+#[test]
+fn a_frame_over_the_pixel_budget_is_too_large_before_it_is_read() {
+    let cpu = CString::new("cpu").unwrap();
+    let mut o = options(cpu.as_ptr(), std::ptr::null());
+    o.max_pixels = 100;
+    let (status, engine, error) = create(weights().as_ptr(), &o);
+    assert_eq!(status, thermalloc_status::THERMALLOC_OK, "{error:?}");
+    let mut poses = [f32::NAN; 7];
+    let mut error = std::ptr::null_mut();
+    // 11 × 10 is over a budget of 100. The buffer is one pixel long: were it read, the call
+    // would read past it, so an answer at all says the size was refused first.
+    let one = [0u16];
+    let status =
+        unsafe { thermalloc_infer_u16(engine, one.as_ptr(), 1, 10, 11, poses.as_mut_ptr(), &mut error) };
+    assert_eq!(status, thermalloc_status::THERMALLOC_TOO_LARGE);
+    let message = take(error);
+    assert!(
+        message.contains("11×10 is 110 pixels, over the budget of 100"),
+        "{message}"
+    );
+    assert!(poses.iter().all(|p| p.is_nan()), "no pose was written");
+    // 10 × 10 is within it.
+    let frame = thermalloc::data::frame::synthetic_frame(10, 10, true, 3);
+    assert!(c_poses(engine, &[frame]).iter().all(|p| p.position.is_finite()));
     unsafe { thermalloc_engine_free(engine) };
 }

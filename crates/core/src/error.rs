@@ -29,6 +29,20 @@ pub enum Error {
     ConfigField { field: String, msg: String },
     #[error("frame {}: {msg}", path.display())]
     Frame { path: PathBuf, msg: String },
+    /// A frame whose header says more pixels than the decoding budget allows, refused before
+    /// any pixel is allocated.
+    #[error(
+        "frame {}: {width}×{height} is {} pixels, over the budget of {max_pixels} \
+         (max_pixels)",
+        path.display(),
+        width.saturating_mul(*height)
+    )]
+    FrameTooLarge {
+        path: PathBuf,
+        width: usize,
+        height: usize,
+        max_pixels: usize,
+    },
     #[error("{0}")]
     NoAdapter(String),
     #[error("GPU: {0}")]

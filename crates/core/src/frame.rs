@@ -10,6 +10,24 @@ use std::path::Path;
 /// The largest frame side accepted; larger frames are refused, not resized.
 pub const MAX_FRAME_SIDE: usize = 16384;
 
+/// The most pixels a frame may have, unless told otherwise (`max_pixels` on every surface):
+/// 4096 × 4096, 32 MiB at 16 bits, 50 times a 640×512 thermal frame. A frame file's header is
+/// checked against it before a pixel is allocated.
+pub const DEFAULT_MAX_PIXELS: usize = 4096 * 4096;
+
+/// A frame of `width × height` checked against a pixel budget.
+pub fn check_budget(origin: &Path, width: usize, height: usize, max_pixels: usize) -> Result<()> {
+    match width.saturating_mul(height) > max_pixels {
+        true => Err(Error::FrameTooLarge {
+            path: origin.to_path_buf(),
+            width,
+            height,
+            max_pixels,
+        }),
+        false => Ok(()),
+    }
+}
+
 #[derive(Clone, Debug, PartialEq)]
 pub enum Pixels {
     Eight(Vec<u8>),

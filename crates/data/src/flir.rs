@@ -15,6 +15,7 @@ use crate::source::{indexed_name, FrameRef, Origin};
 use std::io::{Read, Seek, SeekFrom};
 use std::path::Path;
 use thermalloc_core::error::{Error, Result};
+use thermalloc_core::frame::check_budget;
 
 const MAGIC: &[u8; 4] = b"FFF\0";
 const HEADER_BYTES: usize = 64;
@@ -171,7 +172,7 @@ fn frame_end(bytes: &[u8], origin: &Path, start: u64) -> Result<usize> {
 }
 
 /// The raw 16-bit counts of one FFF frame.
-pub fn decode_fff(frame: &[u8], origin: &Path, start: u64) -> Result<Frame> {
+pub fn decode_fff(frame: &[u8], origin: &Path, start: u64, max_pixels: usize) -> Result<Frame> {
     let records = directory(frame, origin, start)?.records;
     let Some(raw) = records.iter().find(|r| r.kind == RAW_DATA) else {
         let kinds: Vec<String> = records.iter().map(|r| r.kind.to_string()).collect();
@@ -185,7 +186,12 @@ pub fn decode_fff(frame: &[u8], origin: &Path, start: u64) -> Result<Frame> {
         ));
     };
     let data = &frame[raw.offset..raw.offset + raw.length];
-    let at = |msg: String| frame_error(origin, format!("the FFF frame at byte offset {start} {msg}"));
+    let at = |msg: String| {
+        frame_error(
+            origin,
+            format!("the FFF frame at byte offset {start} {msg}"),
+        )
+    };
     if data.len() < RAW_HEADER_BYTES {
         return Err(at(format!(
             "has a raw-data record of {} bytes, shorter than its 32-byte header",
@@ -198,6 +204,7 @@ pub fn decode_fff(frame: &[u8], origin: &Path, start: u64) -> Result<Frame> {
     };
     let width = u16_at(data, 2, raw_order) as usize;
     let height = u16_at(data, 4, raw_order) as usize;
+    check_budget(origin, width, height, max_pixels)?;
     let image = &data[RAW_HEADER_BYTES..];
     let counts = if image.starts_with(PNG_MAGIC) {
         png_counts(image, width, height).map_err(|e| at(format!("holds a raw PNG that {e}")))?
@@ -208,7 +215,11 @@ pub fn decode_fff(frame: &[u8], origin: &Path, start: u64) -> Result<Frame> {
         let pixel_order = match raw.subtype {
             1 => Order::Big,
             2 => Order::Little,
-            3 => return Err(at("has a raw-data record of subtype 3 (PNG) that holds no PNG".into())),
+            3 => {
+                return Err(at(
+                    "has a raw-data record of subtype 3 (PNG) that holds no PNG".into(),
+                ))
+            }
             other => {
                 return Err(at(format!(
                     "has a raw-data record of subtype {other} that holds neither a PNG nor a \
@@ -241,7 +252,10 @@ fn png_counts(png: &[u8], width: usize, height: usize) -> std::result::Result<Ve
     limits.max_image_width = Some(width as u32);
     limits.max_image_height = Some(height as u32);
     reader.limits(limits);
-    match reader.decode().map_err(|e| format!("cannot be decoded ({e})"))? {
+    match reader
+        .decode()
+        .map_err(|e| format!("cannot be decoded ({e})"))?
+    {
         image::DynamicImage::ImageLuma16(b) if b.dimensions() == (width as u32, height as u32) => {
             Ok(b.into_raw().into_iter().map(u16::swap_bytes).collect())
         }
@@ -314,10 +328,7 @@ pub fn jpeg_fff(bytes: &[u8], origin: &Path) -> Result<Vec<u8>> {
     let bad = |msg: String| frame_error(origin, msg);
     let mut parts: Vec<(u8, u8, &[u8])> = Vec::new();
     let mut at = 2;
-    loop {
-        let Some(&[0xFF, marker]) = bytes.get(at..at + 2) else {
-            break;
-        };
+    while let Some(&[0xFF, marker]) = bytes.get(at..at + 2) {
         // A scan (SOS) starts the picture's data; EOI ends it. Markers without a length
         // (RSTn, TEM) are skipped.
         if marker == 0xDA || marker == 0xD9 {
@@ -328,7 +339,9 @@ pub fn jpeg_fff(bytes: &[u8], origin: &Path) -> Result<Vec<u8>> {
             continue;
         }
         let Some(&[hi, lo]) = bytes.get(at + 2..at + 4) else {
-            return Err(bad(format!("a JPEG cut short in its segment at byte offset {at}")));
+            return Err(bad(format!(
+                "a JPEG cut short in its segment at byte offset {at}"
+            )));
         };
         let len = u16::from_be_bytes([hi, lo]) as usize;
         let Some(body) = bytes.get(at + 4..at + 2 + len).filter(|_| len >= 2) else {
@@ -361,9 +374,9 @@ pub fn jpeg_fff(bytes: &[u8], origin: &Path) -> Result<Vec<u8>> {
 }
 
 /// The raw counts of a FLIR radiometric JPEG.
-pub fn decode_jpeg(bytes: &[u8], origin: &Path) -> Result<Frame> {
+pub fn decode_jpeg(bytes: &[u8], origin: &Path, max_pixels: usize) -> Result<Frame> {
     let fff = jpeg_fff(bytes, origin)?;
-    decode_fff(&fff, origin, 0).map_err(|e| match e {
+    decode_fff(&fff, origin, 0, max_pixels).map_err(|e| match e {
         Error::Frame { path, msg } => Error::Frame {
             path,
             msg: format!("in its FLIR segments: {msg}"),
@@ -428,9 +441,9 @@ pub fn refs(path: &Path) -> Result<Vec<FrameRef>> {
 }
 
 /// The one frame of a FLIR file: an error for a recording of several.
-pub fn load_single(file: &Path) -> Result<Frame> {
+pub fn load_single(file: &Path, max_pixels: usize) -> Result<Frame> {
     match frame_ranges(file)?.as_slice() {
-        [one] => load_range(file, one.clone()),
+        [one] => load_range(file, one.clone(), max_pixels),
         ranges => Err(frame_error(
             file,
             format!(
@@ -443,7 +456,7 @@ pub fn load_single(file: &Path) -> Result<Frame> {
 }
 
 /// The frame in bytes `range` of a FLIR file, as [`refs`] found it.
-pub fn load_range(file: &Path, range: std::ops::Range<u64>) -> Result<Frame> {
+pub fn load_range(file: &Path, range: std::ops::Range<u64>, max_pixels: usize) -> Result<Frame> {
     let len = std::fs::metadata(file)
         .map_err(|e| Error::io(file, e))?
         .len();
@@ -461,5 +474,5 @@ pub fn load_range(file: &Path, range: std::ops::Range<u64>) -> Result<Frame> {
     f.seek(SeekFrom::Start(range.start))
         .and_then(|_| f.read_exact(&mut bytes))
         .map_err(|e| Error::io(file, e))?;
-    decode_fff(&bytes, file, range.start)
+    decode_fff(&bytes, file, range.start, max_pixels)
 }

@@ -5,17 +5,28 @@
 use std::path::Path;
 use thermalloc_core::error::{Error, Result};
 use thermalloc_core::frame::check_size;
-pub use thermalloc_core::frame::{synthetic_frame, Frame, Pixels, MAX_FRAME_SIDE};
+pub use thermalloc_core::frame::{
+    check_budget, synthetic_frame, Frame, Pixels, DEFAULT_MAX_PIXELS, MAX_FRAME_SIDE,
+};
 
 /// What a frame is as a file: decoded from one, or written to one. A trait because the frame
 /// is the core crate's value, and only this crate knows image formats.
 pub trait FrameFile: Sized {
-    /// Decodes a frame file: PNG or TIFF, or a FLIR `.fff` of one frame (a recording's frames
-    /// are `source::open`'s references).
-    fn load(path: &Path) -> Result<Self>;
+    /// Decodes a frame file: PNG or TIFF, a FLIR `.fff` of one frame or a radiometric JPEG (a
+    /// recording's frames are `source::open`'s references), within [`DEFAULT_MAX_PIXELS`].
+    fn load(path: &Path) -> Result<Self> {
+        Self::load_within(path, DEFAULT_MAX_PIXELS)
+    }
+    /// [`FrameFile::load`] with a pixel budget: a frame whose header says more is refused
+    /// (`Error::FrameTooLarge`) before its pixels are allocated.
+    fn load_within(path: &Path, max_pixels: usize) -> Result<Self>;
     /// Decodes PNG, TIFF, FFF or FLIR radiometric JPEG bytes (told apart by their signature);
     /// `origin` names them in errors.
-    fn decode(bytes: &[u8], origin: &Path) -> Result<Self>;
+    fn decode(bytes: &[u8], origin: &Path) -> Result<Self> {
+        Self::decode_within(bytes, origin, DEFAULT_MAX_PIXELS)
+    }
+    /// [`FrameFile::decode`] with a pixel budget, checked against the header first.
+    fn decode_within(bytes: &[u8], origin: &Path, max_pixels: usize) -> Result<Self>;
     /// Writes the frame at its own bit depth, as TIFF where the path ends in `.tif` or
     /// `.tiff`, else as PNG; encoded in memory and written atomically, so a failed write leaves
     /// any earlier file at `path` as it was.
@@ -23,32 +34,31 @@ pub trait FrameFile: Sized {
 }
 
 impl FrameFile for Frame {
-    fn load(path: &Path) -> Result<Frame> {
+    fn load_within(path: &Path, max_pixels: usize) -> Result<Frame> {
         if crate::flir::is_flir_file(path) {
-            return crate::flir::load_single(path);
+            return crate::flir::load_single(path, max_pixels);
         }
         if path.is_dir() {
             return Err(Error::Frame {
                 path: path.to_path_buf(),
-                msg: "a folder, not a frame file (give it as an input: its frames are read)"
-                    .into(),
+                msg: "a folder, not a frame file (give it as an input: its frames are read)".into(),
             });
         }
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-        Frame::decode(&bytes, path)
+        Frame::decode_within(&bytes, path, max_pixels)
     }
 
-    fn decode(bytes: &[u8], origin: &Path) -> Result<Frame> {
+    fn decode_within(bytes: &[u8], origin: &Path, max_pixels: usize) -> Result<Frame> {
         let path = origin;
         let bad = |msg: String| Error::Frame {
             path: path.to_path_buf(),
             msg,
         };
         if crate::flir::is_fff(bytes) {
-            return crate::flir::decode_fff(bytes, origin, 0);
+            return crate::flir::decode_fff(bytes, origin, 0, max_pixels);
         }
         if crate::flir::is_jpeg(bytes) {
-            return crate::flir::decode_jpeg(bytes, origin);
+            return crate::flir::decode_jpeg(bytes, origin, max_pixels);
         }
         let format = image::guess_format(bytes).ok();
         match format {
@@ -60,9 +70,17 @@ impl FrameFile for Frame {
                 "{kind}: a single-channel (grayscale) 8- or 16-bit PNG was expected"
             )));
         }
-        let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
-            .with_guessed_format()
-            .map_err(|e| Error::io(path, e))?;
+        let reader = || {
+            image::ImageReader::new(std::io::Cursor::new(bytes))
+                .with_guessed_format()
+                .map_err(|e| Error::io(path, e))
+        };
+        // The header alone first: a small file may say it is gigapixels.
+        let (w, h) = reader()?
+            .into_dimensions()
+            .map_err(|e| bad(format!("cannot decode as PNG or TIFF: {e}")))?;
+        check_budget(path, w as usize, h as usize, max_pixels)?;
+        let mut reader = reader()?;
         let mut limits = image::Limits::default();
         limits.max_image_width = Some(MAX_FRAME_SIDE as u32);
         limits.max_image_height = Some(MAX_FRAME_SIDE as u32);
@@ -157,8 +175,12 @@ fn colour_type_refused(colour_type: u8) -> Option<String> {
 /// Why bytes that are no frame format are refused: what the file seems to be, by its name
 /// and its first bytes, and what is read instead.
 fn not_a_frame(bytes: &[u8], origin: &Path) -> String {
-    let name = origin.file_name().map(|n| n.to_string_lossy().to_lowercase());
-    let ext = origin.extension().map(|e| e.to_string_lossy().to_lowercase());
+    let name = origin
+        .file_name()
+        .map(|n| n.to_string_lossy().to_lowercase());
+    let ext = origin
+        .extension()
+        .map(|e| e.to_string_lossy().to_lowercase());
     let readable = "thermalloc reads PNG and TIFF frames, FLIR .fff/.seq/.csq recordings and \
                     radiometric .jpg files, and bags (.mcap, .db3, .bag, a ROS 2 bag folder)";
     let seems = if name.as_deref() == Some("metadata.yaml") {

@@ -67,14 +67,20 @@ impl FrameRef {
         }
     }
 
-    /// Decodes the frame, reading only its bytes.
+    /// Decodes the frame, reading only its bytes, within [`crate::frame::DEFAULT_MAX_PIXELS`].
     pub fn load(&self) -> Result<Frame> {
+        self.load_within(crate::frame::DEFAULT_MAX_PIXELS)
+    }
+
+    /// [`FrameRef::load`] with a pixel budget, checked against the frame's header before its
+    /// pixels are allocated.
+    pub fn load_within(&self, max_pixels: usize) -> Result<Frame> {
         match &self.origin {
-            Origin::File { path } => Frame::load(path),
+            Origin::File { path } => Frame::load_within(path, max_pixels),
             Origin::Flir {
                 path, start, end, ..
-            } => flir::load_range(path, *start..*end),
-            Origin::Bag(message) => bag::load(message),
+            } => flir::load_range(path, *start..*end, max_pixels),
+            Origin::Bag(message) => bag::load(message, max_pixels),
             Origin::Unreadable { reason, .. } => Err(Error::Invalid(reason.clone())),
         }
     }

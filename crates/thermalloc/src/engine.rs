@@ -71,6 +71,9 @@ pub struct EngineOptions {
     /// How the GPU stores activations and weights (accumulation is f32 in both); f16 needs the
     /// adapter's `SHADER_F16`. The CPU reference is f64 and takes f32 only.
     pub precision: Precision,
+    /// The most pixels a frame may have: a frame file's header saying more is refused before
+    /// its pixels are allocated, and a larger buffer before it is uploaded.
+    pub max_pixels: usize,
 }
 
 impl Default for EngineOptions {
@@ -84,6 +87,7 @@ impl Default for EngineOptions {
             tuning: TuningOptions::default(),
             variants: VariantOverrides::default(),
             precision: Precision::F32,
+            max_pixels: thermalloc_core::frame::DEFAULT_MAX_PIXELS,
         }
     }
 }
@@ -190,6 +194,7 @@ pub struct Engine {
     model: Model,
     runner: Runner,
     max_batch: usize,
+    max_pixels: usize,
     /// What tuning measured when the GPU engine was built.
     tuning: Option<TuneReport>,
 }
@@ -274,6 +279,7 @@ impl Engine {
             model,
             runner,
             max_batch: options.max_batch.max(1),
+            max_pixels: options.max_pixels,
             tuning: tuned,
         })
     }
@@ -347,8 +353,23 @@ impl Engine {
         self.tuning.as_ref()
     }
 
+    /// The most pixels a frame may have ([`EngineOptions::max_pixels`]).
+    pub fn max_pixels(&self) -> usize {
+        self.max_pixels
+    }
+
+    /// Each frame checked against the pixel budget, named by its place.
+    fn check_budget(&self, frames: &[Frame]) -> Result<()> {
+        for (i, f) in frames.iter().enumerate() {
+            let name = std::path::PathBuf::from(format!("frames[{i}]"));
+            thermalloc_core::frame::check_budget(&name, f.width, f.height, self.max_pixels)?;
+        }
+        Ok(())
+    }
+
     /// The pose of each frame, in order.
     pub fn infer(&mut self, frames: &[Frame]) -> Result<Vec<Pose>> {
+        self.check_budget(frames)?;
         match &mut self.runner {
             Runner::Gpu(g) => g.infer(frames),
             Runner::Cpu => Ok(thermalloc_cpu::infer(&self.model, frames)),
@@ -359,6 +380,7 @@ impl Engine {
     /// their poses come from [`Engine::collect`]. On the GPU the call returns once the batch is
     /// submitted, so the caller can decode the next while it runs; two may be outstanding.
     pub(crate) fn submit(&mut self, frames: &[Frame]) -> Result<(Submitted, usize)> {
+        self.check_budget(frames)?;
         match &mut self.runner {
             Runner::Gpu(g) => {
                 let (in_flight, taken) = g.submit_first(frames)?;
@@ -421,7 +443,7 @@ impl Engine {
             frames.clear();
             indices.clear();
             for (i, frame) in (start..).zip(chunk) {
-                match (frame.load(), skip.as_mut()) {
+                match (frame.load_within(self.max_pixels), skip.as_mut()) {
                     (Ok(f), _) => {
                         frames.push(f);
                         indices.push(i);

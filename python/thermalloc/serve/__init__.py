@@ -9,8 +9,11 @@ uint8``) answers ``{"x": …, "qw": …, …, "batch": n}``, n the frames its en
 ``POST /poses`` takes a multipart body (a PNG/TIFF a part) or a JSON list (base64 PNG/TIFF
 strings, or ``{"data": base64, "width":, "height":, "dtype":}`` raw) and answers a list;
 ``GET /healthz`` (``{"status": "ok"}`` to anyone; the device, batch, frames posed and body
-bytes read with the token). Concurrent requests are batched by ``@serve.batch`` up to the engine's capacity. Bad
-input answers 400 with the engine's message, a body over ``max_body_bytes`` 413, and with a
+bytes read with the token). Concurrent requests are batched by ``@serve.batch`` up to the
+engine's capacity. Bodies are parsed and decoded in worker threads, off the replica's event
+loop. Bad input answers 400 with the engine's message, a body over ``max_body_bytes`` 413, a
+frame whose header says more than ``max_pixels`` 413 before any pixel is allocated, a request
+whose frames decode to more than ``max_request_pixels`` together 413, and with a
 token set a request without ``Authorization: Bearer <token>`` (the scheme in any case) 401,
 its body unread and no engine work done. Without a token anyone who reaches the port can use
 the engine: ``app`` warns, and the command refuses a non-loopback address unless told
@@ -25,6 +28,7 @@ import hmac
 import json
 import logging
 import os
+import resource
 from email import policy
 from email.parser import BytesParser
 from typing import Optional, Union
@@ -55,7 +59,7 @@ class BadRequest(Exception):
 REFUSED = (thermalloc.ThermallocError, ValueError, TypeError)
 
 
-def raw_frame(body: bytes, width, height, dtype) -> np.ndarray:
+def raw_frame(body: bytes, width, height, dtype, max_pixels=thermalloc.DEFAULT_MAX_PIXELS) -> np.ndarray:
     """Raw row-major pixels as a frame, or why they are not one."""
     if dtype not in RAW_DTYPES:
         raise BadRequest(400, f"dtype {dtype!r}: expected uint16 or uint8")
@@ -65,6 +69,8 @@ def raw_frame(body: bytes, width, height, dtype) -> np.ndarray:
         raise BadRequest(400, f"width {width!r} and height {height!r}: expected integers")
     if w < 1 or h < 1:
         raise BadRequest(400, f"a {w}×{h} frame has no pixels")
+    if w * h > max_pixels:
+        raise BadRequest(413, f"a {w}×{h} frame is {w * h} pixels, over the budget of {max_pixels}")
     kind = RAW_DTYPES[dtype]
     if len(body) != w * h * kind.itemsize:
         raise BadRequest(
@@ -75,15 +81,54 @@ def raw_frame(body: bytes, width, height, dtype) -> np.ndarray:
     return np.frombuffer(body, dtype=kind).reshape(h, w).astype(kind.newbyteorder("="))
 
 
-def encoded_frame(data: bytes, name: str) -> np.ndarray:
-    """A PNG or TIFF's pixels, or a 400 with the engine's message."""
+def encoded_frame(data: bytes, name: str, max_pixels=thermalloc.DEFAULT_MAX_PIXELS) -> np.ndarray:
+    """A PNG, TIFF, FFF or radiometric JPEG's pixels; a header of more than `max_pixels` a 413
+    (nothing allocated), anything else wrong a 400 with the engine's message."""
     try:
-        return thermalloc.decode(data, name=name)
+        return thermalloc.decode(data, name=name, max_pixels=max_pixels)
+    except thermalloc.FrameTooLargeError as e:
+        raise BadRequest(413, str(e))
     except REFUSED as e:
         raise BadRequest(400, str(e))
 
 
-def json_frames(body: bytes) -> list:
+class PixelBudget:
+    """A request's pixels: each frame within `per_frame`, all of them within `per_request`."""
+
+    def __init__(self, per_frame: int, per_request: int):
+        self.per_frame, self.left = per_frame, per_request
+        self.per_request = per_request
+
+    def frame(self) -> int:
+        """The most pixels the next frame may have."""
+        return min(self.per_frame, self.left)
+
+    def take(self, frame: np.ndarray) -> np.ndarray:
+        self.left -= frame.size
+        return frame
+
+    def refused(self, e: BadRequest) -> BadRequest:
+        """A 413 of a frame over what is left of the request's budget says so."""
+        if e.status == 413 and self.left < self.per_frame:
+            return BadRequest(
+                413,
+                f"the request's frames decode to more than its budget of {self.per_request} "
+                f"pixels ({e})",
+            )
+        return e
+
+
+def budgeted(budget: Optional[PixelBudget], decode):
+    """`decode(max_pixels)` within the request's budget."""
+    if budget is None:
+        return decode(thermalloc.DEFAULT_MAX_PIXELS)
+    try:
+        return budget.take(decode(budget.frame()))
+    except BadRequest as e:
+        raise budget.refused(e)
+
+
+def json_frames(body: bytes, budget: Optional[PixelBudget] = None) -> list:
     """The frames of a JSON list: base64 PNG/TIFF strings or raw ``{"data", "width", ...}``."""
     try:
         items = json.loads(body)
@@ -103,13 +148,14 @@ def json_frames(body: bytes) -> list:
         except (binascii.Error, ValueError) as e:
             raise BadRequest(400, f"frames[{i}]: not base64: {e}")
         if isinstance(item, dict):
-            frames.append(raw_frame(data, item.get("width"), item.get("height"), item.get("dtype")))
+            w, h, kind = item.get("width"), item.get("height"), item.get("dtype")
+            frames.append(budgeted(budget, lambda m: raw_frame(data, w, h, kind, m)))
         else:
-            frames.append(encoded_frame(data, f"frames[{i}]"))
+            frames.append(budgeted(budget, lambda m: encoded_frame(data, f"frames[{i}]", m)))
     return frames
 
 
-def multipart_frames(content_type: str, body: bytes) -> list:
+def multipart_frames(content_type: str, body: bytes, budget: Optional[PixelBudget] = None) -> list:
     """The frames of a multipart body, a PNG or TIFF file a part."""
     head = f"Content-Type: {content_type}\r\nMIME-Version: 1.0\r\n\r\n".encode()
     message = BytesParser(policy=policy.HTTP).parsebytes(head + body)
@@ -118,7 +164,8 @@ def multipart_frames(content_type: str, body: bytes) -> list:
     frames = []
     for i, part in enumerate(message.iter_parts()):
         data = part.get_payload(decode=True) or b""
-        frames.append(encoded_frame(data, part.get_filename() or f"part {i}"))
+        name = part.get_filename() or f"part {i}"
+        frames.append(budgeted(budget, lambda m: encoded_frame(data, name, m)))
     if not frames:
         raise BadRequest(400, "a multipart body without parts")
     return frames
@@ -153,6 +200,8 @@ class PoseServer:
         batch_wait_s: float,
         token: Optional[str],
         max_body_bytes: int,
+        max_pixels: int = thermalloc.DEFAULT_MAX_PIXELS,
+        max_request_pixels: Optional[int] = None,
     ):
         import ray
 
@@ -161,9 +210,11 @@ class PoseServer:
         gpu_ids = ray.get_gpu_ids()
         if gpu_ids and engine.get("adapter") is None:
             engine = {**engine, "adapter_index": adapter_for_gpu(int(gpu_ids[0]), thermalloc.adapters())}
-        self.engine = thermalloc.Engine(weights, **engine)
+        self.engine = thermalloc.Engine(weights, max_pixels=max_pixels, **engine)
         self.token = token
         self.max_body_bytes = max_body_bytes
+        self.max_pixels = max_pixels
+        self.max_request_pixels = max_request_pixels or 4 * max_pixels
         # Frames the engine was given and body bytes read: what /healthz tells a caller with the
         # token.
         self.frames_posed = 0
@@ -214,15 +265,22 @@ class PoseServer:
         body = await self._body(request)
         if not body:
             raise BadRequest(400, "an empty body: expected a frame")
-        q = request.query_params
+        query = dict(request.query_params)
+        content_type = request.headers.get("content-type", "")
+        # Parsing and decoding run in a worker thread: a large frame stalls its own request,
+        # not the replica's event loop and every request waiting on it.
+        return await asyncio.to_thread(self._parse, route, body, query, content_type)
+
+    def _parse(self, route: str, body: bytes, q: dict, content_type: str) -> list:
+        budget = PixelBudget(self.max_pixels, self.max_request_pixels)
         if route == "/pose":
             if "width" in q or "height" in q or "dtype" in q:
-                return [raw_frame(body, q.get("width"), q.get("height"), q.get("dtype", "uint16"))]
-            return [encoded_frame(body, "the body")]
-        content_type = request.headers.get("content-type", "")
+                w, h, kind = q.get("width"), q.get("height"), q.get("dtype", "uint16")
+                return [budgeted(budget, lambda m: raw_frame(body, w, h, kind, m))]
+            return [budgeted(budget, lambda m: encoded_frame(body, "the body", m))]
         if content_type.startswith("multipart/"):
-            return multipart_frames(content_type, body)
-        return json_frames(body)
+            return multipart_frames(content_type, body, budget)
+        return json_frames(body, budget)
 
     async def __call__(self, request: Request):
         route = "/" + request.url.path.strip("/")
@@ -237,6 +295,8 @@ class PoseServer:
                         "batch": self.engine.capacity,
                         "frames_posed": self.frames_posed,
                         "bytes_read": self.bytes_read,
+                        # The replica's peak resident memory: what a request made it hold.
+                        "max_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
                     }
                 )
             if route not in ("/pose", "/poses"):
@@ -263,6 +323,8 @@ def app(
     batch_wait_ms: float = 10.0,
     token: Optional[str] = None,
     max_body_bytes: int = DEFAULT_MAX_BODY,
+    max_pixels: int = thermalloc.DEFAULT_MAX_PIXELS,
+    max_request_pixels: Optional[int] = None,
     backend: str = "gpu",
     adapter: Optional[str] = None,
     precision: str = "f32",
@@ -270,7 +332,9 @@ def app(
     gpus_per_replica: float = 0,
 ):
     """The Serve application: ``replicas`` engines, each batching up to ``max_batch`` requests
-    (default: its capacity) waiting at most ``batch_wait_ms`` for a batch to fill."""
+    (default: its capacity) waiting at most ``batch_wait_ms`` for a batch to fill; a frame may
+    decode to ``max_pixels`` pixels, a request's frames to ``max_request_pixels`` together
+    (default: four frames' worth)."""
     weights = os.fspath(weights)
     if token is None:
         log.warning(
@@ -281,6 +345,8 @@ def app(
         raise thermalloc.ThermallocError(f"weights file {weights}: no such file")
     if replicas < 1 or (max_batch is not None and max_batch < 1) or batch_wait_ms < 0:
         raise ValueError("replicas and max_batch must be at least 1, batch_wait_ms at least 0")
+    if max_pixels < 1 or (max_request_pixels is not None and max_request_pixels < 1):
+        raise ValueError("max_pixels and max_request_pixels must be at least 1")
     engine = {"backend": backend, "adapter": adapter, "precision": precision}
     if max_batch is not None:
         engine["max_batch"] = max_batch
@@ -298,6 +364,8 @@ def app(
         batch_wait_s=batch_wait_ms / 1e3,
         token=token,
         max_body_bytes=max_body_bytes,
+        max_pixels=max_pixels,
+        max_request_pixels=max_request_pixels,
     )
 
 

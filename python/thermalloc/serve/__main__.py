@@ -27,6 +27,14 @@ def parse(argv):
         help="serve a non-loopback address without a token (anyone who reaches it can use it)",
     )
     p.add_argument("--max-body-mb", type=float, default=64.0)
+    p.add_argument(
+        "--max-pixels", type=int, default=thermalloc.DEFAULT_MAX_PIXELS,
+        help="the most pixels a frame may decode to (a header saying more is 413 at once)",
+    )  # fmt: skip
+    p.add_argument(
+        "--max-request-pixels", type=int,
+        help="the most pixels a request's frames may decode to together (default: 4 frames' worth)",
+    )  # fmt: skip
     p.add_argument("--backend", choices=("gpu", "cpu"), default="gpu")
     p.add_argument("--precision", choices=("f32", "f16"), default="f32")
     p.add_argument("--cpus-per-replica", type=float, default=1.0)
@@ -76,6 +84,8 @@ def main(argv=None):
             batch_wait_ms=a.batch_wait_ms,
             token=token,
             max_body_bytes=int(a.max_body_mb * (1 << 20)),
+            max_pixels=a.max_pixels,
+            max_request_pixels=a.max_request_pixels,
             backend=a.backend,
             precision=a.precision,
             cpus_per_replica=a.cpus_per_replica,

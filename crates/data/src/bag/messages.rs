@@ -144,7 +144,11 @@ pub(super) fn decode_stamp(data: &[u8], wire: Wire) -> std::result::Result<Stamp
     Ok(Fields::new(data, wire)?.header()?.0)
 }
 
-pub(super) fn decode_image(data: &[u8], wire: Wire) -> std::result::Result<(Stamp, Frame), String> {
+pub(super) fn decode_image(
+    data: &[u8],
+    wire: Wire,
+    max_pixels: usize,
+) -> std::result::Result<(Stamp, Frame), String> {
     let mut f = Fields::new(data, wire)?;
     let (stamp, _) = f.header()?;
     let height = f.u32()? as usize;
@@ -153,6 +157,12 @@ pub(super) fn decode_image(data: &[u8], wire: Wire) -> std::result::Result<(Stam
     let big_endian = f.u8()? != 0;
     let step = f.u32()? as usize;
     let pixels = f.bytes()?;
+    if width.saturating_mul(height) > max_pixels {
+        return Err(format!(
+            "a {width}×{height} image is {} pixels, over the budget of {max_pixels} (max_pixels)",
+            width.saturating_mul(height)
+        ));
+    }
     let bytes_per_pixel = match encoding.as_str() {
         "mono16" | "16UC1" => 2,
         "mono8" | "8UC1" => 1,
@@ -196,6 +206,7 @@ const COMPRESSED_DEPTH_HEADER_BYTES: usize = 12;
 pub(super) fn decode_compressed(
     data: &[u8],
     wire: Wire,
+    max_pixels: usize,
 ) -> std::result::Result<(Stamp, Frame), String> {
     let mut f = Fields::new(data, wire)?;
     let (stamp, _) = f.header()?;
@@ -234,8 +245,14 @@ pub(super) fn decode_compressed(
             head.join(" ")
         ));
     }
-    let frame = Frame::decode(bytes, Path::new("")).map_err(|e| match e {
+    let frame = Frame::decode_within(bytes, Path::new(""), max_pixels).map_err(|e| match e {
         thermalloc_core::error::Error::Frame { msg, .. } => msg,
+        thermalloc_core::error::Error::FrameTooLarge {
+            width, height, max_pixels, ..
+        } => format!(
+            "a {width}×{height} PNG is {} pixels, over the budget of {max_pixels} (max_pixels)",
+            width.saturating_mul(height)
+        ),
         other => other.to_string(),
     })?;
     Ok((stamp, frame))

@@ -115,9 +115,10 @@ fn pick_topic(
     };
     let listed = || {
         let mut all: Vec<String> = types.iter().map(|(t, k)| format!("{t} ({k})")).collect();
-        all.extend((contents.unread.iter()).map(|(t, (k, encoding))| {
-            format!("{t} ({k}, encoded as {encoding}: not read)")
-        }));
+        all.extend(
+            (contents.unread.iter())
+                .map(|(t, (k, encoding))| format!("{t} ({k}, encoded as {encoding}: not read)")),
+        );
         match all.is_empty() {
             true => "none".to_string(),
             false => all.join(", "),
@@ -223,7 +224,7 @@ fn image_refs(path: &Path, contents: &Contents, topic: Option<&str>) -> Result<V
 }
 
 /// Decodes one message of an image topic, reading only it.
-pub fn load(message: &BagMessage) -> Result<Frame> {
+pub fn load(message: &BagMessage, max_pixels: usize) -> Result<Frame> {
     let mut data = read_message(&message.storage, &message.at)?;
     if message.wire == Wire::Cdr {
         // Sniffed: a reference carries no metadata, and plain CDR never looks like zstd.
@@ -233,8 +234,8 @@ pub fn load(message: &BagMessage) -> Result<Frame> {
         })?;
     }
     let decoded = match message.compressed {
-        true => decode_compressed(&data, message.wire),
-        false => decode_image(&data, message.wire),
+        true => decode_compressed(&data, message.wire, max_pixels),
+        false => decode_image(&data, message.wire, max_pixels),
     };
     decoded.map(|(_, frame)| frame).map_err(|msg| {
         bag_error(

@@ -64,7 +64,9 @@ fn plain_type(t: &str) -> String {
 
 /// Whether a file is a ROS 2 bag's storage file: `.mcap` or `.db3`, or either compressed.
 pub(super) fn is_storage_file(file: &Path) -> bool {
-    let ext = inner_name(file).extension().map(|e| e.to_string_lossy().to_lowercase());
+    let ext = inner_name(file)
+        .extension()
+        .map(|e| e.to_string_lossy().to_lowercase());
     matches!(ext.as_deref(), Some("mcap" | "db3"))
 }
 
@@ -358,7 +360,9 @@ impl McapReader {
                     }
                     None => {
                         let encoding = c.message_encoding.clone();
-                        all.unread.entry(c.topic.clone()).or_insert((kind, encoding));
+                        all.unread
+                            .entry(c.topic.clone())
+                            .or_insert((kind, encoding));
                     }
                 }
                 self.channels.insert(c.id, (c.topic, wire));
