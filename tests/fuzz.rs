@@ -214,3 +214,19 @@ fn radiometric_seeds() -> &'static [Vec<u8>] {
         seeds
     })
 }
+
+/// Inputs `fuzz/` found that broke a parser, each read again: an error naming the problem.
+#[test]
+fn what_the_fuzzers_found_stays_fixed() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz-regressions");
+    // A chunk whose compression's name says it is 3.8 GB long: the mcap crate reserved that
+    // much before reading it.
+    let path = dir.join("mcap-chunk-string-length.mcap");
+    let err = thermalloc::data::open(&[path], &thermalloc::OpenOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("its compression is 3844266533 bytes, but 4319 of the record are left"),
+        "{err}"
+    );
+}

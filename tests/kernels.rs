@@ -78,7 +78,11 @@ fn check_gemm_variants(
     what: &str,
 ) {
     for variant in GemmVariant::all() {
-        if !variant.fits(op.p.n, op.p.k) || !variant.runs_with(s.ctx.has_subgroups_of(8)) {
+        if !variant.fits(op.p.n, op.p.k) {
+            continue;
+        }
+        if !variant.runs_with(s.ctx.has_subgroups_of(8)) {
+            not_run(&format!("GEMM {variant:?} {what}: needs subgroups of 8"));
             continue;
         }
         let op = GemmOp {
@@ -639,8 +643,13 @@ fn attention_matches_reference() {
                 ..Default::default()
             };
             let qb = s.input("qkv", &qkv);
-            let variants = AttentionVariant::all()
-                .filter(|v| v.fits(p.dim_head) && v.runs_with(ctx.has_subgroups_of(8)));
+            let variants = AttentionVariant::all().filter(|v| v.fits(p.dim_head)).filter(|v| {
+                let runs = v.runs_with(ctx.has_subgroups_of(8));
+                if !runs {
+                    not_run(&format!("attention {v:?}: needs subgroups of 8"));
+                }
+                runs
+            });
             assert_eq!(
                 AttentionVariant::Vec4.fits(p.dim_head),
                 FAST_DIM_HEADS.contains(&p.dim_head)

@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 from PIL import Image
 
-rosbags = pytest.importorskip("rosbags", reason="pip install rosbags (.ci/run does)")
 from rosbags.highlevel import AnyReader  # noqa: E402
 from rosbags.rosbag1 import Writer as Writer1  # noqa: E402
 from rosbags.rosbag2 import StoragePlugin  # noqa: E402

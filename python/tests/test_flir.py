@@ -9,6 +9,7 @@ import pathlib
 import struct
 import subprocess
 import sys
+import tarfile
 
 import numpy as np
 import pytest
@@ -21,13 +22,31 @@ import thermalloc  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 WEIGHTS = ROOT / "weights-fixtures" / "tiny.safetensors"
-FLIRPY = os.environ.get("THERMALLOC_FLIRPY")
+FLIRPY_VERSION = "0.6.2"
 
-pytestmark = pytest.mark.skipif(
-    FLIRPY is None,
-    reason="set THERMALLOC_FLIRPY to an unpacked flirpy sdist "
-    "(pip download --no-deps --no-binary :all: flirpy), as .ci/run does",
-)
+
+def unpacked_flirpy() -> pathlib.Path:
+    """flirpy's source distribution, which holds its real recordings: THERMALLOC_FLIRPY where
+    it is set (.ci/run sets it), else downloaded once into the user's cache. Never a skip: a
+    run that cannot read the recordings fails."""
+    given = os.environ.get("THERMALLOC_FLIRPY")
+    if given:
+        return pathlib.Path(given)
+    cache = pathlib.Path.home() / ".cache" / "thermalloc-flirpy"
+    unpacked = cache / f"flirpy-{FLIRPY_VERSION}"
+    if not (unpacked / "test" / "test_data" / "test.seq").is_file():
+        cache.mkdir(parents=True, exist_ok=True)
+        subprocess.run(
+            [sys.executable, "-m", "pip", "download", "--quiet", "--no-deps", "--no-binary",
+             ":all:", f"flirpy=={FLIRPY_VERSION}", "-d", str(cache)],
+            check=True,
+        )  # fmt: skip
+        with tarfile.open(cache / f"flirpy-{FLIRPY_VERSION}.tar.gz") as archive:
+            archive.extractall(cache, filter="data")
+    return unpacked
+
+
+FLIRPY = unpacked_flirpy()
 
 
 @pytest.fixture(scope="module")

@@ -300,11 +300,11 @@ def test_decode_and_load_give_the_file_s_pixels():
 def test_an_adapter_index_opens_the_listed_adapter():
     listed = thermalloc.adapters()
     assert [a["index"] for a in listed] == list(range(len(listed)))
-    assert any(a["device_type"] == "Cpu" and "llvmpipe" in a["name"] for a in listed), listed
+    assert listed, "no adapter listed"
     for a in listed:
         engine = thermalloc.Engine(str(WEIGHTS), adapter_index=a["index"])
         assert engine.device.startswith(a["name"]) and engine.capacity == 8
     with pytest.raises(thermalloc.ThermallocError, match=f"adapter index {len(listed)} is past"):
         thermalloc.Engine(str(WEIGHTS), adapter_index=len(listed))
     with pytest.raises(thermalloc.ThermallocError, match="both an adapter name"):
-        thermalloc.Engine(str(WEIGHTS), adapter="llvmpipe", adapter_index=0)
+        thermalloc.Engine(str(WEIGHTS), adapter=listed[0]["name"], adapter_index=0)

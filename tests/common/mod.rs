@@ -162,12 +162,29 @@ pub struct Store<'a> {
     pub precision: thermalloc_gpu::Precision,
 }
 
-/// Both precisions where the adapter has f16 (llvmpipe does), else f32 alone.
+/// Says that a check did not run on this adapter (a variant it lacks the feature for): under
+/// `CI=true` a check not run is a failure, elsewhere a line on stderr.
+pub fn not_run(what: &str) {
+    eprintln!("not run on this adapter: {what}");
+    assert!(
+        std::env::var("CI").as_deref() != Ok("true"),
+        "not run on this adapter under CI=true (a failure): {what}"
+    );
+}
+
+/// Both precisions where the adapter has f16 (llvmpipe does), else f32 alone (and
+/// [`not_run`] says so).
 pub fn stores(ctx: &GpuContext) -> Vec<Store<'_>> {
     use thermalloc_gpu::Precision;
     [Precision::F32, Precision::F16]
         .into_iter()
-        .filter(|&p| ctx.supports(p).is_ok())
+        .filter(|&p| match ctx.supports(p) {
+            Ok(()) => true,
+            Err(e) => {
+                not_run(&format!("{p:?} storage: {e}"));
+                false
+            }
+        })
         .map(|precision| Store { ctx, precision })
         .collect()
 }

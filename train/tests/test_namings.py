@@ -41,7 +41,6 @@ class EfficientNetPytorchBackbone(nn.Module):
 
 @pytest.mark.parametrize("variant", ["timm", "timm_tf", "efficientnet_pytorch"])
 def test_other_backbone_namings(tmp_path, thermalloc_bin, variant):
-    pytest.importorskip("timm" if variant.startswith("timm") else "efficientnet_pytorch")
     torch.manual_seed(5)
     tf = variant != "timm"
     cfg = ThermalLocConfig(**TINY, padding="tf_same" if tf else "symmetric", bn_eps=1e-3 if tf else 1e-5)

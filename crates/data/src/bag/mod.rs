@@ -8,6 +8,7 @@
 //! serialisation (packed, little-endian), whichever each MCAP channel says. Poses are written
 //! back as an MCAP of `geometry_msgs/PoseStamped` that `ros2 bag` and Foxglove read.
 
+mod mcap_read;
 mod messages;
 mod rosbag2;
 mod storage;
@@ -27,7 +28,7 @@ use thermalloc_core::error::{Error, Result};
 
 const IMAGE: &str = "sensor_msgs/Image";
 const COMPRESSED: &str = "sensor_msgs/CompressedImage";
-const POSE_TYPES: [&str; 3] = [
+pub const POSE_TYPES: [&str; 3] = [
     "geometry_msgs/PoseStamped",
     "geometry_msgs/PoseWithCovarianceStamped",
     "nav_msgs/Odometry",
@@ -223,6 +224,31 @@ fn image_refs(path: &Path, contents: &Contents, topic: Option<&str>) -> Result<V
     Ok(refs)
 }
 
+/// A serialised `sensor_msgs/Image` (or `CompressedImage`, where `compressed`) as a frame,
+/// within `max_pixels`; what is wrong with it, else.
+pub fn decode_image_message(
+    data: &[u8],
+    wire: Wire,
+    compressed: bool,
+    max_pixels: usize,
+) -> std::result::Result<Frame, String> {
+    let decoded = match compressed {
+        true => decode_compressed(data, wire, max_pixels),
+        false => decode_image(data, wire, max_pixels),
+    };
+    decoded.map(|(_, frame)| frame)
+}
+
+/// A serialised pose message of a type of [`POSE_TYPES`] (`kind`, ROS 1 spelling) as its
+/// header stamp and pose; what is wrong with it, else.
+pub fn decode_pose_message(
+    data: &[u8],
+    wire: Wire,
+    kind: &str,
+) -> std::result::Result<(Stamp, thermalloc_core::pose::Pose), String> {
+    decode_pose(data, wire, kind)
+}
+
 /// Decodes one message of an image topic, reading only it.
 pub fn load(message: &BagMessage, max_pixels: usize) -> Result<Frame> {
     let mut data = read_message(&message.storage, &message.at)?;
@@ -233,11 +259,7 @@ pub fn load(message: &BagMessage, max_pixels: usize) -> Result<Frame> {
             bag_error(&message.storage, format!("{at}: {msg}"))
         })?;
     }
-    let decoded = match message.compressed {
-        true => decode_compressed(&data, message.wire, max_pixels),
-        false => decode_image(&data, message.wire, max_pixels),
-    };
-    decoded.map(|(_, frame)| frame).map_err(|msg| {
+    decode_image_message(&data, message.wire, message.compressed, max_pixels).map_err(|msg| {
         bag_error(
             &message.storage,
             format!("{} message {}: {msg}", message.topic, message.index),
@@ -270,7 +292,7 @@ pub fn sequence(
         .filter(|m| m.topic == topic)
         .enumerate()
     {
-        let (stamp, pose) = decode_pose(&m.data, m.wire, &kind)
+        let (stamp, pose) = decode_pose_message(&m.data, m.wire, &kind)
             .map_err(|msg| bag_error(path, format!("{topic} message {i}: {msg}")))?;
         poses.push((stamp.seconds(), pose));
     }

@@ -3,10 +3,8 @@
 
 use super::rosbag2::{self, decompressed, inner_name, is_compressed_file, Compression};
 use super::{bag_error, messages::Wire};
-use mcap::records::Record;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
-use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use thermalloc_core::error::{Error, Result};
 
@@ -51,14 +49,14 @@ pub(super) struct Contents {
 
 impl Contents {
     /// Records that reading `file` stopped early (`what`, then the count of messages kept).
-    fn stop(&mut self, file: &Path, what: &str, e: impl std::fmt::Display) {
+    pub(super) fn stop(&mut self, file: &Path, what: &str, e: impl std::fmt::Display) {
         let msg = format!("{what} after {} messages: {e}", self.messages.len());
         self.cut = Some(bag_error(file, msg));
     }
 }
 
 /// ROS 2 spells types `pkg/msg/Name`, ROS 1 `pkg/Name`.
-fn plain_type(t: &str) -> String {
+pub(super) fn plain_type(t: &str) -> String {
     t.replace("/msg/", "/")
 }
 
@@ -124,7 +122,7 @@ pub(super) fn read_contents(path: &Path) -> Result<Contents> {
         all.files.push(file.clone());
         let at = readable(&file)?;
         match storage_kind(&file) {
-            Storage::Mcap => read_mcap(&at, &mut all)?,
+            Storage::Mcap => super::mcap_read::read_mcap(&at, &mut all)?,
             Storage::Sqlite => read_sqlite(&at, &mut all)?,
             Storage::Ros1 => read_ros1(&at, &mut all)?,
         }
@@ -160,26 +158,8 @@ pub(super) fn read_message(file: &Path, at: &Locator) -> Result<Vec<u8>> {
     let file = &readable(file)?;
     let gone = |what: &str| bag_error(file, format!("{what}: the bag changed since it was opened"));
     match at {
-        Locator::McapRecord { offset } => match read_record(file, *offset)? {
-            (MESSAGE, body, true) => match mcap::parse_record(MESSAGE, &body) {
-                Ok(Record::Message { data, .. }) => Ok(data.into_owned()),
-                _ => Err(gone(&format!("no message record at byte offset {offset}"))),
-            },
-            _ => Err(gone(&format!("no message record at byte offset {offset}"))),
-        },
-        Locator::McapChunk { chunk, record } => {
-            let (op, body, whole) = read_record(file, *chunk)?;
-            if op != CHUNK {
-                return Err(gone(&format!("no chunk at byte offset {chunk}")));
-            }
-            let records = chunk_records(&body, whole)
-                .map_err(|e| bag_error(file, format!("the chunk at byte offset {chunk}: {e}")))?;
-            match records.into_iter().nth(*record as usize) {
-                Some(Record::Message { data, .. }) => Ok(data.into_owned()),
-                _ => Err(gone(&format!(
-                    "no message as record {record} of the chunk at byte offset {chunk}"
-                ))),
-            }
+        Locator::McapRecord { .. } | Locator::McapChunk { .. } => {
+            super::mcap_read::read_message(file, at)
         }
         Locator::Sqlite { id } => {
             let sql = |e: rusqlite::Error| bag_error(file, format!("sqlite3 storage: {e}"));
@@ -208,177 +188,6 @@ pub(super) fn read_message(file: &Path, at: &Locator) -> Result<Vec<u8>> {
                     "no message as record {record} of chunk {chunk}"
                 ))),
             }
-        }
-    }
-}
-
-const MESSAGE: u8 = mcap::records::op::MESSAGE;
-const CHUNK: u8 = mcap::records::op::CHUNK;
-
-/// The opcode and body of the MCAP record at `offset`, and whether it is whole: a record
-/// that runs past the end of the file gives the bytes that are there.
-fn read_record(file: &Path, offset: u64) -> Result<(u8, Vec<u8>, bool)> {
-    let mut f = std::fs::File::open(file).map_err(|e| Error::io(file, e))?;
-    let len = f.metadata().map_err(|e| Error::io(file, e))?.len();
-    let mut head = [0u8; 9];
-    f.seek(SeekFrom::Start(offset))
-        .and_then(|_| f.read_exact(&mut head))
-        .map_err(|e| Error::io(file, e))?;
-    let body_len = u64::from_le_bytes(head[1..].try_into().expect("8 bytes"));
-    let there = len.saturating_sub(offset + 9);
-    let mut body = vec![0; body_len.min(there) as usize];
-    f.read_exact(&mut body).map_err(|e| Error::io(file, e))?;
-    Ok((head[0], body, body_len <= there))
-}
-
-fn read_mcap(file: &Path, all: &mut Contents) -> Result<()> {
-    let bytes = std::fs::read(file).map_err(|e| Error::io(file, e))?;
-    if !bytes.starts_with(mcap::MAGIC) {
-        return Err(bag_error(
-            file,
-            "not an MCAP file: no MCAP magic at its start".into(),
-        ));
-    }
-    let mut mcap = McapReader {
-        file_index: all.files.len() - 1,
-        schemas: HashMap::new(),
-        channels: HashMap::new(),
-    };
-    // Records one after another, each an opcode, a length and a body, so that each message
-    // is found again by its record's offset (or its chunk's and its place in it).
-    let mut at = mcap::MAGIC.len();
-    while at < bytes.len() {
-        let Some(head) = bytes.get(at..at + 9) else {
-            let why = format!("a record header cut short at byte offset {at}");
-            all.stop(file, "reading the MCAP stopped", why);
-            return Ok(());
-        };
-        let len = u64::from_le_bytes(head[1..].try_into().expect("8 bytes"));
-        let end = (at as u64 + 9).saturating_add(len);
-        let whole = end <= bytes.len() as u64;
-        let body = &bytes[at + 9..(end.min(bytes.len() as u64)) as usize];
-        let kept = match head[0] {
-            mcap::records::op::FOOTER | mcap::records::op::DATA_END => return Ok(()),
-            CHUNK => chunk_records(body, whole).map(|records| {
-                for (i, record) in records.into_iter().enumerate() {
-                    let chunk = at as u64;
-                    let record_index = i as u32;
-                    let at = Locator::McapChunk {
-                        chunk,
-                        record: record_index,
-                    };
-                    mcap.add(record, at, all);
-                }
-            }),
-            MESSAGE | mcap::records::op::SCHEMA | mcap::records::op::CHANNEL if whole => {
-                (mcap::parse_record(head[0], body).map_err(|e| e.to_string()))
-                    .map(|record| mcap.add(record, Locator::McapRecord { offset: at as u64 }, all))
-            }
-            _ => Ok(()),
-        };
-        if let Err(e) = kept {
-            let why = format!("the record at byte offset {at}: {e}");
-            all.stop(file, "reading the MCAP stopped", why);
-            return Ok(());
-        }
-        if !whole {
-            let why = format!("the record at byte offset {at} is cut short");
-            all.stop(file, "reading the MCAP stopped", why);
-            return Ok(());
-        }
-        at = end as usize;
-    }
-    Ok(())
-}
-
-/// The records of one MCAP chunk, from its record's body. A chunk cut short (a recording that
-/// stopped mid-chunk) gives the whole records before the cut where it is uncompressed, and
-/// none where it is compressed.
-fn chunk_records(body: &[u8], whole: bool) -> std::result::Result<Vec<Record<'_>>, String> {
-    if whole {
-        let Record::Chunk { header, data } =
-            mcap::parse_record(CHUNK, body).map_err(|e| e.to_string())?
-        else {
-            return Err("not a chunk".into());
-        };
-        // A chunk's data borrows from its record's body.
-        let std::borrow::Cow::Borrowed(data) = data else {
-            return Err("a chunk that does not borrow its bytes".into());
-        };
-        let records = mcap::read::ChunkReader::new(header, data).map_err(|e| e.to_string())?;
-        return records.map(|r| r.map_err(|e| e.to_string())).collect();
-    }
-    // message_start_time, message_end_time, uncompressed_size (u64 each), uncompressed_crc
-    // (u32), then the compression's name and the records' length.
-    let name_len = body
-        .get(28..32)
-        .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize);
-    let Some(name_len) = name_len else {
-        return Ok(Vec::new());
-    };
-    if name_len != 0 {
-        return Ok(Vec::new());
-    }
-    let mut at = 32 + 8;
-    let mut out = Vec::new();
-    while let Some(head) = body.get(at..at + 9) {
-        let len = u64::from_le_bytes(head[1..].try_into().expect("8 bytes")) as usize;
-        let Some(record) = body.get(at + 9..(at + 9).saturating_add(len)) else {
-            break;
-        };
-        out.push(mcap::parse_record(head[0], record).map_err(|e| e.to_string())?);
-        at += 9 + len;
-    }
-    Ok(out)
-}
-
-/// The schemas and channels of one MCAP file seen so far.
-struct McapReader {
-    file_index: usize,
-    schemas: HashMap<u16, String>,
-    /// Channel id: topic, and how its messages are serialised where they are read.
-    channels: HashMap<u16, (String, Option<Wire>)>,
-}
-
-impl McapReader {
-    fn add(&mut self, record: Record<'_>, at: Locator, all: &mut Contents) {
-        match record {
-            Record::Schema { header, .. } => {
-                self.schemas.insert(header.id, header.name);
-            }
-            Record::Channel(c) => {
-                let wire = match c.message_encoding.as_str() {
-                    "cdr" => Some(Wire::Cdr),
-                    "ros1" => Some(Wire::Ros1),
-                    _ => None,
-                };
-                let schema = self.schemas.get(&c.schema_id).map(String::as_str);
-                let kind = plain_type(schema.unwrap_or(""));
-                match wire {
-                    Some(_) => {
-                        all.types.entry(c.topic.clone()).or_insert(kind);
-                    }
-                    None => {
-                        let encoding = c.message_encoding.clone();
-                        all.unread
-                            .entry(c.topic.clone())
-                            .or_insert((kind, encoding));
-                    }
-                }
-                self.channels.insert(c.id, (c.topic, wire));
-            }
-            Record::Message { header, data } => {
-                if let Some((topic, Some(wire))) = self.channels.get(&header.channel_id) {
-                    all.messages.push(Message {
-                        topic: topic.clone(),
-                        data: data.into_owned(),
-                        wire: *wire,
-                        file: self.file_index,
-                        at,
-                    });
-                }
-            }
-            _ => {}
         }
     }
 }

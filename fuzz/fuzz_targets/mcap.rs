@@ -1,0 +1,10 @@
+//! A bag (run.mcap): its topics, each image message's frame, and the poses matched to them.
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+mod common;
+
+fuzz_target!(|data: &[u8]| {
+    let path = common::as_file("run.mcap", data);
+    common::open_and_load(&path);
+    let _ = thermalloc_data::bag::sequence(&path, None, None, 0.05);
+});
