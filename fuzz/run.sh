@@ -6,16 +6,23 @@
 set -uo pipefail
 cd "$(dirname "$0")"
 seconds="${1:-30}"
+# cargo-fuzz's flags need a nightly compiler: the nightly toolchain where rustup has one, else
+# the stable one told to accept them.
+if rustup toolchain list 2>/dev/null | grep -q '^nightly'; then
+    fuzz() { cargo +nightly fuzz "$@"; }
+else
+    fuzz() { RUSTC_BOOTSTRAP=1 cargo fuzz "$@"; }
+fi
 shift || true
 targets=("$@")
-[ ${#targets[@]} -gt 0 ] || mapfile -t targets < <(cargo +nightly fuzz list)
-cargo +nightly fuzz build -O >/dev/null 2>&1 || { echo "fuzz/run.sh: the targets do not build" >&2; exit 1; }
+[ ${#targets[@]} -gt 0 ] || mapfile -t targets < <(fuzz list)
+fuzz build -O >/dev/null 2>&1 || { echo "fuzz/run.sh: the targets do not build" >&2; exit 1; }
 failed=0
 printf '%-16s %12s %8s  %s\n' target executions coverage result
 for t in "${targets[@]}"; do
     mkdir -p "corpus/$t" "artifacts/$t"
     log="artifacts/$t/last.log"
-    cargo +nightly fuzz run -O "$t" "corpus/$t" -- -max_total_time="$seconds" \
+    fuzz run -O "$t" "corpus/$t" -- -max_total_time="$seconds" \
         -rss_limit_mb=1024 -malloc_limit_mb=1024 -timeout=10 -print_final_stats=1 \
         -artifact_prefix="artifacts/$t/" >"$log" 2>&1
     rc=$?

@@ -216,19 +216,23 @@ fn measure_stream(model: Model, a: &Args) -> Result<StreamBench> {
     let pusher = std::thread::spawn(move || -> Result<()> {
         let start = Instant::now();
         for i in 0..offered {
-            match fps {
+            // Paced, a frame is stamped when the camera would have captured it, not when the
+            // pusher got to it: a loaded machine's lateness counts in the latency.
+            let captured = match fps {
                 Some(r) => {
                     let due = start + Duration::from_secs_f64(i as f64 / r);
                     std::thread::sleep(due.saturating_duration_since(Instant::now()));
+                    due
                 }
                 // Flat out: at most two batches wait, so latency is the engine's own.
                 None => {
                     while i as u64 >= seen.load(Ordering::Acquire) + 2 * batch as u64 {
                         std::thread::sleep(Duration::from_micros(200));
                     }
+                    Instant::now()
                 }
-            }
-            feeder.push(pool[i % pool.len()].clone())?;
+            };
+            feeder.push_captured(pool[i % pool.len()].clone(), captured)?;
         }
         Ok(())
     });

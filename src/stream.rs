@@ -19,7 +19,8 @@ enum Format {
     Csv,
     /// A TUM trajectory, `timestamp tx ty tz qx qy qz qw`, the frame's index as its timestamp.
     Tum,
-    /// One JSON object a line, with `latency_ms` (capture to pose), `dropped_before` and `batch`.
+    /// One JSON object a line, with `latency_ms` (capture to pose), `queued_ms` (capture to its
+    /// batch's start), `dropped_before` and `batch`.
     Jsonl,
 }
 
@@ -80,6 +81,7 @@ fn line(format: Format, p: &StreamPose) -> String {
                 "frame": p.frame, "x": x, "y": y, "z": z,
                 "qw": qw, "qx": qx, "qy": qy, "qz": qz,
                 "latency_ms": p.latency.as_secs_f64() * 1e3,
+                "queued_ms": p.queued.as_secs_f64() * 1e3,
                 "dropped_before": p.dropped_before,
                 "batch": p.batch,
             });

@@ -435,15 +435,30 @@ fn a_csq_finds_each_frame_past_the_bytes_between_them() {
 fn a_flir_frame_over_the_pixel_budget_is_refused_by_its_raw_header() {
     let (w, h) = (40u16, 30u16);
     let dir = temp_dir("flir-budget");
-    let plain = fff(w, h, &counts(w, h, 50), Order::Little, Order::Little, Order::Little);
+    let plain = fff(
+        w,
+        h,
+        &counts(w, h, 50),
+        Order::Little,
+        Order::Little,
+        Order::Little,
+    );
     let swapped: Vec<u16> = counts(w, h, 51).iter().map(|c| c.swap_bytes()).collect();
     let png = fff_with_image(w, h, 3, &png16(w, h, &swapped));
     let jls = fff_with_image(w, h, 4, &jpeg_ls(&counts(w, h, 52), w, h));
     let jpeg = jpeg_with_app1(&flir_segments(&plain, 400, &[0, 1, 2, 3, 4, 5, 6]));
-    for (name, bytes) in [("plain.fff", plain), ("png.fff", png), ("jls.fff", jls), ("r.jpg", jpeg)] {
+    for (name, bytes) in [
+        ("plain.fff", plain),
+        ("png.fff", png),
+        ("jls.fff", jls),
+        ("r.jpg", jpeg),
+    ] {
         let path = write(&dir, name, &bytes);
         let msg = Frame::load_within(&path, 1199).unwrap_err().to_string();
-        assert!(msg.contains("40×30 is 1200 pixels, over the budget of 1199"), "{name}: {msg}");
+        assert!(
+            msg.contains("40×30 is 1200 pixels, over the budget of 1199"),
+            "{name}: {msg}"
+        );
         assert_eq!(Frame::load_within(&path, 1200).unwrap().width, 40, "{name}");
     }
 }

@@ -269,7 +269,9 @@ fn a_frame_over_the_pixel_budget_is_refused_by_its_header() {
     };
     let weights = fixtures_dir().join("tiny.safetensors");
     let mut engine = thermalloc::Engine::new(&weights, &options).unwrap();
-    let e = engine.infer(&[synthetic_frame(11, 10, true, 1)]).unwrap_err();
+    let e = engine
+        .infer(&[synthetic_frame(11, 10, true, 1)])
+        .unwrap_err();
     assert_eq!(too_large(e), (11, 10, 100));
     let out = thermalloc()
         .args(["infer", "--max-pixels", "500", "--weights"])
@@ -279,7 +281,8 @@ fn a_frame_over_the_pixel_budget_is_refused_by_its_header() {
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        !out.status.success() && err.contains("31×17 is 527 pixels, over the budget of 500 (max_pixels)"),
+        !out.status.success()
+            && err.contains("31×17 is 527 pixels, over the budget of 500 (max_pixels)"),
         "{err}"
     );
 }

@@ -643,13 +643,15 @@ fn attention_matches_reference() {
                 ..Default::default()
             };
             let qb = s.input("qkv", &qkv);
-            let variants = AttentionVariant::all().filter(|v| v.fits(p.dim_head)).filter(|v| {
-                let runs = v.runs_with(ctx.has_subgroups_of(8));
-                if !runs {
-                    not_run(&format!("attention {v:?}: needs subgroups of 8"));
-                }
-                runs
-            });
+            let variants = AttentionVariant::all()
+                .filter(|v| v.fits(p.dim_head))
+                .filter(|v| {
+                    let runs = v.runs_with(ctx.has_subgroups_of(8));
+                    if !runs {
+                        not_run(&format!("attention {v:?}: needs subgroups of 8"));
+                    }
+                    runs
+                });
             assert_eq!(
                 AttentionVariant::Vec4.fits(p.dim_head),
                 FAST_DIM_HEADS.contains(&p.dim_head)

@@ -7,6 +7,7 @@ use common::*;
 use std::io::{BufRead, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 use thermalloc::FrameFile;
 use thermalloc::{Backend, Engine, EngineOptions, Stream, StreamOptions};
@@ -326,7 +327,8 @@ fn a_stream_faster_than_the_engine_drops_when_asked_and_reports_it() {
         assert!(l["batch"].as_u64().unwrap() <= 2);
         next += 1;
     }
-    // Latency stays bounded: no frame waited behind more than a batch.
+    // Latency stays bounded (the one-batch bound itself is checked on the library's stream,
+    // from each pose's instants: a_dropping_stream_waits_behind_one_batch_at_most).
     let worst_latency = worst(lines.iter().map(|l| l["latency_ms"].as_f64().unwrap()));
     assert!(worst_latency < 10e3, "{worst_latency} ms");
     let report = format!("{} frames posed, {dropped} dropped", lines.len());
@@ -376,6 +378,78 @@ fn a_wrong_width_is_named_at_the_end_of_the_stream() {
     assert!(stderr.contains("byte offset 28800"), "{stderr}");
     assert!(stderr.contains("not a whole number of frames"), "{stderr}");
     assert!(stderr.contains("--width"), "{stderr}");
+}
+
+/// The most batches that ran while any one frame waited for its own, over a stream of frames
+/// pushed far faster than the engine poses them: each pose's batch runs from its capture plus
+/// its queued time to its capture plus its latency.
+fn most_batches_waited_behind(drop_when_behind: bool) -> (usize, u64) {
+    let options = EngineOptions {
+        max_batch: 2,
+        ..untuned()
+    };
+    let engine = Engine::new(&tiny(), &options).unwrap();
+    let frame = fixture_frames()[0].clone();
+    let stream_options = StreamOptions {
+        drop_when_behind,
+        ..StreamOptions::default()
+    };
+    let mut stream = Stream::new(engine, stream_options).unwrap();
+    let feeder = stream.feeder().unwrap();
+    let captured = std::sync::Arc::new(Mutex::new(Vec::new()));
+    let stamps = captured.clone();
+    let pusher = std::thread::spawn(move || {
+        for _ in 0..120 {
+            let now = Instant::now();
+            stamps.lock().unwrap().push(now);
+            feeder.push_captured(frame.clone(), now).unwrap();
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    });
+    stream.close();
+    let poses: Vec<_> = std::iter::from_fn(|| stream.pull())
+        .map(|p| p.unwrap())
+        .collect();
+    pusher.join().unwrap();
+    let (_, stats) = stream.finish().unwrap();
+    let captured = captured.lock().unwrap();
+    // (capture, batch start, batch end) of each pose.
+    let spans: Vec<(Instant, Instant, Instant)> = (poses.iter())
+        .map(|p| {
+            let at = captured[p.frame as usize];
+            (at, at + p.queued, at + p.latency)
+        })
+        .collect();
+    let mut batches: Vec<(Instant, Instant)> = spans.iter().map(|s| (s.1, s.2)).collect();
+    batches.sort();
+    batches.dedup_by(|a, b| a.0 == b.0);
+    let most = (spans.iter())
+        .map(|&(at, start, _)| {
+            // Batches that started before this frame's and were still running after it came.
+            (batches.iter())
+                .filter(|&&(s, e)| s < start && e > at)
+                .count()
+        })
+        .max()
+        .unwrap();
+    (most, stats.dropped)
+}
+
+#[test]
+fn a_dropping_stream_waits_behind_one_batch_at_most() {
+    let (most, dropped) = most_batches_waited_behind(true);
+    assert!(
+        dropped > 0,
+        "120 frames at 2 kHz, 2 a batch: some are dropped"
+    );
+    assert!(most <= 1, "a frame waited behind {most} batches");
+    // Keeping every frame, batches overlap and a frame waits behind several.
+    let (most, dropped) = most_batches_waited_behind(false);
+    assert_eq!(dropped, 0);
+    assert!(
+        most > 1,
+        "keeping every frame, a frame waited behind {most} batches"
+    );
 }
 
 #[test]

@@ -481,8 +481,14 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(adapters, m)?)?;
     m.add_class::<PoseStream>()?;
     m.add("ThermallocError", m.py().get_type::<ThermallocError>())?;
-    m.add("FrameTooLargeError", m.py().get_type::<FrameTooLargeError>())?;
-    m.add("DEFAULT_MAX_PIXELS", thermalloc::data::frame::DEFAULT_MAX_PIXELS)?;
+    m.add(
+        "FrameTooLargeError",
+        m.py().get_type::<FrameTooLargeError>(),
+    )?;
+    m.add(
+        "DEFAULT_MAX_PIXELS",
+        thermalloc::data::frame::DEFAULT_MAX_PIXELS,
+    )?;
     m.add("__version__", thermalloc::VERSION)?;
     Ok(())
 }

@@ -280,7 +280,12 @@ unsafe fn infer<T: Copy>(
         .checked_mul(height as usize * width as usize)
         .ok_or(invalid("n × height × width overflows"))?;
     let engine = engine.engine.as_mut().ok_or_else(in_stream)?;
-    check_budget(Path::new("pixels"), width as usize, height as usize, engine.max_pixels())?;
+    check_budget(
+        Path::new("pixels"),
+        width as usize,
+        height as usize,
+        engine.max_pixels(),
+    )?;
     let pixels = std::slice::from_raw_parts(pixels, count);
     let frames = frames_of(pixels, n, height, width, make)?;
     let got: Vec<Pose> = engine.infer(&frames)?;

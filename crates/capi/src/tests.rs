@@ -444,8 +444,17 @@ fn a_frame_over_the_pixel_budget_is_too_large_before_it_is_read() {
     // 11 × 10 is over a budget of 100. The buffer is one pixel long: were it read, the call
     // would read past it, so an answer at all says the size was refused first.
     let one = [0u16];
-    let status =
-        unsafe { thermalloc_infer_u16(engine, one.as_ptr(), 1, 10, 11, poses.as_mut_ptr(), &mut error) };
+    let status = unsafe {
+        thermalloc_infer_u16(
+            engine,
+            one.as_ptr(),
+            1,
+            10,
+            11,
+            poses.as_mut_ptr(),
+            &mut error,
+        )
+    };
     assert_eq!(status, thermalloc_status::THERMALLOC_TOO_LARGE);
     let message = take(error);
     assert!(
@@ -455,6 +464,8 @@ fn a_frame_over_the_pixel_budget_is_too_large_before_it_is_read() {
     assert!(poses.iter().all(|p| p.is_nan()), "no pose was written");
     // 10 × 10 is within it.
     let frame = thermalloc::data::frame::synthetic_frame(10, 10, true, 3);
-    assert!(c_poses(engine, &[frame]).iter().all(|p| p.position.is_finite()));
+    assert!(c_poses(engine, &[frame])
+        .iter()
+        .all(|p| p.position.is_finite()));
     unsafe { thermalloc_engine_free(engine) };
 }

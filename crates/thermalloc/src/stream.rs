@@ -3,7 +3,8 @@
 //! arrived while a batch ran are taken together (up to the stream's batch), and the next batch
 //! is uploaded and submitted before the last one's poses are read, so decoding, upload,
 //! compute and readback of consecutive batches overlap. Behind the camera, it either keeps
-//! every frame (latency grows) or drops the oldest waiting ones (latency stays bounded).
+//! every frame (latency grows) or drops the oldest waiting ones and runs one batch at a time,
+//! so that a frame waits behind at most the batch running when it came.
 
 use crate::data::frame::Frame;
 use crate::engine::{Engine, Submitted};
@@ -19,7 +20,9 @@ use std::time::{Duration, Instant};
 pub struct StreamOptions {
     /// Frames per batch at most; None: the engine's capacity.
     pub max_batch: Option<usize>,
-    /// Skip the oldest waiting frames when more than a batch wait, instead of posing them all.
+    /// Skip the oldest waiting frames when more than a batch wait, instead of posing them all,
+    /// and run one batch at a time: a frame waits behind at most the batch running when it
+    /// came (without, two overlap and it may wait behind both).
     pub drop_when_behind: bool,
     /// Filter the poses over time (causal: a pose is given before the next frame is seen).
     pub filter: Option<FilterOptions>,
@@ -36,6 +39,9 @@ pub struct StreamPose {
     pub per_frame: Pose,
     /// From the frame's capture (its push, unless given) to its pose being ready.
     pub latency: Duration,
+    /// From the frame's capture to its batch going to the engine: the part of `latency` spent
+    /// waiting (the rest is the batch's own time).
+    pub queued: Duration,
     /// Frames dropped since the pose before this one.
     pub dropped_before: u64,
     /// The size of the batch the frame ran in.
@@ -253,10 +259,11 @@ struct Worker {
     first_capture: Option<Instant>,
 }
 
-/// A submitted batch and its frames' tickets.
+/// A submitted batch, its frames' tickets, and when it was submitted.
 struct Running {
     submitted: Submitted,
     tickets: Vec<Ticket>,
+    started: Instant,
 }
 
 impl Worker {
@@ -307,6 +314,7 @@ impl Worker {
         let count = self.waiting.len().min(self.max_batch);
         let (mut tickets, mut frames): (Vec<Ticket>, Vec<Frame>) =
             self.waiting.drain(..count).unzip();
+        let started = Instant::now();
         let (submitted, taken) = self.engine.submit(&frames)?;
         // Frames past the adapter's pixel limit go back to wait for the next batch.
         let back = tickets.drain(taken..).zip(frames.drain(taken..));
@@ -317,12 +325,17 @@ impl Worker {
         if let Some(first) = tickets.first_mut() {
             first.dropped_before = std::mem::take(&mut self.dropped_since_pose);
         }
-        Ok(Some(Running { submitted, tickets }))
+        Ok(Some(Running {
+            submitted,
+            tickets,
+            started,
+        }))
     }
 
     fn finish_batch(&mut self, running: Running) -> Result<bool> {
         let poses = self.engine.collect(running.submitted)?;
         let batch = running.tickets.len();
+        let started = running.started;
         *self.stats.batches.entry(batch).or_default() += 1;
         for (w, per_frame) in running.tickets.into_iter().zip(poses) {
             let pose = match &mut self.filter {
@@ -341,6 +354,7 @@ impl Worker {
                 pose,
                 per_frame,
                 latency,
+                queued: started.saturating_duration_since(w.captured),
                 dropped_before: w.dropped_before,
                 batch,
             };
@@ -355,6 +369,16 @@ impl Worker {
     fn serve(&mut self) -> Result<()> {
         let mut running: Option<Running> = None;
         loop {
+            // Dropping behind, a batch is read before the next is gathered, so that a frame
+            // waits behind one batch at most (the one running when it came), at the cost of
+            // the device idling while the next is decoded and uploaded.
+            if self.drop_when_behind {
+                if let Some(last) = running.take() {
+                    if !self.finish_batch(last)? {
+                        return Ok(());
+                    }
+                }
+            }
             let open = self.gather(running.is_none());
             if !open && running.is_none() {
                 return Ok(());

@@ -369,4 +369,13 @@ def app(
     )
 
 
-__all__ = ["app", "authorized", "PoseServer", "raw_frame", "json_frames", "multipart_frames"]
+__all__ = [
+    "app",
+    "authorized",
+    "BadRequest",
+    "PixelBudget",
+    "PoseServer",
+    "raw_frame",
+    "json_frames",
+    "multipart_frames",
+]

@@ -58,15 +58,21 @@ impl<'a> Fields<'a> {
     }
 
     fn u16(&mut self, what: &str) -> std::result::Result<u16, String> {
-        Ok(u16::from_le_bytes(self.take(2, what)?.try_into().expect("2")))
+        Ok(u16::from_le_bytes(
+            self.take(2, what)?.try_into().expect("2"),
+        ))
     }
 
     fn u32(&mut self, what: &str) -> std::result::Result<u32, String> {
-        Ok(u32::from_le_bytes(self.take(4, what)?.try_into().expect("4")))
+        Ok(u32::from_le_bytes(
+            self.take(4, what)?.try_into().expect("4"),
+        ))
     }
 
     fn u64(&mut self, what: &str) -> std::result::Result<u64, String> {
-        Ok(u64::from_le_bytes(self.take(8, what)?.try_into().expect("8")))
+        Ok(u64::from_le_bytes(
+            self.take(8, what)?.try_into().expect("8"),
+        ))
     }
 
     fn string(&mut self, what: &str) -> std::result::Result<String, String> {
@@ -121,7 +127,11 @@ fn records(bytes: &[u8], lenient: bool) -> std::result::Result<Vec<(u8, &[u8])>,
                 at += 9 + len as usize;
             }
             _ if lenient => break,
-            _ => return Err(format!("a record at byte {at} of the chunk runs past its end")),
+            _ => {
+                return Err(format!(
+                    "a record at byte {at} of the chunk runs past its end"
+                ))
+            }
         }
     }
     Ok(out)
@@ -154,7 +164,9 @@ fn chunk_records(body: &[u8], whole: bool) -> std::result::Result<Vec<(u8, Vec<u
     let read = match compression.as_str() {
         "" => {
             let records = records(data, !whole)?;
-            return Ok((records.into_iter()).map(|(op, b)| (op, b.to_vec())).collect());
+            return Ok((records.into_iter())
+                .map(|(op, b)| (op, b.to_vec()))
+                .collect());
         }
         "zstd" => zstd::stream::read::Decoder::new(data)
             .and_then(|d| d.take(size).read_to_end(&mut decompressed)),
@@ -173,7 +185,9 @@ fn chunk_records(body: &[u8], whole: bool) -> std::result::Result<Vec<(u8, Vec<u
         ));
     }
     let records = records(&decompressed, false)?;
-    Ok((records.into_iter()).map(|(op, b)| (op, b.to_vec())).collect())
+    Ok((records.into_iter())
+        .map(|(op, b)| (op, b.to_vec()))
+        .collect())
 }
 
 /// The opcode and body of the MCAP record at `offset`, and whether it is whole: a record

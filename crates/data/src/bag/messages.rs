@@ -248,7 +248,10 @@ pub(super) fn decode_compressed(
     let frame = Frame::decode_within(bytes, Path::new(""), max_pixels).map_err(|e| match e {
         thermalloc_core::error::Error::Frame { msg, .. } => msg,
         thermalloc_core::error::Error::FrameTooLarge {
-            width, height, max_pixels, ..
+            width,
+            height,
+            max_pixels,
+            ..
         } => format!(
             "a {width}×{height} PNG is {} pixels, over the budget of {max_pixels} (max_pixels)",
             width.saturating_mul(height)
