@@ -150,7 +150,22 @@ fn assert_timings_hold(v: &serde_json::Value, wall: f64, frames_each: usize) {
             median >= 0.5 * gpu_ms_per_frame,
             "{mode}: {median} ms per frame, but the GPU alone takes {gpu_ms_per_frame} ms: {t}"
         );
-        seconds += num(t, "seconds_timed");
+        // Frames/s (from the median call) agrees with the frames timed over the seconds they
+        // took (the mean) within 2× (a frame count taken from the batch asked for, not the
+        // frames each call ran, is off by the cap), and is no less than those frames within
+        // the process's whole wall time, a clock outside it, allow.
+        let (fps, timed) = (num(t, "frames_per_second"), num(t, "seconds_timed"));
+        let frames = num(t, "frames_timed");
+        let mean = frames / timed;
+        assert!(
+            (0.5 * mean..=2.0 * mean).contains(&fps),
+            "{mode}: {fps} frames/s from the median, {mean} from {frames} frames in {timed} s: {t}"
+        );
+        assert!(
+            2.0 * fps >= frames / wall,
+            "{mode}: {fps} frames/s, but {frames} frames ran within {wall} s: {t}"
+        );
+        seconds += timed;
     }
     assert!(seconds < wall, "{seconds} s timed in a {wall} s process");
 }

@@ -52,6 +52,7 @@ fn memory_stays_flat_and_poses_stay_exact() {
         let idx: Vec<usize> = (0..b).map(|j| (done + 7 * j + step) % pool.len()).collect();
         let frames: Vec<Frame> = idx.iter().map(|&i| pool[i].clone()).collect();
         let poses = engine.infer(&frames).unwrap();
+        assert_eq!(poses.len(), b, "a pose for each frame of the batch");
         for (&i, pose) in idx.iter().zip(&poses) {
             assert_eq!(
                 *pose, alone[i],

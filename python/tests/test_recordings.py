@@ -361,3 +361,100 @@ def test_a_bag_frame_over_the_pixel_budget_is_refused(frames, tmp_path):
     err = run("frames", "--max-pixels", "959", bag, check=False).stderr
     assert "a 40×24 image is 960 pixels, over the budget of 959 (max_pixels)" in err, err
     assert run("frames", "--max-pixels", "960", bag).returncode == 0
+
+
+def pose_message(kind, i, p, offset_ns=0):
+    """A pose message of `kind` for frame i (position p, identity rotation), stamped
+    `offset_ns` after the frame."""
+    t = ROS2.types
+    ns = (T0 + i) * 10**9 + 250_000_000 + offset_ns
+    header = t["std_msgs/msg/Header"](
+        stamp=t["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9), frame_id="map")
+    pose = t["geometry_msgs/msg/Pose"](
+        position=t["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
+        orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))
+    if kind == "geometry_msgs/msg/PoseWithCovarianceStamped":
+        return t[kind](header=header, pose=t["geometry_msgs/msg/PoseWithCovariance"](
+            pose=pose, covariance=np.zeros(36)))
+    return t[kind](header=header, pose=pose)
+
+
+def ground_truth_bag(path, frames, kind, offsets_ns):
+    """Frames on /thermal/image and a pose a frame on /truth, frame i's stamped offsets_ns[i]
+    after it."""
+    positions = [(float(i), 2.0 * i, 0.5) for i in range(len(frames))]
+    with Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        images = w.add_connection(TOPIC, IMAGE, typestore=ROS2)
+        truth = w.add_connection("/truth", kind, typestore=ROS2)
+        for i, f in enumerate(frames):
+            w.write(images, (T0 + i) * 10**9, ROS2.serialize_cdr(ros2_image(i, f), IMAGE))
+            w.write(truth, (T0 + i) * 10**9 + 1,
+                    ROS2.serialize_cdr(pose_message(kind, i, positions[i], offsets_ns[i]), kind))
+    return path, positions
+
+
+def eval_rows(bag, out, *flags, check=True):
+    """`eval` on a bag: each matched frame's index, and its position error against the truth
+    it was matched to."""
+    result = run("eval", "--weights", WEIGHTS, "--dataset", bag, "--out", out, *flags, check=check)
+    if not check:
+        return result
+    predicted = {l.split(",")[0]: np.array([float(v) for v in l.split(",")[1:4]])
+                 for l in (out / "predictions.csv").read_text().splitlines()[1:]}  # fmt: skip
+    rows = [l.split(",") for l in (out / "errors.csv").read_text().splitlines()[1:]]
+    return [(int(r[1].rsplit("#", 1)[1]), predicted[r[1]], float(r[2])) for r in rows]
+
+
+def test_pose_with_covariance_ground_truth_and_tolerance_matching(frames, tmp_path):
+    kind = "geometry_msgs/msg/PoseWithCovarianceStamped"
+    # Poses 30 ms after frames 0 and 1, 80 ms after 2, on time for 3.
+    offsets = [30_000_000, 30_000_000, 80_000_000, 0]
+    bag, positions = ground_truth_bag(tmp_path / "gt", frames, kind, offsets)
+
+    def matched(tolerance):
+        rows = eval_rows(bag, tmp_path / f"t{tolerance}", "--tolerance", str(tolerance))
+        for i, predicted, error in rows:
+            # Each frame was matched to its own pose: the error is against that position.
+            want = np.linalg.norm(predicted - np.array(positions[i]))
+            assert error == pytest.approx(want, rel=1e-5, abs=1e-5), (i, error, want)
+        return [i for i, _, _ in rows]
+
+    assert matched(0.1) == [0, 1, 2, 3]
+    # Within 50 ms, frame 2's pose (80 ms off) is not its match: frame 2 is left out.
+    assert matched(0.05) == [0, 1, 3]
+    assert matched(0.01) == [3]
+    late = ground_truth_bag(tmp_path / "late", frames, kind, [30_000_000] * 4)[0]
+    err = eval_rows(late, tmp_path / "none", "--tolerance", "0.01", check=False).stderr
+    assert "no frame has a pose on /truth within 0.01 s" in err, err
+
+
+def test_python_opens_a_bag_on_the_image_topic_it_names(frames, tmp_path):
+    import thermalloc
+
+    path = tmp_path / "two"
+    w = Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    with w:
+        left = w.add_connection("/left", IMAGE, typestore=ROS2)
+        right = w.add_connection("/right", IMAGE, typestore=ROS2)
+        for i, f in enumerate(frames):
+            w.write(left, (T0 + i) * 10**9, ROS2.serialize_cdr(ros2_image(i, f), IMAGE))
+            w.write(right, (T0 + i) * 10**9, ROS2.serialize_cdr(ros2_image(i, f[::-1].copy()), IMAGE))
+    with pytest.raises(thermalloc.ThermallocError, match="2 image topics"):
+        thermalloc.open([str(path)])
+    refs = thermalloc.open([str(path)], image_topic="/right")
+    assert len(refs) == len(frames)
+    for r, f in zip(refs, frames, strict=True):
+        np.testing.assert_array_equal(r.load(), f[::-1])
+    engine = thermalloc.Engine(str(WEIGHTS), max_batch=4)
+    got = engine.infer_files([str(path)], image_topic="/left")
+    assert got.shape == (len(frames), 7)
+    np.testing.assert_allclose(got, engine.infer(frames), rtol=1e-5, atol=1e-6)
+
+
+def test_an_mcap_cut_short_names_the_byte_offset(frames, tmp_path):
+    bag = rosbags2(tmp_path / "whole", frames)
+    data = next(bag.glob("*.mcap")).read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    err = run("frames", cut, check=False).stderr
+    assert str(cut) in err and "byte offset" in err, err

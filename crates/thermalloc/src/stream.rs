@@ -335,6 +335,12 @@ impl Worker {
     fn finish_batch(&mut self, running: Running) -> Result<bool> {
         let poses = self.engine.collect(running.submitted)?;
         let batch = running.tickets.len();
+        if poses.len() != batch {
+            return Err(Error::Gpu(format!(
+                "a batch of {batch} frames gave {} poses: every frame's pose was expected",
+                poses.len()
+            )));
+        }
         let started = running.started;
         *self.stats.batches.entry(batch).or_default() += 1;
         for (w, per_frame) in running.tickets.into_iter().zip(poses) {

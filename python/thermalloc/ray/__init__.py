@@ -150,7 +150,7 @@ class Relocalizer:
         poses = np.full((n, 7), np.nan, dtype=np.float32)
         if decoded:
             got, failed = self._poses(decoded)
-            for i, pose, error in zip(rows, got, failed):
+            for i, pose, error in zip(rows, got, failed, strict=True):
                 if error is None:
                     poses[i] = pose
                 else:

@@ -183,7 +183,7 @@ def authorized(header: Optional[str], token: Optional[str]) -> bool:
 
 
 def pose_json(pose, batch: int) -> dict:
-    out = {name: float(v) for name, v in zip(POSE_FIELDS, pose)}
+    out = {name: float(v) for name, v in zip(POSE_FIELDS, pose, strict=True)}
     out["batch"] = batch
     return out
 
