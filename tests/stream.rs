@@ -500,13 +500,13 @@ fn the_library_stream_poses_every_frame_in_order_as_infer_does() {
 }
 
 #[test]
-fn eval_filter_lowers_the_mean_position_error_on_a_synthetic_pass() {
+fn eval_filter_lowers_the_errors_on_a_pass_nothing_was_tuned_on() {
     let dir = temp_dir("eval-filter");
     let out = thermalloc()
         .args([
-            "synth", "--frames", "150", "--pass", "2", "--seed", "7", "--out",
+            "synth", "--frames", "150", "--pass", "3", "--seed", "7", "--out",
         ])
-        .arg(dir.join("pass2"))
+        .arg(dir.join("pass3"))
         .output()
         .unwrap();
     assert_succeeded(&out);
@@ -517,7 +517,7 @@ fn eval_filter_lowers_the_mean_position_error_on_a_synthetic_pass() {
         cmd.args(["eval", "--weights"])
             .arg(&weights)
             .arg("--dataset")
-            .arg(dir.join("pass2"))
+            .arg(dir.join("pass3"))
             .arg("--out")
             .arg(&out_dir);
         if filter {
@@ -532,15 +532,15 @@ fn eval_filter_lowers_the_mean_position_error_on_a_synthetic_pass() {
     };
     let (raw_mean, raw_rotation, raw_dir) = summary(false);
     let (mean, rotation, filtered_dir) = summary(true);
-    // Measured: 13.9 m → 10.2 m mean position, 8.8° → 9.5° median rotation. A 150-frame pass
-    // moves 2.7 times as far a frame as the README's 400-frame one (where the median rotation
-    // improves, 9.2° → 8.4°): the rotation is allowed that much worse here, no more.
+    // Pass 3, which neither the model (trained on passes 0 and 1, validated on 2) nor the
+    // filter's defaults (chosen on pass 2) saw. Measured: 13.3 m → 8.0 m mean position,
+    // 7.09° → 6.81° median rotation.
     assert!(
         mean < 0.8 * raw_mean,
         "mean position {mean} m against {raw_mean} m"
     );
     assert!(
-        rotation <= 1.1 * raw_rotation,
+        rotation <= raw_rotation,
         "median rotation {rotation}° against {raw_rotation}°"
     );
     // The engine's own poses are kept beside the filtered ones, and equal the unfiltered run.
