@@ -1,6 +1,10 @@
 """Load on the pose service, as Triton's perf_analyzer does it: N concurrent clients, each
-posting frames back to back for T seconds, at each concurrency; throughput and latency
-percentiles per concurrency, and the batch sizes the service formed.
+posting frames back to back, at each concurrency, measured over three windows of T seconds
+after a warm-up. Throughput counts the requests that complete inside a window (whenever they
+started), averaged over the windows, which must agree within 10 % ("stable", as
+perf_analyzer's stability check); Little's law (concurrency ÷ mean latency) is reported beside
+it as a cross-check. Latency percentiles are of the requests completed in the windows; the mean
+batch counts each batch the service formed once (requests ÷ batches), not once per request.
 
     python benches/serve_load.py --weights W [--concurrency 1 4 8] [--seconds 10]
     python benches/serve_load.py --url http://host:8000 --frames DIR   # a running service
@@ -33,7 +37,7 @@ def parse():
     p.add_argument("--weights", help="the model to serve when no --url is given")
     p.add_argument("--frames", help="a folder of PNG frames to post (default: synthetic)")
     p.add_argument("--concurrency", type=int, nargs="+", default=[1, 4, 8])
-    p.add_argument("--seconds", type=float, default=10.0)
+    p.add_argument("--seconds", type=float, default=10.0, help="each of the three windows")
     p.add_argument("--warmup", type=float, default=2.0, help="seconds of load before measuring")
     p.add_argument("--max-batch", type=int, help="the started service's --max-batch")
     p.add_argument("--batch-wait-ms", type=float, default=10.0)
@@ -84,15 +88,19 @@ def start_service(a, port, folder):
     raise SystemExit(f"serve_load: the service did not start (exit {proc.wait()})")
 
 
-class Client(threading.Thread):
-    """One connection posting frames back to back until `stop`; latencies of those that
-    finished inside the measured window."""
+WINDOWS = 3
+STABLE = 0.10
 
-    def __init__(self, url, bodies, headers, window, stop):
+
+class Client(threading.Thread):
+    """One connection posting frames back to back until `stop`; each answered request's end
+    time, latency and batch."""
+
+    def __init__(self, url, bodies, headers, stop):
         super().__init__(daemon=True)
         self.url, self.bodies, self.headers = url, bodies, headers
-        self.window, self.stop = window, stop
-        self.latencies, self.batches, self.failures = [], [], []
+        self.stop = stop
+        self.done, self.failures = [], []
 
     def run(self):
         conn = http.client.HTTPConnection(self.url.hostname, self.url.port, timeout=300)
@@ -114,9 +122,7 @@ class Client(threading.Thread):
             if r.status != 200:
                 self.failures.append(f"{r.status}: {data[:200]!r}")
                 continue
-            if self.window[0] <= start and end <= self.window[1]:
-                self.latencies.append(end - start)
-                self.batches.append(json.loads(data)["batch"])
+            self.done.append((end, end - start, json.loads(data)["batch"]))
         conn.close()
 
 
@@ -128,26 +134,34 @@ def percentile(sorted_values, q):
 
 
 def measure(url, bodies, headers, concurrency, seconds, warmup):
-    now = time.perf_counter()
-    window = (now + warmup, now + warmup + seconds)
+    start = time.perf_counter() + warmup
+    windows = [(start + k * seconds, start + (k + 1) * seconds) for k in range(WINDOWS)]
     stop = threading.Event()
-    clients = [Client(url, bodies, headers, window, stop) for _ in range(concurrency)]
+    clients = [Client(url, bodies, headers, stop) for _ in range(concurrency)]
     for c in clients:
         c.start()
-    time.sleep(warmup + seconds)
+    time.sleep(warmup + WINDOWS * seconds)
     stop.set()
     for c in clients:
         c.join()
-    lat = sorted(x for c in clients for x in c.latencies)
-    batches = [b for c in clients for b in c.batches]
+    done = [d for c in clients for d in c.done if start <= d[0] < windows[-1][1]]
+    per_window = [sum(1 for d in done if lo <= d[0] < hi) / seconds for lo, hi in windows]
+    throughput = sum(per_window) / len(per_window)
+    lat = sorted(d[1] for d in done)
+    batches = [d[2] for d in done]
+    mean_latency = sum(lat) / len(lat) if lat else float("nan")
     return {
         "concurrency": concurrency,
-        "requests": len(lat),
-        "throughput_per_s": len(lat) / seconds,
+        "requests": len(done),
+        "throughput_per_s": throughput,
+        "windows_per_s": per_window,
+        "stable": bool(done) and max(abs(w - throughput) for w in per_window) <= STABLE * throughput,
+        "littles_law_per_s": concurrency / mean_latency if lat else float("nan"),
         "p50_ms": 1e3 * percentile(lat, 0.50),
         "p90_ms": 1e3 * percentile(lat, 0.90),
         "p99_ms": 1e3 * percentile(lat, 0.99),
-        "mean_batch": sum(batches) / len(batches) if batches else float("nan"),
+        # A batch of b frames answers b requests: requests ÷ batches counts each batch once.
+        "mean_batch": len(batches) / sum(1 / b for b in batches) if batches else float("nan"),
         "max_batch": max(batches, default=0),
         "failures": [f for c in clients for f in c.failures][:5],
     }
@@ -178,12 +192,14 @@ def main():
             if proc is not None:
                 proc.terminate()
                 proc.wait(timeout=120)
-    print(f"{url}, {len(bodies)} frames of {len(bodies[0])} bytes, {a.seconds:g} s per level")
-    print("| concurrency | requests/s | p50 ms | p90 ms | p99 ms | mean batch | max batch |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
+    print(f"{url}, {len(bodies)} frames of {len(bodies[0])} bytes, "
+          f"{WINDOWS} windows of {a.seconds:g} s per level")
+    print("| concurrency | requests/s | stable | Little's law | p50 ms | p90 ms | p99 ms | mean batch | max batch |")
+    print("|---:|---:|:---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(
-            f"| {r['concurrency']} | {r['throughput_per_s']:.2f} | {r['p50_ms']:.0f} | "
+            f"| {r['concurrency']} | {r['throughput_per_s']:.2f} | "
+            f"{'yes' if r['stable'] else 'no'} | {r['littles_law_per_s']:.2f} | {r['p50_ms']:.0f} | "
             f"{r['p90_ms']:.0f} | {r['p99_ms']:.0f} | {r['mean_batch']:.2f} | {r['max_batch']} |"
         )
     if a.json:
