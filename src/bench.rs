@@ -130,8 +130,10 @@ pub struct BenchReport {
     pub backend: String,
     /// How activations and weights were stored: "f32" or "f16".
     pub precision: String,
-    /// Dispatches per batch (ops in the graph); 0 on the CPU.
+    /// Dispatches per batch (ops in the graph, and copies into textures); 0 on the CPU.
     pub dispatches: usize,
+    /// The dispatches the last timed batch recorded, counted by the encoder.
+    pub dispatches_recorded: usize,
     /// `--batch`, and the frames per submission the engine runs: fewer where the adapter's
     /// limits cap it. Every timed call runs `batch` frames.
     pub batch_requested: usize,
@@ -449,6 +451,7 @@ fn measure(model: Model, a: &Args) -> Result<BenchReport> {
         backend: if gpu { "gpu" } else { "cpu" }.into(),
         precision: engine.precision().name().into(),
         dispatches: engine.dispatches_per_batch(),
+        dispatches_recorded: engine.dispatches_recorded(),
         batch_requested: a.engine.batch as usize,
         batch,
         frames_timed: t.frames_timed,

@@ -269,7 +269,11 @@ fn tum_trajectories_are_read_and_written() {
             v.try_into().unwrap()
         })
         .collect();
-    assert_eq!((read.len(), csv.len()), (3, 3), "the trajectory and the CSV, a row a frame");
+    assert_eq!(
+        (read.len(), csv.len()),
+        (3, 3),
+        "the trajectory and the CSV, a row a frame"
+    );
     for ((t, pose), row) in read.iter().zip(&csv) {
         assert!(*t >= 1630106835.0);
         // Positions exactly; rotations re-normalised on reading, so to an f32 rounding.

@@ -90,7 +90,8 @@ fn the_default_config_runs_152_dispatches_unfused_and_124_fused() {
 }
 
 /// `bench`'s dispatches per batch are one per op of its profile and one more per op that reads
-/// its A through a texture (the copy into it).
+/// its A through a texture (the copy into it), and what the encoder recorded for the last batch:
+/// a count kept where the dispatches are made, not the graph's again.
 #[test]
 fn bench_counts_a_dispatch_per_op_and_per_copy_into_a_texture() {
     let bench = |gemm: &str| {
@@ -116,11 +117,13 @@ fn bench_counts_a_dispatch_per_op_and_per_copy_into_a_texture() {
         let textured = (ops.iter())
             .filter(|o| o["variant"].as_str().unwrap().ends_with("texture"))
             .count();
-        (
-            v["dispatches"].as_u64().unwrap() as usize,
-            ops.len(),
-            textured,
-        )
+        let dispatches = v["dispatches"].as_u64().unwrap() as usize;
+        assert_eq!(
+            v["dispatches_recorded"].as_u64(),
+            Some(dispatches as u64),
+            "{v}"
+        );
+        (dispatches, ops.len(), textured)
     };
     let (dispatches, ops, textured) = bench("vec4_wide");
     assert_eq!((dispatches, textured), (ops, 0));

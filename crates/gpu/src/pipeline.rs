@@ -191,19 +191,28 @@ impl Pipeline {
         Bound { group, copy }
     }
 
-    /// Dispatches it (after the copy into its texture, where it reads one).
-    pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>, bound: &Bound, grid: Grid) {
-        if let Some(copy) = &bound.copy {
-            copy.pipeline.dispatch(pass, &copy.group, copy.grid);
-        }
-        self.dispatch(pass, &bound.group, grid);
+    /// Dispatches it (after the copy into its texture, where it reads one), and says how many
+    /// dispatches it recorded into the pass.
+    pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>, bound: &Bound, grid: Grid) -> usize {
+        let copied = match &bound.copy {
+            Some(copy) => copy.pipeline.dispatch(pass, &copy.group, copy.grid),
+            None => 0,
+        };
+        copied + self.dispatch(pass, &bound.group, grid)
     }
 
-    fn dispatch(&self, pass: &mut wgpu::ComputePass<'_>, group: &wgpu::BindGroup, grid: Grid) {
+    /// Records one dispatch: 1.
+    fn dispatch(
+        &self,
+        pass: &mut wgpu::ComputePass<'_>,
+        group: &wgpu::BindGroup,
+        grid: Grid,
+    ) -> usize {
         let [x, y, z] = grid.workgroups();
         pass.set_pipeline(&self.pipeline);
         pass.set_bind_group(0, group, &[]);
         pass.dispatch_workgroups(x, y, z);
+        1
     }
 }
 

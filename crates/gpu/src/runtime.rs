@@ -87,6 +87,8 @@ pub struct Runtime {
     /// still to be read.
     staging: [wgpu::Buffer; 2],
     next_staging: usize,
+    /// The dispatches the last batch's pass recorded, as the encoder counted them.
+    dispatches_recorded: usize,
     pub(crate) prepared: HashMap<usize, Prepared>,
     /// Reused host-side staging of raw pixels.
     pub(crate) upload: Vec<f32>,
@@ -141,6 +143,7 @@ impl Runtime {
             texels: None,
             staging: [0, 1].map(|_| ctx.readback_buffer("poses", 7 * capacity)),
             next_staging: 0,
+            dispatches_recorded: 0,
             cache: Pipelines::of(&ctx),
             pipelines: Vec::new(),
             picks: Picks::default(),
@@ -373,13 +376,15 @@ impl Runtime {
                 label: Some("thermalloc batch"),
                 timestamp_writes: None,
             });
+            let mut recorded = 0;
             for (i, (pipeline, bg)) in self.pipelines.iter().zip(&prepared.bind_groups).enumerate()
             {
                 if let Some(q) = timestamps {
                     pass.write_timestamp(q, i as u32);
                 }
-                pipeline.encode(&mut pass, bg, self.kernel(i).grid(batch));
+                recorded += pipeline.encode(&mut pass, bg, self.kernel(i).grid(batch));
             }
+            self.dispatches_recorded = recorded;
             if let Some(q) = timestamps {
                 pass.write_timestamp(q, self.graph.ops.len() as u32);
             }
@@ -450,6 +455,12 @@ impl Runtime {
 impl Runtime {
     /// Dispatches per batch: one per op, and one more per op that reads an operand through a
     /// texture (the copy into it).
+    /// The dispatches the last submitted batch recorded into its pass (0 before the first):
+    /// counted where they are encoded, apart from the graph's count in [`Runtime::dispatches`].
+    pub fn dispatches_recorded(&self) -> usize {
+        self.dispatches_recorded
+    }
+
     pub fn dispatches(&self) -> usize {
         let copies = (self.picks.kernels(&self.graph).enumerate())
             .filter(|&(i, k)| self.graph.texel_vec4s_per_image(i, k) > 0)

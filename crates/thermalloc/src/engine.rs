@@ -340,6 +340,15 @@ impl Engine {
         }
     }
 
+    /// The dispatches the last GPU batch recorded, counted where they were encoded (0 on the
+    /// CPU or before a batch): what [`Engine::dispatches_per_batch`] plans, counted apart.
+    pub fn dispatches_recorded(&self) -> usize {
+        match &self.runner {
+            Runner::Gpu(g) => g.dispatches_recorded(),
+            Runner::Cpu => 0,
+        }
+    }
+
     /// GPU dispatches per batch (0 on the CPU).
     pub fn dispatches_per_batch(&self) -> usize {
         match &self.runner {
