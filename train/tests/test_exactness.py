@@ -106,15 +106,21 @@ class Run:
                        for i, (h, w, s) in enumerate(sizes + extra)]
         raws = [read_frame(f) for f in self.frames]
 
-        def pytorch(dtype):
+        def pytorch(dtype, preprocessing=None):
+            """The network in `dtype` on frames preprocessed in `preprocessing` (the same unless
+            given), then cast."""
             m = load(weights).to(dtype).eval()
             with torch.no_grad():
-                pos, quat = m.poses(torch.stack([preprocess(r, cfg, dtype) for r in raws]))
+                frames = [preprocess(r, cfg, preprocessing or dtype).to(dtype) for r in raws]
+                pos, quat = m.poses(torch.stack(frames))
             return torch.cat([pos, quat], dim=1).double().numpy()
 
         self.want = pytorch(torch.float64)
         self.pytorch_f32 = pytorch(torch.float32)
         self.pytorch_f16 = pytorch(torch.float16)
+        # The f16 network on frames preprocessed in f32, as the engine preprocesses them: its
+        # input is not quantised to f16 before the network's first layer rounds it.
+        self.pytorch_f16_net = pytorch(torch.float16, torch.float32)
         env = {**os.environ, "THERMALLOC_TUNE": "off"}
         self.engine = {backend: engine_poses(binary, weights, self.frames, backend, env=env) for backend in ["cpu", "gpu"]}
         self.engine_f16 = engine_poses(binary, weights, self.frames, "gpu", ["--precision", "f16"], env=env)
@@ -167,16 +173,18 @@ NOISE_BAND = 2.0
 
 
 def test_engine_f32_is_as_close_to_float64_as_pytorch_f32_and_f16_closer_than_half(runs):
-    ratios = []
+    ratios, ratios_f16 = [], []
     for name in SYSTEMS:
         run = runs(name)
         # The f64 reference printed as f32: no f32 output can be closer than about this.
         floor = run.errors(run.engine["cpu"])
         engine, torch_f32 = run.errors(run.engine["gpu"]), run.errors(run.pytorch_f32)
         engine_f16, torch_f16 = run.errors(run.engine_f16), run.errors(run.pytorch_f16)
+        torch_f16_net = run.errors(run.pytorch_f16_net)
         print(f"{name}: f32 engine {engine[0]:.2e} / {engine[1]:.2e}, PyTorch {torch_f32[0]:.2e} / {torch_f32[1]:.2e}, "
               f"output {floor[0]:.2e} / {floor[1]:.2e}; f16 engine {engine_f16[0]:.2e} / {engine_f16[1]:.2e}, "
-              f"PyTorch .half() {torch_f16[0]:.2e} / {torch_f16[1]:.2e}")
+              f"PyTorch .half() {torch_f16[0]:.2e} / {torch_f16[1]:.2e}, "
+              f"on f32 preprocessing {torch_f16_net[0]:.2e} / {torch_f16_net[1]:.2e}")
         for i, what in enumerate(["position", "rotation"]):
             ratio = engine[i] / max(torch_f32[i], floor[i])
             ratios.append(ratio)
@@ -184,9 +192,18 @@ def test_engine_f32_is_as_close_to_float64_as_pytorch_f32_and_f16_closer_than_ha
             # f16 storage, f32 arithmetic: closer than PyTorch's .half(), which computes in f16.
             assert engine_f16[i] <= torch_f16[i], f"{name} f16 {what}: engine {engine_f16[i]:.2e}, " \
                                                   f"PyTorch .half() {torch_f16[i]:.2e}"
+            # Against PyTorch's f16 network given the same f32-preprocessed input the two store
+            # the same f16 activations, so which is ahead on one system is chance, as for f32.
+            ratio = engine_f16[i] / torch_f16_net[i]
+            ratios_f16.append(ratio)
+            assert ratio <= NOISE_BAND, f"{name} f16 {what}: engine {engine_f16[i]:.2e}, " \
+                                        f"PyTorch f16 on f32 preprocessing {torch_f16_net[i]:.2e}"
     mean = float(np.exp(np.mean(np.log(ratios))))
-    print(f"engine f32 error over PyTorch f32's, geometric mean over {len(ratios)}: {mean:.2f}")
+    mean_f16 = float(np.exp(np.mean(np.log(ratios_f16))))
+    print(f"engine f32 error over PyTorch f32's, geometric mean over {len(ratios)}: {mean:.2f}; "
+          f"f16 over PyTorch f16 on f32 preprocessing: {mean_f16:.2f}")
     assert mean <= 1.0, f"the engine's f32 error is {mean:.2f}× PyTorch f32's over every system"
+    assert mean_f16 <= 1.0, f"the engine's f16 error is {mean_f16:.2f}× PyTorch f16's over every system"
 
 
 class MapNet(torch.nn.Module):
