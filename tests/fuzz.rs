@@ -215,9 +215,10 @@ fn radiometric_seeds() -> &'static [Vec<u8>] {
     })
 }
 
-/// Inputs `fuzz/` found that broke a parser, each read again: an error naming the problem.
+/// What `fuzz/` found, each input in tests/fuzz-regressions read again: an error naming the
+/// problem, where the parser crashed, hung or allocated gigabytes.
 #[test]
-fn what_the_fuzzers_found_stays_fixed() {
+fn an_mcap_chunk_whose_compression_name_says_gigabytes_is_an_error() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz-regressions");
     // A chunk whose compression's name says it is 3.8 GB long: the mcap crate reserved that
     // much before reading it.
@@ -229,4 +230,27 @@ fn what_the_fuzzers_found_stays_fixed() {
         err.contains("its compression is 3844266533 bytes, but 4319 of the record are left"),
         "{err}"
     );
+}
+
+/// A ROS 1 bag whose header puts its index inside the header: the rosbag crate sliced its
+/// data backwards and panicked.
+#[test]
+fn a_ros1_bag_whose_index_is_inside_its_header_is_an_error() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz-regressions");
+    let path = dir.join("ros1-index-inside-header.bag");
+    let err = thermalloc::data::open(&[path], &thermalloc::OpenOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("inside the header itself"), "{err}");
+}
+
+/// An Image message of width 0 and height 2³²−1 (its first byte is the fuzz target's choice
+/// of wire and type): it walked four billion empty rows.
+#[test]
+fn an_image_message_of_no_width_is_refused_at_once() {
+    use thermalloc::data::bag::{decode_image_message, Wire};
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz-regressions");
+    let bytes = std::fs::read(dir.join("image-of-zero-width.msg")).unwrap();
+    let err = decode_image_message(&bytes[1..], Wire::Cdr, false, 1 << 20).unwrap_err();
+    assert!(err.contains("each side from 1 to 16384 pixels"), "{err}");
 }

@@ -157,6 +157,14 @@ pub(super) fn decode_image(
     let big_endian = f.u8()? != 0;
     let step = f.u32()? as usize;
     let pixels = f.bytes()?;
+    // Sizes first: an image of height 4·10⁹ and width 0 has no pixels to check against the
+    // budget, and would walk its rows for minutes (found by fuzz/).
+    let side = thermalloc_core::frame::MAX_FRAME_SIDE;
+    if !(1..=side).contains(&width) || !(1..=side).contains(&height) {
+        return Err(format!(
+            "a {width}×{height} image: each side from 1 to {side} pixels was expected"
+        ));
+    }
     if width.saturating_mul(height) > max_pixels {
         return Err(format!(
             "a {width}×{height} image is {} pixels, over the budget of {max_pixels} (max_pixels)",

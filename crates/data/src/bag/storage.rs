@@ -124,7 +124,7 @@ pub(super) fn read_contents(path: &Path) -> Result<Contents> {
         match storage_kind(&file) {
             Storage::Mcap => super::mcap_read::read_mcap(&at, &mut all)?,
             Storage::Sqlite => read_sqlite(&at, &mut all)?,
-            Storage::Ros1 => read_ros1(&at, &mut all)?,
+            Storage::Ros1 => guarded(&at, || read_ros1(&at, &mut all))?,
         }
     }
     for m in all.messages.iter_mut().filter(|m| m.wire == Wire::Cdr) {
@@ -173,7 +173,7 @@ pub(super) fn read_message(file: &Path, at: &Locator) -> Result<Vec<u8>> {
             })
             .map_err(sql)
         }
-        Locator::Ros1 { chunk, record } => {
+        Locator::Ros1 { chunk, record } => guarded(file, || {
             use rosbag::MessageRecord;
             let bag = open_ros1(file)?;
             let chunk_data = match ros1_chunks(&bag).nth(*chunk as usize) {
@@ -188,7 +188,7 @@ pub(super) fn read_message(file: &Path, at: &Locator) -> Result<Vec<u8>> {
                     "no message as record {record} of chunk {chunk}"
                 ))),
             }
-        }
+        }),
     }
 }
 
@@ -243,16 +243,20 @@ fn read_sqlite(file: &Path, all: &mut Contents) -> Result<()> {
     Ok(())
 }
 
-/// The `index_pos` field of a ROS 1 bag's header record: where its index begins.
-fn ros1_index_pos(head: &[u8]) -> Option<u64> {
-    let rest = head.strip_prefix(b"#ROSBAG V2.0\n")?;
+/// The `index_pos` field of a ROS 1 bag's header record (where its index begins), and where
+/// that record ends (where its chunks begin).
+fn ros1_index_pos(head: &[u8]) -> Option<(u64, u64)> {
+    let magic = b"#ROSBAG V2.0\n";
+    let rest = head.strip_prefix(magic)?;
     let header_len = u32::from_le_bytes(rest.get(..4)?.try_into().ok()?) as usize;
     let mut fields = rest.get(4..4 + header_len)?;
+    let data_len = u32::from_le_bytes(rest.get(4 + header_len..8 + header_len)?.try_into().ok()?);
+    let end = (magic.len() + 8 + header_len) as u64 + data_len as u64;
     while fields.len() >= 4 {
         let n = u32::from_le_bytes(fields[..4].try_into().ok()?) as usize;
         let field = fields.get(4..4 + n)?;
         if let Some(value) = field.strip_prefix(b"index_pos=") {
-            return Some(u64::from_le_bytes(value.get(..8)?.try_into().ok()?));
+            return Some((u64::from_le_bytes(value.get(..8)?.try_into().ok()?), end));
         }
         fields = &fields[4 + n..];
     }
@@ -268,6 +272,18 @@ fn ros1_chunks(
         Ok(rosbag::ChunkRecord::Chunk(c)) => Some(Ok(c)),
         Ok(rosbag::ChunkRecord::IndexData(_)) => None,
         Err(e) => Some(Err(e)),
+    })
+}
+
+/// Runs a reading of a ROS 1 bag through the `rosbag` crate, whose parser indexes slices by
+/// the file's offsets and lengths: where it panics on a malformed bag that the checks here
+/// did not catch, the bag's error, not the process's.
+fn guarded<T>(file: &Path, read: impl FnOnce() -> Result<T>) -> Result<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(read)).unwrap_or_else(|_| {
+        Err(bag_error(
+            file,
+            "a malformed ROS 1 bag: the rosbag crate's parser failed on it".into(),
+        ))
     })
 }
 
@@ -288,8 +304,8 @@ fn open_ros1(file: &Path) -> Result<rosbag::RosBag> {
     )
     .map_err(|e| Error::io(file, e))?;
     match ros1_index_pos(&head) {
-        Some(at) if at > 0 && at <= len => {}
-        Some(0) => {
+        Some((at, start)) if at >= start && at <= len => {}
+        Some((0, _)) => {
             return Err(bag_error(
                 file,
                 format!(
@@ -299,7 +315,16 @@ fn open_ros1(file: &Path) -> Result<rosbag::RosBag> {
                 ),
             ))
         }
-        Some(at) => {
+        Some((at, start)) if at < start => {
+            return Err(bag_error(
+                file,
+                format!(
+                    "not a whole ROS 1 bag: its header says its index is at byte offset {at}, \
+                     inside the header itself (which ends at {start})"
+                ),
+            ))
+        }
+        Some((at, _)) => {
             return Err(bag_error(
                 file,
                 format!(
