@@ -13,6 +13,10 @@ fuzz_target!(|data: &[u8]| {
     match (choice >> 1) % 5 {
         0 => drop(decode_image_message(message, wire, false, 1 << 20)),
         1 => drop(decode_image_message(message, wire, true, 1 << 20)),
-        k => drop(decode_pose_message(message, wire, POSE_TYPES[k as usize - 2])),
+        k => drop(decode_pose_message(
+            message,
+            wire,
+            POSE_TYPES[k as usize - 2],
+        )),
     }
 });
