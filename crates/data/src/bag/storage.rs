@@ -250,7 +250,9 @@ fn ros1_index_pos(head: &[u8]) -> Option<(u64, u64)> {
     let rest = head.strip_prefix(magic)?;
     let header_len = u32::from_le_bytes(rest.get(..4)?.try_into().ok()?) as usize;
     let mut fields = rest.get(4..4 + header_len)?;
-    let data_len = u32::from_le_bytes(rest.get(4 + header_len..8 + header_len)?.try_into().ok()?);
+    // The record's data (padding) may not be written yet in a bag never closed.
+    let data_len = (rest.get(4 + header_len..8 + header_len))
+        .map_or(0, |b| u32::from_le_bytes(b.try_into().expect("4 bytes")));
     let end = (magic.len() + 8 + header_len) as u64 + data_len as u64;
     while fields.len() >= 4 {
         let n = u32::from_le_bytes(fields[..4].try_into().ok()?) as usize;
