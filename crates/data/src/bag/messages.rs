@@ -269,8 +269,10 @@ pub(super) fn decode_compressed(
     Ok((stamp, frame))
 }
 
-/// A pose message (PoseStamped, PoseWithCovarianceStamped or Odometry), by its header stamp.
-pub(super) fn decode_pose(
+/// A serialised pose message of a type of `POSE_TYPES` (PoseStamped,
+/// PoseWithCovarianceStamped or Odometry; `kind` in the ROS 1 spelling) as its header stamp and
+/// pose; what is wrong with it, else.
+pub fn decode_pose_message(
     data: &[u8],
     wire: Wire,
     kind: &str,

@@ -14,13 +14,13 @@ mod rosbag2;
 mod storage;
 mod write;
 
-pub use messages::Wire;
+pub use messages::{decode_pose_message, Wire};
 pub use storage::Locator;
 pub use write::poses_mcap;
 
 use crate::frame::Frame;
 use crate::source::{indexed_name, FrameRef, Origin};
-use messages::{decode_compressed, decode_image, decode_pose, decode_stamp};
+use messages::{decode_compressed, decode_image, decode_stamp};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use storage::{read_contents, read_message, Contents};
@@ -237,16 +237,6 @@ pub fn decode_image_message(
         false => decode_image(data, wire, max_pixels),
     };
     decoded.map(|(_, frame)| frame)
-}
-
-/// A serialised pose message of a type of [`POSE_TYPES`] (`kind`, ROS 1 spelling) as its
-/// header stamp and pose; what is wrong with it, else.
-pub fn decode_pose_message(
-    data: &[u8],
-    wire: Wire,
-    kind: &str,
-) -> std::result::Result<(Stamp, thermalloc_core::pose::Pose), String> {
-    decode_pose(data, wire, kind)
 }
 
 /// Decodes one message of an image topic, reading only it.
