@@ -115,6 +115,21 @@ def systems_table(binary: str, work: Path, batch: int, frames: int) -> list[dict
     return rows
 
 
+def roofline_table(profile: dict) -> str:
+    """`bench --profile`'s kernels against the adapter's roofline, the slowest first."""
+    def roof(entry: dict) -> str:
+        f = entry.get("roofline_fraction")
+        return f"{100 * f:6.1f}%" if f is not None else "      -"
+
+    lines = [f"{'kernel':<22} {'ms':>9} {'share':>7} {'GFLOP/s':>10} {'GB/s':>9} {'FLOP/B':>8} {'roof':>7}"]
+    for k in profile["families"]:
+        lines.append(f"{k['kernel']:<22} {k['ms']:>9.3f} {100 * k['share']:>6.1f}% {k['gflops']:>10.2f} "
+                     f"{k['gbps']:>9.2f} {k['intensity']:>8.2f} {roof(k)}")
+    lines.append(f"{'all':<22} {profile['gpu_ms_total']:>9.3f} {100.0:>6.1f}% {profile['gflops']:>10.2f} "
+                 f"{profile['gbps']:>9.2f} {profile['intensity']:>8.2f} {roof(profile)}")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="the tiny config at batch 1 and 8")
@@ -156,7 +171,7 @@ def main() -> None:
                            frames_per_second=r["frames_per_second"],
                            ms_per_frame=r["ms_per_frame_median"],
                            gflop_per_frame=r["gflop_per_frame"], dispatches=r["dispatches"],
-                           variants=r["variants"])
+                           variants=r["variants"], peak_fraction=r.get("peak_fraction"))
             engine.append(row)
     profile = engine_bench(args.bin, weights, 8, 16, "f32", profile=True)
     gflop = next((r["gflop_per_frame"] for r in engine if "gflop_per_frame" in r), None)
@@ -185,14 +200,22 @@ def main() -> None:
         print(f"{r['system']:<44} {r['batch']:>5} {r['frames_per_second']:>10.1f} "
               f"{r['ms_per_frame']:>9.3f} {r.get('tflops_per_second', 0):>8.3f} "
               f"{ratio if ratio is not None else float('nan'):>8.2f}  {r['device']}")
+    peaks = profile.get("peaks")
+    if peaks:
+        f16 = peaks.get("fma_f16_gflops")
+        print(f"adapter peaks (thermalloc peaks): f32 multiply-add {peaks['fma_f32_gflops']:.1f} GFLOP/s, "
+              f"f16 {'%.1f GFLOP/s' % f16 if f16 else 'none'}, copy {peaks['copy_gbps']:.1f} GB/s, "
+              f"texture {peaks['texture_gbps']:.1f} GB/s, {peaks['dispatch_us']:.1f} µs a dispatch")
     if "profile" in profile and profile["profile"]:
         p = profile["profile"]
         print(f"profile (f32, batch {p['batch']}): {profile['dispatches']} dispatches, "
               f"{p['gpu_ms_total']:.2f} GPU ms per batch")
+        print(roofline_table(p))
     systems = [] if args.quick else systems_table(args.bin, work, 8, 128)
     report = {"quick": args.quick, "weights": weights.name, "gflop_per_frame": gflop,
               "adapter": adapter, "torch_device": device, "rows": rows,
-              "profile": profile.get("profile"), "dispatches": profile.get("dispatches"),
+              "profile": profile.get("profile"), "peaks": profile.get("peaks"),
+              "dispatches": profile.get("dispatches"),
               "systems": systems}
     out = os.environ.get("OUT")
     if out:

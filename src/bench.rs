@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use thermalloc::data::frame::synthetic_frame;
 use thermalloc::model::cost::flops_per_frame;
 use thermalloc::pose::metrics::median;
-use thermalloc::{Backend, Engine, Frame, Model, OpTiming, Result, Stream, StreamOptions};
+use thermalloc::{Backend, Engine, Frame, Model, OpTiming, Peaks, Result, Stream, StreamOptions};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -23,9 +23,13 @@ pub struct Args {
     engine: EngineArgs,
     #[command(flatten)]
     size: InputSize,
-    /// GPU time per op and per kernel, from timestamp queries.
+    /// GPU time per op and per kernel, from timestamp queries, with each one's FLOPs, bytes,
+    /// intensity and fraction of the adapter's roofline (`thermalloc peaks`).
     #[arg(long)]
     profile: bool,
+    /// With --profile: the roofline drawn to this PNG, each kernel a point.
+    #[arg(long, requires = "profile")]
+    plot: Option<PathBuf>,
     /// The figures as one JSON object on standard output.
     #[arg(long)]
     json: bool,
@@ -56,6 +60,9 @@ pub fn run(a: Args) -> Result<()> {
         return Ok(());
     }
     let report = measure(model, &a)?;
+    if let (Some(file), Some(profile), Some(peaks)) = (&a.plot, &report.profile, &report.peaks) {
+        crate::plot::plot_roofline(profile, peaks, file)?;
+    }
     if a.json {
         println!(
             "{}",
@@ -91,6 +98,52 @@ pub struct Streamed {
     pub gflops_per_second: f64,
 }
 
+/// Where an op or a kernel stands against the adapter's roofline.
+#[derive(Clone, Debug, Serialize)]
+pub struct Rates {
+    pub flops: u64,
+    /// Bytes its buffers hold for the batch, each element once, as the precision stores them.
+    pub bytes: u64,
+    pub gflops: f64,
+    pub gbps: f64,
+    /// FLOPs per byte moved.
+    pub intensity: f64,
+    /// Achieved GFLOP/s over the roofline at its intensity, min(peak FLOP/s, intensity × peak
+    /// bandwidth); for a kernel without FLOPs (copies, pooling), achieved GB/s over the peak
+    /// bandwidth. None without the adapter's peaks.
+    pub roofline_fraction: Option<f64>,
+}
+
+impl Rates {
+    fn of(flops: u64, bytes: u64, seconds: f64, peaks: Option<&Peaks>) -> Rates {
+        let rate = |x: u64| {
+            if seconds > 0.0 {
+                x as f64 / seconds * 1e-9
+            } else {
+                0.0
+            }
+        };
+        let (gflops, gbps) = (rate(flops), rate(bytes));
+        let intensity = if bytes > 0 {
+            flops as f64 / bytes as f64
+        } else {
+            0.0
+        };
+        let roofline_fraction = peaks.map(|p| match flops {
+            0 => gbps / p.copy_gbps,
+            _ => gflops / p.roofline_gflops(intensity),
+        });
+        Rates {
+            flops,
+            bytes,
+            gflops,
+            gbps,
+            intensity,
+            roofline_fraction,
+        }
+    }
+}
+
 /// GPU time of one kernel (entry point) over its ops.
 #[derive(Clone, Debug, Serialize)]
 pub struct FamilyTime {
@@ -98,8 +151,8 @@ pub struct FamilyTime {
     pub kernel: String,
     pub ms: f64,
     pub share: f64,
-    pub gflops_per_second: f64,
-    pub gb_per_second: f64,
+    #[serde(flatten)]
+    pub rates: Rates,
     pub ops: usize,
 }
 
@@ -110,16 +163,17 @@ pub struct OpTime {
     pub variant: String,
     pub ms: f64,
     pub share: f64,
-    pub gflops_per_second: f64,
-    pub gb_per_second: f64,
-    /// Bytes its buffers hold for the batch, each element once, as the precision stores them.
-    pub bytes: u64,
+    #[serde(flatten)]
+    pub rates: Rates,
 }
 
 #[derive(Clone, Debug, Serialize)]
 pub struct Profile {
     pub batch: usize,
     pub gpu_ms_total: f64,
+    /// The whole batch against the roofline at the model's own intensity.
+    #[serde(flatten)]
+    pub rates: Rates,
     pub families: Vec<FamilyTime>,
     pub ops: Vec<OpTime>,
 }
@@ -150,6 +204,12 @@ pub struct BenchReport {
     pub ms_per_frame_median: f64,
     pub ms_per_frame_p90: f64,
     pub gflops_per_second: f64,
+    /// The adapter's peaks (`thermalloc peaks`, kept in the cache folder); None on the CPU.
+    pub peaks: Option<Peaks>,
+    /// Why there are no peaks on a GPU, where they could not be measured.
+    pub peaks_note: Option<String>,
+    /// `gflops_per_second` over the adapter's f32 multiply-add peak.
+    pub peak_fraction: Option<f64>,
     /// How the variants were picked: "off" (the fixed policy), "cached" or "full".
     pub tuning: String,
     /// Every pick came from the timing cache.
@@ -322,44 +382,31 @@ fn timing(calls: &[Call], gflop: f64) -> Timing {
     }
 }
 
-fn summarise(timings: &[OpTiming], batch: usize) -> Profile {
+fn summarise(timings: &[OpTiming], batch: usize, peaks: Option<&Peaks>) -> Profile {
     let total: f64 = timings.iter().map(|t| t.seconds).sum();
-    let rate = |x: u64, s: f64| if s > 0.0 { x as f64 / s * 1e-9 } else { 0.0 };
-    let mut families: Vec<FamilyTime> = Vec::new();
+    // (family, kernel, seconds, FLOPs, bytes, ops) per kernel, in first-seen order.
+    let mut kernels: Vec<(&str, &str, f64, u64, u64, usize)> = Vec::new();
     for t in timings {
-        match families.iter_mut().find(|f| f.kernel == t.kernel) {
-            Some(f) => {
-                f.ms += t.seconds * 1e3;
-                f.gflops_per_second += t.flops as f64;
-                f.gb_per_second += t.bytes as f64;
-                f.ops += 1;
+        match kernels.iter_mut().find(|k| k.1 == t.kernel) {
+            Some(k) => {
+                k.2 += t.seconds;
+                k.3 += t.flops;
+                k.4 += t.bytes;
+                k.5 += 1;
             }
-            None => families.push(FamilyTime {
-                family: t.family.to_string(),
-                kernel: t.kernel.to_string(),
-                ms: t.seconds * 1e3,
-                share: 0.0,
-                gflops_per_second: t.flops as f64,
-                gb_per_second: t.bytes as f64,
-                ops: 1,
-            }),
+            None => kernels.push((t.family, t.kernel, t.seconds, t.flops, t.bytes, 1)),
         }
     }
-    for f in &mut families {
-        // Accumulated as FLOPs and bytes above; rates now.
-        let s = f.ms * 1e-3;
-        f.gflops_per_second = if s > 0.0 {
-            f.gflops_per_second / s * 1e-9
-        } else {
-            0.0
-        };
-        f.gb_per_second = if s > 0.0 {
-            f.gb_per_second / s * 1e-9
-        } else {
-            0.0
-        };
-        f.share = f.ms * 1e-3 / total;
-    }
+    let mut families: Vec<FamilyTime> = (kernels.into_iter())
+        .map(|(family, kernel, seconds, flops, bytes, ops)| FamilyTime {
+            family: family.to_string(),
+            kernel: kernel.to_string(),
+            ms: seconds * 1e3,
+            share: seconds / total,
+            rates: Rates::of(flops, bytes, seconds, peaks),
+            ops,
+        })
+        .collect();
     families.sort_by(|a, b| b.ms.total_cmp(&a.ms));
     let mut ops: Vec<OpTime> = timings
         .iter()
@@ -369,15 +416,16 @@ fn summarise(timings: &[OpTiming], batch: usize) -> Profile {
             variant: t.variant.to_string(),
             ms: t.seconds * 1e3,
             share: t.seconds / total,
-            gflops_per_second: rate(t.flops, t.seconds),
-            gb_per_second: rate(t.bytes, t.seconds),
-            bytes: t.bytes,
+            rates: Rates::of(t.flops, t.bytes, t.seconds, peaks),
         })
         .collect();
     ops.sort_by(|a, b| b.ms.total_cmp(&a.ms));
+    let flops = timings.iter().map(|t| t.flops).sum();
+    let bytes = timings.iter().map(|t| t.bytes).sum();
     Profile {
         batch,
         gpu_ms_total: total * 1e3,
+        rates: Rates::of(flops, bytes, total, peaks),
         families,
         ops,
     }
@@ -422,6 +470,7 @@ fn measure(model: Model, a: &Args) -> Result<BenchReport> {
         rotating.push(time_call(|| engine.infer(&frames))?);
     }
     let (mut same_inputs, mut streamed, mut profile, mut profile_note) = (None, None, None, None);
+    let (mut peaks, mut peaks_note) = (None, None);
     if gpu {
         let mut same = Vec::new();
         for _ in 0..batches {
@@ -438,9 +487,15 @@ fn measure(model: Model, a: &Args) -> Result<BenchReport> {
             ms_per_frame: seconds * 1e3 / stream.len() as f64,
             gflops_per_second: gflop * stream.len() as f64 / seconds,
         });
+        // After the timed runs, so that measuring them (seconds, the first time) does not
+        // disturb those.
+        match engine.peaks() {
+            Ok(p) => peaks = Some(p),
+            Err(e) => peaks_note = Some(e.to_string()),
+        }
         if a.profile {
             match engine.profile(&batch_of(0)) {
-                Ok(t) => profile = Some(summarise(&t, batch)),
+                Ok(t) => profile = Some(summarise(&t, batch, peaks.as_ref())),
                 Err(e) => profile_note = Some(e.to_string()),
             }
         }
@@ -463,6 +518,11 @@ fn measure(model: Model, a: &Args) -> Result<BenchReport> {
         ms_per_frame_median: t.ms_per_frame_median,
         ms_per_frame_p90: t.ms_per_frame_p90,
         gflops_per_second: t.gflops_per_second,
+        peak_fraction: peaks
+            .as_ref()
+            .map(|p| t.gflops_per_second / p.fma_f32_gflops),
+        peaks,
+        peaks_note,
         tuning: report_tuning.0,
         tuned_from_cache: report_tuning.1,
         variants,
@@ -521,25 +581,59 @@ pub fn render(r: &BenchReport) -> String {
         )
         .unwrap();
     }
+    match (&r.peaks, r.peak_fraction) {
+        (Some(p), Some(fraction)) => writeln!(
+            s,
+            "{:.1} % of the adapter's f32 multiply-add peak ({:.1} GFLOP/s; copy {:.1} GB/s, \
+             {:.1} µs a dispatch: `thermalloc peaks`)",
+            100.0 * fraction,
+            p.fma_f32_gflops,
+            p.copy_gbps,
+            p.dispatch_us
+        )
+        .unwrap(),
+        _ => {
+            if let Some(note) = &r.peaks_note {
+                writeln!(s, "peaks: {note}").unwrap();
+            }
+        }
+    }
     if let Some(note) = &r.profile_note {
         writeln!(s, "profile: {note}").unwrap();
     }
     if let Some(p) = &r.profile {
+        let roof = |r: &Rates| match r.roofline_fraction {
+            Some(f) => format!("{:>6.1}%", 100.0 * f),
+            None => "      -".to_string(),
+        };
         writeln!(
             s,
-            "\nGPU time per kernel, batch {} ({:.2} ms in all):",
-            p.batch, p.gpu_ms_total
+            "\nGPU time per kernel, batch {} ({:.2} ms in all, {:.2} GFLOP/s, {:.2} GB/s, {} of \
+             the roofline):",
+            p.batch,
+            p.gpu_ms_total,
+            p.rates.gflops,
+            p.rates.gbps,
+            roof(&p.rates).trim()
+        )
+        .unwrap();
+        writeln!(
+            s,
+            "  {:<18} {:>9} {:>7}  {:>10} {:>9} {:>8} {:>7}  ops",
+            "kernel", "ms", "share", "GFLOP/s", "GB/s", "FLOP/B", "roof"
         )
         .unwrap();
         for f in &p.families {
             writeln!(
                 s,
-                "  {:<18} {:>9.3} ms {:>6.1}%  {:>8.2} GFLOP/s {:>8.2} GB/s  ({} ops)",
+                "  {:<18} {:>9.3} {:>6.1}%  {:>10.2} {:>9.2} {:>8.2} {}  {}",
                 f.kernel,
                 f.ms,
                 100.0 * f.share,
-                f.gflops_per_second,
-                f.gb_per_second,
+                f.rates.gflops,
+                f.rates.gbps,
+                f.rates.intensity,
+                roof(&f.rates),
                 f.ops
             )
             .unwrap();
@@ -548,14 +642,16 @@ pub fn render(r: &BenchReport) -> String {
         for o in &p.ops {
             writeln!(
                 s,
-                "  {:<26} {:<14} {:<20} {:>9.3} ms {:>6.1}%  {:>8.2} GFLOP/s {:>8.2} GB/s",
+                "  {:<26} {:<14} {:<20} {:>9.3} ms {:>6.1}%  {:>8.2} GFLOP/s {:>8.2} GB/s {:>7.2} FLOP/B {}",
                 o.op,
                 o.family,
                 o.variant,
                 o.ms,
                 100.0 * o.share,
-                o.gflops_per_second,
-                o.gb_per_second
+                o.rates.gflops,
+                o.rates.gbps,
+                o.rates.intensity,
+                roof(&o.rates)
             )
             .unwrap();
         }

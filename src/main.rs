@@ -10,6 +10,7 @@ mod frames;
 mod infer;
 mod info;
 mod input_size;
+mod peaks;
 mod plot;
 mod preprocess;
 mod stream;
@@ -59,6 +60,9 @@ enum Command {
     Fixtures(fixtures::Args),
     /// Time every kernel variant of the model's graph on this adapter and fill the timing cache.
     Tune(tune::Args),
+    /// The adapter's own peaks, measured: multiply-add GFLOP/s (f32, f16), buffer and texture
+    /// GB/s, µs per dispatch; kept per adapter in the cache folder.
+    Peaks(peaks::Args),
 }
 
 /// The library reports through `log`; the command line prints its crates' messages on stderr
@@ -94,6 +98,7 @@ fn main() -> ExitCode {
         Command::Frames(a) => frames::run(a),
         Command::Tune(a) => tune::run(a),
         Command::Stream(a) => stream::run(a),
+        Command::Peaks(a) => peaks::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -190,6 +190,19 @@ const GPU_MODULES: &[(&str, &[&str])] = &[
         ],
     ),
     ("lowering/", &["graph", "kernels"]),
+    // The microbenchmarks run their kernels as a runtime would and keep their figures under
+    // the timing cache's identity; nothing of the graph.
+    (
+        "peaks.rs",
+        &[
+            "context",
+            "kernels",
+            "pipeline",
+            "precision",
+            "texels",
+            "tuning",
+        ],
+    ),
 ];
 
 #[test]

@@ -24,6 +24,7 @@ mod kernels;
 mod layout;
 mod loader;
 mod model;
+mod peaks;
 mod shaders;
 mod soak;
 mod sources;

@@ -4,7 +4,7 @@
 //! kernel each op runs ([`picks`]), the runtime that runs batches ([`runtime`], [`profile`]),
 //! the tuner that times each op's variants on the adapter ([`tuning`]), the texture of the
 //! kernels that read an operand through one ([`texels`]), and the stages from a model to a
-//! runtime ([`build`]).
+//! runtime ([`build`]); and the adapter's own peaks, measured ([`peaks`]).
 
 pub mod build;
 pub mod context;
@@ -12,6 +12,7 @@ pub mod graph;
 pub mod kernels;
 pub mod lowering;
 pub mod memory;
+pub mod peaks;
 pub mod picks;
 pub mod pipeline;
 pub mod precision;
@@ -23,6 +24,7 @@ pub mod trials;
 pub mod tuning;
 
 pub use context::GpuContext;
+pub use peaks::Peaks;
 pub use precision::Precision;
 pub use profile::OpTiming;
 pub use runtime::Runtime;

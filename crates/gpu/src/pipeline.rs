@@ -201,6 +201,17 @@ impl Pipeline {
         copied + self.dispatch(pass, &bound.group, grid)
     }
 
+    /// Dispatches it without the copy into its texture, which reads as the last copy left it:
+    /// the peaks' repeated texture loads.
+    pub fn encode_without_copy(
+        &self,
+        pass: &mut wgpu::ComputePass<'_>,
+        bound: &Bound,
+        grid: Grid,
+    ) -> usize {
+        self.dispatch(pass, &bound.group, grid)
+    }
+
     /// Records one dispatch: 1.
     fn dispatch(
         &self,

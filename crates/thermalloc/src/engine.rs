@@ -20,6 +20,7 @@ use thermalloc_gpu::{GpuContext, Runtime};
 
 use crate::data::FrameRef;
 pub use thermalloc_gpu::memory::MemoryFigures;
+pub use thermalloc_gpu::peaks::{self, Peaks};
 pub use thermalloc_gpu::tuning::{PickSource, TuneMode, TuneRecord, TuneReport, TuningOptions};
 pub use thermalloc_gpu::OpTiming;
 pub use thermalloc_gpu::Precision;
@@ -197,6 +198,8 @@ pub struct Engine {
     max_pixels: usize,
     /// What tuning measured when the GPU engine was built.
     tuning: Option<TuneReport>,
+    /// Where the timing cache and the adapter's peaks are kept.
+    cache_dir: Option<PathBuf>,
 }
 
 /// An adapter as `info` reports it.
@@ -217,6 +220,14 @@ pub fn probe_adapter(options: &EngineOptions) -> Result<AdapterReport> {
         limits: ctx.limits.clone(),
         policy: VariantPolicy::for_adapter(&ctx, &options.variants)?,
     })
+}
+
+/// The peaks of the adapter an engine built with `options` would take: kept in the options'
+/// cache folder (measured there the first time, a few seconds on llvmpipe), or measured again
+/// with `fresh`.
+pub fn adapter_peaks(options: &EngineOptions, fresh: bool) -> Result<Peaks> {
+    let ctx = GpuContext::shared(&options.device_request())?;
+    peaks::cached_or_measured(&ctx, options.tuning.cache_dir.as_deref(), fresh)
 }
 
 /// Every adapter of this machine, numbered as [`EngineOptions::adapter_index`] counts them.
@@ -281,6 +292,7 @@ impl Engine {
             max_batch: options.max_batch.max(1),
             max_pixels: options.max_pixels,
             tuning: tuned,
+            cache_dir: options.tuning.cache_dir.clone(),
         })
     }
 
@@ -418,6 +430,17 @@ impl Engine {
             Runner::Gpu(g) => g.rerun(),
             Runner::Cpu => Err(Error::Invalid(
                 "the CPU reference keeps no uploaded batch to rerun".into(),
+            )),
+        }
+    }
+
+    /// The peaks of the engine's adapter, kept in its cache folder ([`adapter_peaks`]); the CPU
+    /// reference has none.
+    pub fn peaks(&self) -> Result<Peaks> {
+        match &self.runner {
+            Runner::Gpu(g) => peaks::cached_or_measured(&g.ctx, self.cache_dir.as_deref(), false),
+            Runner::Cpu => Err(Error::Invalid(
+                "the CPU reference has no adapter peaks".into(),
             )),
         }
     }

@@ -16,8 +16,8 @@ pub use thermalloc_data as data;
 pub use data::frame::{Frame, FrameFile};
 pub use data::{FrameRef, OpenOptions};
 pub use engine::{
-    default_cache_dir, list_adapters, memory_figures, probe_adapter, sharpened_8bit,
-    AdapterListing, AdapterReport, Backend, Engine, EngineOptions, MemoryFigures, OpTiming,
+    adapter_peaks, default_cache_dir, list_adapters, memory_figures, probe_adapter, sharpened_8bit,
+    AdapterListing, AdapterReport, Backend, Engine, EngineOptions, MemoryFigures, OpTiming, Peaks,
     PickSource, Precision, TuneMode, TuneRecord, TuneReport, TuningOptions, VariantOverrides,
 };
 pub use error::{Error, Result};

@@ -13,6 +13,7 @@ pub mod gemm;
 pub mod layernorm;
 pub mod maxpool;
 pub mod patches;
+pub mod peaks;
 pub mod pooling;
 pub mod pose;
 pub mod preprocess;
@@ -177,6 +178,7 @@ pub fn catalogue() -> Vec<Interface> {
         layernorm::catalogue(),
         maxpool::catalogue(),
         patches::catalogue(),
+        peaks::catalogue(),
         pooling::catalogue(),
         pose::catalogue(),
         preprocess::catalogue(),

@@ -57,11 +57,16 @@ impl Identity {
     /// The file of this adapter in `dir`: named by the adapter alone, so that a file of an older
     /// driver, wgpu, crate or shader set is found, seen to be stale and replaced.
     pub fn file(&self, dir: &Path) -> PathBuf {
+        self.file_of("tuning", dir)
+    }
+
+    /// The file named `kind-<adapter hash>.json` in `dir` ("tuning", "peaks").
+    pub fn file_of(&self, kind: &str, dir: &Path) -> PathBuf {
         let adapter = format!(
             "{}|{}|{}|{}",
             self.adapter, self.vendor, self.device, self.backend
         );
-        dir.join(format!("tuning-{:016x}.json", fnv1a(adapter.as_bytes())))
+        dir.join(format!("{kind}-{:016x}.json", fnv1a(adapter.as_bytes())))
     }
 }
 
