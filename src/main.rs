@@ -13,6 +13,7 @@ mod input_size;
 mod peaks;
 mod plot;
 mod preprocess;
+mod profile;
 mod stream;
 mod synth;
 mod tune;

@@ -1,7 +1,7 @@
 //! The top-down trajectory plot of `eval` and `demo`, and the roofline of `bench --profile`.
 
-use crate::bench::{Profile, Rates};
 use crate::eval::{FrameResult, Report};
+use crate::profile::{Profile, Rates};
 use std::path::Path;
 use thermalloc::{Error, Peaks, Pose, Result};
 

@@ -185,7 +185,7 @@ fn bench_json_counts_what_it_ran_and_its_times_hold_against_other_clocks() {
     );
     assert_eq!((num(&v, "height"), num(&v, "width")), (64.0, 96.0));
     // tests/info.rs counts the tiny config's FLOPs by hand: 95,972,192.
-    assert_eq!(num(&v, "gflop_per_frame"), 95_972_192e-9);
+    assert_eq!((num(&v, "gflop_per_frame") * 1e9).round(), 95_972_192.0);
     assert_timings_hold(&v, wall, 2);
     assert_eq!(v["streamed"]["frames"], 4);
     let ops = v["profile"]["ops"].as_array().unwrap();
