@@ -90,6 +90,38 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
     if report.from_cache {
         println!("every pick came from the cache: nothing was timed");
     }
+    match &report.whole_model {
+        Some(w) if w.out_of_budget => {
+            println!("whole model: not compared within the budget; the fixed policy runs")
+        }
+        Some(w) if w.from_cache => println!(
+            "whole model: {} (the timing cache's verdict; {:.2}× the fixed policy's speed)",
+            if w.tuned_kept {
+                "the tuned picks run"
+            } else {
+                "the fixed policy runs"
+            },
+            w.gain
+        ),
+        Some(w) => {
+            let ((t0, t1), (f0, f1)) = w.spread();
+            println!(
+                "whole model, {} runs each, alternating: tuned {:.1}–{:.1} ms, fixed policy \
+                 {:.1}–{:.1} ms a batch: {:.2}× end to end; {}",
+                w.tuned_seconds.len(),
+                t0 * 1e3,
+                t1 * 1e3,
+                f0 * 1e3,
+                f1 * 1e3,
+                w.gain,
+                match w.tuned_kept {
+                    true => "the tuned picks run (every run faster)",
+                    false => "the fixed policy runs (the tuned picks did not beat it every run)",
+                }
+            );
+        }
+        None => println!("whole model: every pick is the fixed policy's"),
+    }
     match &report.cache_file {
         Some(f) => println!("timing cache: {}", f.display()),
         None => println!("timing cache: none (set THERMALLOC_CACHE_DIR or HOME)"),

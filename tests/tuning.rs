@@ -331,6 +331,84 @@ fn tuning_picks_kernels_without_changing_the_lowered_graph() {
     assert_poses_close("tuned runtime", &poses, &reference(), 1e-4);
 }
 
+/// The tuned picks run only where, as a whole model, every run of theirs beat every run of the
+/// fixed policy's (`tuning::whole`'s unit tests hold the rule against a noisy fake timer): the
+/// report says which and with what spread, the engine runs that, and a later build takes the
+/// verdict from the cache without running either.
+#[test]
+fn tuned_picks_run_only_where_they_beat_the_fixed_policy_as_a_whole_model() {
+    use thermalloc_gpu::tuning::whole::MIN_ROUNDS;
+    let dir = temp_dir("tune-whole");
+    let build = |mode| {
+        let mut options = tuning(mode, &dir);
+        // The fixed policy's GEMM timed as if 1000× slower: the tuner picks others, so the
+        // picks differ from the fixed policy's and the whole models are compared.
+        options.slow_variant = Some("gemm/subgroup".into());
+        let options = EngineOptions {
+            tuning: options,
+            max_batch: BATCH,
+            ..Default::default()
+        };
+        Engine::from_model(random_model(&tiny_config(), TINY_SEED), &options).unwrap()
+    };
+    let ran = |e: &Engine| -> Vec<String> {
+        (e.variants().into_iter())
+            .map(|(op, family, variant)| format!("{op} {family}/{variant}"))
+            .collect()
+    };
+    let fixed = {
+        let options = EngineOptions {
+            tuning: tuning(TuneMode::Off, &dir),
+            max_batch: BATCH,
+            ..Default::default()
+        };
+        ran(&Engine::from_model(random_model(&tiny_config(), TINY_SEED), &options).unwrap())
+    };
+    let first = build(TuneMode::Full);
+    let report = first.tuning_report().unwrap();
+    let tuned: Vec<String> = fixed
+        .iter()
+        .map(|line| {
+            let op = line.split(' ').next().unwrap();
+            match report.records.iter().find(|r| r.op == op) {
+                Some(r) => format!("{op} {}/{}", r.family, r.pick),
+                None => line.clone(),
+            }
+        })
+        .collect();
+    assert_ne!(tuned, fixed, "the slowed GEMM was picked anyway");
+    let whole = report
+        .whole_model
+        .clone()
+        .expect("the whole models compared");
+    assert!(!whole.from_cache);
+    let runs = whole.tuned_seconds.len();
+    assert!(
+        runs >= MIN_ROUNDS && whole.fixed_seconds.len() == runs,
+        "{whole:?}"
+    );
+    let ((_, slowest_tuned), (fastest_fixed, _)) = whole.spread();
+    assert_eq!(whole.tuned_kept, slowest_tuned < fastest_fixed, "{whole:?}");
+    let want = if whole.tuned_kept { &tuned } else { &fixed };
+    assert_eq!(&ran(&first), want);
+    let poses = build(TuneMode::Cached).infer(&frames()).unwrap();
+    assert_poses_close("the verdict's engine", &poses, &reference(), 1e-4);
+    let again = build(TuneMode::Cached);
+    let verdict = again.tuning_report().unwrap().whole_model.clone().unwrap();
+    assert!(
+        verdict.from_cache && verdict.tuned_seconds.is_empty(),
+        "{verdict:?}"
+    );
+    assert_eq!(verdict.tuned_kept, whole.tuned_kept);
+    assert_eq!(&ran(&again), want);
+    eprintln!(
+        "whole model: {:?} against {:?}: {}",
+        whole.tuned_seconds,
+        whole.fixed_seconds,
+        if whole.tuned_kept { "tuned" } else { "fixed" }
+    );
+}
+
 /// A variant forced by the environment is what runs with tuning on too: the tuner leaves that
 /// family alone (before, it timed every GEMM and ran its picks over `THERMALLOC_GEMM`).
 #[test]

@@ -3,7 +3,7 @@
 //! `plan` (liveness, slots, the batch that fits) → `select` (each op's kernel: the fixed
 //! policy's, then the timing cache's, [`Picks`]) → `allocate` (buffers and pipelines, the
 //! runtime) → `measure` (what the cache lacked, timed on that runtime, returned as picks it then
-//! runs).
+//! runs if, as a whole model, they beat the fixed policy).
 
 use crate::context::GpuContext;
 use crate::graph::{Plan, TensorId};
@@ -14,10 +14,12 @@ use crate::picks::Picks;
 use crate::precision::Precision;
 use crate::runtime::{Planned, Runtime};
 use crate::texels::Texels;
-use crate::trials::RuntimeTrials;
+use crate::trials::{RuntimeTrials, WholeModelTrials};
 use crate::tuning::cache::Identity;
-use crate::tuning::{self, AdapterFacts, TuneMode, TuneReport, TuningOptions};
+use crate::tuning::whole::{self, WholeModel};
+use crate::tuning::{self, AdapterFacts, TuneMode, TuneReport, TuningOptions, VariantTime};
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 use thermalloc_core::error::{Error, Result};
 use thermalloc_core::frame::synthetic_frame;
 use thermalloc_core::model::Model;
@@ -115,14 +117,88 @@ impl Runtime {
                 let mut trials = RuntimeTrials::new(&engine, tuner.ops_to_measure());
                 tuner.measure(&mut trials, current, tuning)?
             };
-            let (picks, measured) = measured;
+            let (picks, mut measured) = measured;
+            let differ = picks.differ_from_fixed(&engine.graph);
             engine.adopt(picks)?;
+            if differ {
+                measured.whole_model = whole_model(&mut engine, &adapter, &measured, tuning)?;
+            }
             report = Some(measured);
         }
         engine.ctx.save_driver_cache()?;
         engine.ctx.check()?;
         Ok((engine, report))
     }
+}
+
+/// Stage `measure`'s last step: the runtime, on its tuned picks, compared as a whole model
+/// with the fixed policy (or the timing cache's verdict on those picks taken), and left on the
+/// faster. None where the fixed policy is no baseline: a variant of it disagreed with its
+/// family's reference on this adapter, and the tuned picks replace it.
+fn whole_model(
+    engine: &mut Runtime,
+    adapter: &AdapterFacts,
+    report: &TuneReport,
+    tuning: &TuningOptions,
+) -> Result<Option<WholeModel>> {
+    let graph = &engine.graph;
+    let policy_disagreed = report.records.iter().any(|r| {
+        let policy = (graph.ops.iter().find(|o| o.label == r.op)).map(|o| o.kernel.variant());
+        let agreed = |v: &&VariantTime| Some(v.variant.as_str()) == policy && v.seconds.is_some();
+        !r.times.is_empty() && !r.times.iter().any(|v| agreed(&v))
+    });
+    if policy_disagreed {
+        log::warn!(
+            "a kernel of the fixed policy disagreed with its family's reference on {}, or was \
+             no candidate: the tuned picks run, not compared with the fixed policy",
+            engine.ctx.adapter_name()
+        );
+        return Ok(None);
+    }
+    let key = whole::key(report);
+    let spent = Duration::from_secs_f64(report.seconds);
+    let started = Instant::now()
+        .checked_sub(spent)
+        .unwrap_or_else(Instant::now);
+    let deadline = whole::deadline(started, tuning.budget);
+    if let Some(verdict) = whole::cached(tuning, &adapter.identity, &key, deadline) {
+        if !verdict.tuned_kept {
+            engine.adopt(Picks::fixed(&engine.graph))?;
+        }
+        return Ok(Some(verdict));
+    }
+    let verdict = compare_whole_models(engine, deadline)?;
+    whole::keep(tuning, &adapter.identity, &key, &verdict)?;
+    Ok(Some(verdict))
+}
+
+/// The whole-model comparison run on the runtime, which it leaves on the winner.
+fn compare_whole_models(engine: &mut Runtime, deadline: Option<Instant>) -> Result<WholeModel> {
+    // A batch to rerun: the trials ran one only where they measured something.
+    let c = engine.config().clone();
+    let frames: Vec<_> = (0..engine.capacity)
+        .map(|i| synthetic_frame(c.input_width, c.input_height, true, 7000 + i as u64))
+        .collect();
+    engine.infer(&frames)?;
+    let mut runs = WholeModelTrials::new(engine);
+    let verdict = whole::compare(&mut runs, deadline)?;
+    runs.finish(verdict.tuned_kept)?;
+    let ((t0, t1), (f0, f1)) = verdict.spread();
+    let outcome = match (verdict.out_of_budget, verdict.tuned_kept) {
+        (true, _) => "past the budget: the fixed policy runs (`thermalloc tune` compares them)",
+        (false, true) => "the tuned picks run",
+        (false, false) => "the fixed policy runs",
+    };
+    log::info!(
+        "the tuned kernels against the fixed policy, whole model: {:.1}–{:.1} ms against \
+         {:.1}–{:.1} ms a batch ({} runs each): {outcome}",
+        t0 * 1e3,
+        t1 * 1e3,
+        f0 * 1e3,
+        f1 * 1e3,
+        verdict.tuned_seconds.len(),
+    );
+    Ok(verdict)
 }
 
 /// The memory of the graph `policy` lowers the model to, planned as an engine plans it: the

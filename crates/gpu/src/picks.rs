@@ -32,6 +32,14 @@ impl Picks {
         }
     }
 
+    /// Whether some op runs another variant than its lowering's.
+    pub fn differ_from_fixed(&self, graph: &Graph) -> bool {
+        (self.chosen.iter().zip(&graph.ops)).any(|(c, op)| {
+            c.as_ref()
+                .is_some_and(|k| k.variant() != op.kernel.variant())
+        })
+    }
+
     /// Every op's kernel, in graph order.
     pub fn kernels<'a>(&'a self, graph: &'a Graph) -> impl Iterator<Item = &'a dyn KernelOp> {
         (0..graph.ops.len()).map(move |i| self.kernel(graph, i))

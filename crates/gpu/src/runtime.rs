@@ -355,12 +355,16 @@ impl Runtime {
         self.ctx
             .queue
             .write_buffer(&self.io.raw, 0, bytemuck::cast_slice(&self.upload));
-        let b = frames.len();
+        self.ensure_prepared(frames.len());
+        Ok(())
+    }
+
+    /// The bind groups and uniforms of a batch of `b` frames, made once per picks.
+    fn ensure_prepared(&mut self, b: usize) {
         if !self.prepared.contains_key(&b) {
             let p = self.prepare(b);
             self.prepared.insert(b, p);
         }
-        Ok(())
     }
 
     /// Encodes the whole graph for the uploaded batch as one compute pass and submits it, with
@@ -431,6 +435,8 @@ impl Runtime {
         if self.infos.is_empty() {
             return Err(Error::Invalid("rerun before any batch was run".into()));
         }
+        // Picks adopted since the upload (the tuner's whole-model runs) bind anew.
+        self.ensure_prepared(self.infos.len());
         let submitted = self.submit(None);
         self.read_poses(submitted)
     }

@@ -1,15 +1,18 @@
-//! The runtime's side of tuning: [`TrialRunner`] on a runtime's own buffers. A candidate reads
+//! The runtime's side of tuning: [`TrialRunner`] on a runtime's own buffers (a candidate reads
 //! the op's real inputs and weights and writes a scratch buffer in place of the op's output, so
-//! trying one changes nothing the runtime runs.
+//! trying one changes nothing the runtime runs), and [`WholeModelRuns`], the whole batch rerun
+//! with the tuned picks or the fixed policy's.
 
 use crate::context::GpuContext;
 use crate::graph::Arg;
 use crate::kernels::texels::texel_input;
 use crate::kernels::{Batch, KernelOp};
+use crate::picks::Picks;
 use crate::pipeline::{Bound, Pipeline};
 use crate::runtime::Runtime;
 use crate::spec::Grid;
 use crate::texels::Texels;
+use crate::tuning::whole::WholeModelRuns;
 use crate::tuning::TrialRunner;
 use std::sync::Arc;
 use std::time::Instant;
@@ -170,4 +173,56 @@ fn time_dispatch(
     };
     seconds.sort_by(f64::total_cmp);
     Ok(seconds[runs / 2])
+}
+
+/// [`WholeModelRuns`] on a runtime: its uploaded batch rerun with the tuned picks or the fixed
+/// policy's, each run after the picks are adopted (each side pays the rebinding alike).
+pub(crate) struct WholeModelTrials<'a> {
+    runtime: &'a mut Runtime,
+    /// The side not running now.
+    other: Option<Picks>,
+    running_tuned: bool,
+}
+
+impl<'a> WholeModelTrials<'a> {
+    /// Trials on `runtime`, which runs the tuned picks and holds a batch to rerun.
+    pub(crate) fn new(runtime: &'a mut Runtime) -> WholeModelTrials<'a> {
+        let fixed = Picks::fixed(&runtime.graph);
+        WholeModelTrials {
+            runtime,
+            other: Some(fixed),
+            running_tuned: true,
+        }
+    }
+
+    fn swap_to(&mut self, tuned: bool) -> Result<()> {
+        if self.running_tuned != tuned {
+            let other = self.other.take().expect("the side not running");
+            self.other = Some(self.runtime.take_picks());
+            self.runtime.adopt(other)?;
+            self.running_tuned = tuned;
+        }
+        Ok(())
+    }
+
+    /// Leaves the runtime on the tuned picks or the fixed policy.
+    pub(crate) fn finish(mut self, tuned: bool) -> Result<()> {
+        self.swap_to(tuned)
+    }
+}
+
+impl WholeModelRuns for WholeModelTrials<'_> {
+    fn seconds(&mut self, tuned: bool) -> Result<f64> {
+        match self.running_tuned == tuned {
+            // Adopted again, so that every run rebinds its ops as one after a swap does.
+            true => {
+                let same = self.runtime.take_picks();
+                self.runtime.adopt(same)?;
+            }
+            false => self.swap_to(tuned)?,
+        }
+        let start = Instant::now();
+        self.runtime.rerun()?;
+        Ok(start.elapsed().as_secs_f64())
+    }
 }

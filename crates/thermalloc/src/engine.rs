@@ -21,6 +21,7 @@ use thermalloc_gpu::{GpuContext, Runtime};
 use crate::data::FrameRef;
 pub use thermalloc_gpu::memory::MemoryFigures;
 pub use thermalloc_gpu::peaks::{self, Peaks};
+pub use thermalloc_gpu::tuning::whole::WholeModel;
 pub use thermalloc_gpu::tuning::{PickSource, TuneMode, TuneRecord, TuneReport, TuningOptions};
 pub use thermalloc_gpu::OpTiming;
 pub use thermalloc_gpu::Precision;

@@ -234,6 +234,7 @@ impl Tuner {
                 records,
                 cache_file: self.cache_file,
                 seconds: self.start.elapsed().as_secs_f64(),
+                whole_model: None,
             },
         ))
     }

@@ -8,6 +8,7 @@ mod apply;
 pub mod cache;
 #[cfg(test)]
 mod tests;
+pub mod whole;
 
 pub use apply::{select, AdapterFacts, Tuner};
 
@@ -133,6 +134,8 @@ pub struct TuneReport {
     /// Every op with several candidates took its pick from the cache: nothing was timed.
     pub from_cache: bool,
     pub seconds: f64,
+    /// The tuned picks against the fixed policy as whole models, where they differ.
+    pub whole_model: Option<whole::WholeModel>,
 }
 
 /// What the tuner asks of whatever runs the kernels: one op's candidates run on that op's
