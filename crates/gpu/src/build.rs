@@ -106,11 +106,7 @@ impl Runtime {
                     engine.ctx.adapter_name()
                 );
                 // Real activations in every slot: run the graph once on synthetic frames.
-                let c = engine.config().clone();
-                let frames: Vec<_> = (0..engine.capacity)
-                    .map(|i| synthetic_frame(c.input_width, c.input_height, true, 7000 + i as u64))
-                    .collect();
-                engine.infer(&frames)?;
+                run_synthetic_batch(&mut engine)?;
             }
             let current = engine.take_picks();
             let measured = {
@@ -172,14 +168,20 @@ fn whole_model(
     Ok(Some(verdict))
 }
 
-/// The whole-model comparison run on the runtime, which it leaves on the winner.
-fn compare_whole_models(engine: &mut Runtime, deadline: Option<Instant>) -> Result<WholeModel> {
-    // A batch to rerun: the trials ran one only where they measured something.
+/// A full batch of synthetic frames run once: real activations in every slot, and a batch
+/// uploaded to rerun.
+fn run_synthetic_batch(engine: &mut Runtime) -> Result<()> {
     let c = engine.config().clone();
     let frames: Vec<_> = (0..engine.capacity)
         .map(|i| synthetic_frame(c.input_width, c.input_height, true, 7000 + i as u64))
         .collect();
-    engine.infer(&frames)?;
+    engine.infer(&frames).map(drop)
+}
+
+/// The whole-model comparison run on the runtime, which it leaves on the winner.
+fn compare_whole_models(engine: &mut Runtime, deadline: Option<Instant>) -> Result<WholeModel> {
+    // A batch to rerun: the trials ran one only where they measured something.
+    run_synthetic_batch(engine)?;
     let mut runs = WholeModelTrials::new(engine);
     let verdict = whole::compare(&mut runs, deadline)?;
     runs.finish(verdict.tuned_kept)?;

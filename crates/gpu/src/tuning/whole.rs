@@ -8,6 +8,7 @@ use super::{TuneMode, TuneReport, TuningOptions};
 use serde::Serialize;
 use std::time::{Duration, Instant};
 use thermalloc_core::error::Result;
+use thermalloc_core::pose::metrics::median;
 
 /// What the comparison asks of the runtime: one run of the whole batch on the inputs it holds.
 pub trait WholeModelRuns {
@@ -37,16 +38,6 @@ pub struct WholeModel {
     /// The minimum rounds would have run past the build's budget (judged from the first):
     /// no verdict, the fixed policy runs, and `thermalloc tune` (no budget) compares them.
     pub out_of_budget: bool,
-}
-
-fn median(v: &[f64]) -> f64 {
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    match s.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => s[n / 2],
-        n => 0.5 * (s[n / 2 - 1] + s[n / 2]),
-    }
 }
 
 fn max(v: &[f64]) -> f64 {
