@@ -55,7 +55,7 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
         image_topic: a.image_topic.clone(),
     };
     let refs = open(&a.frames, &options)?;
-    let mut engine = Engine::new(&a.weights, &a.engine.options()?)?;
+    let mut engine = Engine::new(&a.weights, &a.engine.options()?.for_job(refs.len()))?;
     let filter = a.filter.options(&engine.model().config)?;
     eprintln!(
         "thermalloc: {} frames on {}",

@@ -199,6 +199,31 @@ fn activation_slots_are_reused() {
 }
 
 #[test]
+fn an_engine_compiles_each_pipeline_its_picks_run_once_and_a_second_engine_none() {
+    let model = random_model(&tiny_config(), TINY_SEED);
+    // Its own context: another test's pipelines must not count.
+    let ctx = std::sync::Arc::new(own_gpu());
+    let mut first = Runtime::new(ctx.clone(), &model, 2).unwrap();
+    let distinct: std::collections::HashSet<_> = (0..first.graph.ops.len())
+        .map(|op| {
+            let spec = first.kernel(op).pipeline();
+            (spec.shader.name, spec.entry, spec.constants)
+        })
+        .collect();
+    assert!(distinct.len() > 10, "{distinct:?}");
+    let compiled = || ctx.created.snapshot().2;
+    assert_eq!(compiled(), distinct.len());
+    let frames: Vec<Frame> = (0..2)
+        .map(|i| synthetic_frame(96, 64, i == 1, 90 + i as u64))
+        .collect();
+    let poses = first.infer(&frames).unwrap();
+    let after_first_run = compiled();
+    let mut second = Runtime::new(ctx.clone(), &model, 2).unwrap();
+    assert_eq!(second.infer(&frames).unwrap(), poses);
+    assert_eq!(compiled(), after_first_run, "pipelines compiled again");
+}
+
+#[test]
 fn running_frames_creates_no_gpu_objects() {
     let model = random_model(&tiny_config(), TINY_SEED);
     // Its own context: another test's objects must not count.

@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 use thermalloc::data::frame::synthetic_frame;
 use thermalloc::{
     Engine, EngineOptions, Frame, PickSource, Pose, TuneMode, TuneReport, TuningOptions,
+    FRAMES_WORTH_TUNING,
 };
 use thermalloc_fixtures::{random_model, tiny_config, TINY_SEED};
 use thermalloc_gpu::tuning::cache::{Entry, Identity, TimingCache, WGPU_VERSION};
@@ -239,6 +240,60 @@ fn the_tune_command_fills_the_cache_and_a_second_run_times_nothing() {
     let (code, err) = infer_tiny_with_env("THERMALLOC_TUNE", "sometimes");
     assert_ne!(code, Some(0));
     assert!(err.contains("THERMALLOC_TUNE=\"sometimes\""), "{err}");
+}
+
+#[test]
+fn a_job_too_short_to_tune_runs_the_cache_and_the_fixed_policy_and_times_nothing() {
+    // The options (this process has no THERMALLOC_TUNE_BUDGET: `thermalloc()` sets none).
+    let options = EngineOptions::default();
+    let zero = Some(std::time::Duration::ZERO);
+    assert_eq!(
+        options
+            .clone()
+            .for_job(FRAMES_WORTH_TUNING - 1)
+            .tuning
+            .budget,
+        zero
+    );
+    assert_eq!(
+        options.clone().for_job(FRAMES_WORTH_TUNING).tuning,
+        options.tuning
+    );
+    let full = EngineOptions {
+        tuning: TuningOptions {
+            mode: TuneMode::Full,
+            ..TuningOptions::default()
+        },
+        ..EngineOptions::default()
+    };
+    assert_eq!(full.clone().for_job(1).tuning, full.tuning);
+    // `infer` on one frame with tuning on: the untuned poses, nothing timed, nothing cached.
+    let dir = temp_dir("short-job");
+    let infer = |tune: &str| {
+        let out = thermalloc()
+            .env("THERMALLOC_CACHE_DIR", &dir)
+            .env("THERMALLOC_TUNE", tune)
+            .args(["infer", "--weights"])
+            .arg(fixtures_dir().join("tiny.safetensors"))
+            .arg(fixtures_dir().join("frames/frame_000_8bit.png"))
+            .output()
+            .unwrap();
+        assert_succeeded(&out);
+        (
+            out.stdout,
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (tuned, said) = infer("cached");
+    assert!(
+        said.contains("run the fixed policy (tuning budget 0 s")
+            && !said.contains("thermalloc: tuning"),
+        "{said}"
+    );
+    let cached = std::fs::read_dir(&dir).unwrap().flatten();
+    let timing = cached.filter(|e| e.file_name().to_string_lossy().starts_with("tuning-"));
+    assert_eq!(timing.count(), 0, "a timing cache was written");
+    assert_eq!(tuned, infer("off").0);
 }
 
 /// `thermalloc tune` divides these bytes by its times: in f16 every tuned op (GEMM, depthwise,

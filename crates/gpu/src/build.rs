@@ -96,6 +96,13 @@ impl Runtime {
         let mut report = None;
         if let Some(tuner) = tuner {
             let count = tuner.to_measure(tuning);
+            let untuned = tuner.ops_to_measure().count();
+            if count == 0 && untuned > 0 {
+                log::info!(
+                    "{untuned} kernel choices not in the timing cache run the fixed policy \
+                     (tuning budget 0 s; `thermalloc tune` tunes them all)"
+                );
+            }
             if count > 0 {
                 let budget = tuning.budget.map_or("no limit".to_string(), |b| {
                     format!("{:.0} s", b.as_secs_f64())

@@ -11,6 +11,7 @@ use crate::precision::Precision;
 use crate::spec::{texel_binding, Access, Grid, PipelineSpec};
 use crate::texels::Texels;
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, Weak};
 
 /// A compiled compute pipeline with its bind-group layout.
@@ -267,16 +268,70 @@ impl Pipelines {
         spec: &PipelineSpec,
         precision: Precision,
     ) -> Arc<Pipeline> {
-        let key = (
-            spec.shader.name,
-            spec.entry,
-            spec.constants.clone(),
-            precision,
-        );
         let mut compiled = self.compiled.lock().unwrap_or_else(|p| p.into_inner());
         compiled
-            .entry(key)
+            .entry(key_of(spec, precision))
             .or_insert_with(|| Arc::new(Pipeline::compile(ctx, spec, precision)))
             .clone()
     }
+
+    /// Compiles those of `specs` not compiled yet, on as many threads as the machine has
+    /// cores: a driver compiles each pipeline on the calling thread (llvmpipe spends 0.25–0.45
+    /// s on each GEMM's), and wgpu's device may be called from several at once.
+    pub fn compile_all<'a>(
+        &self,
+        ctx: &GpuContext,
+        specs: impl IntoIterator<Item = &'a PipelineSpec>,
+        precision: Precision,
+    ) {
+        let mut missing: Vec<(Key, &PipelineSpec)> = Vec::new();
+        {
+            let compiled = self.compiled.lock().unwrap_or_else(|p| p.into_inner());
+            for spec in specs {
+                let key = key_of(spec, precision);
+                if !compiled.contains_key(&key) && !missing.iter().any(|(k, _)| *k == key) {
+                    missing.push((key, spec));
+                }
+            }
+        }
+        // The longest shaders first, so that no thread is left with a long one at the end.
+        missing
+            .sort_by_cached_key(|(_, spec)| std::cmp::Reverse(spec.shader.text(precision).len()));
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+
+        let next = AtomicUsize::new(0);
+        let made: Vec<(Key, Arc<Pipeline>)> = std::thread::scope(|scope| {
+            let workers: Vec<_> = (0..threads.min(missing.len()))
+                .map(|_| {
+                    scope.spawn(|| {
+                        let mut mine = Vec::new();
+                        loop {
+                            let i = next.fetch_add(1, Ordering::Relaxed);
+                            let Some((key, spec)) = missing.get(i) else {
+                                return mine;
+                            };
+                            let pipeline = Pipeline::compile(ctx, spec, precision);
+                            mine.push((key.clone(), Arc::new(pipeline)));
+                        }
+                    })
+                })
+                .collect();
+            (workers.into_iter())
+                .flat_map(|w| w.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+                .collect()
+        });
+        let mut compiled = self.compiled.lock().unwrap_or_else(|p| p.into_inner());
+        for (key, pipeline) in made {
+            compiled.entry(key).or_insert(pipeline);
+        }
+    }
+}
+
+fn key_of(spec: &PipelineSpec, precision: Precision) -> Key {
+    (
+        spec.shader.name,
+        spec.entry,
+        spec.constants.clone(),
+        precision,
+    )
 }

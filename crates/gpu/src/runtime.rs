@@ -11,6 +11,7 @@ use crate::memory::MemoryFigures;
 use crate::picks::Picks;
 use crate::pipeline::{Bound, Pipeline, Pipelines, TexelInput};
 use crate::precision::Precision;
+use crate::spec::PipelineSpec;
 use crate::texels::Texels;
 use std::collections::HashMap;
 use std::ops::Range;
@@ -175,8 +176,10 @@ impl Runtime {
         if vec4s > self.texels.as_ref().map_or(0, |t| t.vec4s) {
             self.texels = Some(Texels::new(&self.ctx, vec4s)?);
         }
-        self.pipelines = (picks.kernels(&self.graph))
-            .map(|k| (self.cache).get(&self.ctx, &k.pipeline(), self.precision))
+        let specs: Vec<PipelineSpec> = picks.kernels(&self.graph).map(|k| k.pipeline()).collect();
+        self.cache.compile_all(&self.ctx, &specs, self.precision);
+        self.pipelines = (specs.iter())
+            .map(|spec| (self.cache).get(&self.ctx, spec, self.precision))
             .collect();
         self.picks = picks;
         self.prepared.clear();

@@ -10,7 +10,7 @@ use crate::kernels::{Batch, KernelOp};
 use crate::picks::Picks;
 use crate::pipeline::{Bound, Pipeline};
 use crate::runtime::Runtime;
-use crate::spec::Grid;
+use crate::spec::{Grid, PipelineSpec};
 use crate::texels::Texels;
 use crate::tuning::whole::WholeModelRuns;
 use crate::tuning::TrialRunner;
@@ -87,10 +87,12 @@ impl TrialRunner for RuntimeTrials<'_> {
             Some(v) if v > 0 => Some(Texels::new(ctx, v)?),
             _ => None,
         };
+        let specs: Vec<PipelineSpec> = candidates.iter().map(|c| c.pipeline()).collect();
+        rt.cache.compile_all(ctx, &specs, rt.precision);
         let mut uniforms = Vec::new();
         let mut ready = Vec::new();
-        for cand in candidates {
-            let pipeline = (rt.cache).get(ctx, &cand.pipeline(), rt.precision);
+        for (cand, spec) in candidates.iter().zip(&specs) {
+            let pipeline = (rt.cache).get(ctx, spec, rt.precision);
             let uniform = ctx.uniform(&graph.ops[op].label, &cand.uniform(batch));
             let mut buffers: Vec<&wgpu::Buffer> = args.iter().map(|&a| rt.buffer(a)).collect();
             *buffers.last_mut().expect("an output") = self.scratch();

@@ -102,6 +102,10 @@ pub const MAX_BINDING_ENV: &str = "THERMALLOC_MAX_BINDING_BYTES";
 pub const TUNE_ENV: &str = "THERMALLOC_TUNE";
 /// `THERMALLOC_TUNE_BUDGET`: seconds an engine build may spend tuning.
 pub const BUDGET_ENV: &str = "THERMALLOC_TUNE_BUDGET";
+/// Jobs of fewer frames do not tune ([`EngineOptions::for_job`]): tuning spends up to its
+/// budget (10 s) and a synthetic batch before the first pose, which a job of a few batches
+/// cannot win back; what a longer job or `thermalloc tune` measures lasts in the timing cache.
+pub const FRAMES_WORTH_TUNING: usize = 64;
 /// `THERMALLOC_CACHE_DIR`: where the timing and pipeline caches live instead of the default.
 pub const CACHE_DIR_ENV: &str = "THERMALLOC_CACHE_DIR";
 
@@ -169,6 +173,18 @@ impl EngineOptions {
             policy: env_text(POLICY_ENV),
         };
         Ok(o)
+    }
+
+    /// These options for a job of `frames` frames: one shorter than [`FRAMES_WORTH_TUNING`]
+    /// measures nothing new (tuning one takes longer on llvmpipe than the job, and the first
+    /// pose would wait on it) and runs the timing cache's picks, the fixed policy where it has
+    /// none. A budget set by `THERMALLOC_TUNE_BUDGET`, or a mode other than `cached`, is kept.
+    pub fn for_job(mut self, frames: usize) -> EngineOptions {
+        let cached = self.tuning.mode == TuneMode::Cached;
+        if frames < FRAMES_WORTH_TUNING && cached && env_text(BUDGET_ENV).is_none() {
+            self.tuning.budget = Some(Duration::ZERO);
+        }
+        self
     }
 
     fn device_request(&self) -> DeviceRequest {

@@ -19,6 +19,7 @@ pub use engine::{
     adapter_peaks, default_cache_dir, list_adapters, memory_figures, probe_adapter, sharpened_8bit,
     AdapterListing, AdapterReport, Backend, Engine, EngineOptions, MemoryFigures, OpTiming, Peaks,
     PickSource, Precision, TuneMode, TuneRecord, TuneReport, TuningOptions, VariantOverrides,
+    FRAMES_WORTH_TUNING,
 };
 pub use error::{Error, Result};
 pub use model::config::Config;
