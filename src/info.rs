@@ -47,7 +47,12 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
 /// from; nothing is timed (a budget of 0).
 fn variants(model: Model, mut options: EngineOptions) -> thermalloc::Result<String> {
     options.tuning.budget = Some(std::time::Duration::ZERO);
-    let engine = Engine::from_model(model, &options)?;
+    // What the build would say of the untuned choices, this command says below.
+    let level = log::max_level();
+    log::set_max_level(log::LevelFilter::Warn);
+    let engine = Engine::from_model(model, &options);
+    log::set_max_level(level);
+    let engine = engine?;
     let source = match engine.tuning_report() {
         None => "the fixed policy (THERMALLOC_TUNE=off)".to_string(),
         Some(t) if t.from_cache => format!(

@@ -69,8 +69,10 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
         BOUND,
     );
     // f16 storage (f32 accumulation), on the adapter's f16 kernels.
-    let f16 = infer(Default::default(), Precision::F16);
-    assert_within("f16", &f16, &want, &c, F16_BOUND);
+    if f16_runs("the default config in f16") {
+        let f16 = infer(Default::default(), Precision::F16);
+        assert_within("f16", &f16, &want, &c, F16_BOUND);
+    }
 }
 
 const F16_BOUND: f64 = 5e-3;

@@ -218,3 +218,15 @@ fn info_reports_the_memory_the_engine_plans_under_each_policy() {
     }
     assert!(planned[1] < planned[0], "fusing plans less: {planned:?}");
 }
+
+/// `.ci/run` runs the kernel, whole-model and systems tests a second time on another driver
+/// (SwiftShader) and names it in `THERMALLOC_TEST_DRIVER`: the suite's adapter is that one, so
+/// that the second run cannot quietly test lavapipe again.
+#[test]
+fn the_suite_runs_on_the_driver_it_names() {
+    let adapter = gpu().adapter_name();
+    eprintln!("the suite's adapter: {adapter}");
+    if let Ok(driver) = std::env::var("THERMALLOC_TEST_DRIVER") {
+        assert!(adapter.contains(&driver), "{adapter}, not {driver}");
+    }
+}

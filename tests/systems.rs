@@ -257,6 +257,9 @@ fn every_kernel_choice_runs_each_system() {
             ),
             ("f16", overrides(None, None), Precision::F16, 5e-3),
         ] {
+            if precision == Precision::F16 && !f16_runs(&format!("{name} in f16")) {
+                continue;
+            }
             let got = gpu_rows(&model, frames, variants, precision);
             let (position, rotation) = rows_error(&got, &want, config.position_std);
             let worst = position.max(rotation);

@@ -163,13 +163,30 @@ pub struct Store<'a> {
 }
 
 /// Says that a check did not run on this adapter (a variant it lacks the feature for): under
-/// `CI=true` a check not run is a failure, elsewhere a line on stderr.
+/// `CI=true` a check not run is a failure, unless the run declared that gap beforehand in
+/// `THERMALLOC_TEST_GAPS` (phrases separated by `;`, each matched against `what`: `.ci/run`'s
+/// SwiftShader step declares its 4-wide subgroups and its lack of f16); elsewhere a line on
+/// stderr.
 pub fn not_run(what: &str) {
     eprintln!("not run on this adapter: {what}");
+    let gaps = std::env::var("THERMALLOC_TEST_GAPS").unwrap_or_default();
+    let declared = (gaps.split(';').map(str::trim)).any(|g| !g.is_empty() && what.contains(g));
     assert!(
-        std::env::var("CI").as_deref() != Ok("true"),
-        "not run on this adapter under CI=true (a failure): {what}"
+        std::env::var("CI").as_deref() != Ok("true") || declared,
+        "not run on this adapter under CI=true (a failure; THERMALLOC_TEST_GAPS={gaps:?}): {what}"
     );
+}
+
+/// Whether the suite's adapter stores numbers in f16 (`SHADER_F16`); where not, [`not_run`]
+/// says that `what` did not run.
+pub fn f16_runs(what: &str) -> bool {
+    match gpu().supports(thermalloc_gpu::Precision::F16) {
+        Ok(()) => true,
+        Err(e) => {
+            not_run(&format!("{what}: F16 storage: {e}"));
+            false
+        }
+    }
 }
 
 /// Both precisions where the adapter has f16 (llvmpipe does), else f32 alone (and
