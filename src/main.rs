@@ -70,9 +70,16 @@ enum Command {
 /// (`THERMALLOC_LOG` as `RUST_LOG` sets other levels and crates, e.g. `wgpu_core=warn`).
 fn print_the_library_s_messages() {
     use std::io::Write;
+    // Under THERMALLOC_VALIDATION=1, the validation layer's messages (wgpu_hal's) as well.
+    let validation = thermalloc::EngineOptions::from_env().is_ok_and(|o| o.validation);
+    let wgpu_hal = match validation {
+        true => log::LevelFilter::Warn,
+        false => log::LevelFilter::Off,
+    };
     env_logger::Builder::new()
         .filter_level(log::LevelFilter::Off)
         .filter_module("thermalloc", log::LevelFilter::Info)
+        .filter_module("wgpu_hal", wgpu_hal)
         .parse_env("THERMALLOC_LOG")
         .format(|out, record| match record.level() {
             log::Level::Error | log::Level::Warn => {

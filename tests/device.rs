@@ -106,6 +106,63 @@ fn batches_past_the_binding_limit_are_split_and_a_frame_past_it_is_refused() {
     );
 }
 
+/// WebGPU's default limits, what a browser grants a page that asks for nothing more: the
+/// default config (its batch capped by the 128 MiB bindings) and the GPU policy's kernels
+/// (workgroup-memory tiles of up to 15.5 KiB, 256 invocations) run within them, and give the
+/// poses they give with the adapter's own limits.
+#[test]
+fn the_engine_runs_within_webgpu_default_limits() {
+    use thermalloc_gpu::build::BuildOptions;
+    use thermalloc_gpu::context::DeviceRequest;
+    use thermalloc_gpu::kernels::VariantOverrides;
+    use thermalloc_gpu::tuning::{TuneMode, TuningOptions};
+    let webgpu = DeviceRequest {
+        webgpu_default_limits: true,
+        ..Default::default()
+    };
+    let small = std::sync::Arc::new(thermalloc_gpu::GpuContext::open(&webgpu).unwrap());
+    let limits = &small.limits;
+    assert_eq!(
+        (
+            limits.max_storage_buffer_binding_size,
+            limits.max_compute_workgroup_storage_size,
+            limits.max_compute_invocations_per_workgroup,
+            limits.max_storage_buffers_per_shader_stage,
+        ),
+        (128 << 20, 16 << 10, 256, 8)
+    );
+    let poses = |ctx: std::sync::Arc<thermalloc_gpu::GpuContext>,
+                 model: &thermalloc::Model,
+                 policy: Option<&str>,
+                 frames: &[Frame]| {
+        let options = BuildOptions {
+            max_batch: frames.len(),
+            tuning: TuningOptions {
+                mode: TuneMode::Off,
+                ..Default::default()
+            },
+            variants: VariantOverrides {
+                policy: policy.map(str::to_string),
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let (mut engine, _) = Runtime::build(ctx, model, &options).unwrap();
+        let got = engine.infer(frames).unwrap();
+        engine.ctx.check().unwrap();
+        (got, engine.capacity)
+    };
+    let default = random_model(&Config::default(), 98);
+    let frames = [synthetic_frame(480, 270, true, 41)];
+    let (within, _) = poses(small.clone(), &default, None, &frames);
+    assert_eq!(within, poses(gpu(), &default, None, &frames).0);
+    let tiny = random_model(&tiny_config(), TINY_SEED);
+    let frames: Vec<Frame> = (0..3).map(|i| synthetic_frame(96, 64, true, i)).collect();
+    let (within, capacity) = poses(small, &tiny, Some("gpu"), &frames);
+    assert_eq!(capacity, 3);
+    assert_eq!(within, poses(gpu(), &tiny, Some("gpu"), &frames).0);
+}
+
 #[test]
 fn an_adapter_that_is_not_there_is_named_with_what_is() {
     let msg = thermalloc_gpu::GpuContext::new(Some("no-such-adapter-xyz"), None)

@@ -32,5 +32,6 @@ mod stream;
 mod system_kernels;
 mod systems;
 mod tuning;
+mod validation;
 mod variant_row;
 mod variants;

@@ -17,14 +17,26 @@ pub struct DeviceRequest {
     /// adapter's, so that how batches are capped and split can be seen (and tested) cheaply on
     /// any adapter. At least 256.
     pub max_binding_bytes: Option<u64>,
+    /// Asks for WebGPU's default limits instead of the adapter's (`wgpu::Limits::default()`:
+    /// 128 MiB storage bindings, 256 MiB buffers, 16 KiB of workgroup memory, 256 invocations
+    /// a workgroup, 8 storage buffers a stage), what a browser grants a page that asks for
+    /// nothing more: an engine that runs within them runs there.
+    pub webgpu_default_limits: bool,
+    /// wgpu's debugging flags: its own validation and, on Vulkan, the Khronos validation layer
+    /// where it is installed (`vulkan-validationlayers`), which reports API misuse that a
+    /// lenient driver lets pass. Each message goes to the `log` facade (target
+    /// `wgpu_hal::vulkan::instance`, warnings and errors) for the application to show or count.
+    pub validation: bool,
 }
 
-/// The adapter's limits, the binding and buffer sizes lowered to `max_binding_bytes`.
-fn lowered_limits(
-    mut limits: wgpu::Limits,
-    max_binding_bytes: Option<u64>,
-) -> Result<wgpu::Limits> {
-    let Some(bytes) = max_binding_bytes else {
+/// The adapter's limits (or WebGPU's defaults), the binding and buffer sizes lowered to
+/// `max_binding_bytes`.
+fn lowered_limits(adapter: wgpu::Limits, request: &DeviceRequest) -> Result<wgpu::Limits> {
+    let mut limits = match request.webgpu_default_limits {
+        true => wgpu::Limits::default(),
+        false => adapter,
+    };
+    let Some(bytes) = request.max_binding_bytes else {
         return Ok(limits);
     };
     if bytes < 256 {
@@ -101,15 +113,18 @@ pub struct AdapterListing {
 
 /// The instance every adapter is enumerated and opened through, so that `list_adapters`'
 /// numbering is the one `GpuContext::new` takes.
-fn instance() -> wgpu::Instance {
+fn instance(validation: bool) -> wgpu::Instance {
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
     desc.backends = backends();
+    if validation {
+        desc.flags = wgpu::InstanceFlags::debugging();
+    }
     wgpu::Instance::new(desc)
 }
 
 /// Every adapter on this machine, in the order `adapter_index` counts them.
 pub fn list_adapters() -> Vec<AdapterListing> {
-    pollster::block_on(instance().enumerate_adapters(backends()))
+    pollster::block_on(instance(false).enumerate_adapters(backends()))
         .iter()
         .enumerate()
         .map(|(index, a)| {
@@ -151,6 +166,7 @@ impl GpuContext {
             adapter: wanted.map(str::to_string),
             adapter_index: index,
             max_binding_bytes: None,
+            ..Default::default()
         })
     }
 
@@ -175,7 +191,7 @@ impl GpuContext {
 
     /// Opens the adapter `request` names, with the limits it asks for.
     pub fn open(request: &DeviceRequest) -> Result<GpuContext> {
-        let instance = instance();
+        let instance = instance(request.validation);
         let (wanted, index) = (&request.adapter, request.adapter_index);
         let adapter = match (&wanted, index) {
             (Some(name), Some(i)) => {
@@ -209,7 +225,7 @@ impl GpuContext {
             )?,
         };
         let info = adapter.get_info();
-        let limits = lowered_limits(adapter.limits(), request.max_binding_bytes)?;
+        let limits = lowered_limits(adapter.limits(), request)?;
         // Timestamps where the adapter has them, for `bench --profile`; f16 for that precision.
         let features = adapter.features()
             & (wgpu::Features::TIMESTAMP_QUERY

@@ -76,6 +76,9 @@ pub struct EngineOptions {
     /// The most pixels a frame may have: a frame file's header saying more is refused before
     /// its pixels are allocated, and a larger buffer before it is uploaded.
     pub max_pixels: usize,
+    /// wgpu's validation and, on Vulkan, the Khronos validation layer where installed; its
+    /// messages go to the `log` facade (target `wgpu_hal`). Slower: for finding API misuse.
+    pub validation: bool,
 }
 
 impl Default for EngineOptions {
@@ -90,6 +93,7 @@ impl Default for EngineOptions {
             variants: VariantOverrides::default(),
             precision: Precision::F32,
             max_pixels: thermalloc_core::frame::DEFAULT_MAX_PIXELS,
+            validation: false,
         }
     }
 }
@@ -106,6 +110,8 @@ pub const BUDGET_ENV: &str = "THERMALLOC_TUNE_BUDGET";
 /// budget (10 s) and a synthetic batch before the first pose, which a job of a few batches
 /// cannot win back; what a longer job or `thermalloc tune` measures lasts in the timing cache.
 pub const FRAMES_WORTH_TUNING: usize = 64;
+/// `THERMALLOC_VALIDATION=1`: [`EngineOptions::validation`].
+pub const VALIDATION_ENV: &str = "THERMALLOC_VALIDATION";
 /// `THERMALLOC_CACHE_DIR`: where the timing and pipeline caches live instead of the default.
 pub const CACHE_DIR_ENV: &str = "THERMALLOC_CACHE_DIR";
 
@@ -125,7 +131,7 @@ pub fn default_cache_dir() -> Option<PathBuf> {
 impl EngineOptions {
     /// The defaults with the environment applied: `THERMALLOC_ADAPTER`,
     /// `THERMALLOC_MAX_BINDING_BYTES`, `THERMALLOC_TUNE` (off, cached, full),
-    /// `THERMALLOC_TUNE_BUDGET` (seconds), the cache folder ([`default_cache_dir`]) and the
+    /// `THERMALLOC_TUNE_BUDGET` (seconds), `THERMALLOC_VALIDATION` (1: validate), the cache folder ([`default_cache_dir`]) and the
     /// forced variants (`THERMALLOC_GEMM`, `_DEPTHWISE`, `_ATTENTION`, `_CONV`, `_POLICY`,
     /// whose names the engine build checks against the adapter). A value that cannot mean
     /// anything is an error naming the variable.
@@ -164,6 +170,15 @@ impl EngineOptions {
                 })?;
             o.tuning.budget = Some(Duration::from_secs_f64(seconds));
         }
+        o.validation = match env_text(VALIDATION_ENV).as_deref() {
+            None | Some("0") => false,
+            Some("1") => true,
+            Some(other) => {
+                return Err(Error::Invalid(format!(
+                    "{VALIDATION_ENV}={other:?}: expected 1 (validate) or 0"
+                )))
+            }
+        };
         o.tuning.cache_dir = default_cache_dir();
         o.variants = VariantOverrides {
             gemm: env_text(GEMM_VARIANT_ENV),
@@ -192,6 +207,8 @@ impl EngineOptions {
             adapter: self.adapter.clone(),
             adapter_index: self.adapter_index,
             max_binding_bytes: self.max_binding_bytes,
+            validation: self.validation,
+            ..Default::default()
         }
     }
 }
