@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -23,12 +24,12 @@ QUICK = {"batches": [1, 8], "precisions": ["f32", "f16"], "frames": {1: 8, 8: 16
 
 
 def engine_bench(binary: str, weights: Path, batch: int, frames: int, precision: str,
-                 profile: bool = False) -> dict:
+                 profile: bool = False, env: dict | None = None) -> dict:
     cmd = [binary, "bench", "--weights", str(weights), "--batch", str(batch), "--frames",
            str(frames), "--precision", precision, "--json"]
     if profile:
         cmd.append("--profile")
-    run = subprocess.run(cmd, capture_output=True, text=True)
+    run = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **(env or {})})
     if run.returncode != 0:
         return {"error": run.stderr.strip().splitlines()[-1] if run.stderr.strip() else "failed"}
     return json.loads(run.stdout)
@@ -130,6 +131,36 @@ def roofline_table(profile: dict) -> str:
     return "\n".join(lines)
 
 
+MBCONV_FRONT = re.compile(r"^(block\d+)\.(expand|depthwise|se\.mean|mbconv)$")
+
+
+def mbconv_table(unfused: dict, fused: dict) -> str:
+    """Per expanding block, the front half's GPU ms and bytes (expand, depthwise and SE mean
+    unfused; the fused kernel and its pool) from two profiles of the same batch, and the
+    frame's bytes moved in each."""
+    def fronts(profile: dict) -> dict:
+        blocks = {}
+        for op in profile["ops"]:
+            m = MBCONV_FRONT.match(op["op"])
+            if m:
+                ms, size = blocks.get(m.group(1), (0.0, 0))
+                blocks[m.group(1)] = (ms + op["ms"], size + op["bytes"])
+        return blocks
+    fused_blocks = {op["op"].split(".")[0] for op in fused["ops"] if op["op"].endswith(".mbconv")}
+    before, after = fronts(unfused), fronts(fused)
+    mib = 1 / (1 << 20) / unfused["batch"]
+    lines = [f"{'MBConv front':<12} {'unfused ms':>10} {'fused ms':>9} {'× faster':>8} "
+             f"{'unfused MiB':>11} {'fused MiB':>9}"]
+    for name in sorted(fused_blocks, key=lambda b: int(b[5:])):
+        (u_ms, u_b), (f_ms, f_b) = before[name], after[name]
+        lines.append(f"{name:<12} {u_ms:>10.3f} {f_ms:>9.3f} {u_ms / f_ms:>8.2f} "
+                     f"{u_b * mib:>11.2f} {f_b * mib:>9.2f}")
+    lines.append(f"{'frame':<12} {unfused['gpu_ms_total']:>10.3f} {fused['gpu_ms_total']:>9.3f} "
+                 f"{unfused['gpu_ms_total'] / fused['gpu_ms_total']:>8.2f} "
+                 f"{unfused['bytes'] * mib:>11.2f} {fused['bytes'] * mib:>9.2f}")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="the tiny config at batch 1 and 8")
@@ -174,6 +205,9 @@ def main() -> None:
                            variants=r["variants"], peak_fraction=r.get("peak_fraction"))
             engine.append(row)
     profile = engine_bench(args.bin, weights, 8, 16, "f32", profile=True)
+    # The fused MBConv front against the five-dispatch one, block by block (batch 8, f32).
+    fused = engine_bench(args.bin, weights, 8, 16, "f32", profile=True,
+                         env={"THERMALLOC_MBCONV": "fused"})
     gflop = next((r["gflop_per_frame"] for r in engine if "gflop_per_frame" in r), None)
 
     device, torch_results = torch_rows(weights, plan["batches"], args.quick)
@@ -211,11 +245,16 @@ def main() -> None:
         print(f"profile (f32, batch {p['batch']}): {profile['dispatches']} dispatches, "
               f"{p['gpu_ms_total']:.2f} GPU ms per batch")
         print(roofline_table(p))
+        if fused.get("profile"):
+            print("MBConv blocks' front half, unfused against fused (GPU ms per batch of "
+                  f"{p['batch']}; bytes moved per frame):")
+            print(mbconv_table(p, fused["profile"]))
     systems = [] if args.quick else systems_table(args.bin, work, 8, 128)
     report = {"quick": args.quick, "weights": weights.name, "gflop_per_frame": gflop,
               "adapter": adapter, "torch_device": device, "rows": rows,
               "profile": profile.get("profile"), "peaks": profile.get("peaks"),
               "dispatches": profile.get("dispatches"),
+              "fused_mbconv_profile": fused.get("profile"),
               "systems": systems}
     out = os.environ.get("OUT")
     if out:
@@ -224,8 +263,9 @@ def main() -> None:
         print(f"written: {path}")
     # A failed engine row fails the run, so that CI and a GPU session see it.
     failed = [r for r in engine + systems if r.get("error")]
-    if "error" in profile:
-        failed.append({"system": "thermalloc f32 profile", "error": profile["error"]})
+    for what, run in [("profile", profile), ("fused MBConv profile", fused)]:
+        if "error" in run:
+            failed.append({"system": f"thermalloc f32 {what}", "error": run["error"]})
     if failed:
         for r in failed:
             print(f"error: {r['system']}: {r['error']}", file=sys.stderr)

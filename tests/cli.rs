@@ -100,6 +100,7 @@ fn errors_name_the_problem_with_exit_codes() {
         ("THERMALLOC_DEPTHWISE", "scalar, vec4, tiled"),
         ("THERMALLOC_ATTENTION", "scalar, vec4, subgroup, tiled"),
         ("THERMALLOC_CONV", "implicit, im2col"),
+        ("THERMALLOC_MBCONV", "fused, unfused"),
         ("THERMALLOC_POLICY", "gpu, cpu"),
     ] {
         let (code, err) = infer_tiny_with_env(var, "bogus");

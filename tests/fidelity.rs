@@ -1,8 +1,8 @@
 //! The f32 GPU path against the f64 reference at the contract's default config (270×480, the
 //! full transformer), where error has the most room to grow: every GEMM, attention and
-//! depthwise variant of their tables forced (one of each per run) and the GPU policy, within
-//! 5e-5 (position relative to position_std, quaternion components absolute); and f16 storage
-//! within 5e-3. One frame: error grows with depth, not with the batch (batches are checked at
+//! depthwise variant of their tables forced (one of each per run), the GPU policy and both
+//! fused MBConv variants, within 5e-5 (position relative to position_std, quaternion components
+//! absolute); and f16 storage, with and without the fused MBConv, within 5e-3. One frame: error grows with depth, not with the batch (batches are checked at
 //! the tiny config), and the engines share the process's pipelines, so each run compiles only
 //! the variants it forces.
 
@@ -35,9 +35,14 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
     // is checked end to end within the bound in as few runs as the longest table has rows.
     let has8 = gpu().has_subgroups_of(8);
     let runnable = |rows: Vec<&'static VariantRow>| -> Vec<&str> {
-        (rows.into_iter().filter(|r| r.runs_with(has8)))
-            .map(|r| r.name)
-            .collect()
+        let (runs, not): (Vec<_>, Vec<_>) = rows.into_iter().partition(|r| r.runs_with(has8));
+        for r in not {
+            not_run(&format!(
+                "the default config on {}: needs subgroups of 8",
+                r.name
+            ));
+        }
+        runs.into_iter().map(|r| r.name).collect()
     };
     let tables = [
         runnable(GEMM_KERNELS.iter().map(|k| &k.row).collect()),
@@ -56,22 +61,27 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
         let what = format!("{gemm} GEMM, {attention} attention, {depthwise} depthwise");
         assert_within(&what, &infer(forced, Precision::F32), &want, &c, BOUND);
     }
-    // Every GPU choice at once: tiled GEMM, depthwise, attention and SE mean, and fusion.
-    let gpu_policy = VariantOverrides {
-        policy: Some("gpu".into()),
+    // Every GPU choice at once: tiled GEMM, depthwise, attention and SE mean, and fusion;
+    // then the fused MBConv front (not the default) in each policy's variant, and in f16.
+    let policy = |policy: &str, mbconv: Option<&str>| VariantOverrides {
+        policy: Some(policy.into()),
+        mbconv: mbconv.map(Into::into),
         ..Default::default()
     };
-    assert_within(
-        "GPU policy",
-        &infer(gpu_policy, Precision::F32),
-        &want,
-        &c,
-        BOUND,
-    );
-    // f16 storage (f32 accumulation), on the adapter's f16 kernels.
+    let fronts = [
+        ("GPU policy", policy("gpu", None)),
+        ("GPU policy, fused MBConv", policy("gpu", Some("fused"))),
+        ("CPU policy, fused MBConv", policy("cpu", Some("fused"))),
+    ];
+    for (what, variants) in fronts {
+        assert_within(what, &infer(variants, Precision::F32), &want, &c, BOUND);
+    }
+    // f16 storage (f32 accumulation), on the adapter's f16 kernels, with each MBConv front.
     if f16_runs("the default config in f16") {
-        let f16 = infer(Default::default(), Precision::F16);
-        assert_within("f16", &f16, &want, &c, F16_BOUND);
+        for mbconv in ["fused", "unfused"] {
+            let f16 = infer(policy("cpu", Some(mbconv)), Precision::F16);
+            assert_within(&format!("f16, {mbconv} MBConv"), &f16, &want, &c, F16_BOUND);
+        }
     }
 }
 

@@ -48,9 +48,29 @@ fn flops_agree_with_hand_count_and_with_the_gpu_graph() {
     let backbone =
         flops_per_frame(&narrow) - (2 * n * 1280 + 2 * (3 * n + 2 * n * n + 2 * n) + 2 * 7) as u64;
     assert_eq!(flops_per_frame(&c), backbone + top as u64);
-    // The GPU graph counts from its own op shapes: the same total.
-    let graph = build_graph(&random_model(&c, 1), Default::default()).graph;
-    assert_eq!(graph.flops_per_image(), flops_per_frame(&c));
+    // The GPU graph counts from its own op shapes: the same total, with the MBConv fronts
+    // unfused and fused (whose count leaves out the halo it recomputes).
+    let model = random_model(&c, 1);
+    for forced_mbconv in [Some(false), Some(true)] {
+        let policy = thermalloc_gpu::kernels::VariantPolicy {
+            forced_mbconv,
+            ..Default::default()
+        };
+        let graph = build_graph(&model, policy).graph;
+        let fronts = graph.ops.iter().filter(|op| op.label.ends_with(".mbconv"));
+        let expanding_blocks = 15;
+        let want = if forced_mbconv == Some(true) {
+            expanding_blocks
+        } else {
+            0
+        };
+        assert_eq!(fronts.count(), want, "{forced_mbconv:?}");
+        assert_eq!(
+            graph.flops_per_image(),
+            flops_per_frame(&c),
+            "{forced_mbconv:?}"
+        );
+    }
     // The contract's default at 270×480 is the 5.8 GFLOP frame.
     assert_eq!(flops_per_frame(&Config::default()) / 10_000_000, 583);
 }

@@ -14,6 +14,9 @@ use thermalloc_gpu::kernels::attention::{
 use thermalloc_gpu::kernels::depthwise::{DepthwiseOp, DepthwiseParams, DepthwiseVariant};
 use thermalloc_gpu::kernels::gemm::{GemmOp, GemmParams, GemmVariant, Residual};
 use thermalloc_gpu::kernels::layernorm::{LayerNormOp, LayerNormParams};
+use thermalloc_gpu::kernels::mbconv::{
+    MbConvOp, MbConvParams, MbConvShape, MbConvStage, MbConvVariant,
+};
 use thermalloc_gpu::kernels::pooling::{PoolOp, PoolParams};
 use thermalloc_gpu::kernels::pose::{PoseOp, PoseParams};
 use thermalloc_gpu::kernels::squeeze_excite::{SeOp, SeParams, SeStage};
@@ -23,6 +26,12 @@ use thermalloc_gpu::lowering::{fold_bn, transpose};
 use thermalloc_gpu::pipeline::Pipelines;
 
 const TOL: f64 = 1e-5;
+const NO_PAD: Pad2 = Pad2 {
+    top: 0,
+    bottom: 0,
+    left: 0,
+    right: 0,
+};
 
 fn random_bn(r: &mut rand_pcg::Pcg64, n: usize) -> BatchNorm {
     BatchNorm {
@@ -379,6 +388,140 @@ fn depthwise_matches_grouped_conv2d_bn_and_activation() {
                     &got,
                     &want,
                     s.tol(2.0 * TOL),
+                );
+            }
+        }
+    }
+}
+
+/// The fused MBConv front (expand 1×1 → depthwise → SE sums, then the pool) in each variant
+/// against the unfused reference ops in f64: the depthwise output and the SE mean, on every
+/// expanding block shape of B0 (input, expanded, kernel, stride) at odd sizes that leave
+/// partial tiles, both paddings.
+#[test]
+fn fused_mbconv_front_matches_expand_depthwise_and_se_mean() {
+    let ctx = gpu();
+    let cache = Pipelines::of(&ctx);
+    let blocks: Vec<_> = thermalloc::model::arch::blocks()
+        .into_iter()
+        .filter(|b| b.has_expand())
+        .map(|b| (b.in_ch, b.expanded, b.kernel, b.stride))
+        .fold(Vec::new(), |mut all, b| {
+            if !all.contains(&b) {
+                all.push(b);
+            }
+            all
+        });
+    assert_eq!(blocks.len(), 11, "{blocks:?}");
+    for s in stores(&ctx) {
+        let mut r = rng(61);
+        for (i, &(cin, e, kernel, stride)) in blocks.iter().enumerate() {
+            let (n, h, w) = [(2, 9, 13), (1, 17, 23), (3, 5, 7), (1, 1, 3)][i % 4];
+            let padding = [Padding::Symmetric, Padding::TfSame][i % 2];
+            let x = stored(&s, &tensor(&mut r, n, cin, h, w));
+            let bound = 1.0 / (cin as f32).sqrt();
+            let expand = ConvBn {
+                weight: random(&mut r, e * cin, bound),
+                out_ch: e,
+                in_per_group: cin,
+                kernel: 1,
+                bn: random_bn(&mut r, e),
+            };
+            let depthwise = ConvBn {
+                weight: random(&mut r, e * kernel * kernel, 0.5),
+                out_ch: e,
+                in_per_group: 1,
+                kernel,
+                bn: random_bn(&mut r, e),
+            };
+            let mut expanded = ops::conv2d(&x, &expand.weight, e, 1, 1, NO_PAD, 1, None);
+            ops::batch_norm(&mut expanded, &expand.bn, 1e-3);
+            ops::apply(&mut expanded.data, ops::silu);
+            let (pad, oh, ow) = pads(padding, h, w, kernel, stride);
+            let mut want = ops::conv2d(
+                &expanded,
+                &depthwise.weight,
+                e,
+                kernel,
+                stride,
+                pad,
+                e,
+                None,
+            );
+            ops::batch_norm(&mut want, &depthwise.bn, 1e-3);
+            ops::apply(&mut want.data, ops::silu);
+            let want_pooled = ops::mean_hw(&want);
+            let want: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
+            let (ew, eb) = fold_bn(&expand, 1e-3);
+            let (dw, db) = fold_bn(&depthwise, 1e-3);
+            let buffers = [
+                s.input("x", &x.to_nhwc_f32()),
+                s.input("expand w", &transpose(&ew, e, cin)),
+                s.input("expand b", &eb),
+                s.input("dw w", &DepthwiseOp::layout_weight(&dw, e, kernel)),
+                s.input("dw b", &db),
+            ];
+            let shape = MbConvShape::new(
+                MbConvParams {
+                    batch: n as u32,
+                    height: h as u32,
+                    width: w as u32,
+                    in_channels: cin as u32,
+                    channels: e as u32,
+                    out_height: oh as u32,
+                    out_width: ow as u32,
+                    pad_top: pad.top as u32,
+                    pad_left: pad.left as u32,
+                    ..Default::default()
+                },
+                kernel as u32,
+                stride as u32,
+            );
+            assert!(shape.fits());
+            let batch = Batch::of(n as u32);
+            // f16: the rounding of two layers' folded weights, which the reference does not share.
+            let tolerance = s.tol(4.0 * TOL)
+                * if s.precision == thermalloc_gpu::Precision::F16 {
+                    2.0
+                } else {
+                    1.0
+                };
+            for variant in MbConvVariant::all() {
+                let sums = poisoned(&ctx, n * shape.sums_per_image());
+                let out = s.poisoned(n * oh * ow * e);
+                let pooled = s.poisoned(n * e);
+                let front = MbConvOp {
+                    shape,
+                    stage: MbConvStage::Front(variant),
+                };
+                let [xb, ewb, ebb, dwb, dbb] = &buffers;
+                s.run(
+                    &cache,
+                    &front,
+                    batch,
+                    &[xb, ewb, ebb, dwb, dbb, &sums, &out],
+                );
+                let pool = MbConvOp {
+                    shape,
+                    stage: MbConvStage::Pool,
+                };
+                s.run(&cache, &pool, batch, &[&sums, &pooled]);
+                let what = format!(
+                    "mbconv {} {n}x{cin}->{e}x{h}x{w} k{kernel} s{stride} {padding:?} {}",
+                    variant.name(),
+                    s.name()
+                );
+                assert_close(
+                    &format!("{what}: depthwise output"),
+                    &s.read(&out, n * oh * ow * e),
+                    &want,
+                    tolerance,
+                );
+                assert_close(
+                    &format!("{what}: SE mean"),
+                    &s.read(&pooled, n * e),
+                    &want_pooled,
+                    tolerance,
                 );
             }
         }

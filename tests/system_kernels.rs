@@ -165,7 +165,13 @@ fn conv_matches_conv2d_bn_residual_and_activation() {
                 false => Residual::None,
             };
             for variant in GemmVariant::all() {
-                if !variant.fits(gemm.n, gemm.k) || !variant.runs_with(ctx.has_subgroups_of(8)) {
+                if !variant.fits(gemm.n, gemm.k) {
+                    continue;
+                }
+                if !variant.runs_with(ctx.has_subgroups_of(8)) {
+                    not_run(&format!(
+                        "GEMM {variant:?} as a ResNet conv: needs subgroups of 8"
+                    ));
                     continue;
                 }
                 let op = GemmOp {

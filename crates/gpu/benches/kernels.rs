@@ -10,6 +10,9 @@ use thermalloc_gpu::kernels::attention::{AttentionOp, AttentionParams, Attention
 use thermalloc_gpu::kernels::depthwise::{DepthwiseOp, DepthwiseParams, DepthwiseVariant};
 use thermalloc_gpu::kernels::gemm::{GemmOp, GemmParams, GemmVariant, Residual};
 use thermalloc_gpu::kernels::layernorm::{LayerNormOp, LayerNormParams};
+use thermalloc_gpu::kernels::mbconv::{
+    MbConvOp, MbConvParams, MbConvShape, MbConvStage, MbConvVariant,
+};
 use thermalloc_gpu::kernels::pooling::{PoolOp, PoolParams};
 use thermalloc_gpu::kernels::pose::{PoseOp, PoseParams};
 use thermalloc_gpu::kernels::preprocess::{FrameInfo, PreOp, PreParams, PreStage};
@@ -18,7 +21,7 @@ use thermalloc_gpu::kernels::stem::{StemOp, StemParams};
 use thermalloc_gpu::kernels::texels::{texel_input, texels_for};
 use thermalloc_gpu::kernels::{
     Act, Batch, Capabilities, KernelOp, VariantOverrides, VariantPolicy, ATTENTION_VARIANT_ENV,
-    CONV_ENV, DEPTHWISE_VARIANT_ENV, GEMM_VARIANT_ENV, POLICY_ENV,
+    CONV_ENV, DEPTHWISE_VARIANT_ENV, GEMM_VARIANT_ENV, MBCONV_ENV, POLICY_ENV,
 };
 use thermalloc_gpu::pipeline::Pipelines;
 use thermalloc_gpu::{GpuContext, Precision};
@@ -93,6 +96,7 @@ fn kernels(c: &mut Criterion) {
         depthwise: var(DEPTHWISE_VARIANT_ENV),
         attention: var(ATTENTION_VARIANT_ENV),
         conv: var(CONV_ENV),
+        mbconv: var(MBCONV_ENV),
         policy: var(POLICY_ENV),
     };
     let policy = VariantPolicy::for_adapter(&ctx, &overrides).unwrap();
@@ -301,6 +305,57 @@ fn kernels(c: &mut Criterion) {
                     buf(b * oh * ow * ch),
                 ],
                 compute_bound: false,
+            });
+        }
+    }
+
+    // The fused MBConv front (expand → depthwise → SE sums) of B0's blocks 1, 2, 5 and 9
+    // (input, expanded channels, kernel, stride), against the expand GEMM, the depthwise and the
+    // SE mean it replaces (above and below).
+    for (name, h, w, cin, e, kernel, stride) in [
+        ("mbconv 16->96 3x3 s2 135x240", 135, 240, 16, 96, 3, 2),
+        ("mbconv 24->144 3x3 s1 68x120", 68, 120, 24, 144, 3, 1),
+        ("mbconv 40->240 3x3 s2 34x60", 34, 60, 40, 240, 3, 2),
+        ("mbconv 80->480 5x5 s1 17x30", 17, 30, 80, 480, 5, 1),
+    ] {
+        let pad = kernel / 2;
+        let (oh, ow) = (
+            (h + 2 * pad - kernel) / stride + 1,
+            (w + 2 * pad - kernel) / stride + 1,
+        );
+        let shape = MbConvShape::new(
+            MbConvParams {
+                height: h as u32,
+                width: w as u32,
+                in_channels: cin as u32,
+                channels: e as u32,
+                out_height: oh as u32,
+                out_width: ow as u32,
+                pad_top: pad as u32,
+                pad_left: pad as u32,
+                ..Default::default()
+            },
+            kernel as u32,
+            stride as u32,
+        );
+        for variant in MbConvVariant::all() {
+            cases.push(Case {
+                name: format!("{name} {}", variant.name()),
+                op: Box::new(MbConvOp {
+                    shape,
+                    stage: MbConvStage::Front(variant),
+                }),
+                batch,
+                buffers: vec![
+                    buf(b * h * w * cin),
+                    buf(cin * e),
+                    buf(e),
+                    buf(kernel * kernel * e),
+                    buf(e),
+                    buf(b * shape.sums_per_image()),
+                    buf(b * oh * ow * e),
+                ],
+                compute_bound: true,
             });
         }
     }

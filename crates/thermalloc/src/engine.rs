@@ -14,7 +14,7 @@ use thermalloc_gpu::context::DeviceRequest;
 pub use thermalloc_gpu::kernels::VariantOverrides;
 use thermalloc_gpu::kernels::{
     VariantPolicy, ATTENTION_VARIANT_ENV, CONV_ENV, DEPTHWISE_VARIANT_ENV, GEMM_VARIANT_ENV,
-    POLICY_ENV,
+    MBCONV_ENV, POLICY_ENV,
 };
 use thermalloc_gpu::{GpuContext, Runtime};
 
@@ -132,7 +132,7 @@ impl EngineOptions {
     /// The defaults with the environment applied: `THERMALLOC_ADAPTER`,
     /// `THERMALLOC_MAX_BINDING_BYTES`, `THERMALLOC_TUNE` (off, cached, full),
     /// `THERMALLOC_TUNE_BUDGET` (seconds), `THERMALLOC_VALIDATION` (1: validate), the cache folder ([`default_cache_dir`]) and the
-    /// forced variants (`THERMALLOC_GEMM`, `_DEPTHWISE`, `_ATTENTION`, `_CONV`, `_POLICY`,
+    /// forced variants (`THERMALLOC_GEMM`, `_DEPTHWISE`, `_ATTENTION`, `_CONV`, `_MBCONV`, `_POLICY`,
     /// whose names the engine build checks against the adapter). A value that cannot mean
     /// anything is an error naming the variable.
     pub fn from_env() -> Result<EngineOptions> {
@@ -185,6 +185,7 @@ impl EngineOptions {
             depthwise: env_text(DEPTHWISE_VARIANT_ENV),
             attention: env_text(ATTENTION_VARIANT_ENV),
             conv: env_text(CONV_ENV),
+            mbconv: env_text(MBCONV_ENV),
             policy: env_text(POLICY_ENV),
         };
         Ok(o)

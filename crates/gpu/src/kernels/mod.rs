@@ -12,6 +12,7 @@ pub mod depthwise;
 pub mod gemm;
 pub mod layernorm;
 pub mod maxpool;
+pub mod mbconv;
 pub mod patches;
 pub mod peaks;
 pub mod pooling;
@@ -177,6 +178,7 @@ pub fn catalogue() -> Vec<Interface> {
         gemm::catalogue(),
         layernorm::catalogue(),
         maxpool::catalogue(),
+        mbconv::catalogue(),
         patches::catalogue(),
         peaks::catalogue(),
         pooling::catalogue(),
@@ -234,6 +236,9 @@ pub struct VariantOverrides {
     /// `implicit` or `im2col`: how dense convs run (see [`VariantPolicy::implicit_conv`]):
     /// `THERMALLOC_CONV`.
     pub conv: Option<String>,
+    /// `fused` or `unfused`: whether expanding MBConv blocks run the fused kernel (see
+    /// [`VariantPolicy::fuses_mbconv`]): `THERMALLOC_MBCONV`.
+    pub mbconv: Option<String>,
     /// `gpu` or `cpu`: the fixed policy of that kind of adapter whatever this one is (so a CPU
     /// rasteriser can run, and test, every GPU choice at once): `THERMALLOC_POLICY`.
     pub policy: Option<String>,
@@ -244,6 +249,7 @@ pub const GEMM_VARIANT_ENV: &str = "THERMALLOC_GEMM";
 pub const DEPTHWISE_VARIANT_ENV: &str = "THERMALLOC_DEPTHWISE";
 pub const ATTENTION_VARIANT_ENV: &str = "THERMALLOC_ATTENTION";
 pub const CONV_ENV: &str = "THERMALLOC_CONV";
+pub const MBCONV_ENV: &str = "THERMALLOC_MBCONV";
 pub const POLICY_ENV: &str = "THERMALLOC_POLICY";
 
 /// How kernel variants are picked for an adapter: from its properties, unless forced.
@@ -268,6 +274,10 @@ pub struct VariantPolicy {
     /// GEMM kernels. Off by default: on llvmpipe im2col and the subgroup GEMM were ~3× faster;
     /// forced by `THERMALLOC_CONV=implicit`.
     pub implicit_conv: bool,
+    /// Expanding MBConv blocks' front half as the fused kernel (true) or as expand GEMM,
+    /// depthwise and SE mean (false), forced by `THERMALLOC_MBCONV`; None: unfused (see
+    /// [`VariantPolicy::fuses_mbconv`]).
+    pub forced_mbconv: Option<bool>,
 }
 
 impl VariantPolicy {
@@ -378,6 +388,13 @@ impl VariantPolicy {
                 &adapter,
             )?
             .unwrap_or(false),
+            forced_mbconv: forced(
+                MBCONV_ENV,
+                &o.mbconv,
+                &[("fused", true), ("unfused", false)],
+                &[],
+                &adapter,
+            )?,
             forced_attention: forced(
                 ATTENTION_VARIANT_ENV,
                 &o.attention,
@@ -407,7 +424,16 @@ impl VariantPolicy {
             forced_depthwise: None,
             forced_attention: None,
             implicit_conv: false,
+            forced_mbconv: None,
         }
+    }
+
+    /// Whether an expanding MBConv block of this shape runs the fused kernel: only where it
+    /// fits and `THERMALLOC_MBCONV=fused` asks. Unfused by default: on llvmpipe the fused
+    /// front was 4–10× slower per block (its lane-varying loads are scalar loops there, and
+    /// the GEMMs' register blocking does not fit beside the tile), and no GPU has timed it.
+    pub fn fuses_mbconv(&self, shape: &mbconv::MbConvShape) -> bool {
+        shape.fits() && self.forced_mbconv.unwrap_or(false)
     }
 }
 
