@@ -296,6 +296,70 @@ fn a_job_too_short_to_tune_runs_the_cache_and_the_fixed_policy_and_times_nothing
     assert_eq!(tuned, infer("off").0);
 }
 
+/// The tiny model's frame is 0.096 GFLOP: a job of 10 frames is under `QUICK_JOB_GFLOP` (1),
+/// one of 11 is not. A quick job on a CPU adapter runs `vec4_narrow` GEMMs (scalar where a
+/// shape needs it) and `vec4` attention, the poses within f32 rounding of the fixed policy's;
+/// a family the environment forces, or a forced policy, is left as forced.
+#[test]
+fn a_job_of_little_work_on_a_cpu_adapter_runs_the_kernels_quickest_to_compile() {
+    use thermalloc::VariantOverrides;
+    let c = tiny_config();
+    assert_eq!(thermalloc::model::cost::flops_per_frame(&c), 95_972_192);
+    let model = random_model(&c, TINY_SEED);
+    let frames = [synthetic_frame(96, 64, true, 3)];
+    let run = |options: EngineOptions| {
+        let mut engine = Engine::from_model(model.clone(), &options).unwrap();
+        let poses = pose_rows(&engine.infer(&frames).unwrap());
+        let families = |family: &str| -> Vec<&'static str> {
+            let mut v: Vec<_> = (engine.variants().into_iter())
+                .filter(|(_, f, _)| *f == family)
+                .map(|(_, _, variant)| variant)
+                .collect();
+            v.sort();
+            v.dedup();
+            v
+        };
+        (families("gemm"), families("attention"), poses)
+    };
+    let fixed = run(untuned());
+    let quick = run(untuned().for_job(10));
+    assert!(
+        quick
+            .0
+            .iter()
+            .all(|v| ["vec4_narrow", "scalar"].contains(v)),
+        "{:?}",
+        quick.0
+    );
+    assert_eq!(quick.1, ["vec4"]);
+    assert_ne!(
+        (&quick.0, &quick.1),
+        (&fixed.0, &fixed.1),
+        "the fixed policy is the quick one"
+    );
+    let worst = rows_error(&quick.2, &fixed.2, c.position_std);
+    assert!(worst.0 <= 1e-5 && worst.1 <= 1e-5, "{worst:?}");
+    let long = run(untuned().for_job(11));
+    assert_eq!((&long.0, &long.1), (&fixed.0, &fixed.1));
+    let forced = |variants: VariantOverrides| {
+        run(EngineOptions {
+            variants,
+            ..untuned()
+        }
+        .for_job(1))
+    };
+    let gemm = forced(VariantOverrides {
+        gemm: Some("scalar".into()),
+        ..Default::default()
+    });
+    assert_eq!((&gemm.0[..], &gemm.1[..]), (&["scalar"][..], &["vec4"][..]));
+    let policy = forced(VariantOverrides {
+        policy: Some("cpu".into()),
+        ..Default::default()
+    });
+    assert_eq!((&policy.0, &policy.1), (&fixed.0, &fixed.1));
+}
+
 /// `thermalloc tune` divides these bytes by its times: in f16 every tuned op (GEMM, depthwise,
 /// attention) moves half the bytes it moves in f32, but a GEMM reading A through a texture, whose
 /// texels are f32 in both.

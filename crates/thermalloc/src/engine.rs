@@ -79,6 +79,9 @@ pub struct EngineOptions {
     /// wgpu's validation and, on Vulkan, the Khronos validation layer where installed; its
     /// messages go to the `log` facade (target `wgpu_hal`). Slower: for finding API misuse.
     pub validation: bool,
+    /// The frames the job will run, where known ([`EngineOptions::for_job`]): a job of less
+    /// than [`QUICK_JOB_GFLOP`] on a CPU adapter takes the kernels that compile fastest.
+    pub job_frames: Option<usize>,
 }
 
 impl Default for EngineOptions {
@@ -94,6 +97,7 @@ impl Default for EngineOptions {
             precision: Precision::F32,
             max_pixels: thermalloc_core::frame::DEFAULT_MAX_PIXELS,
             validation: false,
+            job_frames: None,
         }
     }
 }
@@ -110,6 +114,12 @@ pub const BUDGET_ENV: &str = "THERMALLOC_TUNE_BUDGET";
 /// budget (10 s) and a synthetic batch before the first pose, which a job of a few batches
 /// cannot win back; what a longer job or `thermalloc tune` measures lasts in the timing cache.
 pub const FRAMES_WORTH_TUNING: usize = 64;
+/// A job of less work than this (frames × GFLOP per frame) on a CPU adapter runs the GEMM and
+/// attention kernels that compile fastest, `vec4_narrow` and `vec4`, unless the environment
+/// forces them: on llvmpipe each of the register-blocked kernels' pipelines takes 0.25–0.45 s
+/// to compile (the tiny model's first pose: 1.22–1.52 s against 0.40–0.47 s), while the
+/// narrow kernels run ~0.45 s per GFLOP slower, so a job of 1 GFLOP still gains ~0.4 s.
+pub const QUICK_JOB_GFLOP: f64 = 1.0;
 /// `THERMALLOC_VALIDATION=1`: [`EngineOptions::validation`].
 pub const VALIDATION_ENV: &str = "THERMALLOC_VALIDATION";
 /// `THERMALLOC_CACHE_DIR`: where the timing and pipeline caches live instead of the default.
@@ -200,7 +210,30 @@ impl EngineOptions {
         if frames < FRAMES_WORTH_TUNING && cached && env_text(BUDGET_ENV).is_none() {
             self.tuning.budget = Some(Duration::ZERO);
         }
+        self.job_frames = Some(frames);
         self
+    }
+
+    /// The variants an engine for `model` on `ctx` runs: these options', and for a job of less
+    /// than [`QUICK_JOB_GFLOP`] on a CPU adapter, the quickest to compile where nothing forces
+    /// the GEMM or attention family.
+    fn variants_for(&self, model: &Model, ctx: &GpuContext) -> VariantOverrides {
+        let mut v = self.variants.clone();
+        let job_gflop = |frames: usize| {
+            frames as f64
+                * thermalloc_core::model::cost::flops_per_frame(&model.config) as f64
+                * 1e-9
+        };
+        let quick = self
+            .job_frames
+            .is_some_and(|f| job_gflop(f) < QUICK_JOB_GFLOP)
+            && ctx.info.device_type == wgpu::DeviceType::Cpu
+            && v.policy.is_none();
+        if quick {
+            v.gemm.get_or_insert_with(|| "vec4_narrow".into());
+            v.attention.get_or_insert_with(|| "vec4".into());
+        }
+        v
     }
 
     fn device_request(&self) -> DeviceRequest {
@@ -314,7 +347,7 @@ impl Engine {
                     keep: Vec::new(),
                     precision: options.precision,
                     tuning: options.tuning.clone(),
-                    variants: options.variants.clone(),
+                    variants: options.variants_for(&model, &ctx),
                 };
                 let (engine, report) = Runtime::build(ctx, &model, &build)?;
                 tuned = report;
