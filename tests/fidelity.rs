@@ -33,12 +33,14 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
     // Every GEMM, attention and depthwise variant of their tables the adapter can run, three at
     // a time: run i forces the i-th of each table (cycling the shorter ones), so each variant
     // is checked end to end within the bound in as few runs as the longest table has rows.
-    let has8 = gpu().has_subgroups_of(8);
+    let subgroup_kernels = gpu().runs_subgroup_kernels();
     let runnable = |rows: Vec<&'static VariantRow>| -> Vec<&str> {
-        let (runs, not): (Vec<_>, Vec<_>) = rows.into_iter().partition(|r| r.runs_with(has8));
+        let (runs, not): (Vec<_>, Vec<_>) = rows
+            .into_iter()
+            .partition(|r| r.runs_with(subgroup_kernels));
         for r in not {
             not_run(&format!(
-                "the default config on {}: needs subgroups of 8",
+                "the default config on {}: needs subgroups",
                 r.name
             ));
         }

@@ -90,8 +90,8 @@ fn check_gemm_variants(
         if !variant.fits(op.p.n, op.p.k) {
             continue;
         }
-        if !variant.runs_with(s.ctx.has_subgroups_of(8)) {
-            not_run(&format!("GEMM {variant:?} {what}: needs subgroups of 8"));
+        if !variant.runs_with(s.ctx.runs_subgroup_kernels()) {
+            not_run(&format!("GEMM {variant:?} {what}: needs subgroups"));
             continue;
         }
         let op = GemmOp {
@@ -789,9 +789,9 @@ fn attention_matches_reference() {
             let variants = AttentionVariant::all()
                 .filter(|v| v.fits(p.dim_head))
                 .filter(|v| {
-                    let runs = v.runs_with(ctx.has_subgroups_of(8));
+                    let runs = v.runs_with(ctx.runs_subgroup_kernels());
                     if !runs {
-                        not_run(&format!("attention {v:?}: needs subgroups of 8"));
+                        not_run(&format!("attention {v:?}: needs subgroups"));
                     }
                     runs
                 });

@@ -168,9 +168,9 @@ fn conv_matches_conv2d_bn_residual_and_activation() {
                 if !variant.fits(gemm.n, gemm.k) {
                     continue;
                 }
-                if !variant.runs_with(ctx.has_subgroups_of(8)) {
+                if !variant.runs_with(ctx.runs_subgroup_kernels()) {
                     not_run(&format!(
-                        "GEMM {variant:?} as a ResNet conv: needs subgroups of 8"
+                        "GEMM {variant:?} as a ResNet conv: needs subgroups"
                     ));
                     continue;
                 }

@@ -1,37 +1,73 @@
-// attention_vec4 for adapters whose subgroups have at least 8 lanes (llvmpipe): a workgroup is
-// one subgroup of 8 queries of the same image and head, so every lane needs the same key and
-// value rows; each lane loads two vec4s of a row and subgroupBroadcast hands them round, where
-// attention_vec4 has every lane load all of them (a load per lane on llvmpipe). Every lane
+// attention_vec4 for adapters with subgroups (llvmpipe): a workgroup is 8 queries of the same
+// image and head, so every lane needs the same key and value rows; each lane loads two vec4s
+// of a row and subgroupBroadcast hands them round, where attention_vec4 has every lane load
+// all of them (a load per lane on llvmpipe). In subgroups of 4 (SwiftShader) the workgroup is
+// two subgroups and each lane loads four vec4s of a row, lane + 4m for block m. Every lane
 // reaches every broadcast: queries past the end are clamped and not stored.
 // Compiled after attention.wgsl, whose params, bindings and helpers it uses.
 
-fn shared_block(lo: vec4<f32>, hi: vec4<f32>, m: u32) -> mat4x4<f32> {
-    // Block m holds vec4s 4m..4m+3 of the row: lanes 0–7 of lo, then of hi.
+// A row's vec4s as the lanes hold them: lo and hi are vec4s lane and lane + 8; in subgroups
+// of 4, lo_upper and hi_upper are lane + 4 and lane + 12.
+struct LaneRow {
+    lo: vec4<f32>,
+    hi: vec4<f32>,
+    lo_upper: vec4<f32>,
+    hi_upper: vec4<f32>,
+}
+
+fn lane_row(base: u32, lane: u32, last4: u32, narrow: bool) -> LaneRow {
+    let lo = vec4<f32>(qkv4[base + min(lane, last4)]);
+    let hi = vec4<f32>(qkv4[base + min(lane + 8u, last4)]);
+    var row = LaneRow(lo, hi, lo, hi);
+    if (narrow) {
+        row.lo_upper = vec4<f32>(qkv4[base + min(lane + 4u, last4)]);
+        row.hi_upper = vec4<f32>(qkv4[base + min(lane + 12u, last4)]);
+    }
+    return row;
+}
+
+fn broadcast_quad(v: vec4<f32>) -> mat4x4<f32> {
+    return mat4x4<f32>(subgroupBroadcast(v, 0u), subgroupBroadcast(v, 1u),
+                       subgroupBroadcast(v, 2u), subgroupBroadcast(v, 3u));
+}
+
+fn shared_block(r: LaneRow, m: u32, narrow: bool) -> mat4x4<f32> {
+    // Block m holds vec4s 4m..4m+3 of the row: lanes 0–7 of lo, then of hi (in subgroups of
+    // 4: lanes 0–3 of lo, lo_upper, hi, hi_upper).
     switch m {
         case 0u: {
-            return mat4x4<f32>(subgroupBroadcast(lo, 0u), subgroupBroadcast(lo, 1u),
-                               subgroupBroadcast(lo, 2u), subgroupBroadcast(lo, 3u));
+            return broadcast_quad(r.lo);
         }
         case 1u: {
-            return mat4x4<f32>(subgroupBroadcast(lo, 4u), subgroupBroadcast(lo, 5u),
-                               subgroupBroadcast(lo, 6u), subgroupBroadcast(lo, 7u));
+            if (narrow) {
+                return broadcast_quad(r.lo_upper);
+            }
+            return mat4x4<f32>(subgroupBroadcast(r.lo, 4u), subgroupBroadcast(r.lo, 5u),
+                               subgroupBroadcast(r.lo, 6u), subgroupBroadcast(r.lo, 7u));
         }
         case 2u: {
-            return mat4x4<f32>(subgroupBroadcast(hi, 0u), subgroupBroadcast(hi, 1u),
-                               subgroupBroadcast(hi, 2u), subgroupBroadcast(hi, 3u));
+            return broadcast_quad(r.hi);
         }
         default: {
-            return mat4x4<f32>(subgroupBroadcast(hi, 4u), subgroupBroadcast(hi, 5u),
-                               subgroupBroadcast(hi, 6u), subgroupBroadcast(hi, 7u));
+            if (narrow) {
+                return broadcast_quad(r.hi_upper);
+            }
+            return mat4x4<f32>(subgroupBroadcast(r.hi, 4u), subgroupBroadcast(r.hi, 5u),
+                               subgroupBroadcast(r.hi, 6u), subgroupBroadcast(r.hi, 7u));
         }
     }
 }
+
+// The adapter's narrowest subgroups (pipeline.rs sets it): below 8, the path for 4 lanes,
+// which is right at any width from 4; the width-8 one is compiled out.
+override SUBGROUP_MIN_LANES: u32 = 8u;
 
 // Workgroups (y folded with z): one per 8 queries of each image and head.
 @compute @workgroup_size(8)
 fn attention_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                       @builtin(local_invocation_id) lid: vec3<u32>,
                       @builtin(subgroup_invocation_id) lane_id: u32) {
+    let narrow = SUBGROUP_MIN_LANES < 8u;
     let tiles = (p.tokens + 7u) / 8u;
     let tile = tile_row(wid, nwg);
     if (tile >= p.batch * p.heads * tiles) {
@@ -62,29 +98,27 @@ fn attention_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgr
     for (var j = 0u; j < p.tokens; j++) {
         let k_base = (b * p.tokens + j) * row4 + inner4 + head4;
         let v_base = k_base + inner4;
-        let k_lo = vec4<f32>(qkv4[k_base + min(lane, last4)]);
-        let k_hi = vec4<f32>(qkv4[k_base + min(lane + 8u, last4)]);
-        let v_lo = vec4<f32>(qkv4[v_base + min(lane, last4)]);
-        let v_hi = vec4<f32>(qkv4[v_base + min(lane + 8u, last4)]);
-        var s = dot16(q0, shared_block(k_lo, k_hi, 0u));
+        let k = lane_row(k_base, lane, last4, narrow);
+        let v = lane_row(v_base, lane, last4, narrow);
+        var s = dot16(q0, shared_block(k, 0u, narrow));
         if (BLOCKS > 1u) {
-            s += dot16(q1, shared_block(k_lo, k_hi, 1u));
+            s += dot16(q1, shared_block(k, 1u, narrow));
         }
         if (BLOCKS > 2u) {
-            s += dot16(q2, shared_block(k_lo, k_hi, 2u)) + dot16(q3, shared_block(k_lo, k_hi, 3u));
+            s += dot16(q2, shared_block(k, 2u, narrow)) + dot16(q3, shared_block(k, 3u, narrow));
         }
         let new_max = max(running_max, s);
         let correction = exp(running_max - new_max);
         let weight = exp(s - new_max);
         running_sum = running_sum * correction + weight;
         running_max = new_max;
-        o0 = o0 * correction + shared_block(v_lo, v_hi, 0u) * weight;
+        o0 = o0 * correction + shared_block(v, 0u, narrow) * weight;
         if (BLOCKS > 1u) {
-            o1 = o1 * correction + shared_block(v_lo, v_hi, 1u) * weight;
+            o1 = o1 * correction + shared_block(v, 1u, narrow) * weight;
         }
         if (BLOCKS > 2u) {
-            o2 = o2 * correction + shared_block(v_lo, v_hi, 2u) * weight;
-            o3 = o3 * correction + shared_block(v_lo, v_hi, 3u) * weight;
+            o2 = o2 * correction + shared_block(v, 2u, narrow) * weight;
+            o3 = o3 * correction + shared_block(v, 3u, narrow) * weight;
         }
     }
     if (query >= p.tokens) {

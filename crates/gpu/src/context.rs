@@ -6,6 +6,10 @@ use std::sync::{Arc, Mutex, OnceLock, Weak};
 use thermalloc_core::error::{Error, Result};
 use wgpu::util::DeviceExt;
 
+/// The narrowest subgroups the subgroup kernels serve (their workgroups of 8 are one subgroup,
+/// or two of 4): every width Vulkan and WebGPU allow.
+pub const SUBGROUP_KERNEL_LANES: u32 = 4;
+
 /// Which adapter to open, and the limits to plan with on it.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct DeviceRequest {
@@ -354,6 +358,12 @@ impl GpuContext {
     /// Whether subgroup operations exist with at least `lanes` lanes per subgroup.
     pub fn has_subgroups_of(&self, lanes: u32) -> bool {
         self.features.contains(wgpu::Features::SUBGROUP) && self.info.subgroup_min_size >= lanes
+    }
+
+    /// Whether the subgroup kernels run here: subgroups of [`SUBGROUP_KERNEL_LANES`] lanes or
+    /// more, whatever the width the driver picks at run time (they read it there).
+    pub fn runs_subgroup_kernels(&self) -> bool {
+        self.has_subgroups_of(SUBGROUP_KERNEL_LANES)
     }
 
     /// Err, naming the missing feature, unless kernels can store numbers in `precision`.

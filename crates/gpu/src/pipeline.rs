@@ -45,13 +45,27 @@ struct BoundCopy {
     _params: wgpu::Buffer,
 }
 
+/// Override constants the adapter decides, given to every module that declares one (a
+/// pipeline cache belongs to one device, so they need no place in its key): the narrowest
+/// subgroups the driver may run, which the subgroup kernels branch on once compiled.
+fn adapter_constants(ctx: &GpuContext) -> [(&'static str, f64); 1] {
+    [("SUBGROUP_MIN_LANES", ctx.info.subgroup_min_size as f64)]
+}
+
 impl Pipeline {
     fn compile(ctx: &GpuContext, spec: &PipelineSpec, precision: Precision) -> Pipeline {
         let device = &ctx.device;
         let label = spec.entry;
+        let text = spec.shader.text(precision);
+        let declared = (adapter_constants(ctx).into_iter())
+            .filter(|(name, _)| text.contains(&format!("override {name}:")));
+        let constants: Vec<(&str, f64)> = (spec.constants.iter())
+            .map(|&(name, v)| (name, v as f64))
+            .chain(declared)
+            .collect();
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some(spec.shader.name),
-            source: wgpu::ShaderSource::Wgsl(spec.shader.text(precision).into()),
+            source: wgpu::ShaderSource::Wgsl(text.into()),
         });
         let entry = |binding, ty| wgpu::BindGroupLayoutEntry {
             binding,
@@ -95,11 +109,6 @@ impl Pipeline {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let constants: Vec<(&str, f64)> = spec
-            .constants
-            .iter()
-            .map(|&(name, v)| (name, v as f64))
-            .collect();
         Created::count(&ctx.created.pipelines);
         let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some(label),

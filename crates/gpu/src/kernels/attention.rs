@@ -14,7 +14,7 @@ pub static SHADER: Shader = Shader {
     parts: &[ATTENTION_WGSL],
 };
 
-/// The entry point for subgroups of ≥ 8 lanes, after attention.wgsl in a module of its own.
+/// The entry point for subgroups of ≥ 4 lanes, after attention.wgsl in a module of its own.
 pub static SUBGROUP_SHADER: Shader = Shader {
     name: "attention_subgroup",
     parts: &[
@@ -107,7 +107,7 @@ pub static ATTENTION_KERNELS: [AttentionKernel; 4] = [
         variant: AttentionVariant::Subgroup,
         row: VariantRow {
             name: "subgroup",
-            summary: "8 queries of one head per subgroup, keys and values broadcast",
+            summary: "8 queries of one head per workgroup, keys and values broadcast",
             shader: &SUBGROUP_SHADER,
             entry: "attention_subgroup",
             bindings: VEC4_BINDINGS,
@@ -153,9 +153,9 @@ impl AttentionVariant {
         }
     }
 
-    /// Whether an adapter with (or without) subgroups of 8 lanes can run it.
-    pub fn runs_with(self, subgroups_of_8: bool) -> bool {
-        self.kernel().row.runs_with(subgroups_of_8)
+    /// Whether an adapter that runs (or does not run) the subgroup kernels can run it.
+    pub fn runs_with(self, subgroup_kernels: bool) -> bool {
+        self.kernel().row.runs_with(subgroup_kernels)
     }
 
     /// The variant forced where it fits; else the workgroup tiles on GPUs, the subgroup path

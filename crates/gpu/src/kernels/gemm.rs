@@ -19,7 +19,7 @@ pub static SHADER: Shader = Shader {
     parts: &[GEMM_WGSL, A_BUFFER],
 };
 
-/// The entry point for adapters with subgroups of at least 8 lanes, after gemm.wgsl in a
+/// The entry point for adapters with subgroups (of 4 lanes or more), after gemm.wgsl in a
 /// module of its own (a module that uses subgroups needs the feature).
 pub static SUBGROUP_SHADER: Shader = Shader {
     name: "gemm_subgroup",
@@ -334,9 +334,9 @@ impl GemmVariant {
         !self.kernel().vec4 || (n.is_multiple_of(4) && k.is_multiple_of(4))
     }
 
-    /// Whether an adapter with (or without) subgroups of 8 lanes can run it.
-    pub fn runs_with(self, subgroups_of_8: bool) -> bool {
-        self.kernel().row.runs_with(subgroups_of_8)
+    /// Whether an adapter that runs (or does not run) the subgroup kernels can run it.
+    pub fn runs_with(self, subgroup_kernels: bool) -> bool {
+        self.kernel().row.runs_with(subgroup_kernels)
     }
 
     pub fn name(self) -> &'static str {

@@ -22,7 +22,7 @@ pub mod squeeze_excite;
 pub mod stem;
 pub mod texels;
 
-use crate::context::GpuContext;
+use crate::context::{GpuContext, SUBGROUP_KERNEL_LANES};
 use crate::pipeline::Pipelines;
 pub use crate::spec::Batch;
 use crate::spec::{Access, Grid, PipelineSpec, Shader};
@@ -77,7 +77,7 @@ pub struct VariantRow {
     pub shader: &'static Shader,
     pub entry: &'static str,
     pub bindings: &'static [(u32, Access)],
-    /// Needs subgroups of at least 8 lanes.
+    /// Needs subgroups ([`GpuContext::runs_subgroup_kernels`]).
     pub subgroups: bool,
     /// Worth timing on a CPU adapter: the workgroup-memory kernels are an order of magnitude
     /// slower on llvmpipe and would only cost tuning time there (they still run correctly).
@@ -85,9 +85,9 @@ pub struct VariantRow {
 }
 
 impl VariantRow {
-    /// Whether an adapter with (or without) subgroups of 8 lanes can run it.
-    pub fn runs_with(&self, subgroups_of_8: bool) -> bool {
-        subgroups_of_8 || !self.subgroups
+    /// Whether an adapter that runs (or does not run) the subgroup kernels can run it.
+    pub fn runs_with(&self, subgroup_kernels: bool) -> bool {
+        subgroup_kernels || !self.subgroups
     }
 
     /// Whether the tuner times it on an adapter of these capabilities.
@@ -99,7 +99,7 @@ impl VariantRow {
 /// An adapter's capabilities, as far as the tuner needs them to list an op's candidates.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Capabilities {
-    /// Subgroups of at least 8 lanes.
+    /// Runs the subgroup kernels ([`GpuContext::runs_subgroup_kernels`]).
     pub subgroups: bool,
     /// A GPU rather than a CPU rasteriser: the workgroup-memory variants are candidates only
     /// there (on llvmpipe they are an order of magnitude slower, and only cost tuning time).
@@ -109,7 +109,7 @@ pub struct Capabilities {
 impl Capabilities {
     pub fn of(ctx: &GpuContext) -> Capabilities {
         Capabilities {
-            subgroups: ctx.has_subgroups_of(8),
+            subgroups: ctx.runs_subgroup_kernels(),
             gpu: ctx.info.device_type != wgpu::DeviceType::Cpu,
         }
     }
@@ -311,7 +311,10 @@ fn forced<V: Copy>(
             let names: Vec<&str> = choices.iter().map(|(n, _)| *n).collect();
             let why = match found {
                 Some(_) => {
-                    format!("; {name} needs subgroups of at least 8 lanes, which {adapter} lacks")
+                    format!(
+                        "; {name} needs subgroups of at least {SUBGROUP_KERNEL_LANES} lanes, \
+                         which {adapter} lacks"
+                    )
                 }
                 None => String::new(),
             };
@@ -324,15 +327,15 @@ fn forced<V: Copy>(
 }
 
 /// A variant table's (name, variant) choices for [`forced`], and the names of those an adapter
-/// with (or without) subgroups of 8 lanes cannot run.
+/// that runs (or does not run) the subgroup kernels cannot run.
 fn table_choices<V>(
     rows: impl Iterator<Item = (&'static VariantRow, V)>,
-    subgroups_of_8: bool,
+    subgroup_kernels: bool,
 ) -> (Vec<(&'static str, V)>, Vec<&'static str>) {
     let mut choices = Vec::new();
     let mut unsupported = Vec::new();
     for (row, variant) in rows {
-        if !row.runs_with(subgroups_of_8) {
+        if !row.runs_with(subgroup_kernels) {
             unsupported.push(row.name);
         }
         choices.push((row.name, variant));
@@ -347,10 +350,13 @@ impl VariantPolicy {
         overrides: &VariantOverrides,
     ) -> thermalloc_core::Result<VariantPolicy> {
         let o = overrides;
+        // The subgroup kernels run on subgroups of 4 or more; the fixed policy takes them on
+        // CPU adapters with 8 or more, as measured on llvmpipe.
+        let runs = ctx.runs_subgroup_kernels();
         let has8 = ctx.has_subgroups_of(8);
         let adapter = ctx.adapter_name();
         let (gemm_names, gemm_unsupported) =
-            table_choices(gemm::GemmVariant::all().map(|v| (&v.kernel().row, v)), has8);
+            table_choices(gemm::GemmVariant::all().map(|v| (&v.kernel().row, v)), runs);
         let forced_gemm = forced(
             GEMM_VARIANT_ENV,
             &o.gemm,
@@ -360,11 +366,11 @@ impl VariantPolicy {
         )?;
         let (depthwise_names, depthwise_unsupported) = table_choices(
             (depthwise::DEPTHWISE_KERNELS.iter()).map(|k| (&k.row, k.variant)),
-            has8,
+            runs,
         );
         let (attention_names, attention_unsupported) = table_choices(
             (attention::ATTENTION_KERNELS.iter()).map(|k| (&k.row, k.variant)),
-            has8,
+            runs,
         );
         let kinds = [
             ("gpu", wgpu::DeviceType::DiscreteGpu),
