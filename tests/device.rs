@@ -112,10 +112,7 @@ fn batches_past_the_binding_limit_are_split_and_a_frame_past_it_is_refused() {
 /// poses they give with the adapter's own limits.
 #[test]
 fn the_engine_runs_within_webgpu_default_limits() {
-    use thermalloc_gpu::build::BuildOptions;
     use thermalloc_gpu::context::DeviceRequest;
-    use thermalloc_gpu::kernels::VariantOverrides;
-    use thermalloc_gpu::tuning::{TuneMode, TuningOptions};
     let webgpu = DeviceRequest {
         webgpu_default_limits: true,
         ..Default::default()
@@ -131,36 +128,15 @@ fn the_engine_runs_within_webgpu_default_limits() {
         ),
         (128 << 20, 16 << 10, 256, 8)
     );
-    let poses = |ctx: std::sync::Arc<thermalloc_gpu::GpuContext>,
-                 model: &thermalloc::Model,
-                 policy: Option<&str>,
-                 frames: &[Frame]| {
-        let options = BuildOptions {
-            max_batch: frames.len(),
-            tuning: TuningOptions {
-                mode: TuneMode::Off,
-                ..Default::default()
-            },
-            variants: VariantOverrides {
-                policy: policy.map(str::to_string),
-                ..Default::default()
-            },
-            ..Default::default()
-        };
-        let (mut engine, _) = Runtime::build(ctx, model, &options).unwrap();
-        let got = engine.infer(frames).unwrap();
-        engine.ctx.check().unwrap();
-        (got, engine.capacity)
-    };
     let default = random_model(&Config::default(), 98);
     let frames = [synthetic_frame(480, 270, true, 41)];
-    let (within, _) = poses(small.clone(), &default, None, &frames);
-    assert_eq!(within, poses(gpu(), &default, None, &frames).0);
+    let (within, _) = runtime_poses(small.clone(), &default, None, &frames);
+    assert_eq!(within, runtime_poses(gpu(), &default, None, &frames).0);
     let tiny = random_model(&tiny_config(), TINY_SEED);
     let frames: Vec<Frame> = (0..3).map(|i| synthetic_frame(96, 64, true, i)).collect();
-    let (within, capacity) = poses(small, &tiny, Some("gpu"), &frames);
+    let (within, capacity) = runtime_poses(small, &tiny, Some("gpu"), &frames);
     assert_eq!(capacity, 3);
-    assert_eq!(within, poses(gpu(), &tiny, Some("gpu"), &frames).0);
+    assert_eq!(within, runtime_poses(gpu(), &tiny, Some("gpu"), &frames).0);
 }
 
 #[test]

@@ -9,13 +9,10 @@ use crate::common;
 use common::*;
 use std::sync::{Arc, Mutex};
 use thermalloc::data::frame::synthetic_frame;
-use thermalloc::{Config, Engine, EngineOptions, Frame, Model, Stream, StreamOptions};
+use thermalloc::{Config, Engine, EngineOptions, Frame, Stream, StreamOptions};
 use thermalloc_fixtures::{random_model, tiny_config, TINY_SEED};
-use thermalloc_gpu::build::BuildOptions;
 use thermalloc_gpu::context::DeviceRequest;
-use thermalloc_gpu::kernels::VariantOverrides;
-use thermalloc_gpu::tuning::{TuneMode, TuningOptions};
-use thermalloc_gpu::{GpuContext, Runtime};
+use thermalloc_gpu::GpuContext;
 
 /// The validation messenger's warnings and errors, as they came.
 static MESSAGES: Mutex<Vec<String>> = Mutex::new(Vec::new());
@@ -78,30 +75,6 @@ fn assert_layer_loaded() {
     );
 }
 
-fn poses(
-    ctx: Arc<GpuContext>,
-    model: &Model,
-    policy: Option<&str>,
-    frames: &[Frame],
-) -> Vec<thermalloc::Pose> {
-    let options = BuildOptions {
-        max_batch: frames.len(),
-        tuning: TuningOptions {
-            mode: TuneMode::Off,
-            ..Default::default()
-        },
-        variants: VariantOverrides {
-            policy: policy.map(str::to_string),
-            ..Default::default()
-        },
-        ..Default::default()
-    };
-    let (mut engine, _) = Runtime::build(ctx, model, &options).unwrap();
-    let got = engine.infer(frames).unwrap();
-    engine.ctx.check().unwrap();
-    got
-}
-
 #[test]
 fn the_whole_model_and_a_stream_raise_no_validation_message() {
     capture();
@@ -116,14 +89,18 @@ fn the_whole_model_and_a_stream_raise_no_validation_message() {
         .map(|i| synthetic_frame(96 + i, 64, i % 2 == 0, 50 + i as u64))
         .collect();
     for policy in [None, Some("gpu")] {
-        let got = poses(validated.clone(), &tiny, policy, &frames);
-        assert_eq!(got, poses(gpu(), &tiny, policy, &frames), "{policy:?}");
+        let got = runtime_poses(validated.clone(), &tiny, policy, &frames).0;
+        assert_eq!(
+            got,
+            runtime_poses(gpu(), &tiny, policy, &frames).0,
+            "{policy:?}"
+        );
         assert_no_messages(&format!("tiny config, {policy:?} policy"));
     }
     let default = random_model(&Config::default(), 97);
     let frames = [synthetic_frame(480, 270, true, 42)];
-    let got = poses(validated, &default, None, &frames);
-    assert_eq!(got, poses(gpu(), &default, None, &frames));
+    let got = runtime_poses(validated, &default, None, &frames).0;
+    assert_eq!(got, runtime_poses(gpu(), &default, None, &frames).0);
     assert_no_messages("default config");
     // A stream through the front door, THERMALLOC_VALIDATION's option.
     let options = EngineOptions {

@@ -298,3 +298,29 @@ pub fn run_alone(test: &str, env: &[(&str, &str)]) -> String {
     assert!(said.contains("1 passed"), "{test} did not run: {said}");
     said.into_owned()
 }
+
+/// The poses of an untuned runtime on `ctx` for `frames` (with the fixed policy `policy` forced
+/// where given), the device checked for errors after, and the frames it takes per submission.
+pub fn runtime_poses(
+    ctx: std::sync::Arc<GpuContext>,
+    model: &thermalloc::Model,
+    policy: Option<&str>,
+    frames: &[thermalloc::Frame],
+) -> (Vec<thermalloc::Pose>, usize) {
+    let options = thermalloc_gpu::build::BuildOptions {
+        max_batch: frames.len(),
+        tuning: thermalloc_gpu::tuning::TuningOptions {
+            mode: thermalloc_gpu::tuning::TuneMode::Off,
+            ..Default::default()
+        },
+        variants: thermalloc_gpu::kernels::VariantOverrides {
+            policy: policy.map(str::to_string),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let (mut engine, _) = thermalloc_gpu::Runtime::build(ctx, model, &options).unwrap();
+    let got = engine.infer(frames).unwrap();
+    engine.ctx.check().unwrap();
+    (got, engine.capacity)
+}
