@@ -3,6 +3,7 @@
 //! a tile of output pixels and its halo, so that it never goes to memory; and the pool of those
 //! sums into the SE mean. The SE excitation and the gated project GEMM follow as unfused.
 
+use super::depthwise::DepthwiseParams;
 use super::{
     bytes, f32_bytes, params, Batch, Capabilities, Interface, KernelOp, ParamsLayout, VariantRow,
 };
@@ -157,6 +158,24 @@ impl MbConvShape {
             && p.channels.is_multiple_of(4)
             && (1..=5).contains(&self.kernel)
             && (1..=2).contains(&self.stride)
+    }
+
+    /// The depthwise conv this front computes, as the unfused front's depthwise op runs it.
+    pub fn depthwise_params(&self) -> DepthwiseParams {
+        let p = &self.p;
+        DepthwiseParams {
+            batch: p.batch,
+            height: p.height,
+            width: p.width,
+            channels: p.channels,
+            out_height: p.out_height,
+            out_width: p.out_width,
+            kernel: self.kernel,
+            stride: self.stride,
+            pad_top: p.pad_top,
+            pad_left: p.pad_left,
+            ..Default::default()
+        }
     }
 
     /// Floats of the sums per image: one row of E per output quadrant.

@@ -9,7 +9,7 @@ use crate::kernels::mbconv::{MbConvOp, MbConvParams, MbConvShape, MbConvStage, M
 use crate::kernels::squeeze_excite::{SeOp, SeParams, SeStage, MAX_EXCITE_SQUEEZE};
 use crate::kernels::stem::{StemOp, StemParams};
 use crate::kernels::Act;
-use thermalloc_core::model::arch::{axis_pad, AxisPad, STEM_OUT};
+use thermalloc_core::model::arch::{axis_pad, STEM_OUT};
 use thermalloc_core::model::{ConvBn, EfficientNet, Linear, MbConv};
 
 impl Builder<'_> {
@@ -83,7 +83,7 @@ impl Builder<'_> {
                     }
                     None => x,
                 };
-                let d = self.depthwise(&name, blk, e, v, h);
+                let d = self.depthwise(&name, blk, e, fused.depthwise_params());
                 let pooled = self.graph.tensor(format!("{name}.se.pooled"), s.expanded);
                 self.graph.push(
                     format!("{name}.se.mean"),
@@ -155,25 +155,12 @@ impl Builder<'_> {
         name: &str,
         blk: &MbConv,
         e: FeatureMap,
-        v: AxisPad,
-        h: AxisPad,
+        p: DepthwiseParams,
     ) -> FeatureMap {
         let s = &blk.spec;
-        let d = self.act(&format!("{name}.depthwise"), v.out, h.out, s.expanded);
+        let (oh, ow) = (p.out_height as usize, p.out_width as usize);
+        let d = self.act(&format!("{name}.depthwise"), oh, ow, s.expanded);
         let (w, b) = fold_bn(&blk.depthwise, self.model.config.bn_eps);
-        let p = DepthwiseParams {
-            batch: 0,
-            height: e.h as u32,
-            width: e.w as u32,
-            channels: s.expanded as u32,
-            out_height: v.out as u32,
-            out_width: h.out as u32,
-            kernel: s.kernel as u32,
-            stride: s.stride as u32,
-            pad_top: v.before as u32,
-            pad_left: h.before as u32,
-            ..Default::default()
-        };
         let w = self.weight(
             &format!("{name}.depthwise.weight"),
             DepthwiseOp::layout_weight(&w, s.expanded, s.kernel),
