@@ -25,6 +25,7 @@ mod layout;
 mod loader;
 mod model;
 mod peaks;
+mod reference;
 mod shaders;
 mod soak;
 mod sources;

@@ -81,6 +81,9 @@ pub fn conv2d(
     let out_per_group = out_ch / groups;
     let oh = (x.h + pad.top + pad.bottom - kernel) / stride + 1;
     let ow = (x.w + pad.left + pad.right - kernel) / stride + 1;
+    if groups == 1 && kernel > 1 {
+        return dense_conv2d(x, weight, out_ch, kernel, stride, pad, bias, (oh, ow));
+    }
     let mut out = Tensor4::zeros(x.n, out_ch, oh, ow);
     for n in 0..x.n {
         for oc in 0..out_ch {
@@ -90,6 +93,14 @@ pub fn conv2d(
             for icg in 0..in_per_group {
                 let ic = g * in_per_group + icg;
                 let src = &x.data[((n * x.c + ic) * x.h) * x.w..][..x.h * x.w];
+                if kernel == 1 && stride == 1 && (oh, ow) == (x.h, x.w) {
+                    // Pointwise and unpadded: the plane is one row.
+                    let wv = weight[oc * in_per_group + icg] as f64;
+                    for (o, &v) in plane.iter_mut().zip(src) {
+                        *o += wv * v;
+                    }
+                    continue;
+                }
                 for ky in 0..kernel {
                     for kx in 0..kernel {
                         let wv =
@@ -101,11 +112,13 @@ pub fn conv2d(
                             }
                             let row = &src[iy as usize * x.w..][..x.w];
                             let orow = &mut plane[oy * ow..][..ow];
-                            for (ox, o) in orow.iter_mut().enumerate() {
-                                let ix = (ox * stride + kx) as isize - pad.left as isize;
-                                if ix >= 0 && ix < x.w as isize {
-                                    *o += wv * row[ix as usize];
-                                }
+                            // The outputs whose input column ox·stride + kx − left is inside
+                            // the row, each summed in the same order as without the bounds.
+                            let (ox0, ox1) = columns_inside(x.w, ow, stride, kx, pad.left);
+                            let first = (ox0 * stride + kx).saturating_sub(pad.left);
+                            let inputs = row[first.min(x.w)..].iter().step_by(stride);
+                            for (o, &v) in orow[ox0..ox1].iter_mut().zip(inputs) {
+                                *o += wv * v;
                             }
                         }
                     }
@@ -114,6 +127,83 @@ pub fn conv2d(
         }
     }
     out
+}
+
+/// An ungrouped k×k conv, one output pixel at a time with its channels side by side (the
+/// ResNets' late maps are a few pixels wide, their channels hundreds): each output still sums
+/// over (input channel, ky, kx) in order, as [`conv2d`]'s planes do.
+#[allow(clippy::too_many_arguments)]
+fn dense_conv2d(
+    x: &Tensor4,
+    weight: &[f32],
+    out_ch: usize,
+    kernel: usize,
+    stride: usize,
+    pad: Pad2,
+    bias: Option<&[f32]>,
+    (oh, ow): (usize, usize),
+) -> Tensor4 {
+    let taps = x.c * kernel * kernel;
+    // [ic, ky, kx, oc]: the weights of one tap for every output channel, contiguous.
+    let mut by_tap = vec![0.0; taps * out_ch];
+    for (oc, w) in weight.chunks_exact(taps).enumerate() {
+        for (tap, &v) in w.iter().enumerate() {
+            by_tap[tap * out_ch + oc] = v as f64;
+        }
+    }
+    let mut out = Tensor4::zeros(x.n, out_ch, oh, ow);
+    let mut sums = vec![0.0; out_ch];
+    for n in 0..x.n {
+        for oy in 0..oh {
+            for ox in 0..ow {
+                match bias {
+                    Some(b) => (sums.iter_mut().zip(b)).for_each(|(s, &b)| *s = b as f64),
+                    None => sums.fill(0.0),
+                }
+                for ic in 0..x.c {
+                    for ky in 0..kernel {
+                        let iy = (oy * stride + ky) as isize - pad.top as isize;
+                        if iy < 0 || iy >= x.h as isize {
+                            continue;
+                        }
+                        for kx in 0..kernel {
+                            let ix = (ox * stride + kx) as isize - pad.left as isize;
+                            if ix < 0 || ix >= x.w as isize {
+                                continue;
+                            }
+                            let v = x.at(n, ic, iy as usize, ix as usize);
+                            let w =
+                                &by_tap[((ic * kernel + ky) * kernel + kx) * out_ch..][..out_ch];
+                            for (s, &w) in sums.iter_mut().zip(w) {
+                                *s += w * v;
+                            }
+                        }
+                    }
+                }
+                for (oc, &s) in sums.iter().enumerate() {
+                    out.data[((n * out_ch + oc) * oh + oy) * ow + ox] = s;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The outputs [ox0, ox1) of a row of `outputs` whose input column ox·stride + kx − left lies
+/// in [0, width).
+fn columns_inside(
+    width: usize,
+    outputs: usize,
+    stride: usize,
+    kx: usize,
+    left: usize,
+) -> (usize, usize) {
+    let ox0 = left.saturating_sub(kx).div_ceil(stride);
+    let ox1 = match (width + left).checked_sub(kx + 1) {
+        Some(last) => (last / stride + 1).min(outputs),
+        None => 0,
+    };
+    (ox0.min(ox1), ox1)
 }
 
 /// Eval-mode `BatchNorm2d`, applied in place.
@@ -163,13 +253,25 @@ pub fn mean_hw(x: &Tensor4) -> Vec<f64> {
 pub fn linear(x: &[f64], lin: &Linear) -> Vec<f64> {
     let (inp, outp) = (lin.in_features, lin.out_features);
     let rows = x.len() / inp;
+    // The weight transposed, so that a row's outputs accumulate side by side (vectorised),
+    // each over the inputs in order, as a dot product taken one output at a time would.
+    let mut transposed = vec![0.0; inp * outp];
+    for (o, wr) in lin.weight.chunks_exact(inp).enumerate() {
+        for (i, &w) in wr.iter().enumerate() {
+            transposed[i * outp + o] = w as f64;
+        }
+    }
     let mut out = vec![0.0; rows * outp];
-    for r in 0..rows {
-        let xr = &x[r * inp..][..inp];
-        for o in 0..outp {
-            let wr = &lin.weight[o * inp..][..inp];
-            let dot: f64 = xr.iter().zip(wr).map(|(a, &b)| a * b as f64).sum();
-            out[r * outp + o] = dot + lin.bias.as_ref().map_or(0.0, |b| b[o] as f64);
+    for (xr, or) in x.chunks_exact(inp).zip(out.chunks_exact_mut(outp)) {
+        for (&a, wi) in xr.iter().zip(transposed.chunks_exact(outp)) {
+            for (o, &w) in or.iter_mut().zip(wi) {
+                *o += a * w;
+            }
+        }
+        if let Some(bias) = &lin.bias {
+            for (o, &b) in or.iter_mut().zip(bias) {
+                *o += b as f64;
+            }
         }
     }
     out
