@@ -49,7 +49,12 @@ struct Block {
 struct Scene {
     blocks: Vec<Block>,
     radius: (f64, f64),
+    /// The loop at [`PATH_SAMPLES`] points, for the distance to the street (reckoned once: a
+    /// frame asks it of every ground pixel).
+    path: Vec<DVec3>,
 }
+
+const PATH_SAMPLES: usize = 400;
 
 /// The loop the camera follows, at parameter s in [0, 1): a rounded rectangle (superellipse).
 fn path_point(scene: &Scene, s: f64, lateral: f64) -> DVec3 {
@@ -62,11 +67,8 @@ fn path_point(scene: &Scene, s: f64, lateral: f64) -> DVec3 {
 }
 
 fn distance_to_path(scene: &Scene, p: DVec3) -> f64 {
-    (0..400)
-        .map(|i| {
-            let q = path_point(scene, i as f64 / 400.0, 0.0);
-            ((p.x - q.x).powi(2) + (p.y - q.y).powi(2)).sqrt()
-        })
+    (scene.path.iter())
+        .map(|q| ((p.x - q.x).powi(2) + (p.y - q.y).powi(2)).sqrt())
         .fold(f64::INFINITY, f64::min)
 }
 
@@ -75,7 +77,11 @@ fn build_scene(seed: u64) -> Scene {
     let mut scene = Scene {
         blocks: Vec::new(),
         radius: (70.0, 45.0),
+        path: Vec::new(),
     };
+    scene.path = (0..PATH_SAMPLES)
+        .map(|i| path_point(&scene, i as f64 / PATH_SAMPLES as f64, 0.0))
+        .collect();
     // Buildings everywhere but the street corridor around the loop.
     let mut tries = 0;
     while scene.blocks.len() < 140 && tries < 5000 {
@@ -229,18 +235,29 @@ fn render(
     let (forward, left, up) = (rot * DVec3::X, rot * DVec3::Y, rot * DVec3::Z);
     let warmth = [4.0, -4.0, 0.0, 2.0][o.pass as usize % 4];
     let focal = (o.width as f64 / 2.0) / (50f64.to_radians() / 2.0).tan();
-    let mut pixels = Vec::with_capacity(o.width * o.height);
-    for y in 0..o.height {
-        for (x, column) in columns.iter().enumerate() {
-            let u = (o.width as f64 / 2.0 - x as f64 - 0.5) / focal;
-            let v = (o.height as f64 / 2.0 - y as f64 - 0.5) / focal;
-            let d = (forward + left * u + up * v).normalize();
-            let kelvin = radiance(scene, pos, d, warmth);
-            let noise: f64 = rng.random_range(-1.0..1.0) + rng.random_range(-1.0..1.0);
-            let raw = 3000.0 + (kelvin - 250.0) * 110.0 + column + 12.0 * noise;
-            pixels.push(raw.clamp(0.0, 16383.0) as u16);
+    // The noise drawn in pixel order, as one stream of the pass's generator; the rays (most of
+    // the time) traced on every core, a band of rows each.
+    let noise: Vec<f64> = (0..o.width * o.height)
+        .map(|_| rng.random_range(-1.0..1.0) + rng.random_range(-1.0..1.0))
+        .collect();
+    let mut pixels = vec![0u16; o.width * o.height];
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let band = o.height.div_ceil(threads) * o.width;
+    std::thread::scope(|scope| {
+        for (b, (out, noise)) in pixels.chunks_mut(band).zip(noise.chunks(band)).enumerate() {
+            scope.spawn(move || {
+                for (j, (pixel, noise)) in out.iter_mut().zip(noise).enumerate() {
+                    let (y, x) = ((b * band + j) / o.width, (b * band + j) % o.width);
+                    let u = (o.width as f64 / 2.0 - x as f64 - 0.5) / focal;
+                    let v = (o.height as f64 / 2.0 - y as f64 - 0.5) / focal;
+                    let d = (forward + left * u + up * v).normalize();
+                    let kelvin = radiance(scene, pos, d, warmth);
+                    let raw = 3000.0 + (kelvin - 250.0) * 110.0 + columns[x] + 12.0 * noise;
+                    *pixel = raw.clamp(0.0, 16383.0) as u16;
+                }
+            });
         }
-    }
+    });
     let pose = Pose {
         position: Vec3::new(pos.x as f32, pos.y as f32, pos.z as f32),
         rotation: unit_w_positive_f32(rot),
