@@ -123,6 +123,9 @@ pub struct Report {
     pub filter: Option<FilterOptions>,
     pub sequences: Vec<Summary>,
     pub average: Summary,
+    /// Where the poses were filtered, the average of the engine's own poses: what the filter
+    /// gained.
+    pub unfiltered: Option<Summary>,
     #[serde(skip)]
     pub results: Vec<SequenceResult>,
 }
@@ -145,6 +148,7 @@ fn evaluate(
     );
     let start = std::time::Instant::now();
     let mut results = Vec::new();
+    let mut unfiltered = Vec::new();
     for sequence in sequences {
         bar.set_message(sequence.name.clone());
         let mut frames_out = Vec::with_capacity(sequence.samples.len());
@@ -163,7 +167,19 @@ fn evaluate(
             });
             bar.inc(1);
         })?;
+        let errors = |frames: &[FrameResult], f: fn(&FrameResult) -> f64| {
+            frames.iter().map(f).collect::<Vec<_>>()
+        };
+        let summary_of = |frames: &[FrameResult]| {
+            Summary::of(
+                &sequence.name,
+                &errors(frames, |r| r.position_error),
+                &errors(frames, |r| r.rotation_error),
+                sequence.unmatched,
+            )
+        };
         if let Some(options) = filter {
+            unfiltered.push(summary_of(&frames_out));
             let mut filtered: Vec<Option<Pose>> =
                 frames_out.iter().map(|f| Some(f.predicted)).collect();
             filter_with_gaps(options, &mut filtered)?;
@@ -174,13 +190,7 @@ fn evaluate(
                 f.rotation_error = rotation_error_deg(f.predicted.rotation, f.truth.rotation);
             }
         }
-        let errors = |f: fn(&FrameResult) -> f64| frames_out.iter().map(f).collect::<Vec<_>>();
-        let summary = Summary::of(
-            &sequence.name,
-            &errors(|r| r.position_error),
-            &errors(|r| r.rotation_error),
-            sequence.unmatched,
-        );
+        let summary = summary_of(&frames_out);
         results.push(SequenceResult {
             frames: frames_out,
             summary,
@@ -194,6 +204,7 @@ fn evaluate(
         frames_per_second: total as f64 / seconds,
         filter: filter.cloned(),
         average: Summary::average(&sequences),
+        unfiltered: filter.map(|_| Summary::average(&unfiltered)),
         sequences,
         results,
     })
@@ -205,20 +216,23 @@ pub fn render_table(report: &Report) -> String {
         "{:<20} {:>7} {:>14} {:>14} {:>14} {:>14}\n",
         "sequence", "frames", "median pos (m)", "median rot (°)", "mean pos (m)", "mean rot (°)"
     );
-    for r in report
-        .sequences
-        .iter()
-        .chain(std::iter::once(&report.average))
-    {
+    let mut row = |label: &str, r: &Summary| {
         s.push_str(&format!(
             "{:<20} {:>7} {:>14.3} {:>14.3} {:>14.3} {:>14.3}\n",
-            r.sequence,
+            label,
             r.frames,
             r.median_position_m,
             r.median_rotation_deg,
             r.mean_position_m,
             r.mean_rotation_deg
         ));
+    };
+    for r in report.sequences.iter().chain([&report.average]) {
+        row(&r.sequence, r);
+    }
+    // What the filter gained: the engine's own poses beside the filtered ones.
+    if let Some(u) = &report.unfiltered {
+        row("(unfiltered)", u);
     }
     let unmatched: usize = report.sequences.iter().map(|r| r.unmatched_frames).sum();
     if unmatched > 0 {

@@ -1,10 +1,12 @@
-//! The f32 GPU path against the f64 reference at the contract's default config (270×480, the
-//! full transformer), where error has the most room to grow: every GEMM, attention and
-//! depthwise variant of their tables forced (one of each per run), the GPU policy and both
-//! fused MBConv variants, within 5e-5 (position relative to position_std, quaternion components
-//! absolute); and f16 storage, with and without the fused MBConv, within 5e-3. One frame: error grows with depth, not with the batch (batches are checked at
-//! the tiny config), and the engines share the process's pipelines, so each run compiles only
-//! the variants it forces.
+//! The f32 GPU path against the f64 reference at full depth (the contract's B0 and 6-layer
+//! transformer, dim 512), where error has the most room to grow: at the default config's
+//! 270×480 the adapter's own picks, in f32 within 5e-5 (position relative to position_std,
+//! quaternion components absolute) and in f16 storage within 5e-3; and at an odd 109×173 (24
+//! tokens: attention's tiles partial) every GEMM, attention and depthwise variant of their tables
+//! forced (one of each per run), the GPU policy and both fused MBConv variants. Error grows with
+//! depth, not with the width of the image (the kernel tests cover each variant's shapes) nor the
+//! batch (batches are checked at the tiny config): one frame each, and the engines share the
+//! process's pipelines, so each run compiles only the variants it forces.
 
 use crate::common;
 
@@ -19,14 +21,46 @@ use thermalloc_gpu::kernels::VariantRow;
 
 const BOUND: f64 = 5e-5;
 
-#[test]
-fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant() {
+/// A model of the contract's default config with a position scale of its own, at `height`×`width`.
+fn full_depth(height: usize, width: usize) -> (Config, thermalloc::Model) {
     let c = Config {
         position_std: [40.0, 25.0, 3.0],
         position_mean: [100.0, -50.0, 2.0],
+        input_height: height,
+        input_width: width,
         ..Config::default()
     };
     let model = random_model(&c, 99);
+    (c, model)
+}
+
+fn policy(policy: &str, mbconv: Option<&str>) -> VariantOverrides {
+    VariantOverrides {
+        policy: Some(policy.into()),
+        mbconv: mbconv.map(Into::into),
+        ..Default::default()
+    }
+}
+
+#[test]
+fn default_config_gpu_poses_are_within_5e_5_of_the_reference() {
+    let (c, model) = full_depth(270, 480);
+    let frames = [synthetic_frame(480, 270, true, 40)];
+    let want = pose_rows(&thermalloc_cpu::infer(&model, &frames));
+    let infer = |variants, precision| gpu_rows(&model, &frames, variants, precision);
+    let picks = infer(VariantOverrides::default(), Precision::F32);
+    assert_within("the adapter's picks", &picks, &want, &c, BOUND);
+    if f16_runs("the default config in f16") {
+        let f16 = infer(VariantOverrides::default(), Precision::F16);
+        assert_within("f16", &f16, &want, &c, F16_BOUND);
+    }
+}
+
+#[test]
+fn every_variant_at_full_depth_is_within_5e_5_of_the_reference() {
+    let (c, model) = full_depth(109, 173);
+    assert_eq!(c.tokens_for(c.input_height, c.input_width), 24);
+    // A frame of the default size: the resize runs too.
     let frames = [synthetic_frame(480, 270, true, 40)];
     let want = pose_rows(&thermalloc_cpu::infer(&model, &frames));
     let infer = |variants, precision| gpu_rows(&model, &frames, variants, precision);
@@ -65,11 +99,6 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
     }
     // Every GPU choice at once: tiled GEMM, depthwise, attention and SE mean, and fusion;
     // then the fused MBConv front (not the default) in each policy's variant, and in f16.
-    let policy = |policy: &str, mbconv: Option<&str>| VariantOverrides {
-        policy: Some(policy.into()),
-        mbconv: mbconv.map(Into::into),
-        ..Default::default()
-    };
     let fronts = [
         ("GPU policy", policy("gpu", None)),
         ("GPU policy, fused MBConv", policy("gpu", Some("fused"))),
@@ -78,12 +107,9 @@ fn default_config_gpu_poses_are_within_5e_5_of_the_reference_for_every_variant()
     for (what, variants) in fronts {
         assert_within(what, &infer(variants, Precision::F32), &want, &c, BOUND);
     }
-    // f16 storage (f32 accumulation), on the adapter's f16 kernels, with each MBConv front.
-    if f16_runs("the default config in f16") {
-        for mbconv in ["fused", "unfused"] {
-            let f16 = infer(policy("cpu", Some(mbconv)), Precision::F16);
-            assert_within(&format!("f16, {mbconv} MBConv"), &f16, &want, &c, F16_BOUND);
-        }
+    if f16_runs("the fused MBConv front in f16") {
+        let f16 = infer(policy("cpu", Some("fused")), Precision::F16);
+        assert_within("f16, fused MBConv", &f16, &want, &c, F16_BOUND);
     }
 }
 

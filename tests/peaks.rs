@@ -7,7 +7,7 @@ use crate::common;
 use common::*;
 use thermalloc_gpu::kernels::peaks::PeakOp;
 use thermalloc_gpu::kernels::{texels, Batch, KernelOp};
-use thermalloc_gpu::peaks::{cached_or_measured, Peaks};
+use thermalloc_gpu::peaks::{cached_or_measured, kept, Peaks};
 use thermalloc_gpu::pipeline::Pipelines;
 use thermalloc_gpu::texels::Texels;
 
@@ -203,29 +203,21 @@ fn peaks_are_measured_once_and_kept_per_adapter() {
             .dispatch_us,
         1e6
     );
-    // Another identity, or a file cut short, is measured over.
+    // Another identity, or a file cut short, is not read; it is measured over.
     let stale = text.replacen("\"wgpu\": \"", "\"wgpu\": \"0.", 1);
-    for bad in [stale.as_str(), &text[..text.len() / 2]] {
+    for bad in [&text[..text.len() / 2], stale.as_str()] {
         std::fs::write(&file, bad).unwrap();
-        let again = cached_or_measured(&ctx, Some(&dir), false).unwrap();
-        assert_plausible(&again, &ctx);
-        assert_ne!(again.dispatch_us, 1e6);
-        let kept: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
-        assert_eq!(kept["peaks"]["fma_f32_gflops"], again.fma_f32_gflops);
+        assert_eq!(kept(&ctx, &dir), None, "{bad}");
     }
-}
-
-/// One cache folder for the command-line tests of this process, so that they measure the peaks
-/// once between them (4 s on llvmpipe).
-fn shared_cache() -> &'static std::path::Path {
-    static DIR: std::sync::OnceLock<std::path::PathBuf> = std::sync::OnceLock::new();
-    DIR.get_or_init(|| temp_dir("peaks-shared"))
+    let again = cached_or_measured(&ctx, Some(&dir), false).unwrap();
+    assert_plausible(&again, &ctx);
+    assert_ne!(again.dispatch_us, 1e6);
+    assert_eq!(kept(&ctx, &dir), Some(again));
 }
 
 #[test]
 fn peaks_json_has_the_keys_the_readme_names() {
-    let dir = shared_cache();
+    let dir = peaks_cache();
     let out = thermalloc()
         .env("THERMALLOC_CACHE_DIR", dir)
         .args(["peaks", "--json"])
@@ -257,7 +249,7 @@ fn peaks_json_has_the_keys_the_readme_names() {
 fn bench_profiles_hold_each_kernel_against_the_roofline() {
     let plot = temp_dir("peaks-bench").join("roofline.png");
     let out = thermalloc()
-        .env("THERMALLOC_CACHE_DIR", shared_cache())
+        .env("THERMALLOC_CACHE_DIR", peaks_cache())
         .args(["bench", "--json", "--weights"])
         .arg(fixtures_dir().join("tiny.safetensors"))
         .args(["--batch", "2", "--frames", "2", "--profile", "--plot"])

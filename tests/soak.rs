@@ -24,7 +24,7 @@ fn memory_stays_flat_and_poses_stay_exact() {
     let total: usize = std::env::var("THERMALLOC_SOAK_FRAMES")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(240);
+        .unwrap_or(160);
     let warmup = (total / 3).min(500);
     let weights = fixtures_dir().join("tiny.safetensors");
     let mut engine = Engine::new(

@@ -502,36 +502,37 @@ fn the_library_stream_poses_every_frame_in_order_as_infer_does() {
 #[test]
 fn eval_filter_lowers_the_errors_on_a_pass_nothing_was_tuned_on() {
     let dir = temp_dir("eval-filter");
+    let pass = dir.join("pass3");
     let out = thermalloc()
         .args([
             "synth", "--frames", "150", "--pass", "3", "--seed", "7", "--out",
         ])
-        .arg(dir.join("pass3"))
+        .arg(&pass)
         .output()
         .unwrap();
     assert_succeeded(&out);
-    let weights = fixtures_dir().join("synth-trained.safetensors");
-    let summary = |filter: bool| {
-        let mut cmd = thermalloc();
-        let out_dir = dir.join(if filter { "filtered" } else { "raw" });
-        cmd.args(["eval", "--weights"])
-            .arg(&weights)
-            .arg("--dataset")
-            .arg(dir.join("pass3"))
-            .arg("--out")
-            .arg(&out_dir);
-        if filter {
-            cmd.arg("--filter");
-        }
-        assert_succeeded(&cmd.output().unwrap());
-        let text = std::fs::read_to_string(out_dir.join("summary.json")).unwrap();
-        let json: serde_json::Value = serde_json::from_str(&text).unwrap();
-        let average = &json["average"];
-        let get = |k: &str| average[k].as_f64().unwrap();
-        (get("mean_position_m"), get("median_rotation_deg"), out_dir)
-    };
-    let (raw_mean, raw_rotation, raw_dir) = summary(false);
-    let (mean, rotation, filtered_dir) = summary(true);
+    let out_dir = dir.join("filtered");
+    let run = thermalloc()
+        .args(["eval", "--filter", "--weights"])
+        .arg(fixtures_dir().join("synth-trained.safetensors"))
+        .arg("--dataset")
+        .arg(&pass)
+        .arg("--out")
+        .arg(&out_dir)
+        .output()
+        .unwrap();
+    assert_succeeded(&run);
+    let text = std::fs::read_to_string(out_dir.join("summary.json")).unwrap();
+    let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let get = |summary: &str, k: &str| json[summary][k].as_f64().unwrap();
+    let (mean, rotation) = (
+        get("average", "mean_position_m"),
+        get("average", "median_rotation_deg"),
+    );
+    let (raw_mean, raw_rotation) = (
+        get("unfiltered", "mean_position_m"),
+        get("unfiltered", "median_rotation_deg"),
+    );
     // Pass 3, which neither the model (trained on passes 0 and 1, validated on 2) nor the
     // filter's defaults (chosen on pass 2) saw. Measured: 13.3 m → 8.0 m mean position,
     // 7.09° → 6.81° median rotation.
@@ -543,8 +544,29 @@ fn eval_filter_lowers_the_errors_on_a_pass_nothing_was_tuned_on() {
         rotation <= raw_rotation,
         "median rotation {rotation}° against {raw_rotation}°"
     );
-    // The engine's own poses are kept beside the filtered ones, and equal the unfiltered run.
-    let per_frame = std::fs::read_to_string(filtered_dir.join("per_frame.csv")).unwrap();
-    let raw = std::fs::read_to_string(raw_dir.join("predictions.csv")).unwrap();
-    assert_eq!(per_frame, raw);
+    // The engine's own poses are kept beside the filtered ones (per_frame.csv), and the
+    // unfiltered figures are theirs against the ground truth, computed here.
+    let read = |path: &Path| csv_rows(&std::fs::read_to_string(path).unwrap());
+    let truth = read(&pass.join("poses.csv"));
+    let own = read(&out_dir.join("per_frame.csv"));
+    assert_eq!(own.len(), truth.len());
+    let (mut position, mut angle) = (Vec::new(), Vec::new());
+    for ((frame, p), (truth_frame, t)) in own.iter().zip(&truth) {
+        assert!(
+            frame.ends_with(truth_frame.as_str()),
+            "{frame} against {truth_frame}"
+        );
+        position.push((0..3).map(|i| (p[i] - t[i]).powi(2)).sum::<f64>().sqrt());
+        let norm = |q: &[f64]| q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let dot = (3..7).map(|i| p[i] * t[i]).sum::<f64>() / (norm(&p[3..]) * norm(&t[3..]));
+        angle.push(2.0 * dot.abs().min(1.0).acos().to_degrees());
+    }
+    angle.sort_by(f64::total_cmp);
+    let median = (angle[angle.len() / 2 - 1] + angle[angle.len() / 2]) / 2.0;
+    let mean_position = position.iter().sum::<f64>() / position.len() as f64;
+    approx::assert_relative_eq!(raw_mean, mean_position, max_relative = 1e-5);
+    approx::assert_relative_eq!(raw_rotation, median, max_relative = 1e-4);
+    // The table prints both.
+    let table = String::from_utf8(run.stdout).unwrap();
+    assert!(table.contains("(unfiltered)"), "{table}");
 }

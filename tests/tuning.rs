@@ -189,7 +189,7 @@ fn the_cache_round_trips_and_refuses_stale_and_corrupt_files() {
 
 #[test]
 fn the_tune_command_fills_the_cache_and_a_second_run_times_nothing() {
-    let dir: PathBuf = temp_dir("tune-cli");
+    let dir: PathBuf = cache_dir_with_peaks("tune-cli");
     let tune = || {
         let out = thermalloc()
             .env("THERMALLOC_CACHE_DIR", &dir)
@@ -532,12 +532,14 @@ fn tuned_picks_run_only_where_they_beat_the_fixed_policy_as_a_whole_model() {
 /// family alone (before, it timed every GEMM and ran its picks over `THERMALLOC_GEMM`).
 #[test]
 fn a_forced_variant_runs_whether_tuning_is_on_or_off() {
-    let dir = temp_dir("tune-forced");
+    let dir = cache_dir_with_peaks("tune-forced");
     for mode in ["full", "off"] {
         let out = thermalloc()
             .env("THERMALLOC_TUNE", mode)
             .env("THERMALLOC_CACHE_DIR", &dir)
             .env("THERMALLOC_GEMM", "vec4_narrow")
+            // Tuning on, briefly: the other families are timed, the GEMM left as forced.
+            .env("THERMALLOC_TUNE_BUDGET", "1")
             .args(["bench", "--weights"])
             .arg(fixtures_dir().join("tiny.safetensors"))
             .args(["--batch", "2", "--frames", "2", "--json"])

@@ -92,6 +92,28 @@ pub fn temp_dir(name: &str) -> std::path::PathBuf {
     d
 }
 
+/// A cache folder holding this adapter's peaks, measured once per test process (4 s on
+/// llvmpipe), for the commands that report against them (`bench`, `peaks`).
+pub fn peaks_cache() -> &'static std::path::Path {
+    static DIR: std::sync::OnceLock<std::path::PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = temp_dir("peaks-shared");
+        thermalloc_gpu::peaks::cached_or_measured(&gpu(), Some(&dir), false).unwrap();
+        dir
+    })
+}
+
+/// A fresh, empty timing cache for one test, with the process's peaks in it, so that `bench`
+/// does not measure them again.
+pub fn cache_dir_with_peaks(name: &str) -> std::path::PathBuf {
+    let dir = temp_dir(name);
+    for file in std::fs::read_dir(peaks_cache()).unwrap() {
+        let file = file.unwrap().path();
+        std::fs::copy(&file, dir.join(file.file_name().unwrap())).unwrap();
+    }
+    dir
+}
+
 /// The `thermalloc` binary of this build, with the fixed variant policy (`THERMALLOC_TUNE=off`)
 /// unless a test sets the variable again: runs compared number for number must not depend on
 /// what the timing cache holds when they start.

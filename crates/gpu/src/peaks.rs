@@ -86,6 +86,15 @@ struct PeaksFile {
     peaks: Peaks,
 }
 
+/// The peaks kept for this adapter in `cache_dir`: none where its file is missing, of another
+/// identity or does not parse.
+pub fn kept(ctx: &GpuContext, cache_dir: &Path) -> Option<Peaks> {
+    let identity = Identity::of(&ctx.info);
+    let bytes = std::fs::read(identity.file_of("peaks", cache_dir)).ok()?;
+    let kept = serde_json::from_slice::<PeaksFile>(&bytes).ok()?;
+    (kept.identity == identity).then_some(kept.peaks)
+}
+
 /// The peaks kept for this adapter in `cache_dir`, else (or with `fresh`) measured and kept
 /// there. A file of another identity, or one that does not parse, is measured over.
 pub fn cached_or_measured(
@@ -95,11 +104,9 @@ pub fn cached_or_measured(
 ) -> Result<Peaks> {
     let identity = Identity::of(&ctx.info);
     let file = cache_dir.map(|d| identity.file_of("peaks", d));
-    if let (Some(file), false) = (&file, fresh) {
-        let kept = std::fs::read(file).ok();
-        let kept = kept.and_then(|b| serde_json::from_slice::<PeaksFile>(&b).ok());
-        if let Some(kept) = kept.filter(|k| k.identity == identity) {
-            return Ok(kept.peaks);
+    if let (Some(dir), false) = (cache_dir, fresh) {
+        if let Some(peaks) = kept(ctx, dir) {
+            return Ok(peaks);
         }
     }
     let peaks = measure(ctx)?;
