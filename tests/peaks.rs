@@ -215,6 +215,32 @@ fn peaks_are_measured_once_and_kept_per_adapter() {
     assert_eq!(kept(&ctx, &dir), Some(again));
 }
 
+/// A device whose binding limit is lowered (`THERMALLOC_MAX_BINDING_BYTES`) measures its peaks
+/// within it, without a device error (bench's profile failed on one, before), and keeps nothing:
+/// short streams are not the adapter's bandwidth. The adapter's kept peaks are read there.
+#[test]
+fn peaks_fit_a_lowered_binding_limit_and_are_not_kept_from_it() {
+    use thermalloc_gpu::context::DeviceRequest;
+    let lowered = std::sync::Arc::new(
+        thermalloc_gpu::GpuContext::open(&DeviceRequest {
+            max_binding_bytes: Some(2 << 20),
+            ..Default::default()
+        })
+        .unwrap(),
+    );
+    assert!(lowered.limits_lowered && !gpu().limits_lowered);
+    let dir = temp_dir("peaks-lowered");
+    let measured = cached_or_measured(&lowered, Some(&dir), false).unwrap();
+    lowered.check().unwrap();
+    assert!(
+        measured.fma_f32_gflops > 0.0 && measured.copy_gbps > 0.0,
+        "{measured:?}"
+    );
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0, "kept");
+    let adapter = cached_or_measured(&gpu(), Some(peaks_cache()), false).unwrap();
+    assert_eq!(kept(&lowered, peaks_cache()), Some(adapter));
+}
+
 #[test]
 fn peaks_json_has_the_keys_the_readme_names() {
     let dir = peaks_cache();

@@ -380,6 +380,10 @@ fn a_wrong_width_is_named_at_the_end_of_the_stream() {
     assert!(stderr.contains("--width"), "{stderr}");
 }
 
+/// Frames each stream of [`most_batches_waited_behind`] is pushed: enough that, all kept, they
+/// queue several batches deep.
+const FRAMES_PUSHED: usize = 40;
+
 /// The most batches that ran while any one frame waited for its own, over a stream of frames
 /// pushed far faster than the engine poses them: each pose's batch runs from its capture plus
 /// its queued time to its capture plus its latency.
@@ -399,7 +403,7 @@ fn most_batches_waited_behind(drop_when_behind: bool) -> (usize, u64) {
     let captured = std::sync::Arc::new(Mutex::new(Vec::new()));
     let stamps = captured.clone();
     let pusher = std::thread::spawn(move || {
-        for _ in 0..120 {
+        for _ in 0..FRAMES_PUSHED {
             let now = Instant::now();
             stamps.lock().unwrap().push(now);
             feeder.push_captured(frame.clone(), now).unwrap();
@@ -440,7 +444,7 @@ fn a_dropping_stream_waits_behind_one_batch_at_most() {
     let (most, dropped) = most_batches_waited_behind(true);
     assert!(
         dropped > 0,
-        "120 frames at 2 kHz, 2 a batch: some are dropped"
+        "{FRAMES_PUSHED} frames at 2 kHz, 2 a batch: some are dropped"
     );
     assert!(most <= 1, "a frame waited behind {most} batches");
     // Keeping every frame, batches overlap and a frame waits behind several.

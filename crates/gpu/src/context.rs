@@ -73,6 +73,9 @@ pub struct GpuContext {
     pub created: Created,
     /// The driver's pipeline cache and the file it is kept in, where the adapter has one.
     driver_cache: OnceLock<(wgpu::PipelineCache, PathBuf)>,
+    /// Whether `limits` are lower than the adapter's own (a binding limit or WebGPU's
+    /// defaults asked for): what is measured here is not the adapter's to keep.
+    pub limits_lowered: bool,
 }
 
 /// Counts of the GPU objects made through a context.
@@ -268,6 +271,7 @@ impl GpuContext {
             lost,
             created: Created::default(),
             driver_cache: OnceLock::new(),
+            limits_lowered: request.max_binding_bytes.is_some() || request.webgpu_default_limits,
         })
     }
 

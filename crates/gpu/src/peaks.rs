@@ -96,7 +96,8 @@ pub fn kept(ctx: &GpuContext, cache_dir: &Path) -> Option<Peaks> {
 }
 
 /// The peaks kept for this adapter in `cache_dir`, else (or with `fresh`) measured and kept
-/// there. A file of another identity, or one that does not parse, is measured over.
+/// there, unless measured under lowered limits. A file of another identity, or one that does
+/// not parse, is measured over.
 pub fn cached_or_measured(
     ctx: &Arc<GpuContext>,
     cache_dir: Option<&Path>,
@@ -110,7 +111,9 @@ pub fn cached_or_measured(
         }
     }
     let peaks = measure(ctx)?;
-    if let Some(file) = &file {
+    // Under lowered limits the streams are shorter than the adapter's caches may hold: those
+    // figures are this device's, not the adapter's, and are not kept for it.
+    if let (Some(file), false) = (&file, ctx.limits_lowered) {
         if let Some(dir) = file.parent() {
             std::fs::create_dir_all(dir).map_err(|e| thermalloc_core::Error::io(dir, e))?;
         }
@@ -202,8 +205,10 @@ fn fastest(start: u32, max: u32, mut run: impl FnMut(u32) -> Result<f64>) -> Res
 }
 
 fn fma_gflops(ctx: &GpuContext, pipelines: &Pipelines, precision: Precision) -> Result<f64> {
-    let dst = ctx.empty_bytes("peaks fma", FMA_INVOCATIONS as usize * 16);
-    let op = |iterations| PeakOp::fma(FMA_INVOCATIONS, iterations, 1.0, 0.0);
+    // A vec4 written per invocation, within the binding limit.
+    let invocations = (FMA_INVOCATIONS as u64).min(ctx.max_binding_bytes() / 16) as u32;
+    let dst = ctx.empty_bytes("peaks fma", invocations as usize * 16);
+    let op = |iterations| PeakOp::fma(invocations, iterations, 1.0, 0.0);
     let (iterations, seconds) = fastest(16, 1 << 20, |iterations| {
         timed(ctx, pipelines, precision, &op(iterations), &[&dst], None, 1)
     })?;
