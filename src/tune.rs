@@ -87,6 +87,18 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
             rate
         );
     }
+    for f in &report.fronts {
+        let front = if f.fused { "fused" } else { "unfused" };
+        match (f.fused_seconds, f.unfused_seconds) {
+            (Some(fused), Some(unfused)) => println!(
+                "{:<26} MBConv front: fused {:.3} ms, unfused {:.3} ms a batch: {front}",
+                f.block,
+                fused * 1e3,
+                unfused * 1e3
+            ),
+            _ => println!("{:<26} MBConv front: {front} (cache)", f.block),
+        }
+    }
     if report.from_cache {
         println!("every pick came from the cache: nothing was timed");
     }

@@ -18,6 +18,7 @@ mod eval;
 mod fidelity;
 mod flir;
 mod frames;
+mod fronts;
 mod fuzz;
 mod info;
 mod kernels;

@@ -36,6 +36,15 @@ fn tuning(mode: TuneMode, dir: &Path) -> TuningOptions {
     }
 }
 
+/// The MBConv fronts left unfused: the tuner's structural choice (`fronts.rs` tests it) is not
+/// what these tests time.
+fn unfused_fronts() -> thermalloc::VariantOverrides {
+    thermalloc::VariantOverrides {
+        mbconv: Some("unfused".into()),
+        ..Default::default()
+    }
+}
+
 /// An engine of the tiny model built with these tuning options; its poses and tuning report.
 fn run(options: TuningOptions) -> (Vec<Pose>, TuneReport) {
     let model = random_model(&tiny_config(), TINY_SEED);
@@ -44,6 +53,7 @@ fn run(options: TuningOptions) -> (Vec<Pose>, TuneReport) {
         &EngineOptions {
             tuning: options,
             max_batch: BATCH,
+            variants: unfused_fronts(),
             ..Default::default()
         },
     )
@@ -213,9 +223,19 @@ fn the_tune_command_fills_the_cache_and_a_second_run_times_nothing() {
         first.contains(&format!("timing cache: {}", dir.display())),
         "{first}"
     );
+    // Every MBConv front timed both ways (block 1 is the first that expands), then cached.
+    assert!(
+        first.contains("block1") && first.contains("MBConv front: fused"),
+        "{first}"
+    );
     let (second, said) = tune();
     assert!(!said.contains("tuning"), "{said}");
     assert!(second.contains("nothing was timed"), "{second}");
+    assert!(
+        second.contains("MBConv front: unfused (cache)")
+            || second.contains("MBConv front: fused (cache)"),
+        "{second}"
+    );
     // bench --json says where its picks came from; an unknown mode is an error naming it.
     let out = thermalloc()
         .env("THERMALLOC_CACHE_DIR", &dir)
@@ -412,13 +432,8 @@ fn tuning_picks_kernels_without_changing_the_lowered_graph() {
     // Wrong rather than slowed: timings on a busy machine decide nothing here.
     options.wrong_variant = Some("depthwise/vec4".into());
     let ctx = gpu();
-    let lowered = build_graph(
-        &model,
-        VariantPolicy::for_adapter(&ctx, &Default::default()).unwrap(),
-    )
-    .graph;
-    let (mut engine, _) = Runtime::build(
-        ctx,
+    let (mut engine, report) = Runtime::build(
+        ctx.clone(),
         &model,
         &BuildOptions {
             max_batch: BATCH,
@@ -428,6 +443,12 @@ fn tuning_picks_kernels_without_changing_the_lowered_graph() {
         },
     )
     .unwrap();
+    // The policy's graph, with the MBConv fronts the tuner chose (a structural choice).
+    let policy = VariantPolicy {
+        fused_blocks: thermalloc_gpu::tuning::fronts::mask(&report.unwrap().fronts),
+        ..VariantPolicy::for_adapter(&ctx, &Default::default()).unwrap()
+    };
+    let lowered = build_graph(&model, policy).graph;
     let ran: Vec<(String, &str, &str)> = (engine.variants().into_iter())
         .map(|(label, family, variant)| (label.to_string(), family, variant))
         .collect();
@@ -466,6 +487,7 @@ fn tuned_picks_run_only_where_they_beat_the_fixed_policy_as_a_whole_model() {
         let options = EngineOptions {
             tuning: options,
             max_batch: BATCH,
+            variants: unfused_fronts(),
             ..Default::default()
         };
         Engine::from_model(random_model(&tiny_config(), TINY_SEED), &options).unwrap()
@@ -479,6 +501,7 @@ fn tuned_picks_run_only_where_they_beat_the_fixed_policy_as_a_whole_model() {
         let options = EngineOptions {
             tuning: tuning(TuneMode::Off, &dir),
             max_batch: BATCH,
+            variants: unfused_fronts(),
             ..Default::default()
         };
         ran(&Engine::from_model(random_model(&tiny_config(), TINY_SEED), &options).unwrap())

@@ -1,5 +1,6 @@
 //! From a model to a running engine, in stages that flow one way, each handing the next a value
-//! it does not change: `lower` (the device-free graph, [`lowering`](crate::lowering)) →
+//! it does not change: the one structural choice (each MBConv front fused or not,
+//! [`choose_fronts`]) → `lower` (the device-free graph, [`lowering`](crate::lowering)) →
 //! `plan` (liveness, slots, the batch that fits) → `select` (each op's kernel: the fixed
 //! policy's, then the timing cache's, [`Picks`]) → `allocate` (buffers and pipelines, the
 //! runtime) → `measure` (what the cache lacked, timed on that runtime, returned as picks it then
@@ -16,6 +17,7 @@ use crate::runtime::{Planned, Runtime};
 use crate::texels::Texels;
 use crate::trials::{RuntimeTrials, WholeModelTrials};
 use crate::tuning::cache::Identity;
+use crate::tuning::fronts::{self, Front, FrontChoice};
 use crate::tuning::whole::{self, WholeModel};
 use crate::tuning::{self, AdapterFacts, TuneMode, TuneReport, TuningOptions, VariantTime};
 use std::sync::Arc;
@@ -78,6 +80,11 @@ impl Runtime {
         let (precision, tuning) = (options.precision, &options.tuning);
         ctx.supports(precision)?;
         let policy = VariantPolicy::for_adapter(&ctx, &options.variants)?;
+        let fronts = choose_fronts(&ctx, model, policy, options)?;
+        let policy = VariantPolicy {
+            fused_blocks: fronts::mask(&fronts),
+            ..policy
+        };
         let lowered = build_graph(model, policy);
         let keep: Vec<&str> = options.keep.iter().map(String::as_str).collect();
         let planned = plan(&ctx, lowered, model, options.max_batch, &keep, precision)?;
@@ -126,12 +133,100 @@ impl Runtime {
             if differ {
                 measured.whole_model = whole_model(&mut engine, &adapter, &measured, tuning)?;
             }
+            fronts::keep(tuning, &adapter.identity, &fronts)?;
+            measured.fronts = fronts;
             report = Some(measured);
         }
         engine.ctx.save_driver_cache()?;
         engine.ctx.check()?;
         Ok((engine, report))
     }
+}
+
+/// Stage `select`'s one structural choice, made before lowering since it changes the graph:
+/// each expanding MBConv block's front fused or not ([`fronts`]), from the timing cache or,
+/// where tuning has no budget (`thermalloc tune`), from GPU profiles of both graphs on a
+/// synthetic batch (the faster of two runs per op; kept in the cache once the per-op tuner,
+/// which rewrites it in full mode, is done). None fused with tuning off, where
+/// `THERMALLOC_MBCONV` forced the choice, or where it was not timed (a budget, or an adapter
+/// without timestamps).
+fn choose_fronts(
+    ctx: &Arc<GpuContext>,
+    model: &Model,
+    policy: VariantPolicy,
+    options: &BuildOptions,
+) -> Result<Vec<FrontChoice>> {
+    let tuning = &options.tuning;
+    if tuning.mode == TuneMode::Off || policy.forced_mbconv.is_some() {
+        return Ok(Vec::new());
+    }
+    let all_fused = VariantPolicy {
+        forced_mbconv: Some(true),
+        ..policy
+    };
+    let batch = Batch::of(options.max_batch.max(1) as u32);
+    let precision = match options.precision {
+        Precision::F32 => "",
+        Precision::F16 => "|f16",
+    };
+    let fronts: Vec<Front> = (build_graph(model, all_fused).graph.ops.iter())
+        .filter_map(|op| {
+            let block = op.label.strip_suffix(".mbconv")?;
+            let index = block.strip_prefix("block")?.parse().ok()?;
+            let params: String = (op.kernel.uniform(batch).iter())
+                .map(|b| format!("{b:02x}"))
+                .collect();
+            Some(Front {
+                block: block.to_string(),
+                index,
+                key: format!("mbconv-front|{params}{precision}"),
+            })
+        })
+        .collect();
+    if fronts.is_empty() {
+        return Ok(Vec::new());
+    }
+    let identity = Identity::of(&ctx.info);
+    if let Some(choices) = fronts::cached(tuning, &identity, &fronts) {
+        return Ok(choices);
+    }
+    if tuning.budget.is_some() || !ctx.has_timestamps() {
+        log::debug!(
+            "the fused MBConv fronts were not timed on {}: unfused (`thermalloc tune` times them)",
+            ctx.adapter_name()
+        );
+        return Ok(Vec::new());
+    }
+    let profile = |mbconv: &str| -> Result<Vec<(String, f64)>> {
+        let untuned = BuildOptions {
+            keep: Vec::new(),
+            tuning: TuningOptions {
+                mode: TuneMode::Off,
+                ..Default::default()
+            },
+            variants: VariantOverrides {
+                mbconv: Some(mbconv.to_string()),
+                ..options.variants.clone()
+            },
+            ..options.clone()
+        };
+        let (mut engine, _) = Runtime::build(ctx.clone(), model, &untuned)?;
+        let c = engine.config().clone();
+        let frames: Vec<_> = (0..engine.capacity)
+            .map(|i| synthetic_frame(c.input_width, c.input_height, true, 7000 + i as u64))
+            .collect();
+        // The faster of two runs per op: a driver may compile a pipeline on its first use.
+        let again = engine.profile(&frames)?;
+        Ok((engine.profile(&frames)?.into_iter().zip(again))
+            .map(|(first, second)| (first.label, first.seconds.min(second.seconds)))
+            .collect())
+    };
+    Ok(fronts::compare(
+        &fronts,
+        &profile("unfused")?,
+        &profile("fused")?,
+        tuning,
+    ))
 }
 
 /// Stage `measure`'s last step: the runtime, on its tuned picks, compared as a whole model

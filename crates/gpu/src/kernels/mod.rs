@@ -278,6 +278,9 @@ pub struct VariantPolicy {
     /// depthwise and SE mean (false), forced by `THERMALLOC_MBCONV`; None: unfused (see
     /// [`VariantPolicy::fuses_mbconv`]).
     pub forced_mbconv: Option<bool>,
+    /// The backbone's blocks (bit i: block i) whose fused front the tuner timed faster than the
+    /// unfused ops ([`crate::tuning::fronts`]); 0 with tuning off.
+    pub fused_blocks: u64,
 }
 
 impl VariantPolicy {
@@ -431,15 +434,18 @@ impl VariantPolicy {
             forced_attention: None,
             implicit_conv: false,
             forced_mbconv: None,
+            fused_blocks: 0,
         }
     }
 
-    /// Whether an expanding MBConv block of this shape runs the fused kernel: only where it
-    /// fits and `THERMALLOC_MBCONV=fused` asks. Unfused by default: on llvmpipe the fused
-    /// front was 4–10× slower per block (its lane-varying loads are scalar loops there, and
-    /// the GEMMs' register blocking does not fit beside the tile), and no GPU has timed it.
-    pub fn fuses_mbconv(&self, shape: &mbconv::MbConvShape) -> bool {
-        shape.fits() && self.forced_mbconv.unwrap_or(false)
+    /// Whether expanding MBConv block `block`, of this shape, runs the fused kernel: only where
+    /// it fits, and where `THERMALLOC_MBCONV=fused` asks or the tuner timed it faster. Unfused
+    /// by default: on llvmpipe the fused front was 4–10× slower per block (its lane-varying
+    /// loads are scalar loops there, and the GEMMs' register blocking does not fit beside the
+    /// tile), and no GPU has timed it.
+    pub fn fuses_mbconv(&self, shape: &mbconv::MbConvShape, block: usize) -> bool {
+        let tuned = block < 64 && self.fused_blocks >> block & 1 == 1;
+        shape.fits() && self.forced_mbconv.unwrap_or(tuned)
     }
 }
 

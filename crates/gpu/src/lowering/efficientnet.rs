@@ -73,7 +73,7 @@ impl Builder<'_> {
             squeeze: s.squeeze as u32,
         };
         let (d, pooled) = match &blk.expand {
-            Some(cb) if self.policy.fuses_mbconv(&fused) => {
+            Some(cb) if self.policy.fuses_mbconv(&fused, i) => {
                 self.fused_front(&name, blk, cb, x, fused)
             }
             expand => {

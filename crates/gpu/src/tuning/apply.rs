@@ -235,6 +235,7 @@ impl Tuner {
                 cache_file: self.cache_file,
                 seconds: self.start.elapsed().as_secs_f64(),
                 whole_model: None,
+                fronts: Vec::new(),
             },
         ))
     }

@@ -6,6 +6,7 @@
 
 mod apply;
 pub mod cache;
+pub mod fronts;
 #[cfg(test)]
 mod tests;
 pub mod whole;
@@ -136,6 +137,9 @@ pub struct TuneReport {
     pub seconds: f64,
     /// The tuned picks against the fixed policy as whole models, where they differ.
     pub whole_model: Option<whole::WholeModel>,
+    /// Each expanding MBConv block's choice between the fused and the unfused front, where the
+    /// adapter can run the fused one and nothing forced it ([`fronts`]).
+    pub fronts: Vec<fronts::FrontChoice>,
 }
 
 /// What the tuner asks of whatever runs the kernels: one op's candidates run on that op's
