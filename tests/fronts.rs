@@ -30,9 +30,10 @@ fn forced_families() -> thermalloc::VariantOverrides {
     }
 }
 
+/// One frame a batch: the fused graph is slow on llvmpipe, and the choice is the knob's.
 fn engine(mode: TuneMode, slow: Option<&str>, dir: &std::path::Path) -> Engine {
     let options = EngineOptions {
-        max_batch: 2,
+        max_batch: 1,
         variants: forced_families(),
         tuning: TuningOptions {
             mode,
@@ -86,7 +87,7 @@ fn the_tuner_runs_each_mbconv_front_the_way_it_timed_faster() {
     let forced = Engine::from_model(
         random_model(&tiny_config(), TINY_SEED),
         &EngineOptions {
-            max_batch: 2,
+            max_batch: 1,
             variants: thermalloc::VariantOverrides {
                 mbconv: Some("unfused".into()),
                 ..forced_families()

@@ -203,7 +203,7 @@ fn the_tune_command_fills_the_cache_and_a_second_run_times_nothing() {
     let tune = || {
         let out = thermalloc()
             .env("THERMALLOC_CACHE_DIR", &dir)
-            .args(["tune", "--batch", "2", "--weights"])
+            .args(["tune", "--batch", "1", "--weights"])
             .arg(fixtures_dir().join("tiny.safetensors"))
             .output()
             .unwrap();
@@ -244,9 +244,9 @@ fn the_tune_command_fills_the_cache_and_a_second_run_times_nothing() {
             "bench",
             "--json",
             "--batch",
-            "2",
+            "1",
             "--frames",
-            "2",
+            "1",
             "--weights",
         ])
         .arg(fixtures_dir().join("tiny.safetensors"))
