@@ -8,8 +8,10 @@
 
 use crate::context::GpuContext;
 use crate::graph::{Plan, TensorId};
-use crate::kernels::{Batch, Capabilities, VariantOverrides, VariantPolicy, GEMM_VARIANT_ENV};
-use crate::lowering::{build_graph, BuiltGraph};
+use crate::kernels::{
+    Batch, Capabilities, KernelOp, VariantOverrides, VariantPolicy, GEMM_VARIANT_ENV,
+};
+use crate::lowering::{self, build_graph, BuiltGraph};
 use crate::memory::MemoryFigures;
 use crate::picks::Picks;
 use crate::precision::Precision;
@@ -80,12 +82,19 @@ impl Runtime {
         let (precision, tuning) = (options.precision, &options.tuning);
         ctx.supports(precision)?;
         let policy = VariantPolicy::for_adapter(&ctx, &options.variants)?;
-        let fronts = choose_fronts(&ctx, model, policy, options)?;
-        let policy = VariantPolicy {
-            fused_blocks: fronts::mask(&fronts),
-            ..policy
-        };
         let lowered = build_graph(model, policy);
+        let fronts = choose_fronts(&ctx, model, policy, &lowered.fronts, options)?;
+        // Lowered again only where the choice fused a front.
+        let lowered = match fronts::mask(&fronts) {
+            0 => lowered,
+            fused_blocks => build_graph(
+                model,
+                VariantPolicy {
+                    fused_blocks,
+                    ..policy
+                },
+            ),
+        };
         let keep: Vec<&str> = options.keep.iter().map(String::as_str).collect();
         let planned = plan(&ctx, lowered, model, options.max_batch, &keep, precision)?;
         let batch = Batch::of(planned.capacity as u32);
@@ -154,33 +163,28 @@ fn choose_fronts(
     ctx: &Arc<GpuContext>,
     model: &Model,
     policy: VariantPolicy,
+    lowered: &[lowering::Front],
     options: &BuildOptions,
 ) -> Result<Vec<FrontChoice>> {
     let tuning = &options.tuning;
     if tuning.mode == TuneMode::Off || policy.forced_mbconv.is_some() {
         return Ok(Vec::new());
     }
-    let all_fused = VariantPolicy {
-        forced_mbconv: Some(true),
-        ..policy
-    };
     let batch = Batch::of(options.max_batch.max(1) as u32);
     let precision = match options.precision {
         Precision::F32 => "",
         Precision::F16 => "|f16",
     };
-    let fronts: Vec<Front> = (build_graph(model, all_fused).graph.ops.iter())
-        .filter_map(|op| {
-            let block = op.label.strip_suffix(".mbconv")?;
-            let index = block.strip_prefix("block")?.parse().ok()?;
-            let params: String = (op.kernel.uniform(batch).iter())
+    let fronts: Vec<Front> = (lowered.iter())
+        .map(|f| {
+            let params: String = (f.op.uniform(batch).iter())
                 .map(|b| format!("{b:02x}"))
                 .collect();
-            Some(Front {
-                block: block.to_string(),
-                index,
+            Front {
+                block: f.block.clone(),
+                index: f.index,
                 key: format!("mbconv-front|{params}{precision}"),
-            })
+            }
         })
         .collect();
     if fronts.is_empty() {
@@ -349,6 +353,7 @@ fn plan(
         graph,
         weights,
         pose,
+        ..
     } = lowered;
     let limit = ctx.max_binding_bytes();
     let c = &model.config;

@@ -2,7 +2,7 @@
 //! (expand and project 1×1 convs as GEMMs, depthwise, squeeze-excite with its gate fused into
 //! the project GEMM) and the head conv.
 
-use super::{fold_bn, transpose, Builder, FeatureMap};
+use super::{fold_bn, transpose, Builder, FeatureMap, Front};
 use crate::graph::{Arg, TensorId};
 use crate::kernels::depthwise::{DepthwiseOp, DepthwiseParams, DepthwiseVariant};
 use crate::kernels::mbconv::{MbConvOp, MbConvParams, MbConvShape, MbConvStage, MbConvVariant};
@@ -72,6 +72,18 @@ impl Builder<'_> {
             channels: s.expanded as u32,
             squeeze: s.squeeze as u32,
         };
+        if blk.expand.is_some() && fused.fits() {
+            self.fronts.push(Front {
+                index: i,
+                block: name.clone(),
+                op: MbConvOp {
+                    shape: fused,
+                    stage: MbConvStage::Front(MbConvVariant::for_policy(
+                        self.policy.workgroup_tiles,
+                    )),
+                },
+            });
+        }
         let (d, pooled) = match &blk.expand {
             Some(cb) if self.policy.fuses_mbconv(&fused, i) => {
                 self.fused_front(&name, blk, cb, x, fused)

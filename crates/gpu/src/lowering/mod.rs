@@ -10,6 +10,7 @@ mod transformer;
 
 use crate::graph::{Arg, Graph, IoBuffer, TensorId};
 use crate::kernels::gemm::{GemmOp, GemmParams, GemmVariant, Residual};
+use crate::kernels::mbconv::MbConvOp;
 use crate::kernels::pose::{PoseOp, PoseParams};
 use crate::kernels::preprocess::{PreOp, PreParams, PreStage};
 use crate::kernels::{Act, VariantPolicy};
@@ -48,6 +49,7 @@ struct Builder<'m> {
     policy: VariantPolicy,
     graph: Graph,
     weights: Vec<(String, Vec<f32>)>,
+    fronts: Vec<Front>,
 }
 
 /// What a GEMM does to its rows of x as it loads them.
@@ -287,7 +289,7 @@ impl<'m> Builder<'m> {
         input
     }
 
-    fn build(mut self) -> (Graph, Vec<(String, Vec<f32>)>, TensorId) {
+    fn build(mut self) -> BuiltGraph {
         let model = self.model;
         let input = self.preprocess();
         let features = match &model.backbone {
@@ -324,7 +326,12 @@ impl<'m> Builder<'m> {
             PoseOp { p },
             vec![Arg::Tensor(pos), Arg::Tensor(rot), Arg::Tensor(out)],
         );
-        (self.graph, self.weights, out)
+        BuiltGraph {
+            graph: self.graph,
+            weights: self.weights,
+            pose: out,
+            fronts: self.fronts,
+        }
     }
 }
 
@@ -334,19 +341,27 @@ pub struct BuiltGraph {
     pub weights: Vec<(String, Vec<f32>)>,
     /// The [B, 7] output.
     pub pose: TensorId,
+    /// Every expanding MBConv block whose front the fused kernel fits, fused here or not: what
+    /// the tuner's structural choice chooses among.
+    pub fronts: Vec<Front>,
+}
+
+/// An expanding MBConv block's front as the fused kernel would run it.
+#[derive(Clone, Debug)]
+pub struct Front {
+    /// The block's index among the backbone's blocks, and its name in the graph.
+    pub index: usize,
+    pub block: String,
+    pub op: MbConvOp,
 }
 
 pub fn build_graph(model: &Model, policy: VariantPolicy) -> BuiltGraph {
-    let (graph, weights, pose) = Builder {
+    Builder {
         model,
         policy,
         graph: Graph::default(),
         weights: Vec::new(),
+        fronts: Vec::new(),
     }
-    .build();
-    BuiltGraph {
-        graph,
-        weights,
-        pose,
-    }
+    .build()
 }
