@@ -1,6 +1,6 @@
 //! From a model to a running engine, in stages that flow one way, each handing the next a value
-//! it does not change: the one structural choice (each MBConv front fused or not,
-//! [`choose_fronts`]) → `lower` (the device-free graph, [`lowering`](crate::lowering)) →
+//! it does not change: `lower` (the device-free graph, [`lowering`](crate::lowering); again
+//! where the one structural choice, [`choose_fronts`], fuses an MBConv front) →
 //! `plan` (liveness, slots, the batch that fits) → `select` (each op's kernel: the fixed
 //! policy's, then the timing cache's, [`Picks`]) → `allocate` (buffers and pipelines, the
 //! runtime) → `measure` (what the cache lacked, timed on that runtime, returned as picks it then
@@ -152,7 +152,8 @@ impl Runtime {
     }
 }
 
-/// Stage `select`'s one structural choice, made before lowering since it changes the graph:
+/// The tuner's one structural choice, made on the lowering's record of the fronts the fused
+/// kernel fits (the model is lowered again where one is fused, since it changes the graph):
 /// each expanding MBConv block's front fused or not ([`fronts`]), from the timing cache or,
 /// where tuning has no budget (`thermalloc tune`), from GPU profiles of both graphs on a
 /// synthetic batch (the faster of two runs per op; kept in the cache once the per-op tuner,
@@ -220,9 +221,10 @@ fn choose_fronts(
             .map(|i| synthetic_frame(c.input_width, c.input_height, true, 7000 + i as u64))
             .collect();
         // The faster of two runs per op: a driver may compile a pipeline on its first use.
-        let again = engine.profile(&frames)?;
-        Ok((engine.profile(&frames)?.into_iter().zip(again))
-            .map(|(first, second)| (first.label, first.seconds.min(second.seconds)))
+        let first = engine.profile(&frames)?;
+        let second = engine.profile(&frames)?;
+        Ok((first.into_iter().zip(second))
+            .map(|(a, b)| (a.label, a.seconds.min(b.seconds)))
             .collect())
     };
     Ok(fronts::compare(
