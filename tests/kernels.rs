@@ -191,7 +191,11 @@ fn gemm_as_conv1x1_matches_conv2d_bn() {
 }
 
 /// The GEMM's epilogues: GELU, the SE gate per image, a same-shape residual and a residual
-/// broadcast over images; no bias.
+/// broadcast over images; no bias. Every variant runs every epilogue in f32; in f16 each runs
+/// the epilogues that read f16 operands (bias, gate, both residuals, the LayerNorm's
+/// parameters) and one activation, since each (activation, norm) pair is a pipeline of its own
+/// and the register-blocked variants take 4–10 s each to compile on llvmpipe, where the
+/// activations' f32 arithmetic is the same code in either precision.
 #[test]
 fn gemm_epilogues_match_linear() {
     let ctx = gpu();
@@ -237,6 +241,15 @@ fn gemm_epilogues_match_linear() {
                 (Act::Gelu, true, false, 0, true),
                 (Act::None, false, false, 1, true),
             ] {
+                let f16 = s.precision == thermalloc_gpu::Precision::F16;
+                if f16
+                    && matches!(
+                        (act, normed),
+                        (Act::Silu, _) | (Act::Gelu, false) | (Act::None, true)
+                    )
+                {
+                    continue;
+                }
                 let xin: Vec<f64> = (0..m * inp)
                     .map(|i| {
                         if normed {
