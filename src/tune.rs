@@ -92,11 +92,11 @@ pub fn run(a: Args) -> thermalloc::Result<()> {
         match (f.fused_seconds, f.unfused_seconds) {
             (Some(fused), Some(unfused)) => println!(
                 "{:<26} MBConv front: fused {:.3} ms, unfused {:.3} ms a batch: {front}",
-                f.block,
+                f.front.block,
                 fused * 1e3,
                 unfused * 1e3
             ),
-            _ => println!("{:<26} MBConv front: {front} (cache)", f.block),
+            _ => println!("{:<26} MBConv front: {front} (cache)", f.front.block),
         }
     }
     if report.from_cache {

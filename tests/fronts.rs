@@ -69,7 +69,7 @@ fn the_tuner_runs_each_mbconv_front_the_way_it_timed_faster() {
             assert!(f > 0.0 && u > 0.0 && (f < u) == fused, "{c:?}");
         }
         let want: Vec<String> = match fused {
-            true => choices.iter().map(|c| c.block.clone()).collect(),
+            true => choices.iter().map(|c| c.front.block.clone()).collect(),
             false => Vec::new(),
         };
         assert_eq!(fused_blocks(&first), want);

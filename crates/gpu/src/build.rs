@@ -164,7 +164,7 @@ fn choose_fronts(
     ctx: &Arc<GpuContext>,
     model: &Model,
     policy: VariantPolicy,
-    lowered: &[lowering::Front],
+    lowered: &[lowering::FusableFront],
     options: &BuildOptions,
 ) -> Result<Vec<FrontChoice>> {
     let tuning = &options.tuning;

@@ -2,7 +2,7 @@
 //! (expand and project 1×1 convs as GEMMs, depthwise, squeeze-excite with its gate fused into
 //! the project GEMM) and the head conv.
 
-use super::{fold_bn, transpose, Builder, FeatureMap, Front};
+use super::{fold_bn, transpose, Builder, FeatureMap, FusableFront};
 use crate::graph::{Arg, TensorId};
 use crate::kernels::depthwise::{DepthwiseOp, DepthwiseParams, DepthwiseVariant};
 use crate::kernels::mbconv::{MbConvOp, MbConvParams, MbConvShape, MbConvStage, MbConvVariant};
@@ -73,7 +73,7 @@ impl Builder<'_> {
             squeeze: s.squeeze as u32,
         };
         if blk.expand.is_some() && fused.fits() {
-            self.fronts.push(Front {
+            self.fronts.push(FusableFront {
                 index: i,
                 block: name.clone(),
                 op: MbConvOp {

@@ -49,7 +49,7 @@ struct Builder<'m> {
     policy: VariantPolicy,
     graph: Graph,
     weights: Vec<(String, Vec<f32>)>,
-    fronts: Vec<Front>,
+    fronts: Vec<FusableFront>,
 }
 
 /// What a GEMM does to its rows of x as it loads them.
@@ -343,12 +343,12 @@ pub struct BuiltGraph {
     pub pose: TensorId,
     /// Every expanding MBConv block whose front the fused kernel fits, fused here or not: what
     /// the tuner's structural choice chooses among.
-    pub fronts: Vec<Front>,
+    pub fronts: Vec<FusableFront>,
 }
 
 /// An expanding MBConv block's front as the fused kernel would run it.
 #[derive(Clone, Debug)]
-pub struct Front {
+pub struct FusableFront {
     /// The block's index among the backbone's blocks, and its name in the graph.
     pub index: usize,
     pub block: String,

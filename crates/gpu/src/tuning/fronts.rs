@@ -15,22 +15,20 @@ const UNFUSED: &str = "unfused";
 /// One block's choice and what it was made on.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct FrontChoice {
-    /// The block's name in the graph (`block3`) and its index among the backbone's blocks.
-    pub block: String,
-    pub index: usize,
-    /// The cache key: the fused front's params at the batch, and the precision.
-    pub key: String,
+    pub front: Front,
     pub fused: bool,
     /// GPU seconds a batch of each side; None where the choice came from the cache.
     pub fused_seconds: Option<f64>,
     pub unfused_seconds: Option<f64>,
 }
 
-/// A block whose front could be fused: its name, index and cache key.
-#[derive(Clone, Debug, PartialEq)]
+/// A block whose front could be fused.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Front {
+    /// The block's name in the graph (`block3`) and its index among the backbone's blocks.
     pub block: String,
     pub index: usize,
+    /// The cache key: the fused front's params at the batch, and the precision.
     pub key: String,
 }
 
@@ -38,8 +36,8 @@ pub struct Front {
 /// them.
 pub fn mask(choices: &[FrontChoice]) -> u64 {
     (choices.iter())
-        .filter(|c| c.fused && c.index < 64)
-        .fold(0, |m, c| m | 1 << c.index)
+        .filter(|c| c.fused && c.front.index < 64)
+        .fold(0, |m, c| m | 1 << c.front.index)
 }
 
 /// Every front's choice from the timing cache, where it holds them all (and the mode reads it).
@@ -56,9 +54,7 @@ pub fn cached(
         .map(|f| {
             let entry = cache.entries.get(&f.key)?;
             Some(FrontChoice {
-                block: f.block.clone(),
-                index: f.index,
-                key: f.key.clone(),
+                front: f.clone(),
                 fused: entry.variant == FUSED,
                 fused_seconds: None,
                 unfused_seconds: None,
@@ -93,9 +89,7 @@ pub fn compare(
             let fused_s = seconds(fused, &f.block, &["mbconv", "se.mean"]);
             let (u, s) = (slowed(UNFUSED, unfused_s), slowed(FUSED, fused_s));
             FrontChoice {
-                block: f.block.clone(),
-                index: f.index,
-                key: f.key.clone(),
+                front: f.clone(),
                 fused: s < u,
                 fused_seconds: Some(s),
                 unfused_seconds: Some(u),
@@ -124,7 +118,7 @@ pub fn keep(options: &TuningOptions, identity: &Identity, choices: &[FrontChoice
                 .filter_map(|(k, s)| Some((k.to_string(), s?)))
                 .collect(),
         };
-        cache.entries.insert(c.key.clone(), entry);
+        cache.entries.insert(c.front.key.clone(), entry);
     }
     cache.save(&file)
 }
