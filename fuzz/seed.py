@@ -105,6 +105,11 @@ def main():
         put("frame_decode", "frame.tiff", buffer.getvalue())
         put("raw_stream", "gray16", bytes([24, 16]) + b"".join(f.astype("<u2").tobytes() for f in frames))
         bags(frames, tmp)
+        # The C ABI's calls are chosen by the input's bytes: random prefixes of several lengths,
+        # which choose options and calls, followed by a synth frame's pixels.
+        rng = np.random.default_rng(0)
+        for i, n in enumerate([16, 48, 96, 192, 384, 768]):
+            put("c_abi", f"calls{i}", rng.bytes(n) + frames[i % len(frames)].astype("<u2").tobytes())
     from test_flir import data, with_raw_image, flir_png, radiometric_jpeg
 
     small = data("frame_000000_le.fff").read_bytes()
