@@ -1,5 +1,5 @@
 //! The C ABI from Rust, as a C caller would use it: the committed header is what cbindgen makes
-//! of `src/capi.rs`, poses equal the library's, and every error path returns an error with a
+//! of `src/lib.rs` (build.rs), poses equal the library's, and every error path returns an error with a
 //! message instead of crashing.
 
 use super::*;
@@ -16,20 +16,12 @@ fn give_mesa_a_runtime_dir() {
 
 #[test]
 fn the_committed_header_is_up_to_date() {
-    let crate_dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    let root = crate_dir.join("../..");
-    let config = cbindgen::Config::from_file(root.join("cbindgen.toml")).unwrap();
-    let mut generated = Vec::new();
-    cbindgen::Builder::new()
-        .with_config(config)
-        .with_src(crate_dir.join("src/lib.rs"))
-        .generate()
-        .expect("cbindgen reads crates/capi/src/lib.rs")
-        .write(&mut generated);
-    let generated = String::from_utf8(generated).unwrap();
+    // What cbindgen made of src/lib.rs in this build (build.rs).
+    let generated = include_str!(concat!(env!("OUT_DIR"), "/thermalloc.h"));
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let path = root.join("include/thermalloc.h");
     if std::env::var_os("THERMALLOC_WRITE_HEADER").is_some() {
-        std::fs::write(&path, &generated).unwrap();
+        std::fs::write(&path, generated).unwrap();
     }
     let committed = std::fs::read_to_string(&path).unwrap_or_default();
     assert!(
