@@ -9,13 +9,16 @@ use crate::common;
 
 use common::*;
 use std::path::{Path, PathBuf};
+use std::sync::{Mutex, OnceLock};
 use thermalloc::data::frame::synthetic_frame;
 use thermalloc::{
     Engine, EngineOptions, Frame, PickSource, Pose, TuneMode, TuneReport, TuningOptions,
     FRAMES_WORTH_TUNING,
 };
 use thermalloc_fixtures::{random_model, tiny_config, TINY_SEED};
+use thermalloc_gpu::build::BuildOptions;
 use thermalloc_gpu::tuning::cache::{Entry, Identity, TimingCache, WGPU_VERSION};
+use thermalloc_gpu::Runtime;
 
 /// The frames each test runs, and the batch its engines are built for: tuning times each
 /// candidate at the engine's batch, so an engine sized past its frames would time idle work.
@@ -45,19 +48,20 @@ fn unfused_fronts() -> thermalloc::VariantOverrides {
     }
 }
 
-/// An engine of the tiny model built with these tuning options; its poses and tuning report.
+/// The tiny model's engine with these tuning options, its MBConv fronts unfused.
+fn engine(tuning: TuningOptions) -> Engine {
+    let options = EngineOptions {
+        tuning,
+        max_batch: BATCH,
+        variants: unfused_fronts(),
+        ..Default::default()
+    };
+    Engine::from_model(random_model(&tiny_config(), TINY_SEED), &options).unwrap()
+}
+
+/// An engine's poses of the frames, and its tuning report.
 fn run(options: TuningOptions) -> (Vec<Pose>, TuneReport) {
-    let model = random_model(&tiny_config(), TINY_SEED);
-    let mut engine = Engine::from_model(
-        model,
-        &EngineOptions {
-            tuning: options,
-            max_batch: BATCH,
-            variants: unfused_fronts(),
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let mut engine = engine(options);
     let poses = engine.infer(&frames()).unwrap();
     (poses, engine.tuning_report().expect("tuned").clone())
 }
@@ -66,24 +70,58 @@ fn reference() -> Vec<Pose> {
     thermalloc_cpu::infer(&random_model(&tiny_config(), TINY_SEED), &frames())
 }
 
+/// One full tuning of the tiny model (~10 s on llvmpipe), shared by the tests of what a tuning
+/// does, with two faults injected: the fixed policy's GEMM timed as if 1000× slower (so the
+/// picks differ from the fixed policy's and the whole models are compared) and a GEMM variant
+/// that writes only the first row of its grid. Built as a runtime, as an engine builds it; the
+/// MBConv fronts left unfused.
+struct Tuned {
+    dir: PathBuf,
+    runtime: Mutex<Runtime>,
+    report: TuneReport,
+}
+
+fn with_faults(mode: TuneMode, dir: &Path) -> TuningOptions {
+    TuningOptions {
+        slow_variant: Some("gemm/subgroup".into()),
+        partial_variant: Some("gemm/vec4_narrow".into()),
+        ..tuning(mode, dir)
+    }
+}
+
+fn tuned() -> &'static Tuned {
+    static TUNED: OnceLock<Tuned> = OnceLock::new();
+    TUNED.get_or_init(|| {
+        let dir = temp_dir("tune-shared");
+        let (runtime, report) = Runtime::build(
+            gpu(),
+            &random_model(&tiny_config(), TINY_SEED),
+            &BuildOptions {
+                max_batch: BATCH,
+                tuning: with_faults(TuneMode::Full, &dir),
+                variants: unfused_fronts(),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        Tuned {
+            dir,
+            runtime: Mutex::new(runtime),
+            report: report.expect("tuned"),
+        }
+    })
+}
+
 /// The tuner's choices are tested on a fake runner (`thermalloc-gpu`'s `tuning::tests`); here
 /// the runtime's own runner, end to end: a full tuning on the adapter fills the cache, a later
 /// build takes every pick from it, and the poses are those of tuning off and the reference.
 #[test]
 fn tuning_fills_the_cache_a_later_build_times_nothing_and_the_poses_stay() {
-    let dir = temp_dir("tune-cache");
-    let off = {
-        let model = random_model(&tiny_config(), TINY_SEED);
-        let options = EngineOptions {
-            tuning: tuning(TuneMode::Off, &dir),
-            max_batch: BATCH,
-            ..Default::default()
-        };
-        let mut engine = Engine::from_model(model, &options).unwrap();
-        assert!(engine.tuning_report().is_none());
-        engine.infer(&frames()).unwrap()
-    };
-    let (first, report) = run(tuning(TuneMode::Full, &dir));
+    let t = tuned();
+    let mut fixed = engine(tuning(TuneMode::Off, &t.dir));
+    assert!(fixed.tuning_report().is_none());
+    let off = fixed.infer(&frames()).unwrap();
+    let report = &t.report;
     assert!(!report.from_cache);
     assert!(report
         .records
@@ -95,12 +133,13 @@ fn tuning_fills_the_cache_a_later_build_times_nothing_and_the_poses_stay() {
         report.records.len()
     );
     let file = report.cache_file.clone().unwrap();
-    assert!(file.starts_with(&dir) && file.is_file());
-    let (second, again) = run(tuning(TuneMode::Cached, &dir));
+    assert!(file.starts_with(&t.dir) && file.is_file());
+    let first = t.runtime.lock().unwrap().infer(&frames()).unwrap();
+    let (second, again) = run(tuning(TuneMode::Cached, &t.dir));
     assert!(again.from_cache, "the second build timed something");
     assert!(again.records.iter().all(|r| r.source == PickSource::Cache));
     let picks = |r: &TuneReport| r.records.iter().map(|x| x.pick).collect::<Vec<_>>();
-    assert_eq!(picks(&report), picks(&again));
+    assert_eq!(picks(report), picks(&again));
     assert_eq!(first, second, "the same picks give the same poses");
     assert_poses_close("tuned against off", &first, &off, 1e-5);
     assert_poses_close("tuned against the reference", &first, &reference(), 1e-4);
@@ -110,10 +149,7 @@ fn tuning_fills_the_cache_a_later_build_times_nothing_and_the_poses_stay() {
 /// candidate before it left in the shared scratch output.
 #[test]
 fn a_variant_that_writes_part_of_its_output_is_dropped() {
-    let dir = temp_dir("tune-partial");
-    let mut partial = tuning(TuneMode::Full, &dir);
-    partial.partial_variant = Some("gemm/vec4_narrow".into());
-    let (poses, report) = run(partial);
+    let report = &tuned().report;
     let dropped: Vec<&str> = (report.records.iter())
         .filter(|r| r.family == "gemm")
         .filter(|r| {
@@ -131,7 +167,6 @@ fn a_variant_that_writes_part_of_its_output_is_dropped() {
     {
         assert_ne!(r.pick, "vec4_narrow", "{}", r.op);
     }
-    assert_poses_close("a partial variant dropped", &poses, &reference(), 1e-4);
 }
 
 fn identity() -> Identity {
@@ -422,32 +457,25 @@ fn tuning_records_count_the_bytes_of_the_stored_precision() {
 /// lowering made it (before, the tuner swapped kernels inside the planned graph).
 #[test]
 fn tuning_picks_kernels_without_changing_the_lowered_graph() {
-    use thermalloc_gpu::build::BuildOptions;
     use thermalloc_gpu::kernels::VariantPolicy;
     use thermalloc_gpu::lowering::build_graph;
-    use thermalloc_gpu::{Precision, Runtime};
     let dir = temp_dir("tune-stages");
     let model = random_model(&tiny_config(), TINY_SEED);
-    let mut options = tuning(TuneMode::Full, &dir);
-    // Wrong rather than slowed: timings on a busy machine decide nothing here.
-    options.wrong_variant = Some("depthwise/vec4".into());
-    let ctx = gpu();
-    let (mut engine, report) = Runtime::build(
-        ctx.clone(),
-        &model,
-        &BuildOptions {
-            max_batch: BATCH,
-            precision: Precision::F32,
-            tuning: options,
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    // The policy's graph, with the MBConv fronts the tuner chose (a structural choice).
-    let policy = VariantPolicy {
-        fused_blocks: thermalloc_gpu::tuning::fronts::mask(&report.unwrap().fronts),
-        ..VariantPolicy::for_adapter(&ctx, &Default::default()).unwrap()
+    // A tuning of its own: the fixed policy's depthwise variant computing wrong values leaves
+    // no whole-model baseline. Wrong rather than slowed: timings on a busy machine decide
+    // nothing here.
+    let options = TuningOptions {
+        wrong_variant: Some("depthwise/vec4".into()),
+        ..tuning(TuneMode::Full, &dir)
     };
+    let build = BuildOptions {
+        max_batch: BATCH,
+        tuning: options,
+        variants: unfused_fronts(),
+        ..Default::default()
+    };
+    let (mut engine, _) = Runtime::build(gpu(), &model, &build).unwrap();
+    let policy = VariantPolicy::for_adapter(&gpu(), &unfused_fronts()).unwrap();
     let lowered = build_graph(&model, policy).graph;
     let ran: Vec<(String, &str, &str)> = (engine.variants().into_iter())
         .map(|(label, family, variant)| (label.to_string(), family, variant))
@@ -473,41 +501,20 @@ fn tuning_picks_kernels_without_changing_the_lowered_graph() {
 
 /// The tuned picks run only where, as a whole model, every run of theirs beat every run of the
 /// fixed policy's (`tuning::whole`'s unit tests hold the rule against a noisy fake timer): the
-/// report says which and with what spread, the engine runs that, and a later build takes the
+/// report says which and with what spread, the runtime runs that, and a later build takes the
 /// verdict from the cache without running either.
 #[test]
 fn tuned_picks_run_only_where_they_beat_the_fixed_policy_as_a_whole_model() {
     use thermalloc_gpu::tuning::whole::MIN_ROUNDS;
-    let dir = temp_dir("tune-whole");
-    let build = |mode| {
-        let mut options = tuning(mode, &dir);
-        // The fixed policy's GEMM timed as if 1000× slower: the tuner picks others, so the
-        // picks differ from the fixed policy's and the whole models are compared.
-        options.slow_variant = Some("gemm/subgroup".into());
-        let options = EngineOptions {
-            tuning: options,
-            max_batch: BATCH,
-            variants: unfused_fronts(),
-            ..Default::default()
-        };
-        Engine::from_model(random_model(&tiny_config(), TINY_SEED), &options).unwrap()
-    };
-    let ran = |e: &Engine| -> Vec<String> {
-        (e.variants().into_iter())
+    let t = tuned();
+    let cached = || engine(with_faults(TuneMode::Cached, &t.dir));
+    let lines = |v: Vec<(String, &str, &str)>| -> Vec<String> {
+        (v.into_iter())
             .map(|(op, family, variant)| format!("{op} {family}/{variant}"))
             .collect()
     };
-    let fixed = {
-        let options = EngineOptions {
-            tuning: tuning(TuneMode::Off, &dir),
-            max_batch: BATCH,
-            variants: unfused_fronts(),
-            ..Default::default()
-        };
-        ran(&Engine::from_model(random_model(&tiny_config(), TINY_SEED), &options).unwrap())
-    };
-    let first = build(TuneMode::Full);
-    let report = first.tuning_report().unwrap();
+    let fixed = lines(engine(tuning(TuneMode::Off, &t.dir)).variants());
+    let report = &t.report;
     let tuned: Vec<String> = fixed
         .iter()
         .map(|line| {
@@ -532,17 +539,20 @@ fn tuned_picks_run_only_where_they_beat_the_fixed_policy_as_a_whole_model() {
     let ((_, slowest_tuned), (fastest_fixed, _)) = whole.spread();
     assert_eq!(whole.tuned_kept, slowest_tuned < fastest_fixed, "{whole:?}");
     let want = if whole.tuned_kept { &tuned } else { &fixed };
-    assert_eq!(&ran(&first), want);
-    let poses = build(TuneMode::Cached).infer(&frames()).unwrap();
+    let ran = (t.runtime.lock().unwrap().variants().into_iter())
+        .map(|(op, family, variant)| (op.to_string(), family, variant))
+        .collect();
+    assert_eq!(&lines(ran), want);
+    let poses = cached().infer(&frames()).unwrap();
     assert_poses_close("the verdict's engine", &poses, &reference(), 1e-4);
-    let again = build(TuneMode::Cached);
+    let again = cached();
     let verdict = again.tuning_report().unwrap().whole_model.clone().unwrap();
     assert!(
         verdict.from_cache && verdict.tuned_seconds.is_empty(),
         "{verdict:?}"
     );
     assert_eq!(verdict.tuned_kept, whole.tuned_kept);
-    assert_eq!(&ran(&again), want);
+    assert_eq!(&lines(again.variants()), want);
     eprintln!(
         "whole model: {:?} against {:?}: {}",
         whole.tuned_seconds,
