@@ -212,6 +212,21 @@ unsafe fn run<'a>(u: &mut Unstructured<'a>) -> Result<()> {
     let engines = ENGINES.get_or_init(|| Engines([engine_with(0), engine_with(SMALL_BUDGET)]));
     let engine = engines.0[u.int_in_range(0..=1)?];
     let mut stream: *mut thermalloc_stream = null_mut();
+    let calls = calls(u, engine, &mut stream);
+    // Freed whatever the calls did, so that no stream keeps the shared engine from later inputs.
+    if !stream.is_null() {
+        thermalloc_stream_free(stream);
+        assert_serves(engine);
+    }
+    calls
+}
+
+/// Up to `MAX_CALLS` calls on `engine`; a stream they open is left in `stream`.
+unsafe fn calls<'a>(
+    u: &mut Unstructured<'a>,
+    engine: *mut thermalloc_engine,
+    stream: &mut *mut thermalloc_stream,
+) -> Result<()> {
     let mut closed = false;
     for _ in 0..u.int_in_range(1..=MAX_CALLS)? {
         let mut error = null_mut();
@@ -240,7 +255,7 @@ unsafe fn run<'a>(u: &mut Unstructured<'a>) -> Result<()> {
                     poses.chunks(7).for_each(check_pose);
                 }
             }
-            1 if stream.is_null() => {
+            1 if (*stream).is_null() => {
                 let sizes = [size_of::<thermalloc_stream_options>(), 4, 0];
                 let o = thermalloc_stream_options {
                     struct_size: struct_size(u, &sizes)?,
@@ -253,28 +268,28 @@ unsafe fn run<'a>(u: &mut Unstructured<'a>) -> Result<()> {
                 } else {
                     null()
                 };
-                let status = thermalloc_stream_open(engine, given, &mut stream, &mut error);
+                let status = thermalloc_stream_open(engine, given, stream, &mut error);
                 take_message(status, error);
-                assert_eq!(status == THERMALLOC_OK, !stream.is_null());
+                assert_eq!(status == THERMALLOC_OK, !(*stream).is_null());
                 closed = false;
             }
-            2 if !stream.is_null() && !closed => {
+            2 if !(*stream).is_null() && !closed => {
                 let (h, w) = (side(u)?, side(u)?);
                 let count = ((h * w) as usize).max(1);
                 let status = if u.arbitrary()? {
                     let p = pixels::<u16>(u, count)?;
-                    thermalloc_stream_push_u16(stream, p.as_ptr(), h, w, &mut error)
+                    thermalloc_stream_push_u16(*stream, p.as_ptr(), h, w, &mut error)
                 } else {
                     let p = pixels::<u8>(u, count)?;
-                    thermalloc_stream_push_u8(stream, p.as_ptr(), h, w, &mut error)
+                    thermalloc_stream_push_u8(*stream, p.as_ptr(), h, w, &mut error)
                 };
                 take_message(status, error);
             }
-            3 if !stream.is_null() => {
+            3 if !(*stream).is_null() => {
                 // Waiting only once closed: an open stream may never pose a dropped frame.
                 let wait = closed && u.arbitrary()?;
                 let mut pose = std::mem::zeroed::<thermalloc_stream_pose>();
-                let status = thermalloc_stream_pull(stream, wait as i32, &mut pose, &mut error);
+                let status = thermalloc_stream_pull(*stream, wait as i32, &mut pose, &mut error);
                 match status {
                     THERMALLOC_OK => check_pose(&pose.pose),
                     THERMALLOC_NOT_READY => assert!(!wait, "NOT_READY from a waiting pull"),
@@ -282,16 +297,12 @@ unsafe fn run<'a>(u: &mut Unstructured<'a>) -> Result<()> {
                     _ => take_message(status, error),
                 }
             }
-            4 if !stream.is_null() => {
-                thermalloc_stream_close(stream);
+            4 if !(*stream).is_null() => {
+                thermalloc_stream_close(*stream);
                 closed = true;
             }
             _ => {}
         }
-    }
-    if !stream.is_null() {
-        thermalloc_stream_free(stream);
-        assert_serves(engine);
     }
     Ok(())
 }
