@@ -28,6 +28,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ),
     ("thermalloc-cli", &["thermalloc", "thermalloc-fixtures"]),
     ("thermalloc-python", &["thermalloc"]),
+    ("thermalloc-web", &["thermalloc"]),
 ];
 
 /// Outside libraries that belong to one part: only these crates may name them.
@@ -47,6 +48,8 @@ const OWNED: &[(&str, &[&str])] = &[
     ("env_logger", &["thermalloc-cli"]),
     ("pyo3-log", &["thermalloc-python"]),
     ("pyo3", &["thermalloc-python"]),
+    ("wasm-bindgen", &["thermalloc-web"]),
+    ("js-sys", &["thermalloc-web"]),
 ];
 
 /// Each workspace package's normal dependencies, as `cargo metadata` reads the manifests.
@@ -176,6 +179,7 @@ const GPU_MODULES: &[(&str, &[&str])] = &[
     ("spec.rs", &["precision"]),
     ("precision.rs", &[]),
     ("context.rs", &["precision"]),
+    ("readback.rs", &["context", "precision"]),
     ("texels.rs", &["context", "spec"]),
     ("pipeline.rs", &["context", "precision", "spec", "texels"]),
     (

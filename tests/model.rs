@@ -135,6 +135,35 @@ fn preprocessing_matches_cpu_per_pixel() {
 }
 
 #[test]
+fn the_async_path_gives_the_blocking_paths_poses() {
+    // The web build's only path, run here: the model from bytes, the device opened and the
+    // poses read back through futures, in submissions of 2.
+    let frames: Vec<Frame> = (0..5)
+        .map(|i| synthetic_frame(97 + 2 * i, 63 + i, i % 2 == 1, 40 + i as u64))
+        .collect();
+    let options = EngineOptions {
+        max_batch: 2,
+        ..untuned()
+    };
+    let want = Engine::new(&tiny_file(), &options)
+        .unwrap()
+        .infer(&frames)
+        .unwrap();
+    let bytes = std::fs::read(tiny_file()).unwrap();
+    let model = Model::from_bytes(std::path::Path::new("tiny"), bytes).unwrap();
+    let mut awaited = pollster::block_on(Engine::from_model_async(model, &options)).unwrap();
+    let got = pollster::block_on(awaited.infer_async(&frames)).unwrap();
+    assert_eq!(got.len(), frames.len());
+    assert_eq!(got, want, "the awaited poses are the blocking path's");
+    let reference = cpu::infer(&random_model(&tiny_config(), TINY_SEED), &frames);
+    assert_poses_close("5 frames, awaited", &got, &reference, 1e-4);
+    // A weights file's bytes cut short: the error names what they were called.
+    let cut = std::fs::read(tiny_file()).unwrap()[..500].to_vec();
+    let err = Model::from_bytes(std::path::Path::new("upload.safetensors"), cut).unwrap_err();
+    assert!(err.to_string().contains("upload.safetensors"), "{err}");
+}
+
+#[test]
 fn a_batch_equals_its_frames_one_at_a_time() {
     let model = random_model(&tiny_config(), TINY_SEED);
     let frames: Vec<Frame> = (0..5)

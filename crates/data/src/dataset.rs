@@ -2,8 +2,8 @@
 //! layout (`image/stereo_thermal_14_left/<stamp_ns>.png`, `pose/global_pose.csv`), or a TUM
 //! trajectory with frames named by their timestamps ([`super::tum`]).
 
-use crate::bag::Stamp;
 use crate::source::FrameRef;
+use crate::stamp::Stamp;
 use glam::{DQuat, Quat, Vec3};
 use std::path::{Path, PathBuf};
 use thermalloc_core::error::{Error, Result};

@@ -391,6 +391,12 @@ pub fn decode_jpeg(bytes: &[u8], origin: &Path, max_pixels: usize) -> Result<Fra
 /// its byte offset: the frames before it still load.
 pub fn frame_ranges(path: &Path) -> Result<Vec<std::ops::Range<u64>>> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    frame_ranges_in(&bytes, path)
+}
+
+/// [`frame_ranges`] of a recording's bytes (a browser reads no files), `path` its name: the
+/// extension tells a CSQ.
+pub fn frame_ranges_in(bytes: &[u8], path: &Path) -> Result<Vec<std::ops::Range<u64>>> {
     // A CSQ keeps other records between its frames: the next frame is the next "FFF\0".
     let between_frames = extension(path).as_deref() == Some("csq");
     let next_frame = |from: usize| {

@@ -191,7 +191,7 @@ fn not_a_frame(bytes: &[u8], origin: &Path) -> String {
         );
     } else if bytes.starts_with(b"\x28\xb5\x2f\xfd") {
         "zstd-compressed data".to_string()
-    } else if bytes.starts_with(mcap::MAGIC) {
+    } else if bytes.starts_with(b"\x89MCAP0\r\n") {
         "an MCAP file (without the .mcap extension that marks a bag)".into()
     } else if bytes.starts_with(b"#ROSBAG") {
         "a ROS 1 bag (without the .bag extension that marks one)".into()

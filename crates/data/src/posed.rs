@@ -3,9 +3,12 @@
 //! stamped by each frame. A frame with no pose (skipped) is left out; a frame with no time of
 //! its own is timed by its index in seconds.
 
-use crate::bag::{poses_mcap, Stamp};
+#[cfg(not(target_arch = "wasm32"))]
+use crate::bag::poses_mcap;
 use crate::dataset::poses_csv;
 use crate::source::{FrameRef, Origin};
+#[cfg(not(target_arch = "wasm32"))]
+use crate::stamp::Stamp;
 use crate::tum::tum_trajectory;
 use thermalloc_core::error::{Error, Result};
 use thermalloc_core::pose::Pose;
@@ -49,6 +52,7 @@ impl<'a> Posed<'a> {
 
     /// A ROS 2 MCAP of `geometry_msgs/PoseStamped` on `topic`, each stamped with its frame's
     /// stamp, else its index in seconds.
+    #[cfg(not(target_arch = "wasm32"))]
     pub fn mcap(&self, topic: &str, frame_id: &str) -> Result<Vec<u8>> {
         let rows: Vec<(Stamp, Pose)> = (self.rows())
             .map(|(i, f, p)| {
@@ -66,6 +70,7 @@ fn tum_time(frame: &FrameRef, index: usize) -> String {
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_else(|| index.to_string()),
+        #[cfg(not(target_arch = "wasm32"))]
         (Origin::Bag(_), Some(s)) => format!("{}.{:09}", s.sec, s.nanosec),
         _ => index.to_string(),
     }

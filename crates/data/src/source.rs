@@ -4,8 +4,10 @@
 //! no state of the process: it serialises (serde) and loads the same in another process,
 //! reading only its own frame's bytes.
 
-use crate::bag::{self, BagMessage, Stamp};
+#[cfg(not(target_arch = "wasm32"))]
+use crate::bag::{self, BagMessage};
 use crate::frame::{is_frame_file, Frame, FrameFile};
+use crate::stamp::Stamp;
 use crate::{flir, tum};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -25,6 +27,7 @@ pub enum Origin {
         end: u64,
     },
     /// One message of a bag's image topic.
+    #[cfg(not(target_arch = "wasm32"))]
     Bag(BagMessage),
     /// What is left of a container that could not be read to its end (a recording or bag cut
     /// short): loading it gives the reason, after the frames before it.
@@ -80,6 +83,7 @@ impl FrameRef {
             Origin::Flir {
                 path, start, end, ..
             } => flir::load_range(path, *start..*end, max_pixels),
+            #[cfg(not(target_arch = "wasm32"))]
             Origin::Bag(message) => bag::load(message, max_pixels),
             Origin::Unreadable { reason, .. } => Err(Error::Invalid(reason.clone())),
         }
@@ -100,12 +104,16 @@ impl FrameRef {
 /// The frames that `inputs` name, in order: a frame file is itself, a folder its frame files
 /// in name order, a FLIR recording and a bag their frames in order. Containers are read once,
 /// here, for where each frame is; nothing is kept after.
+#[cfg_attr(target_arch = "wasm32", allow(unused_variables))]
 pub fn open(inputs: &[PathBuf], options: &OpenOptions) -> Result<Vec<FrameRef>> {
     let mut out = Vec::new();
     for path in files(inputs)? {
+        #[cfg(not(target_arch = "wasm32"))]
         if bag::is_bag(&path) {
             out.extend(bag::refs(&path, options.image_topic.as_deref())?);
-        } else if flir::is_flir_file(&path) && path.is_file() {
+            continue;
+        }
+        if flir::is_flir_file(&path) && path.is_file() {
             out.extend(flir::refs(&path)?);
         } else {
             out.push(FrameRef::file(&path));
@@ -118,7 +126,7 @@ pub fn open(inputs: &[PathBuf], options: &OpenOptions) -> Result<Vec<FrameRef>> 
 fn files(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for input in inputs {
-        if input.is_dir() && !bag::is_bag(input) {
+        if input.is_dir() && !is_bag(input) {
             let mut found: Vec<PathBuf> = std::fs::read_dir(input)
                 .map_err(|e| Error::io(input, e))?
                 .filter_map(|e| e.ok().map(|e| e.path()))
@@ -139,10 +147,24 @@ fn files(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
     Ok(out)
 }
 
+/// Whether `path` is a bag; never on the web, which reads none.
+fn is_bag(path: &Path) -> bool {
+    #[cfg(not(target_arch = "wasm32"))]
+    return bag::is_bag(path);
+    #[cfg(target_arch = "wasm32")]
+    return {
+        let _ = path;
+        false
+    };
+}
+
 /// Why a folder gives no frames: a ROS 2 bag without its `metadata.yaml` names its storage
 /// files, anything else what frames were looked for.
 fn empty_folder(folder: &Path) -> String {
+    #[cfg(not(target_arch = "wasm32"))]
     let storage = bag::storage_files_without_metadata(folder);
+    #[cfg(target_arch = "wasm32")]
+    let storage: Vec<PathBuf> = Vec::new();
     if storage.is_empty() {
         return "directory holds no .png, .tiff, .jpg (FLIR radiometric), .fff, .seq or .csq \
                 frames, and no metadata.yaml of a ROS 2 bag"

@@ -24,8 +24,8 @@ fn outer_attention(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
     let i = id % p.d;
     let base = (id / p.d) * 3u * p.d;
     let phi = f32(gtp[base + 2u * p.d + i]);
-    var hi = -3.4028235e38;
-    var lo = 3.4028235e38;
+    var hi = -F32_MAX;
+    var lo = F32_MAX;
     for (var j = 0u; j < p.d; j++) {
         let t = f32(gtp[base + p.d + j]);
         hi = max(hi, t);

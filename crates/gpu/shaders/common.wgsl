@@ -45,6 +45,10 @@ fn gelu(x: f32) -> f32 {
     return 0.5 * x * erfc_approx(-x * 0.70710678118654752);
 }
 
+// The largest finite f32, written exactly: Tint refuses a literal past it, as 3.4028235e38 is
+// (naga rounds that one down).
+const F32_MAX: f32 = 3.40282346638528859811704183484516925440e38;
+
 const ACT_NONE: u32 = 0u;
 const ACT_SILU: u32 = 1u;
 const ACT_GELU: u32 = 2u;

@@ -33,7 +33,7 @@ fn max_pool(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
     let oy = (pixel / p.out_width) % p.out_height;
     let b = pixel / (p.out_width * p.out_height);
     // Every window holds at least one input pixel when pad < kernel, as PyTorch requires.
-    var best = -3.4028235e38;
+    var best = -F32_MAX;
     for (var ky = 0u; ky < p.kernel; ky++) {
         let iy = i32(oy * p.stride + ky) - i32(p.pad);
         if (iy < 0 || iy >= i32(p.height)) {

@@ -81,6 +81,13 @@ impl Runtime {
         let ctx: Arc<GpuContext> = ctx.into();
         let (precision, tuning) = (options.precision, &options.tuning);
         ctx.supports(precision)?;
+        if cfg!(target_arch = "wasm32") && tuning.mode != TuneMode::Off {
+            return Err(Error::Unsupported(
+                "tuning in a browser: its trials block on the GPU and read a clock, which \
+                 wasm32 has not; build with tuning off (the fixed policy)"
+                    .into(),
+            ));
+        }
         let policy = VariantPolicy::for_adapter(&ctx, &options.variants)?;
         let lowered = build_graph(model, policy);
         let fronts = choose_fronts(&ctx, model, policy, &lowered.fronts, options)?;

@@ -54,6 +54,10 @@ fn lowered_limits(adapter: wgpu::Limits, request: &DeviceRequest) -> Result<wgpu
     Ok(limits)
 }
 
+#[cfg(target_arch = "wasm32")]
+const NO_ADAPTER_HELP: &str = "this browser offers no WebGPU adapter (navigator.gpu): use a \
+browser with WebGPU turned on (Chrome or Edge 113+, Firefox 141+, Safari 26), or the CPU backend";
+#[cfg(not(target_arch = "wasm32"))]
 const NO_ADAPTER_HELP: &str =
     "no GPU adapter found (Vulkan, Metal or DX12). On Linux without a GPU, \
 install the Mesa software rasteriser: `apt-get install mesa-vulkan-drivers` (lavapipe), \
@@ -103,7 +107,10 @@ impl Created {
 }
 
 fn backends() -> wgpu::Backends {
-    wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12
+    match cfg!(target_arch = "wasm32") {
+        true => wgpu::Backends::BROWSER_WEBGPU,
+        false => wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12,
+    }
 }
 
 /// An adapter of this machine, as [`list_adapters`] numbers them.
@@ -148,12 +155,12 @@ pub fn list_adapters() -> Vec<AdapterListing> {
 
 /// The adapter `find` picks among every adapter's name, or an error saying what is missing
 /// (`missing` of the names) and what there is.
-fn pick_adapter(
+async fn pick_adapter(
     instance: &wgpu::Instance,
     find: impl FnOnce(&[String]) -> Option<usize>,
     missing: impl FnOnce(&[String]) -> String,
 ) -> Result<wgpu::Adapter> {
-    let mut all = pollster::block_on(instance.enumerate_adapters(backends()));
+    let mut all = instance.enumerate_adapters(backends()).await;
     let names: Vec<String> = all.iter().map(|a| a.get_info().name).collect();
     match find(&names) {
         Some(at) => Ok(all.swap_remove(at)),
@@ -163,6 +170,20 @@ fn pick_adapter(
             missing(&names)
         ))),
     }
+}
+
+/// The contexts open in this process, by what was asked for.
+static OPEN: Mutex<Vec<(DeviceRequest, Weak<GpuContext>)>> = Mutex::new(Vec::new());
+
+/// The open context for `request`, once those gone or lost are forgotten.
+fn alive(
+    open: &mut Vec<(DeviceRequest, Weak<GpuContext>)>,
+    request: &DeviceRequest,
+) -> Option<Arc<GpuContext>> {
+    open.retain(|(_, c)| c.upgrade().is_some_and(|c| c.check_alive().is_ok()));
+    (open.iter())
+        .find(|(r, _)| r == request)
+        .and_then(|(_, c)| c.upgrade())
 }
 
 impl GpuContext {
@@ -182,13 +203,9 @@ impl GpuContext {
     /// and its pipelines; they also share its error reports, so an out-of-memory error that one
     /// engine's work raised may fail another's next call.
     pub fn shared(request: &DeviceRequest) -> Result<Arc<GpuContext>> {
-        static OPEN: Mutex<Vec<(DeviceRequest, Weak<GpuContext>)>> = Mutex::new(Vec::new());
+        // Held while opening, so that threads asking at once open one device.
         let mut open = OPEN.lock().unwrap_or_else(|p| p.into_inner());
-        open.retain(|(_, c)| c.upgrade().is_some_and(|c| c.check_alive().is_ok()));
-        if let Some(ctx) = (open.iter())
-            .find(|(r, _)| r == request)
-            .and_then(|(_, c)| c.upgrade())
-        {
+        if let Some(ctx) = alive(&mut open, request) {
             return Ok(ctx);
         }
         let ctx = Arc::new(GpuContext::open(request)?);
@@ -196,8 +213,29 @@ impl GpuContext {
         Ok(ctx)
     }
 
+    /// [`GpuContext::shared`] without blocking, as a browser's one thread must: the device is
+    /// opened while the caller awaits.
+    pub async fn shared_async(request: &DeviceRequest) -> Result<Arc<GpuContext>> {
+        if let Some(ctx) = alive(&mut OPEN.lock().unwrap_or_else(|p| p.into_inner()), request) {
+            return Ok(ctx);
+        }
+        let ctx = Arc::new(GpuContext::open_async(request).await?);
+        let mut open = OPEN.lock().unwrap_or_else(|p| p.into_inner());
+        // Another task may have opened one meanwhile: the first stays the shared one.
+        if let Some(first) = alive(&mut open, request) {
+            return Ok(first);
+        }
+        open.push((request.clone(), Arc::downgrade(&ctx)));
+        Ok(ctx)
+    }
+
     /// Opens the adapter `request` names, with the limits it asks for.
     pub fn open(request: &DeviceRequest) -> Result<GpuContext> {
+        pollster::block_on(GpuContext::open_async(request))
+    }
+
+    /// [`GpuContext::open`], awaited.
+    pub async fn open_async(request: &DeviceRequest) -> Result<GpuContext> {
         let instance = instance(request.validation);
         let (wanted, index) = (&request.adapter, request.adapter_index);
         let adapter = match (&wanted, index) {
@@ -206,13 +244,13 @@ impl GpuContext {
                     "both an adapter name ({name:?}) and an adapter index ({i}) given: give one"
                 )))
             }
-            (None, None) => {
-                pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+            (None, None) => instance
+                .request_adapter(&wgpu::RequestAdapterOptions {
                     power_preference: wgpu::PowerPreference::HighPerformance,
                     ..Default::default()
-                }))
-                .map_err(|_| Error::NoAdapter(NO_ADAPTER_HELP.to_string()))?
-            }
+                })
+                .await
+                .map_err(|_| Error::NoAdapter(NO_ADAPTER_HELP.to_string()))?,
             (Some(name), None) => {
                 let wanted = name.to_lowercase();
                 pick_adapter(
@@ -223,13 +261,17 @@ impl GpuContext {
                             .position(|n| n.to_lowercase().contains(&wanted))
                     },
                     |_| format!("no adapter name contains {name:?}"),
-                )?
+                )
+                .await?
             }
-            (None, Some(i)) => pick_adapter(
-                &instance,
-                |names| (i < names.len()).then_some(i),
-                |names| format!("adapter index {i} is past the {} adapters", names.len()),
-            )?,
+            (None, Some(i)) => {
+                pick_adapter(
+                    &instance,
+                    |names| (i < names.len()).then_some(i),
+                    |names| format!("adapter index {i} is past the {} adapters", names.len()),
+                )
+                .await?
+            }
         };
         let info = adapter.get_info();
         let limits = lowered_limits(adapter.limits(), request)?;
@@ -240,13 +282,15 @@ impl GpuContext {
                 | wgpu::Features::SUBGROUP
                 | wgpu::Features::SHADER_F16
                 | wgpu::Features::PIPELINE_CACHE);
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            label: Some("thermalloc"),
-            required_features: features,
-            required_limits: limits.clone(),
-            ..Default::default()
-        }))
-        .map_err(|e| Error::Gpu(format!("cannot open {}: {e}", info.name)))?;
+        let (device, queue) = adapter
+            .request_device(&wgpu::DeviceDescriptor {
+                label: Some("thermalloc"),
+                required_features: features,
+                required_limits: limits.clone(),
+                ..Default::default()
+            })
+            .await
+            .map_err(|e| Error::Gpu(format!("cannot open {}: {e}", info.name)))?;
         let errors: Arc<Mutex<Option<String>>> = Arc::default();
         let sink = errors.clone();
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
@@ -331,27 +375,6 @@ impl GpuContext {
         self.check()
     }
 
-    /// The first `count` ticks of a timestamp query set, once written.
-    pub fn read_timestamps(&self, queries: &wgpu::QuerySet, count: usize) -> Result<Vec<u64>> {
-        // Profiling and tuning only: these two are made per call, on purpose.
-        let resolved = self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("timestamps"),
-            size: 8 * count as u64,
-            usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
-            mapped_at_creation: false,
-        });
-        let readback = self.readback_buffer("timestamps", 2 * count);
-        let mut enc = self.device.create_command_encoder(&Default::default());
-        enc.resolve_query_set(queries, 0..count as u32, &resolved, 0);
-        enc.copy_buffer_to_buffer(&resolved, 0, &readback, 0, 8 * count as u64);
-        self.queue.submit([enc.finish()]);
-        let words = self.read_mapped(&readback, 2 * count)?;
-        Ok(words
-            .chunks_exact(2)
-            .map(|w| w[0].to_bits() as u64 | ((w[1].to_bits() as u64) << 32))
-            .collect())
-    }
-
     /// Whether per-dispatch GPU timestamps can be taken.
     pub fn has_timestamps(&self) -> bool {
         self.features.contains(
@@ -385,7 +408,12 @@ impl GpuContext {
 
     /// "name (backend)": what the benchmarks and errors report.
     pub fn adapter_name(&self) -> String {
-        format!("{} ({:?})", self.info.name, self.info.backend)
+        // A browser names its adapter only where the user allowed it.
+        let name = match self.info.name.is_empty() {
+            true => "unnamed adapter",
+            false => &self.info.name,
+        };
+        format!("{name} ({:?})", self.info.backend)
     }
 
     /// Err once the device is lost.
@@ -466,87 +494,5 @@ impl GpuContext {
                 contents: bytes,
                 usage: wgpu::BufferUsages::UNIFORM,
             })
-    }
-
-    pub fn readback_buffer(&self, label: &str, floats: usize) -> wgpu::Buffer {
-        Created::count(&self.created.buffers);
-        self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some(label),
-            size: (floats.max(1) * 4) as u64,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        })
-    }
-
-    /// Waits for the queue and reads the first `floats` numbers of a MAP_READ buffer.
-    pub fn read_mapped(&self, buffer: &wgpu::Buffer, floats: usize) -> Result<Vec<f32>> {
-        self.read_mapped_after(buffer, floats, None)
-    }
-
-    /// As `read_mapped`, waiting only for `submission` (None: everything submitted), so that
-    /// later submissions keep the GPU busy meanwhile.
-    pub fn read_mapped_after(
-        &self,
-        buffer: &wgpu::Buffer,
-        floats: usize,
-        submission: Option<wgpu::SubmissionIndex>,
-    ) -> Result<Vec<f32>> {
-        let slice = buffer.slice(..(floats.max(1) * 4) as u64);
-        let (tx, rx) = std::sync::mpsc::channel();
-        slice.map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        self.device
-            .poll(wgpu::PollType::Wait {
-                submission_index: submission,
-                timeout: None,
-            })
-            .map_err(|e| {
-                // A lost device fails the submission; its loss, reported once the device has
-                // been polled, is the more useful message.
-                let _ = self.device.poll(wgpu::PollType::Poll);
-                match self.check_alive() {
-                    Err(lost) => lost,
-                    Ok(()) => Error::Gpu(format!("waiting for the GPU: {e}")),
-                }
-            })?;
-        let mapped = rx
-            .recv()
-            .map_err(|_| Error::Gpu("the map callback never ran".into()))?;
-        if let Err(e) = mapped {
-            // A lost device is the likely cause, and the more useful message.
-            self.check_alive()?;
-            return Err(Error::Gpu(format!("reading results back: {e}")));
-        }
-        let out = {
-            let view = slice
-                .get_mapped_range()
-                .map_err(|e| Error::Gpu(format!("reading results back: {e}")))?;
-            bytemuck::cast_slice::<u8, f32>(&view)[..floats].to_vec()
-        };
-        buffer.unmap();
-        self.check()?;
-        Ok(out)
-    }
-
-    /// Copies a storage buffer back to the CPU (tests and tools; the engine reads only poses).
-    pub fn read(&self, buffer: &wgpu::Buffer, floats: usize) -> Result<Vec<f32>> {
-        self.read_as(buffer, floats, Precision::F32)
-    }
-
-    /// As `read`, for a buffer of numbers stored in `precision`.
-    pub fn read_as(
-        &self,
-        buffer: &wgpu::Buffer,
-        count: usize,
-        precision: Precision,
-    ) -> Result<Vec<f32>> {
-        let words = (count * precision.bytes()).div_ceil(4);
-        let staging = self.readback_buffer("readback", words);
-        let mut enc = self.device.create_command_encoder(&Default::default());
-        enc.copy_buffer_to_buffer(buffer, 0, &staging, 0, (words.max(1) * 4) as u64);
-        self.queue.submit([enc.finish()]);
-        let raw = self.read_mapped(&staging, words)?;
-        Ok(precision.decode(bytemuck::cast_slice(&raw), count))
     }
 }

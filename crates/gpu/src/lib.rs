@@ -17,6 +17,7 @@ pub mod picks;
 pub mod pipeline;
 pub mod precision;
 pub mod profile;
+pub mod readback;
 pub mod runtime;
 pub mod spec;
 pub mod texels;

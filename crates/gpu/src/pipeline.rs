@@ -53,6 +53,18 @@ fn adapter_constants(ctx: &GpuContext) -> [(&'static str, f64); 1] {
 }
 
 impl Pipeline {
+    /// Compiles `spec` as a runtime does and says what the device rejected, if anything: its
+    /// own shader compiler's message (Tint's in a browser, naga's natively).
+    pub async fn compile_error(
+        ctx: &GpuContext,
+        spec: &PipelineSpec,
+        precision: Precision,
+    ) -> Option<String> {
+        let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        drop(Pipeline::compile(ctx, spec, precision));
+        scope.pop().await.map(|e| e.to_string())
+    }
+
     fn compile(ctx: &GpuContext, spec: &PipelineSpec, precision: Precision) -> Pipeline {
         let device = &ctx.device;
         let label = spec.entry;
@@ -306,7 +318,19 @@ impl Pipelines {
         // The longest shaders first, so that no thread is left with a long one at the end.
         missing
             .sort_by_cached_key(|(_, spec)| std::cmp::Reverse(spec.shader.text(precision).len()));
-        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        // A browser has one thread (and `available_parallelism` says nothing there).
+        let threads = match cfg!(target_arch = "wasm32") {
+            true => 1,
+            false => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        };
+        if threads == 1 {
+            let mut compiled = self.compiled.lock().unwrap_or_else(|p| p.into_inner());
+            for (key, spec) in missing {
+                let pipeline = Arc::new(Pipeline::compile(ctx, spec, precision));
+                compiled.entry(key).or_insert(pipeline);
+            }
+            return;
+        }
 
         let next = AtomicUsize::new(0);
         let made: Vec<(Key, Arc<Pipeline>)> = std::thread::scope(|scope| {

@@ -287,6 +287,21 @@ impl Runtime {
         Ok(out)
     }
 
+    /// [`Runtime::infer`] without blocking (a browser's one thread): each batch's poses are
+    /// awaited before the next is uploaded.
+    pub async fn infer_async(&mut self, frames: &[Frame]) -> Result<Vec<Pose>> {
+        let mut out = Vec::with_capacity(frames.len());
+        for range in self.batches(frames)? {
+            self.upload(&frames[range])?;
+            let batch = self.submit(None);
+            let values = (self.ctx)
+                .read_mapped_async(&self.staging[batch.staging], batch.frames * 7)
+                .await?;
+            out.extend(poses_of(&values));
+        }
+        Ok(out)
+    }
+
     /// Uploads and submits the first frames of `frames` that fit one submission, and says how
     /// many it took. Two may be outstanding (there are two readback buffers): read one with
     /// `read_poses` before submitting a third.
@@ -427,10 +442,7 @@ impl Runtime {
             batch.frames * 7,
             Some(batch.submission),
         )?;
-        Ok(values
-            .chunks_exact(7)
-            .map(|c| Pose::from_array([c[0], c[1], c[2], c[3], c[4], c[5], c[6]]))
-            .collect())
+        Ok(poses_of(&values))
     }
 
     /// Runs the last batch again on the inputs already on the GPU (benchmarks).
@@ -484,4 +496,11 @@ impl Runtime {
             .map(|(op, k)| (op.label.as_str(), k.family(), k.variant()))
             .collect()
     }
+}
+
+/// The poses in a readback of 7 numbers each.
+fn poses_of(values: &[f32]) -> Vec<Pose> {
+    (values.chunks_exact(7))
+        .map(|c| Pose::from_array([c[0], c[1], c[2], c[3], c[4], c[5], c[6]]))
+        .collect()
 }

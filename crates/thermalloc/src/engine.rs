@@ -7,14 +7,15 @@ use crate::model::config::Config;
 use crate::model::Model;
 use crate::pose::Pose;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Duration;
 use thermalloc_gpu::build::BuildOptions;
 pub use thermalloc_gpu::context::AdapterListing;
 use thermalloc_gpu::context::DeviceRequest;
 pub use thermalloc_gpu::kernels::VariantOverrides;
 use thermalloc_gpu::kernels::{
-    VariantPolicy, ATTENTION_VARIANT_ENV, CONV_ENV, DEPTHWISE_VARIANT_ENV, GEMM_VARIANT_ENV,
-    MBCONV_ENV, POLICY_ENV,
+    ATTENTION_VARIANT_ENV, CONV_ENV, DEPTHWISE_VARIANT_ENV, GEMM_VARIANT_ENV, MBCONV_ENV,
+    POLICY_ENV,
 };
 use thermalloc_gpu::{GpuContext, Runtime};
 
@@ -236,7 +237,7 @@ impl EngineOptions {
         v
     }
 
-    fn device_request(&self) -> DeviceRequest {
+    pub(crate) fn device_request(&self) -> DeviceRequest {
         DeviceRequest {
             adapter: self.adapter.clone(),
             adapter_index: self.adapter_index,
@@ -270,51 +271,6 @@ pub struct Engine {
     cache_dir: Option<PathBuf>,
 }
 
-/// An adapter as `info` reports it.
-#[derive(Clone, Debug)]
-pub struct AdapterReport {
-    pub name: String,
-    pub limits: wgpu::Limits,
-    /// The fixed variant policy an engine takes there (the environment's overrides applied):
-    /// it decides the graph, fused on GPUs, and so the memory it plans.
-    pub policy: VariantPolicy,
-}
-
-/// Opens the adapter an engine built with `options` would take, to report it.
-pub fn probe_adapter(options: &EngineOptions) -> Result<AdapterReport> {
-    let ctx = GpuContext::open(&options.device_request())?;
-    Ok(AdapterReport {
-        name: ctx.adapter_name(),
-        limits: ctx.limits.clone(),
-        policy: VariantPolicy::for_adapter(&ctx, &options.variants)?,
-    })
-}
-
-/// The peaks of the adapter an engine built with `options` would take: kept in the options'
-/// cache folder (measured there the first time, a few seconds on llvmpipe), or measured again
-/// with `fresh`.
-pub fn adapter_peaks(options: &EngineOptions, fresh: bool) -> Result<Peaks> {
-    let ctx = GpuContext::shared(&options.device_request())?;
-    peaks::cached_or_measured(&ctx, options.tuning.cache_dir.as_deref(), fresh)
-}
-
-/// Every adapter of this machine, numbered as [`EngineOptions::adapter_index`] counts them.
-pub fn list_adapters() -> Vec<AdapterListing> {
-    thermalloc_gpu::context::list_adapters()
-}
-
-/// GPU memory the model needs per frame in `precision`, from the graph an engine on `adapter`
-/// plans (its policy; None: the portable policy's unfused graph); no device is opened. An
-/// engine's own figures are [`Engine::memory_figures`].
-pub fn memory_figures(
-    model: &Model,
-    precision: Precision,
-    adapter: Option<&AdapterReport>,
-) -> MemoryFigures {
-    let policy = adapter.map(|a| a.policy).unwrap_or_default();
-    thermalloc_gpu::build::memory_figures(model, policy, precision)
-}
-
 /// §4 steps 1–3 as the reference computes them: the sharpened frame on the 8-bit scale at the
 /// frame's own size, row-major, rounded to 8 bits (what `preprocess` shows).
 pub fn sharpened_8bit(frame: &Frame, config: &Config) -> Vec<u8> {
@@ -330,18 +286,40 @@ impl Engine {
     }
 
     pub fn from_model(model: Model, options: &EngineOptions) -> Result<Engine> {
+        let ctx = match options.backend {
+            Backend::Gpu => Some(GpuContext::shared(&options.device_request())?),
+            Backend::Cpu => None,
+        };
+        Engine::on_context(model, options, ctx)
+    }
+
+    /// [`Engine::from_model`] without blocking, as a browser's one thread must: the adapter and
+    /// device are opened while the caller awaits (the web build's only way to a GPU engine).
+    pub async fn from_model_async(model: Model, options: &EngineOptions) -> Result<Engine> {
+        let ctx = match options.backend {
+            Backend::Gpu => Some(GpuContext::shared_async(&options.device_request()).await?),
+            Backend::Cpu => None,
+        };
+        Engine::on_context(model, options, ctx)
+    }
+
+    /// The engine on `ctx`, the device a GPU engine runs on; the CPU reference without one.
+    fn on_context(
+        model: Model,
+        options: &EngineOptions,
+        ctx: Option<Arc<GpuContext>>,
+    ) -> Result<Engine> {
         let mut tuned = None;
-        let runner = match options.backend {
-            Backend::Cpu if options.precision != Precision::F32 => {
+        let runner = match ctx {
+            None if options.precision != Precision::F32 => {
                 return Err(Error::Unsupported(format!(
                     "precision {} is a GPU storage format; the CPU reference computes in f64 \
                      (use --precision f32 with --backend cpu)",
                     options.precision.name()
                 )))
             }
-            Backend::Cpu => Runner::Cpu,
-            Backend::Gpu => {
-                let ctx = GpuContext::shared(&options.device_request())?;
+            None => Runner::Cpu,
+            Some(ctx) => {
                 let build = BuildOptions {
                     max_batch: options.max_batch,
                     keep: Vec::new(),
@@ -461,6 +439,15 @@ impl Engine {
         self.check_budget(frames)?;
         match &mut self.runner {
             Runner::Gpu(g) => g.infer(frames),
+            Runner::Cpu => Ok(thermalloc_cpu::infer(&self.model, frames)),
+        }
+    }
+
+    /// [`Engine::infer`] without blocking (the browser's path): the GPU's poses are awaited.
+    pub async fn infer_async(&mut self, frames: &[Frame]) -> Result<Vec<Pose>> {
+        self.check_budget(frames)?;
+        match &mut self.runner {
+            Runner::Gpu(g) => g.infer_async(frames).await,
             Runner::Cpu => Ok(thermalloc_cpu::infer(&self.model, frames)),
         }
     }

@@ -7,19 +7,23 @@
 //! [`pose`] (poses, the filter and metrics) and [`files`]. The backends it runs on, the CPU
 //! reference and the GPU engine, are crates of their own and not part of this API.
 
+pub mod adapters;
 pub mod engine;
 pub mod stream;
 
 pub use thermalloc_core::{error, files, model, pose};
 pub use thermalloc_data as data;
 
+pub use adapters::{
+    adapter_peaks, list_adapters, memory_figures, probe_adapter, shader_compiler_errors,
+    AdapterReport,
+};
 pub use data::frame::{Frame, FrameFile};
 pub use data::{FrameRef, OpenOptions};
 pub use engine::{
-    adapter_peaks, default_cache_dir, list_adapters, memory_figures, probe_adapter, sharpened_8bit,
-    AdapterListing, AdapterReport, Backend, Engine, EngineOptions, MemoryFigures, OpTiming, Peaks,
-    PickSource, Precision, TuneMode, TuneRecord, TuneReport, TuningOptions, VariantOverrides,
-    FRAMES_WORTH_TUNING,
+    default_cache_dir, sharpened_8bit, AdapterListing, Backend, Engine, EngineOptions,
+    MemoryFigures, OpTiming, Peaks, PickSource, Precision, TuneMode, TuneRecord, TuneReport,
+    TuningOptions, VariantOverrides, FRAMES_WORTH_TUNING,
 };
 pub use error::{Error, Result};
 pub use model::config::Config;

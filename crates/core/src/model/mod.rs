@@ -279,6 +279,13 @@ impl Model {
         Model::from_store(&mut store, config)
     }
 
+    /// [`Model::load`] of a file's bytes (a browser reads no files), named `name` in errors.
+    pub fn from_bytes(name: &Path, bytes: Vec<u8>) -> Result<Model> {
+        let mut store = TensorStore::from_bytes(name, bytes)?;
+        let config = store.config()?;
+        Model::from_store(&mut store, config)
+    }
+
     /// Builds from a store with a given config (the file's, or one a caller overrides).
     pub fn from_store(store: &mut TensorStore, config: Config) -> Result<Model> {
         let config = config.resolved();

@@ -14,6 +14,7 @@ mod rosbag2;
 mod storage;
 mod write;
 
+pub use crate::stamp::Stamp;
 pub use messages::{decode_pose_message, Wire};
 pub use storage::Locator;
 pub use write::poses_mcap;
@@ -33,32 +34,6 @@ pub const POSE_TYPES: [&str; 3] = [
     "geometry_msgs/PoseWithCovarianceStamped",
     "nav_msgs/Odometry",
 ];
-
-/// A message's header stamp.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
-pub struct Stamp {
-    pub sec: i32,
-    pub nanosec: u32,
-}
-
-impl Stamp {
-    /// A time in seconds, to the nanosecond.
-    pub fn from_seconds(seconds: f64) -> Stamp {
-        let sec = seconds.floor();
-        Stamp {
-            sec: sec as i32,
-            nanosec: ((seconds - sec) * 1e9).round().min(999_999_999.0) as u32,
-        }
-    }
-
-    pub fn seconds(self) -> f64 {
-        self.sec as f64 + self.nanosec as f64 * 1e-9
-    }
-
-    pub fn nanoseconds(self) -> i64 {
-        self.sec as i64 * 1_000_000_000 + self.nanosec as i64
-    }
-}
 
 fn bag_error(path: &Path, msg: String) -> Error {
     Error::Frame {

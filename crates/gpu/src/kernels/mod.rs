@@ -23,7 +23,7 @@ pub mod stem;
 pub mod texels;
 
 use crate::context::{GpuContext, SUBGROUP_KERNEL_LANES};
-use crate::pipeline::Pipelines;
+use crate::pipeline::{Pipeline, Pipelines};
 pub use crate::spec::Batch;
 use crate::spec::{Access, Grid, PipelineSpec, Shader};
 use crate::Precision;
@@ -191,6 +191,23 @@ pub fn catalogue() -> Vec<Interface> {
     .into_iter()
     .flatten()
     .collect()
+}
+
+/// Every entry point of the catalogue compiled on `ctx` in `precision`, and what the device
+/// rejected: "module entry: message" for each. Modules that need subgroups are left out where
+/// the device has none, as the engine never compiles them there.
+pub async fn rejected_by_compiler(ctx: &GpuContext, precision: Precision) -> Vec<String> {
+    let subgroups = ctx.features.contains(wgpu::Features::SUBGROUP);
+    let mut rejected = Vec::new();
+    for Interface { spec, .. } in catalogue() {
+        if !subgroups && spec.shader.text(precision).contains("subgroupBroadcast") {
+            continue;
+        }
+        if let Some(message) = Pipeline::compile_error(ctx, &spec, precision).await {
+            rejected.push(format!("{} {}: {message}", spec.shader.name, spec.entry));
+        }
+    }
+    rejected
 }
 
 /// Every shader module, once.

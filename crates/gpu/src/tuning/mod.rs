@@ -81,7 +81,11 @@ pub struct TuningOptions {
 impl Default for TuningOptions {
     fn default() -> Self {
         TuningOptions {
-            mode: TuneMode::Cached,
+            // Trials block on the GPU and read a clock, neither of which a browser's std has.
+            mode: match cfg!(target_arch = "wasm32") {
+                true => TuneMode::Off,
+                false => TuneMode::Cached,
+            },
             budget: Some(DEFAULT_BUDGET),
             cache_dir: None,
             slow_variant: None,
