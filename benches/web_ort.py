@@ -41,7 +41,7 @@ class Quiet(http.server.SimpleHTTPRequestHandler):
 
 def page(driver, url, weights, onnx, paths, raw_input, runs, timeout_s):
     driver.get(url)
-    driver.find_element(By.ID, "weights").send_keys(str(weights))
+    driver.find_element(By.ID, "weights").send_keys(str(pathlib.Path(weights).resolve()))
     driver.find_element(By.ID, "onnx").send_keys(str(onnx))
     driver.find_element(By.ID, "frames").send_keys("\n".join(map(str, paths)))
     driver.find_element(By.ID, "input").send_keys(str(raw_input))

@@ -30,12 +30,12 @@ async function bench() {
   const engine = await Engine.load(await bytes($("weights").files[0]), { maxBatch: batch });
   const ours = await timed(runs, async () => {
     const poses = await engine.infer(frames);
-    const rows = Array.from({ length: poses.length }, (_, i) => poses.get(i));
+    const rows = Array.from({ length: poses.length }, (_, i) => Array.from(poses.get(i)));
     poses.free();
     return rows;
   });
 
-  ort.env.wasm.wasmPaths = "./ort/";
+  ort.env.wasm.wasmPaths = new URL("./ort/", location.href).href;
   ort.env.wasm.numThreads = 1;
   const session = await ort.InferenceSession.create(await bytes($("onnx").files[0]), {
     executionProviders: ["webgpu"],

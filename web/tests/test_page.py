@@ -1,7 +1,7 @@
 """The web page in a real browser: headless Chromium (Debian's `chromium`, driven by
 chromedriver through Selenium) on its WebGPU, which Dawn runs on SwiftShader here. The page is
 fed as a user feeds it, through its file inputs, and read through its test surface (#poses,
-#error; web/README.md). Its poses are checked against the native CPU reference
+#error; the README's "In a browser"). Its poses are checked against the native CPU reference
 (`thermalloc infer --backend cpu`); every WGSL module is compiled by Dawn's Tint.
 
 Needs `bash web/build.sh` (web/dist) and the release CLI (`cargo build --release`, or
@@ -13,10 +13,12 @@ import http.server
 import io
 import os
 import pathlib
+import shutil
 import subprocess
 import threading
 import time
 
+import numpy as np
 import pytest
 from selenium import webdriver
 from selenium.webdriver.chrome.service import Service
@@ -189,6 +191,80 @@ def test_a_flir_recording_gives_each_frame_as_the_cli_does(browser, site):
         assert all(abs(g - w) <= 5e-5 * max(1.0, abs(w)) for g, w in zip(got[name], want[name]))
     # Seven frames, seven poses: not the first frame repeated.
     assert len({tuple(p) for p in got.values()}) == 7
+
+
+# Every row of the GEMM, attention and depthwise tables, and both MBConv forms, forced in turn.
+VARIANTS = [("gemm", v) for v in ["scalar", "vec4_narrow", "vec4_wide", "subgroup", "tiled", "texture",
+                                   "subgroup_texture"]] \
+    + [("attention", v) for v in ["scalar", "vec4", "subgroup", "tiled"]] \
+    + [("depthwise", v) for v in ["scalar", "vec4", "tiled"]] + [("mbconv", v) for v in ["fused", "unfused"]]
+# Heads of 64 hidden units and heads of 72 dimensions: the GEMMs' and the attention's loops
+# run several blocks (a bare `var` in a loop body was not zeroed again in Dawn; 16 hidden units
+# hid it).
+# wgpu 30's WebGPU backend does not ask the browser for `subgroups` (its feature table has no
+# entry for it), so these are refused there by name, as on an adapter without subgroups.
+NEEDS_SUBGROUPS = {("gemm", "subgroup"), ("gemm", "subgroup_texture"), ("attention", "subgroup")}
+VARIANT_CONFIG = ('{"input_height": 64, "input_width": 96, "dim": 144, "depth": 1, "heads": 2, '
+                  '"dim_head": 72, "mlp_dim": 64, "head_hidden": 64}')
+
+
+def infer_in_page(driver, site, weights, frames, options_list):
+    """The poses of `frames` (names under web/dist) by an engine built with each options
+    object in turn, through the module's API; an error as its message."""
+    driver.get(site)
+    return driver.execute_async_script(
+        "const [weights, frames, all, done] = arguments;"
+        "import('./pkg/thermalloc_web.js').then(async m => { await m.default();"
+        " const get = async u => new Uint8Array(await (await fetch(u)).arrayBuffer());"
+        " const w = await get(weights); const f = await Promise.all(frames.map(get)); const out = [];"
+        " for (const options of all) { try { const e = await m.Engine.load(w, options);"
+        "  const p = await e.infer(f); out.push(Array.from({length: p.length}, (_, i) => Array.from(p.get(i))));"
+        "  p.free(); e.free(); } catch (e) { out.push(String(e)); } }"
+        " done(out); }).catch(e => done([String(e)]));",
+        weights, frames, options_list,
+    )
+
+
+@pytest.fixture
+def served(tmp_path):
+    """A folder under web/dist for the test's files, removed after."""
+    folder = DIST / "test-data"
+    folder.mkdir(exist_ok=True)
+    yield folder
+    shutil.rmtree(folder)
+
+
+def test_every_kernel_variant_in_the_browser_equals_the_cpu_reference(browser, site, served):
+    subprocess.run([THERMALLOC, "fixtures", "--config", VARIANT_CONFIG, "--name", "variants", "--out", served],
+                   check=True, capture_output=True)
+    for f in FRAMES:
+        (served / f.name).write_bytes(f.read_bytes())
+    cli = subprocess.run([THERMALLOC, "infer", "--backend", "cpu", "--weights", served / "variants.safetensors",
+                          *[f.name for f in FRAMES]], cwd=served, capture_output=True, text=True, check=True)
+    want = np.array(list(rows(cli.stdout).values()))
+    got = infer_in_page(browser, site, "test-data/variants.safetensors",
+                        [f"test-data/{f.name}" for f in FRAMES],
+                        [{"variants": {family: name}} for family, name in VARIANTS])
+    assert len(got) == len(VARIANTS)
+    for (family, name), poses in zip(VARIANTS, got):
+        if (family, name) in NEEDS_SUBGROUPS:
+            assert isinstance(poses, str) and "needs subgroups" in poses, (family, name, poses)
+            continue
+        assert not isinstance(poses, str), f"{family}={name}: {poses}"
+        diff = np.abs(np.array(poses) - want) / np.maximum(1.0, np.abs(want))
+        assert diff.shape == want.shape and diff.max() <= 5e-5, (family, name, diff.max())
+
+
+def test_the_default_config_in_the_browser_equals_the_cpu_reference(browser, site, served):
+    subprocess.run([THERMALLOC, "fixtures", "--default", "--out", served], check=True, capture_output=True)
+    frame = FRAMES[1]
+    (served / frame.name).write_bytes(frame.read_bytes())
+    cli = subprocess.run([THERMALLOC, "infer", "--backend", "cpu", "--weights", served / "default.safetensors",
+                          frame.name], cwd=served, capture_output=True, text=True, check=True)
+    want = np.array(list(rows(cli.stdout).values()))
+    [got] = infer_in_page(browser, site, "test-data/default.safetensors", [f"test-data/{frame.name}"], [{}])
+    assert not isinstance(got, str), got
+    assert np.abs(np.array(got) - want).max() <= 5e-5 * max(1.0, np.abs(want).max())
 
 
 def test_a_bad_weights_file_is_the_pages_error(browser, site, tmp_path):

@@ -39,7 +39,8 @@ fn attention(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
     let out_base = (b * p.tokens + i) * inner + h * p.dim_head;
     for (var d0 = 0u; d0 < p.dim_head; d0 += CHUNK) {
         let width = min(CHUNK, p.dim_head - d0);
-        var acc: array<f32, 64>;
+        // Zeroed by its constructor on each chunk (see gemm.wgsl's `part`).
+        var acc = array<f32, 64>();
         var running_max = -3.0e38;
         var running_sum = 0.0;
         for (var j = 0u; j < p.tokens; j++) {

@@ -347,7 +347,9 @@ fn gemm(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     // additions rather than K, as in the blocked sums of a CPU BLAS.
     var acc: array<vec4<f32>, 4>;
     for (var k0 = 0u; k0 < p.k; k0 += K_BLOCK) {
-        var part: array<vec4<f32>, 4>;
+        // Zeroed by its constructor: a bare `var part: …;` in a loop body was not zeroed again
+        // on each pass in Chromium (Dawn, on SwiftShader), which summed every block's prefix.
+        var part = array<vec4<f32>, 4>();
         for (var kk = k0; kk < min(k0 + K_BLOCK, p.k); kk++) {
             let base = kk * p.n;
             let wv = vec4<f32>(f32(w[base + cols.x]), f32(w[base + cols.y]), f32(w[base + cols.z]), f32(w[base + cols.w]));

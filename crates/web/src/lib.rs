@@ -24,6 +24,20 @@ struct LoadOptions {
     backend: Option<String>,
     max_batch: Option<usize>,
     max_pixels: Option<usize>,
+    /// Kernel variants forced by name, as the command line's `THERMALLOC_GEMM`, … do.
+    variants: Variants,
+}
+
+/// `{gemm, depthwise, attention, conv, mbconv, policy}`, each a name or absent.
+#[derive(serde::Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+struct Variants {
+    gemm: Option<String>,
+    depthwise: Option<String>,
+    attention: Option<String>,
+    conv: Option<String>,
+    mbconv: Option<String>,
+    policy: Option<String>,
 }
 
 /// What `engine.info()` says.
@@ -68,6 +82,15 @@ impl Engine {
         if let Some(pixels) = asked.max_pixels {
             options.max_pixels = pixels;
         }
+        let v = asked.variants;
+        options.variants = thermalloc::VariantOverrides {
+            gemm: v.gemm,
+            depthwise: v.depthwise,
+            attention: v.attention,
+            conv: v.conv,
+            mbconv: v.mbconv,
+            policy: v.policy,
+        };
         let model = Model::from_bytes(Path::new("weights"), weights).map_err(js_error)?;
         let engine = thermalloc::Engine::from_model_async(model, &options)
             .await
