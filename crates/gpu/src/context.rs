@@ -55,8 +55,8 @@ fn lowered_limits(adapter: wgpu::Limits, request: &DeviceRequest) -> Result<wgpu
 }
 
 #[cfg(target_arch = "wasm32")]
-const NO_ADAPTER_HELP: &str = "this browser offers no WebGPU adapter (navigator.gpu): use a \
-browser with WebGPU turned on (Chrome or Edge 113+, Firefox 141+, Safari 26), or the CPU backend";
+const NO_ADAPTER_HELP: &str = "this browser offers no WebGPU adapter: use a browser with \
+WebGPU turned on (Chrome or Edge 113+, Firefox 141+, Safari 26), or the CPU backend";
 #[cfg(not(target_arch = "wasm32"))]
 const NO_ADAPTER_HELP: &str =
     "no GPU adapter found (Vulkan, Metal or DX12). On Linux without a GPU, \
