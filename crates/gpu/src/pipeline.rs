@@ -323,36 +323,29 @@ impl Pipelines {
             true => 1,
             false => std::thread::available_parallelism().map_or(1, |n| n.get()),
         };
-        if threads == 1 {
-            let mut compiled = self.compiled.lock().unwrap_or_else(|p| p.into_inner());
-            for (key, spec) in missing {
-                let pipeline = Arc::new(Pipeline::compile(ctx, spec, precision));
-                compiled.entry(key).or_insert(pipeline);
-            }
-            return;
-        }
-
         let next = AtomicUsize::new(0);
-        let made: Vec<(Key, Arc<Pipeline>)> = std::thread::scope(|scope| {
-            let workers: Vec<_> = (0..threads.min(missing.len()))
-                .map(|_| {
-                    scope.spawn(|| {
-                        let mut mine = Vec::new();
-                        loop {
-                            let i = next.fetch_add(1, Ordering::Relaxed);
-                            let Some((key, spec)) = missing.get(i) else {
-                                return mine;
-                            };
-                            let pipeline = Pipeline::compile(ctx, spec, precision);
-                            mine.push((key.clone(), Arc::new(pipeline)));
-                        }
-                    })
-                })
-                .collect();
-            (workers.into_iter())
-                .flat_map(|w| w.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
-                .collect()
-        });
+        // A worker: the next pipeline no worker has taken, until none is left.
+        let work = || {
+            let mut mine = Vec::new();
+            while let Some((key, spec)) = missing.get(next.fetch_add(1, Ordering::Relaxed)) {
+                mine.push((
+                    key.clone(),
+                    Arc::new(Pipeline::compile(ctx, spec, precision)),
+                ));
+            }
+            mine
+        };
+        let made: Vec<(Key, Arc<Pipeline>)> = match threads {
+            1 => work(),
+            _ => std::thread::scope(|scope| {
+                let workers: Vec<_> = (0..threads.min(missing.len()))
+                    .map(|_| scope.spawn(work))
+                    .collect();
+                (workers.into_iter())
+                    .flat_map(|w| w.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+                    .collect()
+            }),
+        };
         let mut compiled = self.compiled.lock().unwrap_or_else(|p| p.into_inner());
         for (key, pipeline) in made {
             compiled.entry(key).or_insert(pipeline);

@@ -274,14 +274,16 @@ fn pose_head(
 impl Model {
     /// Reads and checks a weights file (§1–§3).
     pub fn load(path: &Path) -> Result<Model> {
-        let mut store = TensorStore::open(path)?;
-        let config = store.config()?;
-        Model::from_store(&mut store, config)
+        Model::with_its_config(TensorStore::open(path)?)
     }
 
     /// [`Model::load`] of a file's bytes (a browser reads no files), named `name` in errors.
     pub fn from_bytes(name: &Path, bytes: Vec<u8>) -> Result<Model> {
-        let mut store = TensorStore::from_bytes(name, bytes)?;
+        Model::with_its_config(TensorStore::from_bytes(name, bytes)?)
+    }
+
+    /// The model of a store, by the config the store holds.
+    fn with_its_config(mut store: TensorStore) -> Result<Model> {
         let config = store.config()?;
         Model::from_store(&mut store, config)
     }
