@@ -95,7 +95,7 @@ fn errors_name_the_problem_with_exit_codes() {
     for (var, names) in [
         (
             "THERMALLOC_GEMM",
-            "scalar, vec4_narrow, vec4_wide, subgroup, tiled",
+            "scalar, vec4_narrow, vec4_wide, vec4_columns, subgroup, tiled",
         ),
         ("THERMALLOC_DEPTHWISE", "scalar, vec4, tiled"),
         ("THERMALLOC_ATTENTION", "scalar, vec4, subgroup, tiled"),

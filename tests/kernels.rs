@@ -21,7 +21,7 @@ use thermalloc_gpu::kernels::pooling::{PoolOp, PoolParams};
 use thermalloc_gpu::kernels::pose::{PoseOp, PoseParams};
 use thermalloc_gpu::kernels::squeeze_excite::{SeOp, SeParams, SeStage};
 use thermalloc_gpu::kernels::stem::{StemOp, StemParams};
-use thermalloc_gpu::kernels::{Act, Batch, KernelOp};
+use thermalloc_gpu::kernels::{Act, Batch, KernelOp, VariantPolicy};
 use thermalloc_gpu::lowering::{fold_bn, transpose};
 use thermalloc_gpu::pipeline::Pipelines;
 
@@ -126,6 +126,8 @@ fn gemm_as_conv1x1_matches_conv2d_bn() {
             (2, 9, 13, 24, 48, Act::None),
             (1, 11, 7, 144, 24, Act::Silu),
             (1, 3, 3, 320, 1280, Act::Silu),
+            // vec4_columns' workgroups of 64 vec4 columns, the last one partial.
+            (1, 3, 5, 36, 1036, Act::Silu),
             // Many 64 × 64 blocks, k and n not multiples of the workgroup tile.
             (1, 33, 35, 36, 132, Act::Silu),
         ] {
@@ -382,8 +384,13 @@ fn depthwise_matches_grouped_conv2d_bn_and_activation() {
                 ..Default::default()
             };
             let want: Vec<f64> = want.to_nhwc_f32().iter().map(|&v| v as f64).collect();
+            // A batch that makes enough strips (fewer take the scalar kernel: MIN_STRIPS).
+            let policy = VariantPolicy {
+                batch: 64,
+                ..Default::default()
+            };
             assert_eq!(
-                DepthwiseVariant::choose(&p, Default::default()) == DepthwiseVariant::Vec4,
+                DepthwiseVariant::choose(&p, policy) == DepthwiseVariant::Vec4,
                 c % 4 == 0
             );
             for variant in DepthwiseVariant::all().filter(|v| v.fits(&p)) {

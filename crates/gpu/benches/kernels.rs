@@ -239,7 +239,15 @@ fn kernels(c: &mut Criterion) {
             } else {
                 Residual::None
             },
-            variant: GemmVariant::choose(n, k, policy),
+            variant: GemmVariant::choose(
+                rows,
+                n,
+                k,
+                VariantPolicy {
+                    batch: images,
+                    ..policy
+                },
+            ),
         };
         // Every variant the tuner would time on this adapter, side by side.
         let mut variants = op.candidates(caps);

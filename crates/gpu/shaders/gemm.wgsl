@@ -8,6 +8,7 @@
 //     matrices; the column tile comes from the workgroup id, so every weight load is uniform
 //     across the subgroup (one load feeds all lanes), and a is read as vec4 along k.
 //   gemm: any shape, a 4×4 tile of scalar loads.
+//   gemm_vec4_columns (gemm_few_rows.wgsl): lanes along n, for a few rows.
 // The vec4 entry points read A through `load_a4`, which the module's last part defines: from
 // the storage buffer a4 (gemm_a_buffer.wgsl) or through textureLoad (gemm_a_texels.wgsl).
 
@@ -114,18 +115,33 @@ fn store4(r: u32, c: u32, n4: u32, acc: vec4<f32>) {
     out4[r * n4 + c] = real4(v);
 }
 
-fn a_block(rows: vec4<u32>, gates: vec4<u32>, norms: RowNorms, kk: u32) -> mat4x4<f32> {
-    var m = mat4x4<f32>(load_a4(rows.x + kk), load_a4(rows.y + kk), load_a4(rows.z + kk),
-                        load_a4(rows.w + kk));
+// Four output rows from r0 of the vec4 entry points: where they read A and the gate (clamped to
+// the last row; their stores are masked) and their norms.
+struct RowQuad {
+    a: vec4<u32>,
+    gate: vec4<u32>,
+    norms: RowNorms,
+}
+
+fn row_quad(r0: u32, k4: u32) -> RowQuad {
+    let rows = min(vec4<u32>(r0, r0 + 1u, r0 + 2u, r0 + 3u), vec4<u32>(p.m - 1u));
+    let a = rows * k4;
+    return RowQuad(a, (rows / max(p.gate_rows, 1u)) * k4, row_norms4(a, k4));
+}
+
+// The quad's A at k-vec4 kk as a matrix whose column r is row r (gated or normed as asked).
+fn a_block(q: RowQuad, kk: u32) -> mat4x4<f32> {
+    var m = mat4x4<f32>(load_a4(q.a.x + kk), load_a4(q.a.y + kk), load_a4(q.a.z + kk),
+                        load_a4(q.a.w + kk));
     if (NORM != 0u) {
-        m = mat4x4<f32>(normed4(m[0], vec2<f32>(norms.mean.x, norms.inv.x), kk),
-                        normed4(m[1], vec2<f32>(norms.mean.y, norms.inv.y), kk),
-                        normed4(m[2], vec2<f32>(norms.mean.z, norms.inv.z), kk),
-                        normed4(m[3], vec2<f32>(norms.mean.w, norms.inv.w), kk));
+        m = mat4x4<f32>(normed4(m[0], vec2<f32>(q.norms.mean.x, q.norms.inv.x), kk),
+                        normed4(m[1], vec2<f32>(q.norms.mean.y, q.norms.inv.y), kk),
+                        normed4(m[2], vec2<f32>(q.norms.mean.z, q.norms.inv.z), kk),
+                        normed4(m[3], vec2<f32>(q.norms.mean.w, q.norms.inv.w), kk));
     }
     if (p.gate_rows != 0u) {
-        m = mat4x4<f32>(m[0] * vec4<f32>(gate4[gates.x + kk]), m[1] * vec4<f32>(gate4[gates.y + kk]),
-                        m[2] * vec4<f32>(gate4[gates.z + kk]), m[3] * vec4<f32>(gate4[gates.w + kk]));
+        m = mat4x4<f32>(m[0] * vec4<f32>(gate4[q.gate.x + kk]), m[1] * vec4<f32>(gate4[q.gate.y + kk]),
+                        m[2] * vec4<f32>(gate4[q.gate.z + kk]), m[3] * vec4<f32>(gate4[q.gate.w + kk]));
     }
     return m;
 }
@@ -177,10 +193,7 @@ fn gemm_vec4_narrow(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
     }
     let c0 = wid.x * 2u;
     let c1 = min(c0 + 1u, n4 - 1u);
-    let rows = min(vec4<u32>(r0, r0 + 1u, r0 + 2u, r0 + 3u), vec4<u32>(p.m - 1u));
-    let a_rows = rows * k4;
-    let g_rows = (rows / max(p.gate_rows, 1u)) * k4;
-    let norms = row_norms4(a_rows, k4);
+    let quad = row_quad(r0, k4);
     var acc0 = mat4x4<f32>();
     var acc1 = mat4x4<f32>();
     // Blocks of K_BLOCK products summed apart, as in `gemm`.
@@ -188,7 +201,7 @@ fn gemm_vec4_narrow(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
         var part0 = mat4x4<f32>();
         var part1 = mat4x4<f32>();
         for (var kk = k0; kk < min(k0 + K_BLOCK / 4u, k4); kk++) {
-            let am = a_block(a_rows, g_rows, norms, kk);
+            let am = a_block(quad, kk);
             part0 += w_block(kk, c0, n4) * am;
             part1 += w_block(kk, c1, n4) * am;
         }
@@ -211,16 +224,8 @@ fn gemm_vec4_wide(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
     }
     let c0 = wid.x * 8u;
     let last = n4 - 1u;
-    let last_row = vec4<u32>(p.m - 1u);
-    let rows_lo = min(vec4<u32>(r0, r0 + 1u, r0 + 2u, r0 + 3u), last_row);
-    let rows_hi = min(vec4<u32>(r0 + 4u, r0 + 5u, r0 + 6u, r0 + 7u), last_row);
-    let gate_div = max(p.gate_rows, 1u);
-    let a_lo = rows_lo * k4;
-    let a_hi = rows_hi * k4;
-    let g_lo = (rows_lo / gate_div) * k4;
-    let g_hi = (rows_hi / gate_div) * k4;
-    let n_lo = row_norms4(a_lo, k4);
-    let n_hi = row_norms4(a_hi, k4);
+    let quad_lo = row_quad(r0, k4);
+    let quad_hi = row_quad(r0 + 4u, k4);
     var lo0 = mat4x4<f32>();
     var hi0 = mat4x4<f32>();
     var lo1 = mat4x4<f32>();
@@ -256,8 +261,8 @@ fn gemm_vec4_wide(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
         var plo7 = mat4x4<f32>();
         var phi7 = mat4x4<f32>();
         for (var kk = k0; kk < min(k0 + K_BLOCK / 4u, k4); kk++) {
-            let am_lo = a_block(a_lo, g_lo, n_lo, kk);
-            let am_hi = a_block(a_hi, g_hi, n_hi, kk);
+            let am_lo = a_block(quad_lo, kk);
+            let am_hi = a_block(quad_hi, kk);
             let w0 = w_block(kk, c0, n4);
             plo0 += w0 * am_lo;
             phi0 += w0 * am_hi;

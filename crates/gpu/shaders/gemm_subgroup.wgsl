@@ -25,16 +25,8 @@ fn gemm_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
     let k4 = p.k / 4u;
     let r0 = (tile_row(wid, nwg) * 8u + lid.x) * 8u;
     let c0 = wid.x * 8u;
-    let last_row = vec4<u32>(p.m - 1u);
-    let rows_lo = min(vec4<u32>(r0, r0 + 1u, r0 + 2u, r0 + 3u), last_row);
-    let rows_hi = min(vec4<u32>(r0 + 4u, r0 + 5u, r0 + 6u, r0 + 7u), last_row);
-    let gate_div = max(p.gate_rows, 1u);
-    let a_lo = rows_lo * k4;
-    let a_hi = rows_hi * k4;
-    let g_lo = (rows_lo / gate_div) * k4;
-    let g_hi = (rows_hi / gate_div) * k4;
-    let n_lo = row_norms4(a_lo, k4);
-    let n_hi = row_norms4(a_hi, k4);
+    let quad_lo = row_quad(r0, k4);
+    let quad_hi = row_quad(r0 + 4u, k4);
     // This lane's vec4 column of each weight block (clamped past the end; its stores are not).
     let w_col = min(c0 + (lane_id & 7u), n4 - 1u);
     let w_col_upper = min(c0 + 4u + (lane_id & 3u), n4 - 1u);
@@ -91,8 +83,8 @@ fn gemm_subgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
                 u2 = vec4<f32>(w4[upper + 2u * n4]);
                 u3 = vec4<f32>(w4[upper + 3u * n4]);
             }
-            let am_lo = a_block(a_lo, g_lo, n_lo, kk);
-            let am_hi = a_block(a_hi, g_hi, n_hi, kk);
+            let am_lo = a_block(quad_lo, kk);
+            let am_hi = a_block(quad_hi, kk);
             // Column block j is lane j's four vec4s (the broadcast lane must be a constant).
             let b0 = mat4x4<f32>(subgroupBroadcast(w0, 0u), subgroupBroadcast(w1, 0u),
                                  subgroupBroadcast(w2, 0u), subgroupBroadcast(w3, 0u));

@@ -33,6 +33,13 @@ params! {
 /// loops unrolled for each.
 pub const VEC4_SHAPES: [(u32, u32); 4] = [(3, 1), (3, 2), (5, 1), (5, 2)];
 
+/// Pixel strips per submission below which the fixed policy takes the scalar kernel on CPU
+/// adapters: a vec4 workgroup holds one channel group, its 64 lanes strips of pixels, so a
+/// 2×3 map at batch 1 (the tiny model's last stage) used 2 lanes of 64. There, `thermalloc tune
+/// --full`: scalar 2.4× (SwiftShader) and 1.5× (llvmpipe) faster; at 4×6 (8 strips) vec4 was
+/// the faster on both.
+pub const MIN_STRIPS: u32 = 8;
+
 /// Buffers of the scalar and of the vec4 variants: x NHWC, weight [k·k, C], bias [C], out NHWC.
 const SCALAR_BINDINGS: &[(u32, Access)] = &[
     (1, Access::Read),
@@ -155,11 +162,14 @@ impl DepthwiseVariant {
     }
 
     /// The variant for the shape: the one forced where it fits, else the workgroup tiles on
-    /// GPUs and the vec4 strips elsewhere, where they fit.
+    /// GPUs and the vec4 strips elsewhere, where they fit and the batch gives them at least
+    /// [`MIN_STRIPS`] strips.
     pub fn choose(p: &DepthwiseParams, policy: VariantPolicy) -> DepthwiseVariant {
+        let strips = policy.batch * p.out_height * p.out_width.div_ceil(4);
         let preferred = match policy.forced_depthwise {
             Some(v) => v,
             None if policy.workgroup_tiles => DepthwiseVariant::Tiled,
+            None if strips < MIN_STRIPS => DepthwiseVariant::Scalar,
             None => DepthwiseVariant::Vec4,
         };
         [preferred, DepthwiseVariant::Vec4]
@@ -292,4 +302,34 @@ pub fn catalogue() -> Vec<Interface> {
             params: ParamsLayout::of::<DepthwiseParams>(),
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use DepthwiseVariant::{Scalar, Tiled, Vec4};
+
+    #[test]
+    fn few_strips_take_the_scalar_kernel_on_cpu_adapters() {
+        let shape = |out_height, out_width| DepthwiseParams {
+            out_height,
+            out_width,
+            channels: 1152,
+            kernel: 5,
+            stride: 1,
+            ..Default::default()
+        };
+        let cpu = VariantPolicy::new(wgpu::DeviceType::Cpu, true, None);
+        assert_eq!(DepthwiseVariant::choose(&shape(2, 3), cpu), Scalar);
+        assert_eq!(DepthwiseVariant::choose(&shape(4, 6), cpu), Vec4);
+        let batch_4 = VariantPolicy { batch: 4, ..cpu };
+        assert_eq!(DepthwiseVariant::choose(&shape(2, 3), batch_4), Vec4);
+        let forced = VariantPolicy {
+            forced_depthwise: Some(Vec4),
+            ..cpu
+        };
+        assert_eq!(DepthwiseVariant::choose(&shape(2, 3), forced), Vec4);
+        let gpu = VariantPolicy::new(wgpu::DeviceType::DiscreteGpu, false, None);
+        assert_eq!(DepthwiseVariant::choose(&shape(2, 3), gpu), Tiled);
+    }
 }

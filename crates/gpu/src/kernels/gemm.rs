@@ -1,5 +1,5 @@
-//! `shaders/gemm.wgsl` (and `gemm_subgroup.wgsl`): every 1×1 conv and Linear, with bias,
-//! activation, SE gate and residual fused.
+//! `shaders/gemm.wgsl` (and `gemm_subgroup.wgsl`, `gemm_few_rows.wgsl`): every 1×1 conv and
+//! Linear, with bias, activation, SE gate and residual fused.
 
 use super::{
     bytes, f32_bytes, params, Act, Batch, Capabilities, Interface, KernelOp, ParamsLayout,
@@ -9,6 +9,7 @@ use crate::spec::{texel_binding, Access, Grid, PipelineSpec, Shader};
 use crate::Precision;
 
 const GEMM_WGSL: &str = include_str!("../../shaders/gemm.wgsl");
+const FEW_ROWS_WGSL: &str = include_str!("../../shaders/gemm_few_rows.wgsl");
 const SUBGROUP_WGSL: &str = include_str!("../../shaders/gemm_subgroup.wgsl");
 /// Where the vec4 entry points read A: a storage buffer, or a texture through textureLoad.
 const A_BUFFER: &str = include_str!("../../shaders/gemm_a_buffer.wgsl");
@@ -16,7 +17,7 @@ const A_TEXELS: &str = include_str!("../../shaders/gemm_a_texels.wgsl");
 
 pub static SHADER: Shader = Shader {
     name: "gemm",
-    parts: &[GEMM_WGSL, A_BUFFER],
+    parts: &[GEMM_WGSL, A_BUFFER, FEW_ROWS_WGSL],
 };
 
 /// The entry point for adapters with subgroups (of 4 lanes or more), after gemm.wgsl in a
@@ -77,6 +78,7 @@ impl GemmVariant {
     pub const SCALAR: GemmVariant = GemmVariant::row("scalar");
     pub const VEC4_NARROW: GemmVariant = GemmVariant::row("vec4_narrow");
     pub const VEC4_WIDE: GemmVariant = GemmVariant::row("vec4_wide");
+    pub const VEC4_COLUMNS: GemmVariant = GemmVariant::row("vec4_columns");
     pub const SUBGROUP: GemmVariant = GemmVariant::row("subgroup");
     pub const TILED: GemmVariant = GemmVariant::row("tiled");
     pub const TEXTURE: GemmVariant = GemmVariant::row("texture");
@@ -123,6 +125,9 @@ enum Cover {
         column_vec4s: u32,
         workgroup: u32,
     },
+    /// `rows` rows × one vec4 column per invocation, `workgroup` invocations side by side
+    /// along the columns.
+    Columns { rows: u32, workgroup: u32 },
     /// 64 × 64 blocks through workgroup memory, 256 invocations of 4 × 4 outputs each.
     Blocks,
 }
@@ -192,6 +197,22 @@ pub static GEMM_KERNELS: &[GemmKernel] = &[
             tuned_on_cpu: true,
         },
         cover: WIDE_ROWS,
+        vec4: true,
+    },
+    GemmKernel {
+        row: VariantRow {
+            name: "vec4_columns",
+            summary: "8 rows × 4 columns per invocation, 16 lanes along the columns (few rows)",
+            shader: &SHADER,
+            entry: "gemm_vec4_columns",
+            bindings: VEC4_BINDINGS,
+            subgroups: false,
+            tuned_on_cpu: true,
+        },
+        cover: Cover::Columns {
+            rows: 8,
+            workgroup: 16,
+        },
         vec4: true,
     },
     GemmKernel {
@@ -271,6 +292,13 @@ pub static GEMM_KERNELS: &[GemmKernel] = &[
 /// were within ±15% either way).
 pub const TEXTURE_MIN_K: usize = 256;
 
+/// Rows (per submission) up to which a CPU adapter's fixed policy takes vec4_columns: one row
+/// tile of the wide kernels, whose other lanes idle. Measured with `thermalloc tune --full` on
+/// the tiny model at batch 1 (m = 6 in the last stage, the head and the transformer): the
+/// expand convs and the head 2.2–2.4× (SwiftShader) and 1.8× (llvmpipe) faster than the fixed
+/// policy's kernel before, the project convs 1.2× and 1.4×.
+pub const FEW_ROWS: usize = 8;
+
 /// Buffers of every variant: a [m, k], w [k, n], bias [n], gate, residual, ln [2, k],
 /// out [m, n].
 const SCALAR_BINDINGS: &[(u32, Access)] = &[
@@ -312,15 +340,19 @@ impl GemmVariant {
         &GEMM_KERNELS[self.0]
     }
 
-    /// The variant for an n×k weight: the fastest the shape and the policy allow. With
-    /// subgroups, A through a texture from k = [`TEXTURE_MIN_K`] on.
-    pub fn choose(n: usize, k: usize, policy: VariantPolicy) -> GemmVariant {
+    /// The variant for `m` rows per image times an n×k weight: the fastest the shape, the
+    /// batch and the policy allow. With subgroups, A through a texture from k =
+    /// [`TEXTURE_MIN_K`] on; on a CPU adapter, where the batch leaves at most
+    /// [`FEW_ROWS`] rows, lanes along the columns.
+    pub fn choose(m: usize, n: usize, k: usize, policy: VariantPolicy) -> GemmVariant {
         let vec4 = n.is_multiple_of(4) && k.is_multiple_of(4);
         let narrow = !(n / 4).is_multiple_of(4);
+        let few_rows = !policy.workgroup_tiles && m * policy.batch as usize <= FEW_ROWS;
         match policy.forced_gemm {
             _ if !vec4 => GemmVariant::SCALAR,
             Some(GemmVariant::VEC4_WIDE) if narrow => GemmVariant::VEC4_NARROW,
             Some(v) => v,
+            None if few_rows => GemmVariant::VEC4_COLUMNS,
             None if policy.subgroups && k >= TEXTURE_MIN_K => GemmVariant::SUBGROUP_TEXTURE,
             None if policy.subgroups => GemmVariant::SUBGROUP,
             None if policy.workgroup_tiles => GemmVariant::TILED,
@@ -407,6 +439,10 @@ impl KernelOp for GemmOp {
                 x: (p.n / 4).div_ceil(16),
                 y: p.m.div_ceil(64),
             },
+            Cover::Columns { rows, workgroup } => Grid::Tiles {
+                x: (p.n / 4).div_ceil(workgroup),
+                y: p.m.div_ceil(rows),
+            },
             Cover::Rows {
                 rows,
                 column_vec4s,
@@ -483,54 +519,4 @@ pub fn catalogue() -> Vec<Interface> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use wgpu::DeviceType::{Cpu, DiscreteGpu};
-
-    #[test]
-    fn subgroup_kernels_for_cpu_adapters_or_when_forced() {
-        let policy = |device, has8, forced| VariantPolicy::new(device, has8, forced).subgroups;
-        assert!(policy(Cpu, true, None));
-        assert!(!policy(Cpu, false, None));
-        assert!(!policy(DiscreteGpu, true, None));
-        assert!(policy(DiscreteGpu, true, Some(GemmVariant::SUBGROUP)));
-        let gpu = VariantPolicy::new(DiscreteGpu, true, None);
-        assert_eq!(GemmVariant::choose(80, 480, gpu), GemmVariant::TILED);
-        assert_eq!(GemmVariant::choose(24, 480, gpu), GemmVariant::TILED);
-        assert_eq!(GemmVariant::choose(7, 480, gpu), GemmVariant::SCALAR);
-        let cpu = VariantPolicy::new(Cpu, false, None);
-        assert_eq!(GemmVariant::choose(80, 480, cpu), GemmVariant::VEC4_WIDE);
-        let llvmpipe = VariantPolicy::new(Cpu, true, None);
-        assert_eq!(
-            GemmVariant::choose(80, 480, llvmpipe),
-            GemmVariant::SUBGROUP_TEXTURE
-        );
-        assert_eq!(GemmVariant::choose(96, 16, llvmpipe), GemmVariant::SUBGROUP);
-        let forced = VariantPolicy::new(Cpu, true, Some(GemmVariant::SUBGROUP));
-        assert_eq!(GemmVariant::choose(80, 480, forced), GemmVariant::SUBGROUP);
-        assert_eq!(GemmVariant::choose(24, 480, cpu), GemmVariant::VEC4_NARROW);
-    }
-
-    #[test]
-    fn the_batch_multiplies_rows_and_the_residual_is_indexed_as_asked() {
-        let op = GemmOp {
-            p: GemmParams {
-                m: 6,
-                n: 8,
-                k: 4,
-                ..Default::default()
-            },
-            act: Act::Silu,
-            residual: Residual::PerImage { rows: 6 },
-            norm: false,
-            variant: GemmVariant::VEC4_NARROW,
-        };
-        let p = op.params(Batch::of(3));
-        assert_eq!((p.m, p.residual_rows), (18, 6));
-        assert_eq!(op.flops_per_image(), 2 * 6 * 8 * 4);
-        assert_eq!(
-            op.pipeline().constants,
-            vec![("ACT", 1), ("NORM", 0), ("SHORTCUT", 0)]
-        );
-    }
-}
+mod tests;

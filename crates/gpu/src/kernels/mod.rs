@@ -272,8 +272,8 @@ pub const POLICY_ENV: &str = "THERMALLOC_POLICY";
 /// How kernel variants are picked for an adapter: from its properties, unless forced.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct VariantPolicy {
-    /// Take the subgroup kernels (GEMM and attention): a CPU adapter with subgroups of ≥ 8
-    /// lanes, or forced.
+    /// Take the subgroup kernels (GEMM and attention): a CPU adapter that runs them (subgroups
+    /// of 4 lanes or more: llvmpipe's 8, SwiftShader's 4), or forced.
     pub subgroups: bool,
     /// Take the workgroup-memory GEMM, depthwise, attention and SE mean: a GPU, where registers
     /// and coalesced loads are what count (unmeasured here: no GPU was at hand; the tuner
@@ -298,6 +298,10 @@ pub struct VariantPolicy {
     /// The backbone's blocks (bit i: block i) whose fused front the tuner timed faster than the
     /// unfused ops ([`crate::tuning::fronts`]); 0 with tuning off.
     pub fused_blocks: u64,
+    /// Frames per submission the engine is built for (its `max_batch`): where a small batch
+    /// leaves a GEMM a row tile or a depthwise conv a few pixel strips, CPU adapters take the
+    /// kernels whose lanes lie along the channels instead.
+    pub batch: u32,
 }
 
 impl VariantPolicy {
@@ -373,7 +377,6 @@ impl VariantPolicy {
         // The subgroup kernels run on subgroups of 4 or more; the fixed policy takes them on
         // CPU adapters with 8 or more, as measured on llvmpipe.
         let runs = ctx.runs_subgroup_kernels();
-        let has8 = ctx.has_subgroups_of(8);
         let adapter = ctx.adapter_name();
         let (gemm_names, gemm_unsupported) =
             table_choices(gemm::GemmVariant::all().map(|v| (&v.kernel().row, v)), runs);
@@ -428,22 +431,23 @@ impl VariantPolicy {
                 &attention_unsupported,
                 &adapter,
             )?,
-            ..VariantPolicy::new(device, has8, forced_gemm)
+            ..VariantPolicy::new(device, runs, forced_gemm)
         })
     }
 
     /// The subgroup kernels trade per-lane storage loads for broadcasts, which pays where
-    /// every non-uniform load is a loop over the lanes (llvmpipe); on a GPU their
-    /// 8-invocation workgroups would leave most of each warp idle.
+    /// every non-uniform load is a loop over the lanes (llvmpipe, SwiftShader); on a GPU their
+    /// 8-invocation workgroups would leave most of each warp idle. Built for batch 1 (see
+    /// [`VariantPolicy::batch`]).
     pub fn new(
         device: wgpu::DeviceType,
-        subgroups_of_8: bool,
+        subgroup_kernels: bool,
         forced_gemm: Option<gemm::GemmVariant>,
     ) -> VariantPolicy {
         let cpu = device == wgpu::DeviceType::Cpu;
         VariantPolicy {
             subgroups: forced_gemm.is_some_and(|v| v.kernel().row.subgroups)
-                || (cpu && subgroups_of_8),
+                || (cpu && subgroup_kernels),
             workgroup_tiles: !cpu,
             fuse: !cpu,
             forced_gemm,
@@ -452,6 +456,7 @@ impl VariantPolicy {
             implicit_conv: false,
             forced_mbconv: None,
             fused_blocks: 0,
+            batch: 1,
         }
     }
 

@@ -149,7 +149,7 @@ impl<'m> Builder<'m> {
                 act,
                 residual: residual.0,
                 norm: matches!(prologue, Prologue::Norm(_)),
-                variant: GemmVariant::choose(n, k, self.policy),
+                variant: GemmVariant::choose(rows, n, k, self.policy),
             },
             vec![
                 Arg::Tensor(x),
