@@ -36,8 +36,8 @@ pub const VEC4_SHAPES: [(u32, u32); 4] = [(3, 1), (3, 2), (5, 1), (5, 2)];
 /// Pixel strips per submission below which the fixed policy takes the scalar kernel on CPU
 /// adapters: a vec4 workgroup holds one channel group, its 64 lanes strips of pixels, so a
 /// 2×3 map at batch 1 (the tiny model's last stage) used 2 lanes of 64. There, `thermalloc tune
-/// --full`: scalar 2.4× (SwiftShader) and 1.5× (llvmpipe) faster; at 4×6 (8 strips) vec4 was
-/// the faster on both.
+/// --full`: scalar 2.3–2.6× (SwiftShader) and 1.5–1.6× (llvmpipe) faster; at 4×6 (8 strips)
+/// vec4 was the faster on both.
 pub const MIN_STRIPS: u32 = 8;
 
 /// Buffers of the scalar and of the vec4 variants: x NHWC, weight [k·k, C], bias [C], out NHWC.

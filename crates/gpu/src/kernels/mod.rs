@@ -270,7 +270,7 @@ pub const MBCONV_ENV: &str = "THERMALLOC_MBCONV";
 pub const POLICY_ENV: &str = "THERMALLOC_POLICY";
 
 /// How kernel variants are picked for an adapter: from its properties, unless forced.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct VariantPolicy {
     /// Take the subgroup kernels (GEMM and attention): a CPU adapter that runs them (subgroups
     /// of 4 lanes or more: llvmpipe's 8, SwiftShader's 4), or forced.
@@ -302,6 +302,13 @@ pub struct VariantPolicy {
     /// leaves a GEMM a row tile or a depthwise conv a few pixel strips, CPU adapters take the
     /// kernels whose lanes lie along the channels instead.
     pub batch: u32,
+}
+
+/// A CPU adapter's without subgroups (the portable kernels), nothing forced, batch 1.
+impl Default for VariantPolicy {
+    fn default() -> VariantPolicy {
+        VariantPolicy::new(wgpu::DeviceType::Cpu, false, None)
+    }
 }
 
 impl VariantPolicy {
