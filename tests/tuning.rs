@@ -475,10 +475,7 @@ fn tuning_picks_kernels_without_changing_the_lowered_graph() {
         ..Default::default()
     };
     let (mut engine, _) = Runtime::build(gpu(), &model, &build).unwrap();
-    let policy = VariantPolicy {
-        batch: BATCH as u32,
-        ..VariantPolicy::for_adapter(&gpu(), &unfused_fronts()).unwrap()
-    };
+    let policy = VariantPolicy::for_adapter(&gpu(), &unfused_fronts(), BATCH).unwrap();
     let lowered = build_graph(&model, policy).graph;
     let ran: Vec<(String, &str, &str)> = (engine.variants().into_iter())
         .map(|(label, family, variant)| (label.to_string(), family, variant))

@@ -99,7 +99,8 @@ fn kernels(c: &mut Criterion) {
         mbconv: var(MBCONV_ENV),
         policy: var(POLICY_ENV),
     };
-    let policy = VariantPolicy::for_adapter(&ctx, &overrides).unwrap();
+    // Batch 1 here; each GEMM case gives the policy its own batch.
+    let policy = VariantPolicy::for_adapter(&ctx, &overrides, 1).unwrap();
     let caps = Capabilities::of(&ctx);
     let buf = |n: usize| ctx.storage("bench", &vec![0.1f32; n]);
     let b = BATCH as usize;

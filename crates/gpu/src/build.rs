@@ -88,10 +88,7 @@ impl Runtime {
                     .into(),
             ));
         }
-        let policy = VariantPolicy {
-            batch: options.max_batch.max(1) as u32,
-            ..VariantPolicy::for_adapter(&ctx, &options.variants)?
-        };
+        let policy = VariantPolicy::for_adapter(&ctx, &options.variants, options.max_batch)?;
         let lowered = build_graph(model, policy);
         let fronts = choose_fronts(&ctx, model, policy, &lowered.fronts, options)?;
         // Lowered again only where the choice fused a front.

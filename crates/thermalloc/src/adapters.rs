@@ -24,10 +24,7 @@ pub fn probe_adapter(options: &EngineOptions) -> Result<AdapterReport> {
     Ok(AdapterReport {
         name: ctx.adapter_name(),
         limits: ctx.limits.clone(),
-        policy: VariantPolicy {
-            batch: options.max_batch.max(1) as u32,
-            ..VariantPolicy::for_adapter(&ctx, &options.variants)?
-        },
+        policy: VariantPolicy::for_adapter(&ctx, &options.variants, options.max_batch)?,
     })
 }
 

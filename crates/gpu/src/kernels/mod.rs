@@ -375,10 +375,12 @@ fn table_choices<V>(
 }
 
 impl VariantPolicy {
-    /// The policy for this adapter, with the variants `overrides` force.
+    /// The policy for this adapter and an engine of up to `max_batch` frames a submission, with
+    /// the variants `overrides` force.
     pub fn for_adapter(
         ctx: &GpuContext,
         overrides: &VariantOverrides,
+        max_batch: usize,
     ) -> thermalloc_core::Result<VariantPolicy> {
         let o = overrides;
         // The subgroup kernels run on subgroups of 4 or more; the fixed policy takes them on
@@ -438,6 +440,7 @@ impl VariantPolicy {
                 &attention_unsupported,
                 &adapter,
             )?,
+            batch: max_batch.max(1) as u32,
             ..VariantPolicy::new(device, runs, forced_gemm)
         })
     }
