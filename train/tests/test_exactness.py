@@ -84,17 +84,24 @@ SYSTEMS = {
 EXTRA_FRAMES = {"default": 3}
 
 
-class Run:
-    """One system's model saved by `save`, its frames, and its poses from PyTorch (float64, f32,
-    .half()) and from the engine (CPU reference, GPU f32, GPU f16), tuning off so that the GPU runs
-    the adapter's fixed picks."""
+# Weight seeds (build, randomise) each system's fidelity is measured over: on one set of weights
+# which of the engine and PyTorch is ahead is partly which roundings land where, so the engine
+# must be ahead on each system over several. The first is the one every test runs (and the only
+# one the CPU reference runs on: in f64 at 270×480 it takes a minute).
+WEIGHT_SEEDS = [(1, 2), (2, 1002), (3, 1003), (4, 1004)]
 
-    def __init__(self, binary, folder, name):
+
+class Run:
+    """One system's model saved by `save` (weights from `seed`), its frames, and its poses from
+    PyTorch (eval, float64, f32, .half()) and from the engine (GPU f32, GPU f16, and with `cpu` the
+    CPU reference), tuning off so that the GPU runs the adapter's fixed picks."""
+
+    def __init__(self, binary, folder, name, seed=WEIGHT_SEEDS[0], cpu=True):
         fields, sizes = SYSTEMS[name]
-        torch.manual_seed(1)
+        torch.manual_seed(seed[0])
         self.cfg = cfg = ThermalLocConfig(**fields)
         model = build(cfg)
-        randomise(model, torch.Generator().manual_seed(2))
+        randomise(model, torch.Generator().manual_seed(seed[1]))
         model.eval()
         self.model = model
         self.weights = weights = str(folder / f"{name}.safetensors")
@@ -122,26 +129,51 @@ class Run:
         # input is not quantised to f16 before the network's first layer rounds it.
         self.pytorch_f16_net = pytorch(torch.float16, torch.float32)
         env = {**os.environ, "THERMALLOC_TUNE": "off"}
-        self.engine = {backend: engine_poses(binary, weights, self.frames, backend, env=env) for backend in ["cpu", "gpu"]}
+        backends = ["cpu", "gpu"] if cpu else ["gpu"]
+        self.engine = {backend: engine_poses(binary, weights, self.frames, backend, env=env) for backend in backends}
         self.engine_f16 = engine_poses(binary, weights, self.frames, "gpu", ["--precision", "f16"], env=env)
 
     def errors(self, got):
-        """Root-mean-square position error over position_std, and quaternion component error."""
-        position = (got[:, :3] - self.want[:, :3]) / np.array(self.cfg.position_std)
-        rotation = got[:, 3:] - self.want[:, 3:]
-        assert np.isfinite(got).all() and got.shape == self.want.shape, got
-        return np.sqrt(np.mean(position ** 2)), np.sqrt(np.mean(rotation ** 2))
+        return pose_errors(got, self.want, self.cfg.position_std)
+
+
+def pose_errors(got, want, position_std):
+    """Root-mean-square position error over position_std, and quaternion component error, q and
+    -q being one rotation: where w is near 0 the w >= 0 hemisphere puts a rounding's worth either
+    side of it at opposite signs."""
+    assert got.shape == want.shape and np.isfinite(got).all(), got
+    position = (got[:, :3] - want[:, :3]) / np.array(position_std)
+    q, q_want = got[:, 3:], want[:, 3:]
+    nearer = np.linalg.norm(q - q_want, axis=1) <= np.linalg.norm(q + q_want, axis=1)
+    rotation = np.where(nearer[:, None], q - q_want, q + q_want)
+    return np.sqrt(np.mean(position ** 2)), np.sqrt(np.mean(rotation ** 2))
+
+
+def test_pose_errors_take_the_nearer_of_q_and_minus_q():
+    # Two frames at w ~ 0: the second came out on the other side of the hemisphere's edge.
+    want = np.array([[1.0, 2.0, 3.0, 1e-4, 0.6, -0.8, 0.0], [0.0, 0.0, 0.0, 0.5, 0.5, 0.5, 0.5]])
+    got = want.copy()
+    got[0, 0] += 0.5
+    got[1, 3:] *= -1.0
+    got[1, 4] -= 3e-3
+    position, rotation = pose_errors(got, want, [5.0, 1.0, 1.0])
+    assert np.isclose(position, np.sqrt(0.1 ** 2 / 6))
+    assert np.isclose(rotation, np.sqrt(3e-3 ** 2 / 8))
+    # Component by component without the sign, the second frame is about 1 off.
+    assert np.sqrt(np.mean((got[:, 3:] - want[:, 3:]) ** 2)) > 0.7
 
 
 @pytest.fixture(scope="module")
 def runs(thermalloc_bin, tmp_path_factory):
-    """Each system run once for the module, when a test first asks for it."""
+    """Each system (and weight seed) run once for the module, when a test first asks for it; the
+    CPU reference on the first seed only."""
     done = {}
 
-    def run(name):
-        if name not in done:
-            done[name] = Run(thermalloc_bin, tmp_path_factory.mktemp(name), name)
-        return done[name]
+    def run(name, seed=WEIGHT_SEEDS[0]):
+        if (name, seed) not in done:
+            folder = tmp_path_factory.mktemp(f"{name}-{seed[0]}")
+            done[name, seed] = Run(thermalloc_bin, folder, name, seed, cpu=seed == WEIGHT_SEEDS[0])
+        return done[name, seed]
 
     return run
 
@@ -164,46 +196,57 @@ def test_pytorch_and_engine_agree(runs, thermalloc_bin, name):
         assert np.max(np.abs(got[:, 3:] - want[:, 3:])) < 5e-5, (backend, got, want)
 
 
-# How far the engine's f32 error against float64 may exceed PyTorch f32's on one system. Both
-# round every stored activation to f32 (at the default config the backbone's features come out
-# 1.2e-6 and 1.3e-6 off), so on one model which of the two is ahead is chance: over other weight
-# seeds and frames the ratio ranged from 0.25 to 1.7. Over all the systems together the engine
-# must be ahead.
+# How far the engine's error against float64 may exceed PyTorch's on one set of weights. Both
+# round every stored activation (at the default config the backbone's features come out 1.2e-6
+# and 1.3e-6 off in f32), so on one model which of the two is ahead is partly chance: over
+# WEIGHT_SEEDS the ratio ranged from 0.33 to 1.92 in f32 and from 0.14 to 1.46 in f16 on
+# 2026-12-25. Over the seeds of each system the engine must be ahead.
 NOISE_BAND = 2.0
 
 
-def test_engine_f32_is_as_close_to_float64_as_pytorch_f32_and_f16_closer_than_half(runs):
-    ratios, ratios_f16 = [], []
+def geometric_mean(xs):
+    return float(np.exp(np.mean(np.log(xs))))
+
+
+def test_on_each_system_the_engine_is_closer_to_float64_than_pytorch_in_f32_and_f16(runs):
+    every, every_f16 = [], []
     for name in SYSTEMS:
-        run = runs(name)
-        # The f64 reference printed as f32: no f32 output can be closer than about this.
-        floor = run.errors(run.engine["cpu"])
-        engine, torch_f32 = run.errors(run.engine["gpu"]), run.errors(run.pytorch_f32)
-        engine_f16, torch_f16 = run.errors(run.engine_f16), run.errors(run.pytorch_f16)
-        torch_f16_net = run.errors(run.pytorch_f16_net)
-        print(f"{name}: f32 engine {engine[0]:.2e} / {engine[1]:.2e}, PyTorch {torch_f32[0]:.2e} / {torch_f32[1]:.2e}, "
-              f"output {floor[0]:.2e} / {floor[1]:.2e}; f16 engine {engine_f16[0]:.2e} / {engine_f16[1]:.2e}, "
-              f"PyTorch .half() {torch_f16[0]:.2e} / {torch_f16[1]:.2e}, "
-              f"on f32 preprocessing {torch_f16_net[0]:.2e} / {torch_f16_net[1]:.2e}")
-        for i, what in enumerate(["position", "rotation"]):
-            ratio = engine[i] / max(torch_f32[i], floor[i])
-            ratios.append(ratio)
-            assert ratio <= NOISE_BAND, f"{name} f32 {what}: engine {engine[i]:.2e}, PyTorch {torch_f32[i]:.2e}"
-            # f16 storage, f32 arithmetic: closer than PyTorch's .half(), which computes in f16.
-            assert engine_f16[i] <= torch_f16[i], f"{name} f16 {what}: engine {engine_f16[i]:.2e}, " \
-                                                  f"PyTorch .half() {torch_f16[i]:.2e}"
-            # Against PyTorch's f16 network given the same f32-preprocessed input the two store
-            # the same f16 activations, so which is ahead on one system is chance, as for f32.
-            ratio = engine_f16[i] / torch_f16_net[i]
-            ratios_f16.append(ratio)
-            assert ratio <= NOISE_BAND, f"{name} f16 {what}: engine {engine_f16[i]:.2e}, " \
-                                        f"PyTorch f16 on f32 preprocessing {torch_f16_net[i]:.2e}"
-    mean = float(np.exp(np.mean(np.log(ratios))))
-    mean_f16 = float(np.exp(np.mean(np.log(ratios_f16))))
-    print(f"engine f32 error over PyTorch f32's, geometric mean over {len(ratios)}: {mean:.2f}; "
-          f"f16 over PyTorch f16 on f32 preprocessing: {mean_f16:.2f}")
-    assert mean <= 1.0, f"the engine's f32 error is {mean:.2f}× PyTorch f32's over every system"
-    assert mean_f16 <= 1.0, f"the engine's f16 error is {mean_f16:.2f}× PyTorch f16's over every system"
+        ratios, ratios_f16 = [], []
+        for seed in WEIGHT_SEEDS:
+            run = runs(name, seed)
+            # The f64 reference rounded to f32: no f32 output can be closer than about this.
+            floor = run.errors(run.want.astype(np.float32).astype(np.float64))
+            engine, torch_f32 = run.errors(run.engine["gpu"]), run.errors(run.pytorch_f32)
+            engine_f16, torch_f16 = run.errors(run.engine_f16), run.errors(run.pytorch_f16)
+            torch_f16_net = run.errors(run.pytorch_f16_net)
+            print(f"{name} seed {seed}: f32 engine {engine[0]:.2e} / {engine[1]:.2e}, "
+                  f"PyTorch {torch_f32[0]:.2e} / {torch_f32[1]:.2e}, output {floor[0]:.2e} / {floor[1]:.2e}; "
+                  f"f16 engine {engine_f16[0]:.2e} / {engine_f16[1]:.2e}, "
+                  f"PyTorch .half() {torch_f16[0]:.2e} / {torch_f16[1]:.2e}, "
+                  f"on f32 preprocessing {torch_f16_net[0]:.2e} / {torch_f16_net[1]:.2e}")
+            for i, what in enumerate(["position", "rotation"]):
+                ratio = engine[i] / max(torch_f32[i], floor[i])
+                ratios.append(ratio)
+                assert ratio <= NOISE_BAND, f"{name} {seed} f32 {what}: engine {engine[i]:.2e}, " \
+                                            f"PyTorch {torch_f32[i]:.2e}"
+                # f16 storage, f32 arithmetic: closer than PyTorch's .half(), which computes in f16.
+                assert engine_f16[i] <= torch_f16[i], f"{name} {seed} f16 {what}: engine {engine_f16[i]:.2e}, " \
+                                                      f"PyTorch .half() {torch_f16[i]:.2e}"
+                # Against PyTorch's f16 network given the same f32-preprocessed input the two
+                # store the same f16 activations: which is ahead on one model is partly chance.
+                ratio = engine_f16[i] / torch_f16_net[i]
+                ratios_f16.append(ratio)
+                assert ratio <= NOISE_BAND, f"{name} {seed} f16 {what}: engine {engine_f16[i]:.2e}, " \
+                                            f"PyTorch f16 on f32 preprocessing {torch_f16_net[i]:.2e}"
+        mean, mean_f16 = geometric_mean(ratios), geometric_mean(ratios_f16)
+        print(f"{name}: engine f32 error over PyTorch f32's {mean:.2f}, f16 over PyTorch f16's {mean_f16:.2f} "
+              f"(geometric means over {len(ratios) // 2} weight seeds)")
+        assert mean <= 1.0, f"{name}: the engine's f32 error is {mean:.2f}× PyTorch f32's over its seeds"
+        assert mean_f16 <= 1.0, f"{name}: the engine's f16 error is {mean_f16:.2f}× PyTorch f16's over its seeds"
+        every += ratios
+        every_f16 += ratios_f16
+    print(f"over every system: f32 {geometric_mean(every):.2f} of {len(every)} figures, "
+          f"f16 {geometric_mean(every_f16):.2f}")
 
 
 class MapNet(torch.nn.Module):
