@@ -128,6 +128,9 @@ def roofline_table(profile: dict) -> str:
                      f"{k['gbps']:>9.2f} {k['intensity']:>8.2f} {roof(k)}")
     lines.append(f"{'all':<22} {profile['gpu_ms_total']:>9.3f} {100.0:>6.1f}% {profile['gflops']:>10.2f} "
                  f"{profile['gbps']:>9.2f} {profile['intensity']:>8.2f} {roof(profile)}")
+    bound = profile.get("roofline_ms")
+    if bound is not None:
+        lines.append(f"{'every op at its roof':<22} {bound:>9.3f} {100 * bound / profile['gpu_ms_total']:>6.1f}%")
     return "\n".join(lines)
 
 

@@ -80,6 +80,9 @@ pub struct Profile {
     /// The whole batch against the roofline at the model's own intensity.
     #[serde(flatten)]
     pub rates: Rates,
+    /// The batch's GPU time were every op at its roofline: Σ max(FLOPs / peak FLOP/s, bytes /
+    /// peak bandwidth), the least time the adapter's measured peaks allow. None without them.
+    pub roofline_ms: Option<f64>,
     pub families: Vec<FamilyTime>,
     pub ops: Vec<OpTime>,
 }
@@ -124,10 +127,17 @@ pub fn summarise(timings: &[OpTiming], batch: usize, peaks: Option<&Peaks>) -> P
     ops.sort_by(|a, b| b.ms.total_cmp(&a.ms));
     let flops = timings.iter().map(|t| t.flops).sum();
     let bytes = timings.iter().map(|t| t.bytes).sum();
+    let roofline_ms = peaks.map(|p| {
+        let at_peak = |t: &OpTiming| {
+            (t.flops as f64 / p.fma_f32_gflops).max(t.bytes as f64 / p.copy_gbps) * 1e-6
+        };
+        timings.iter().map(at_peak).sum()
+    });
     Profile {
         batch,
         gpu_ms_total: total * 1e3,
         rates: Rates::of(flops, bytes, total, peaks),
+        roofline_ms,
         families,
         ops,
     }
@@ -152,6 +162,15 @@ pub fn render(p: &Profile) -> String {
         roof(&p.rates).trim()
     )
     .unwrap();
+    if let Some(bound) = p.roofline_ms {
+        writeln!(
+            s,
+            "every op at its roofline: {bound:.2} ms ({:.2} ms a frame), {:.1}% of the time measured",
+            bound / p.batch as f64,
+            100.0 * bound / p.gpu_ms_total
+        )
+        .unwrap();
+    }
     writeln!(
         s,
         "  {:<18} {:>9} {:>7}  {:>10} {:>9} {:>8} {:>7}  ops",

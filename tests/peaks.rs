@@ -270,7 +270,8 @@ fn peaks_json_has_the_keys_the_readme_names() {
 
 /// `bench --profile --json`: each op's and kernel's rates are its FLOPs and bytes over its
 /// time, its intensity their ratio, and its roofline fraction that against the peaks the report
-/// carries (independently recomputed here from the report's own numbers); `--plot` draws it.
+/// carries (independently recomputed here from the report's own numbers), and the batch's time
+/// were every op at its roofline their sum; `--plot` draws it.
 #[test]
 fn bench_profiles_hold_each_kernel_against_the_roofline() {
     let plot = temp_dir("peaks-bench").join("roofline.png");
@@ -319,6 +320,24 @@ fn bench_profiles_hold_each_kernel_against_the_roofline() {
         assert!(close(f(e, "roofline_fraction"), roof), "{e}");
     }
     assert!(with_flops > 3, "{profile}");
+    // Every op at its roofline: each op's time times its fraction, summed; no less than the
+    // whole batch's FLOPs at the peak or its bytes at the bandwidth, no more than both.
+    let ops = profile["ops"].as_array().unwrap();
+    let at_roofline: f64 = ops
+        .iter()
+        .map(|o| f(o, "ms") * f(o, "roofline_fraction"))
+        .sum();
+    let bound = f(profile, "roofline_ms");
+    assert!(
+        (bound - at_roofline).abs() <= 1e-9 * bound,
+        "{bound} against {at_roofline}"
+    );
+    let compute = f(profile, "flops") / peak * 1e-6;
+    let memory = f(profile, "bytes") / bandwidth * 1e-6;
+    assert!(
+        compute.max(memory) <= bound * (1.0 + 1e-12) && bound <= (compute + memory) * (1.0 + 1e-12),
+        "{bound} ms against {compute} (FLOPs) and {memory} (bytes)"
+    );
     // The kernels' FLOPs are the cost model's, which counts the config's layers on its own.
     let model = thermalloc::Model::load(&fixtures_dir().join("tiny.safetensors")).unwrap();
     let per_frame = thermalloc::model::cost::flops_per_frame(&model.config);
