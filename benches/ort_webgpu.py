@@ -6,6 +6,9 @@ SwiftShader:
     VK_ICD_FILENAMES=/usr/lib/chromium/vk_swiftshader_icd.json \\
         python benches/ort_webgpu.py --weights weights-fixtures/tiny.safetensors --batch 1 8
 
+`--provider cpu` times ORT's CPU execution provider instead, on the host's cores, against the
+engine on its default adapter (lavapipe here: the same cores).
+
 Per batch it prints one Markdown row: ms per frame (median of the timed runs, the first run
 apart: it compiles) of each, the ratio, and each one's largest pose difference from the CPU
 reference (`thermalloc infer --backend cpu`) on the same frames. ORT is given the preprocessed
@@ -69,9 +72,12 @@ def poses_of(text):
     return np.array([[float(v) for v in row[1:]] for row in table])
 
 
-def ort_ms(onnx, x, runs):
-    session = ort.InferenceSession(str(onnx), providers=["WebGpuExecutionProvider"])
-    if session.get_providers()[0] != "WebGpuExecutionProvider":
+PROVIDERS = {"webgpu": ("WebGpuExecutionProvider", "WebGPU"), "cpu": ("CPUExecutionProvider", "CPU")}
+
+
+def ort_ms(onnx, x, runs, provider):
+    session = ort.InferenceSession(str(onnx), providers=[provider])
+    if session.get_providers()[0] != provider:
         raise SystemExit(f"ORT fell back to {session.get_providers()}: no WebGPU adapter (set VK_ICD_FILENAMES)")
     start = time.perf_counter()
     poses = session.run(None, {"input": x})[0]
@@ -89,12 +95,15 @@ def main():
     p.add_argument("--weights", required=True)
     p.add_argument("--batch", type=int, nargs="+", default=[1, 8])
     p.add_argument("--runs", type=int, default=3, help="timed runs of each after the first")
+    p.add_argument("--provider", choices=PROVIDERS, default="webgpu", help="ORT's execution provider")
     a = p.parse_args()
+    provider, shown = PROVIDERS[a.provider]
     cfg = load(a.weights).cfg
     env = dict(os.environ, THERMALLOC_TUNE="off")
     adapter = json.loads(engine(["bench", "--weights", a.weights, "--frames", 1, "--batch", 1, "--json"], env))["adapter"]
     print(f"{a.weights}: {cfg.input_width}×{cfg.input_height}, on {adapter}; ORT {ort.__version__}")
-    print("| config | batch | ORT WebGPU ms/frame (first run) | thermalloc ms/frame | ratio | ORT max Δ | thermalloc max Δ |")
+    print(f"| config | batch | ORT {shown} ms/frame (first run) | thermalloc ms/frame | ratio | ORT max Δ | "
+          "thermalloc max Δ |")
     print("|---|---:|---:|---:|---:|---:|---:|")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = pathlib.Path(tmp)
@@ -105,7 +114,7 @@ def main():
             onnx = tmp / f"b{batch}.onnx"
             export(a.weights, str(onnx), batch)
             x = torch.stack([preprocess(r, cfg) for r in raws]).numpy()
-            ort_median, ort_first, ort_poses = ort_ms(onnx, x, a.runs)
+            ort_median, ort_first, ort_poses = ort_ms(onnx, x, a.runs, provider)
             bench = json.loads(engine(["bench", "--weights", a.weights, "--batch", batch,
                                        "--frames", batch * max(1, a.runs), "--json"], env))
             ms = bench["ms_per_frame_median"]
