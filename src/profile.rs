@@ -128,10 +128,10 @@ pub fn summarise(timings: &[OpTiming], batch: usize, peaks: Option<&Peaks>) -> P
     let flops = timings.iter().map(|t| t.flops).sum();
     let bytes = timings.iter().map(|t| t.bytes).sum();
     let roofline_ms = peaks.map(|p| {
-        let at_peak = |t: &OpTiming| {
-            (t.flops as f64 / p.fma_f32_gflops).max(t.bytes as f64 / p.copy_gbps) * 1e-6
-        };
-        timings.iter().map(at_peak).sum()
+        let seconds: f64 = (timings.iter())
+            .map(|t| p.seconds_at_roofline(t.flops, t.bytes))
+            .sum();
+        seconds * 1e3
     });
     Profile {
         batch,

@@ -47,6 +47,12 @@ impl Peaks {
     pub fn roofline_gflops(&self, intensity: f64) -> f64 {
         self.fma_f32_gflops.min(intensity * self.copy_gbps)
     }
+
+    /// The least time `flops` FLOPs over `bytes` bytes take on this roofline: the longer of the
+    /// FLOPs at the peak and the bytes at the bandwidth.
+    pub fn seconds_at_roofline(&self, flops: u64, bytes: u64) -> f64 {
+        (flops as f64 / self.fma_f32_gflops).max(bytes as f64 / self.copy_gbps) * 1e-9
+    }
 }
 
 /// The run time a figure is taken at: long enough that submitting and waiting (tens of
