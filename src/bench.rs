@@ -457,11 +457,12 @@ pub fn render(r: &BenchReport) -> String {
         (Some(p), Some(fraction)) => writeln!(
             s,
             "{:.1} % of the adapter's f32 multiply-add peak ({:.1} GFLOP/s; copy {:.1} GB/s, \
-             {:.1} µs a dispatch: `thermalloc peaks`)",
+             {:.1} µs a dispatch: `thermalloc peaks`{})",
             100.0 * fraction,
             p.fma_f32_gflops,
             p.copy_gbps,
-            p.dispatch_us
+            p.dispatch_us,
+            crate::peaks::measured_ago(p).map_or(String::new(), |age| format!(", {age}"))
         )
         .unwrap(),
         _ => {

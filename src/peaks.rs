@@ -54,5 +54,20 @@ pub fn render(p: &Peaks) -> String {
     .unwrap();
     writeln!(s, "texture loads      {:>10.1} GB/s", p.texture_gbps).unwrap();
     writeln!(s, "dispatch           {:>10.1} µs", p.dispatch_us).unwrap();
+    if let Some(age) = measured_ago(p) {
+        writeln!(s, "{age} (`--fresh` measures again)").unwrap();
+    }
     s
+}
+
+/// "measured 12 min ago", where the peaks know when: a kept figure from a slow hour holds every
+/// roofline fraction against a lower roof.
+pub fn measured_ago(p: &Peaks) -> Option<String> {
+    let minutes = p.age()?.as_secs_f64() / 60.0;
+    Some(match minutes {
+        m if m < 1.0 => "measured just now".to_string(),
+        m if m < 90.0 => format!("measured {m:.0} min ago"),
+        m if m < 48.0 * 60.0 => format!("measured {:.1} h ago", m / 60.0),
+        m => format!("measured {:.0} days ago", m / (24.0 * 60.0)),
+    })
 }

@@ -347,3 +347,67 @@ fn bench_profiles_hold_each_kernel_against_the_roofline() {
     let decoded = image::load_from_memory(&png).unwrap();
     assert_eq!((decoded.width(), decoded.height()), (900, 600));
 }
+
+/// A kept file says how old its figures are, in `peaks` and in `bench`'s line on the peak; one
+/// kept before the time was recorded still reads, without it.
+#[test]
+fn kept_peaks_say_how_old_they_are() {
+    cached_or_measured(&gpu(), Some(peaks_cache()), false).unwrap();
+    let kept_file = (std::fs::read_dir(peaks_cache()).unwrap().flatten())
+        .map(|e| e.path())
+        .find(|p| {
+            p.file_name()
+                .unwrap()
+                .to_str()
+                .unwrap()
+                .starts_with("peaks-")
+        })
+        .unwrap();
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&kept_file).unwrap()).unwrap();
+    let now = (std::time::SystemTime::now())
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs();
+    v["peaks"]["measured_unix"] = (now - 2 * 3600).into();
+    let dir = temp_dir("peaks-age");
+    let copy = dir.join(kept_file.file_name().unwrap());
+    std::fs::write(&copy, v.to_string()).unwrap();
+    let run = |args: &[&str]| {
+        let out = thermalloc()
+            .env("THERMALLOC_CACHE_DIR", &dir)
+            .env("THERMALLOC_TUNE", "off")
+            .args(args)
+            .output()
+            .unwrap();
+        assert_succeeded(&out);
+        String::from_utf8(out.stdout).unwrap()
+    };
+    let peaks = run(&["peaks"]);
+    assert!(peaks.contains("measured 2.0 h ago"), "{peaks}");
+    let tiny = fixtures_dir().join("tiny.safetensors");
+    let bench = [
+        "bench",
+        "--weights",
+        tiny.to_str().unwrap(),
+        "--batch",
+        "1",
+        "--frames",
+        "1",
+    ];
+    let text = run(&bench);
+    let line = (text.lines())
+        .find(|l| l.contains("multiply-add peak"))
+        .unwrap_or_else(|| panic!("no peak line in\n{text}"));
+    assert!(
+        line.contains("`thermalloc peaks`, measured 2.0 h ago)"),
+        "{line}"
+    );
+    v["peaks"].as_object_mut().unwrap().remove("measured_unix");
+    std::fs::write(&copy, v.to_string()).unwrap();
+    let peaks = run(&["peaks"]);
+    assert!(
+        peaks.contains("dispatch") && !peaks.contains("measured"),
+        "{peaks}"
+    );
+}

@@ -16,7 +16,7 @@ use crate::tuning::cache::Identity;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
 use thermalloc_core::error::Result;
 use thermalloc_core::files::write_atomically;
 
@@ -38,6 +38,10 @@ pub struct Peaks {
     /// `fma_f32_gflops` against (see [`cpu_fma_bound_gflops`]).
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub cpu_fma_bound_gflops: Option<f64>,
+    /// When they were measured, in seconds since 1970 (UTC): a shared machine's figures move
+    /// with its load, and a kept file may be from another hour. None in a file kept before.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub measured_unix: Option<u64>,
 }
 
 impl Peaks {
@@ -46,6 +50,12 @@ impl Peaks {
     /// peak is the roof, and the copy's bandwidth the slope.
     pub fn roofline_gflops(&self, intensity: f64) -> f64 {
         self.fma_f32_gflops.min(intensity * self.copy_gbps)
+    }
+
+    /// How long ago they were measured, where the time is known (and not in the future).
+    pub fn age(&self) -> Option<std::time::Duration> {
+        let measured = UNIX_EPOCH + std::time::Duration::from_secs(self.measured_unix?);
+        SystemTime::now().duration_since(measured).ok()
     }
 
     /// The least time `flops` FLOPs over `bytes` bytes take on this roofline: the longer of the
@@ -83,6 +93,7 @@ pub fn measure(ctx: &Arc<GpuContext>) -> Result<Peaks> {
         texture_gbps: texture_gbps(ctx, &pipelines)?,
         dispatch_us: dispatch_us(ctx, &pipelines)?,
         cpu_fma_bound_gflops: cpu_fma_bound_gflops(&ctx.info),
+        measured_unix: (SystemTime::now().duration_since(UNIX_EPOCH).ok()).map(|d| d.as_secs()),
     })
 }
 
