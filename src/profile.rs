@@ -35,9 +35,11 @@ impl Rates {
         } else {
             0.0
         };
-        let roofline_fraction = peaks.map(|p| match flops {
-            0 => gbps / p.copy_gbps,
-            _ => gflops / p.roofline_gflops(intensity),
+        // The least time the roofline allows over the time taken: min(peak, intensity ×
+        // bandwidth) against GFLOP/s, or the bandwidth against GB/s for a kernel without FLOPs.
+        let roofline_fraction = peaks.map(|p| match seconds > 0.0 {
+            true => p.seconds_at_roofline(flops, bytes) / seconds,
+            false => 0.0,
         });
         Rates {
             flops,
